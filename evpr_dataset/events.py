@@ -75,14 +75,19 @@ def make_events(
 
 
 def validate_events(
-    events: Any, sensor_size: SensorSize | None = None, *, require_sorted: bool = True
+    events: Any,
+    sensor_size: SensorSize | None = None,
+    *,
+    require_sorted: bool = True,
+    times: npt.NDArray[np.int64] | None = None,
 ) -> EventArray:
     """Check that ``events`` is a valid event array and return it unchanged.
 
     Checks, each with an :class:`EventError` naming the first offending index: the dtype
     is :data:`EVENT_DTYPE`, the array is 1-D, timestamps do not decrease (unless
     ``require_sorted`` is false), polarities are 0/1, and when ``sensor_size`` is given,
-    every ``x < width`` and ``y < height``.
+    every ``x < width`` and ``y < height``.  ``times`` may pass a contiguous copy of
+    ``events["t"]`` the caller already holds, saving this check from making one.
     """
     if not isinstance(events, np.ndarray) or events.dtype != EVENT_DTYPE:
         got = events.dtype if isinstance(events, np.ndarray) else type(events).__name__
@@ -96,7 +101,7 @@ def validate_events(
         return events
     if require_sorted:
         # On a contiguous copy: comparing the strided field directly is several times slower.
-        t = np.ascontiguousarray(events["t"])
+        t = np.ascontiguousarray(events["t"]) if times is None else times
         unsorted = t[1:] < t[:-1]
         if unsorted.any():
             i = int(np.argmax(unsorted)) + 1
@@ -105,14 +110,14 @@ def validate_events(
                 f"before its predecessor's t={int(events['t'][i - 1])} µs; sort with "
                 "np.sort(events, order='t', kind='stable') or check the source"
             )
-    bad_p = np.flatnonzero(events["p"] > 1)
-    if bad_p.size:
-        i = int(bad_p[0])
+    # A maximum first: one pass with no temporary array; the index only when one is bad.
+    if int(events["p"].max()) > 1:
+        i = int(np.flatnonzero(events["p"] > 1)[0])
         raise EventError(f"event {i} has polarity {int(events['p'][i])}; polarity must be 0 or 1")
     if sensor_size is not None:
         width, height = sensor_size
-        outside = np.flatnonzero((events["x"] >= width) | (events["y"] >= height))
-        if outside.size:
+        if int(events["x"].max()) >= width or int(events["y"].max()) >= height:
+            outside = np.flatnonzero((events["x"] >= width) | (events["y"] >= height))
             i = int(outside[0])
             raise EventError(
                 f"{outside.size} event(s) lie outside the {width}x{height} sensor, first at "

@@ -215,6 +215,7 @@ def bin_counts(
     The bin edges inside ``t`` are found by binary search, which for sorted times is far
     cheaper than an integer division per event.
     """
+    t = np.ascontiguousarray(t)  # searchsorted would copy a strided field on every call
     b0 = (int(t[0]) - origin_us) // bin_us
     b1 = (int(t[-1]) - origin_us) // bin_us
     edges = origin_us + np.arange(b0 + 1, b1 + 1, dtype=np.int64) * bin_us
@@ -248,12 +249,55 @@ class BurstScanner:
         self._last_bin = -1
         self._active: list[npt.NDArray[np.int64]] = []
         self._max_active = 0
+        # The count rule alone needs only times: the last bin seen and its count.
+        self._held: tuple[int, int] | None = None
+        self._last_t: int | None = None
 
     def add(self, events: EventArray) -> None:
         """Scan one batch (batches in time order, cut anywhere)."""
         check_inside(events, self.sensor_size, "burst detection")
+        if self.rule.active_fraction is None:
+            self.add_times(events["t"])
+            return
         for piece in self._cutter.push(events):
             self._scan(piece)
+
+    def add_times(self, t: npt.NDArray[np.int64]) -> None:
+        """Scan the times of one batch (batches in time order, cut anywhere).
+
+        Enough for the count rule alone; the active-pixel rule needs the events
+        (:meth:`add`).  The last bin is held back, as the next batch may add to it.
+        """
+        if self.rule.active_fraction is not None:
+            raise CleaningError("the active-pixel burst rule needs the events; use add()")
+        if t.size == 0:
+            return
+        t = np.ascontiguousarray(t)
+        first = int(t[0])
+        if self._cutter.origin_us is None:
+            self._cutter.origin_us = first
+        if self._last_t is not None and first < self._last_t:
+            raise CleaningError(
+                f"batches are out of time order: t={first} µs after t={self._last_t} µs; "
+                "pass batches sorted by time"
+            )
+        self._last_t = int(t[-1])
+        b0, counts = bin_counts(t, self._cutter.origin_us, self.rule.bin_us)
+        if self._held is not None:
+            if self._held[0] == b0:
+                counts[0] += self._held[1]
+            else:
+                self._add_bins(self._held[0], np.array([self._held[1]], dtype=np.int64))
+        self._held = (b0 + counts.size - 1, int(counts[-1]))
+        if counts.size > 1:
+            self._add_bins(b0, counts[:-1])
+
+    def _add_bins(self, b0: int, counts: npt.NDArray[np.int64]) -> None:
+        """Account complete bins ``b0 ...`` of the count rule."""
+        self._total += int(counts.sum())
+        self._total_sq += sum_squares(counts)
+        self._max = max(self._max, int(counts.max()))
+        self._last_bin = max(self._last_bin, b0 + counts.size - 1)
 
     def _scan(self, piece: EventArray) -> None:
         assert self._cutter.origin_us is not None
@@ -274,6 +318,9 @@ class BurstScanner:
         """Scan the held-back bin and return the statistics."""
         for piece in self._cutter.flush():
             self._scan(piece)
+        if self._held is not None:
+            self._add_bins(self._held[0], np.array([self._held[1]], dtype=np.int64))
+            self._held = None
         n_bins = self._last_bin + 1
         mean, std = mean_std(self._total, self._total_sq, n_bins)
         k = self.rule.k

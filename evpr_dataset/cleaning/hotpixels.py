@@ -171,11 +171,46 @@ class PixelCounter:
         self._flat += np.bincount(plane_pixels(events, self.sensor_size),
                                   minlength=self._flat.size)
 
+    def add_counts(self, flat_counts: npt.NDArray[np.int64]) -> None:
+        """Add counts already made, as from :func:`plane_counts_of_words` (flat planes)."""
+        self._flat += flat_counts
+
     @property
     def counts(self) -> npt.NDArray[np.int64]:
         """Counts so far, ``(2, height, width)``."""
         width, height = self.sensor_size
         return self._flat.reshape(2, height, width).copy()
+
+
+def plane_counts_of_words(
+    data: npt.NDArray[np.uint32], sensor_size: SensorSize
+) -> npt.NDArray[np.int64]:
+    """Count ``libcaer`` data words per (polarity, row, column): a flat ``2·H·W`` array.
+
+    The same counts as :class:`PixelCounter` gives for the decoded events, computed from
+    the words a recording stores (see ``RecordingReader.map_event_chunks``) without
+    building an event array.
+    """
+    width, height = sensor_size
+    if data.size == 0:
+        return np.zeros(2 * width * height, dtype=np.int64)
+    x = data >> 17
+    y = data >> 2
+    y &= 0x7FFF
+    x_max, y_max = int(x.max()), int(y.max())
+    if x_max >= width or y_max >= height:
+        raise CleaningError(
+            f"counting pixels: an event at x={x_max} or y={y_max} lies outside the "
+            f"{width}x{height} sensor; pass the recording's sensor size (width, height)"
+        )
+    index = y
+    index *= width
+    index += x
+    polarity = data >> 1
+    polarity &= 1
+    polarity *= width * height
+    index += polarity
+    return np.bincount(index, minlength=2 * width * height)
 
 
 def pixel_counts(

@@ -17,10 +17,10 @@ from __future__ import annotations
 import math
 import os
 import shutil
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -54,9 +54,16 @@ from evpr_dataset.cleaning.hotpixels import (
     HotPixels,
     PixelCounter,
     detect_hot_pixels,
+    plane_counts_of_words,
     read_hot_pixels,
 )
-from evpr_dataset.events import EventArray, SensorSize, join_events, validate_events
+from evpr_dataset.events import (
+    EVENT_DTYPE,
+    EventArray,
+    SensorSize,
+    join_events,
+    validate_events,
+)
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
 
@@ -66,6 +73,8 @@ METADATA_NAME = "evpr.cleaning"
 DEFAULT_BATCH_US = 100_000
 TIMELINE_POINTS = 4000
 """Most points of the event-rate timeline kept for the report."""
+
+_T = TypeVar("_T")
 
 STAGES = ("hot_pixels", "bursts", "first_seconds", "refractory", "background_activity")
 
@@ -264,6 +273,14 @@ def scan(
         n += int(batch.size)
         first = t_first if first is None else first
         last = int(batch["t"][-1])
+    return _detection(size, opts, counter, bursts, n, first, last, hot_pixels)
+
+
+def _detection(
+    size: SensorSize, opts: CleanOptions, counter: PixelCounter, bursts: BurstScanner | None,
+    n: int, first: int | None, last: int | None, hot_pixels: HotPixels | None,
+) -> Detection:
+    """Finish pass 1: decide the hot pixels and the bin statistics."""
     if first is None or last is None:
         raise CleaningError(
             "the input holds no events, so there is nothing to clean and no statistics to "
@@ -293,8 +310,10 @@ class Cleaner:
         self.options = options if options is not None else CleanOptions()
         size = detection.sensor_size
         self._size = size
-        self._hot_mask = detection.hot_pixels.mask(size).ravel() if len(
-            detection.hot_pixels) else None
+        planes = detection.hot_pixels.mask(size)
+        self._hot_mask = planes.ravel() if len(detection.hot_pixels) else None
+        # Without per-polarity hot pixels both planes agree, and the lookup needs no p.
+        self._hot_per_plane = not np.array_equal(planes[0], planes[1])
         stats = detection.burst_stats
         self._bursts = BurstRemover(stats) if stats is not None else None
         self._refractory = (None if self.options.refractory_us is None else RefractoryFilter(
@@ -330,10 +349,9 @@ class Cleaner:
             return []
         return [self._clean(piece, burst) for piece, burst in self._bursts.flush()]
 
-    def _timeline(self, target: npt.NDArray[np.int64], events: EventArray) -> None:
-        if events.size:
-            b0, counts = bin_counts(events["t"], self.detection.first_event_us,
-                                    self.timeline_bin_us)
+    def _timeline(self, target: npt.NDArray[np.int64], t: npt.NDArray[np.int64]) -> None:
+        if t.size:
+            b0, counts = bin_counts(t, self.detection.first_event_us, self.timeline_bin_us)
             target[b0 : b0 + counts.size] += counts
 
     def _subtract(self, planes: npt.NDArray[np.int64]) -> None:
@@ -341,22 +359,36 @@ class Cleaner:
         if planes.size:
             self._after -= np.bincount(planes, minlength=self._after.size)
 
+    def _hot(self, events: EventArray) -> npt.NDArray[np.bool_] | None:
+        """Return which events lie on hot pixels (None when there are none)."""
+        if self._hot_mask is None:
+            return None
+        width, height = self._size
+        # uint32 indices: half the memory traffic of int64, and y·W + x + p·W·H fits.
+        index = events["y"].astype(np.uint32)
+        index *= width
+        index += events["x"]
+        if self._hot_per_plane:
+            index += events["p"].astype(np.uint32) * np.uint32(width * height)
+            hot: npt.NDArray[np.bool_] = self._hot_mask[index]
+        else:
+            hot = self._hot_mask[: width * height][index]
+        return hot
+
     def _clean(self, events: EventArray, burst: npt.NDArray[np.bool_] | None) -> EventArray:
         if events.size == 0:
             return events
         det = self.detection
-        if int(events["t"][0]) < det.first_event_us or int(events["t"][-1]) > det.last_event_us:
+        t = np.ascontiguousarray(events["t"])  # one copy for every time test below
+        if int(t[0]) < det.first_event_us or int(t[-1]) > det.last_event_us:
             raise CleaningError(
                 f"pass 2 met events outside [{det.first_event_us}, {det.last_event_us}] µs, "
                 "the extent pass 1 saw; the input changed between the passes"
             )
         self.events_in += int(events.size)
-        self._timeline(self._tl_in, events)
-        planes = None
-        removed = None
-        if self._hot_mask is not None:
-            planes = plane_pixels(events, self._size)
-            removed = self._hot_mask[planes]
+        self._timeline(self._tl_in, t)
+        removed = self._hot(events)
+        if removed is not None:
             self.removed["hot_pixels"] += int(np.count_nonzero(removed))
         if burst is not None:
             if removed is None:
@@ -365,29 +397,30 @@ class Cleaner:
             else:
                 self.removed["bursts"] += int(np.count_nonzero(burst & ~removed))
                 removed = removed | burst
-        if self.options.drop_first_us and int(events["t"][0]) < self._drop_until:
-            early = events["t"] < self._drop_until
+        if self.options.drop_first_us and int(t[0]) < self._drop_until:
+            early = t < self._drop_until
             if removed is None:
                 removed = early
             else:
                 early &= ~removed
                 removed |= early
             self.removed["first_seconds"] += int(np.count_nonzero(early))
-        out = events
+        out, t_out = events, t
         if removed is not None and removed.any():
-            self._subtract(plane_pixels(compress(events, removed), self._size)
-                           if planes is None else planes[removed])
-            out = compress(events, ~removed)
+            gone = np.flatnonzero(removed)  # few: cheaper than a mask over every record
+            self._subtract(plane_pixels(_records(events)[gone].view(EVENT_DTYPE), self._size))
+            keep = ~removed
+            out, t_out = compress(events, keep), t[keep]
         for stage, filt in (("refractory", self._refractory),
                             ("background_activity", self._ba)):
             if filt is not None and out.size:
-                keep = filt.keep_mask(out)
-                dropped = int(out.size - np.count_nonzero(keep))
+                kept = filt.keep_mask(out)
+                dropped = int(out.size - np.count_nonzero(kept))
                 if dropped:
                     self.removed[stage] += dropped
-                    self._subtract(plane_pixels(compress(out, ~keep), self._size))
-                    out = compress(out, keep)
-        self._timeline(self._tl_out, out)
+                    self._subtract(plane_pixels(compress(out, ~kept), self._size))
+                    out, t_out = compress(out, kept), t_out[kept]
+        self._timeline(self._tl_out, t_out)
         self.events_out += int(out.size)
         return out
 
@@ -407,6 +440,11 @@ class Cleaner:
             timeline_out=self._tl_out.copy(), copied=dict(copied or {}), source=source,
             target=target,
         )
+
+
+def _records(events: EventArray) -> npt.NDArray[np.void]:
+    """View events as opaque records, which numpy copies whole instead of field by field."""
+    return np.ascontiguousarray(events).view(f"V{EVENT_DTYPE.itemsize}")
 
 
 def _hot_from_file(options: CleanOptions, sensor_size: SensorSize) -> HotPixels | None:
@@ -432,14 +470,52 @@ def clean_events(
 
 
 def _progress(
-    batches: Iterable[EventArray], total: int, desc: str, enabled: bool | None
-) -> Iterator[EventArray]:
-    """Yield the batches, showing a progress bar on a terminal (quiet otherwise)."""
+    items: Iterable[_T], total: int, desc: str, enabled: bool | None,
+    size: Callable[[_T], int],
+) -> Iterator[_T]:
+    """Yield the items, showing a progress bar of their ``size`` (events) on a terminal."""
     with tqdm(total=total, desc=desc, unit="ev", unit_scale=True, leave=False,
               disable=None if enabled is None else not enabled) as bar:
-        for batch in batches:
-            bar.update(int(batch.size))
-            yield batch
+        for item in items:
+            bar.update(size(item))
+            yield item
+
+
+def _scan_recording(
+    reader: RecordingReader, opts: CleanOptions, hot_pixels: HotPixels | None,
+    total: int, progress: bool | None, batch_us: int = DEFAULT_BATCH_US,
+) -> Detection:
+    """Pass 1 over a recording.
+
+    Counting needs only each event's pixel, polarity and time, so the reader's worker
+    threads count the stored words chunk by chunk and no event array is built; the
+    active-pixel burst rule needs the events themselves and takes the general path.
+    """
+    size = reader.sensor_size
+    if opts.bursts and opts.burst_rule.active_fraction is not None:
+        batches = reader.iter_events(batch_us=batch_us)
+        return scan(_progress(batches, total, "pass 1/2", progress, len), size, opts,
+                    hot_pixels=hot_pixels)
+    counter = PixelCounter(size)
+    bursts = BurstScanner(size, opts.burst_rule) if opts.bursts else None
+
+    def count(
+        t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        return t, plane_counts_of_words(data, size)
+
+    n = 0
+    first: int | None = None
+    last: int | None = None
+    chunks = reader.map_event_chunks(count)
+    for t, counts in _progress(chunks, total, "pass 1/2", progress, lambda c: len(c[0])):
+        counter.add_counts(counts)
+        if bursts is not None:
+            bursts.add_times(t)
+        n += int(t.size)
+        first = int(t[0]) if first is None else first
+        last = int(t[-1])
+    return _detection(size, opts, counter, bursts, n, first, last, hot_pixels)
 
 
 _RESERVED = (ch.RECORDING_METADATA, ch.ROSBAG2_METADATA, ch.SUMMARY_METADATA)
@@ -492,10 +568,8 @@ def clean_recording(
                 f"{src} holds no events; there is nothing to clean and no statistics to learn"
             )
         size = reader.sensor_size
-        det = scan(
-            _progress(reader.iter_events(batch_us=batch_us), total, "pass 1/2", progress),
-            size, opts, hot_pixels=_hot_from_file(opts, size),
-        )
+        det = _scan_recording(reader, opts, _hot_from_file(opts, size), total, progress,
+                              batch_us)
         cleaner = Cleaner(det, opts)
         meta = reader.metadata
         staging = dst.parent / f".{dst.name}.partial"
@@ -508,7 +582,7 @@ def clean_recording(
                     if name not in _RESERVED:
                         writer.set_metadata(name, record)
                 for batch in _progress(reader.iter_events(batch_us=batch_us), total,
-                                       "pass 2/2", progress):
+                                       "pass 2/2", progress, len):
                     for piece in cleaner.push(batch):
                         writer.write_events(piece)
                 for piece in cleaner.finish():

@@ -43,6 +43,15 @@ MAGIC = b"#ROSBAG V2.0\n"
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _TIME = struct.Struct("<II")
+# A message-data record header is almost always one of two 38-byte layouts: fields in
+# the order op, conn, time (rosbags, rospy) or conn, op, time (the C++ recorder keeps
+# them in a std::map).  Matching those with one struct call skips the generic parser on
+# every message, which matters at 1 kHz IMU.
+_MSG_OP_FIRST = struct.Struct("<8s9sI9sII")
+_MSG_CONN_FIRST = struct.Struct("<9sI8s9sII")
+_OP_FIELD = b"\x04\x00\x00\x00op=\x02"
+_CONN_FIELD = b"\x09\x00\x00\x00conn="
+_TIME_FIELD = b"\x0d\x00\x00\x00time="
 
 
 class BagFormatError(ImporterError):
@@ -286,17 +295,31 @@ class Ros1BagReader:
             hstart = pos + 4
             if hstart + hlen + 4 > end:
                 raise BagFormatError(f"{self._what}: a chunk ends inside a record header")
-            fields = parse_header(chunk[hstart : hstart + hlen], self._what)
             (dlen,) = _U32.unpack_from(chunk, hstart + hlen)
             dstart = hstart + hlen + 4
             if dstart + dlen > end:
                 raise BagFormatError(f"{self._what}: a chunk ends inside a message")
             pos = dstart + dlen
-            if _op(fields, self._what) != OP_MSG_DATA:
-                continue  # connection records are repeated in chunks; the index has them
-            conn = by_id.get(_U32.unpack(fields["conn"])[0])
+            known = _message_header(chunk, hstart) if hlen == _MSG_OP_FIRST.size else None
+            if known is None:
+                fields = parse_header(chunk[hstart : hstart + hlen], self._what)
+                if _op(fields, self._what) != OP_MSG_DATA:
+                    continue  # connection records are repeated in chunks; the index has them
+                known = _U32.unpack(fields["conn"])[0], _ns(fields["time"])
+            conn = by_id.get(known[0])
             if conn is not None:
-                yield conn, _ns(fields["time"]), chunk[dstart:pos]
+                yield conn, known[1], chunk[dstart:pos]
+
+
+def _message_header(chunk: memoryview, start: int) -> tuple[int, int] | None:
+    """Return ``(conn, time ns)`` when the header at ``start`` has a usual layout."""
+    a, b, conn, c, sec, nsec = _MSG_OP_FIRST.unpack_from(chunk, start)
+    if a == _OP_FIELD and b == _CONN_FIELD and c == _TIME_FIELD:
+        return conn, sec * 1_000_000_000 + nsec
+    b, conn, a, c, sec, nsec = _MSG_CONN_FIRST.unpack_from(chunk, start)
+    if a == _OP_FIELD and b == _CONN_FIELD and c == _TIME_FIELD:
+        return conn, sec * 1_000_000_000 + nsec
+    return None
 
 
 def _ns(raw: bytes) -> int:

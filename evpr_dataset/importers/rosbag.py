@@ -142,10 +142,21 @@ def _to_events(
     t *= 1_000_000
     t += raw["nsec"] // 1000
     out["t"] = t
-    out["x"] = raw["x"]
-    out["y"] = raw["y"]
-    out["p"] = raw["p"] != 0
+    # x and y sit side by side in every source layout and in EVENT_DTYPE: copying them as
+    # one little-endian uint32 halves the strided passes over the records.
+    _xy(out)[...] = _xy(raw)
+    np.not_equal(raw["p"], 0, out=out["p"].view(np.bool_))
     return out
+
+
+def _xy(records: npt.NDArray[np.void]) -> npt.NDArray[np.uint32]:
+    """View the adjacent little-endian uint16 fields ``x``, ``y`` of records as one uint32."""
+    dtype = records.dtype
+    offset = dtype.fields["x"][1]  # type: ignore[index]
+    pair = np.dtype({"names": ["xy"], "formats": ["<u4"], "offsets": [offset],
+                     "itemsize": dtype.itemsize})
+    view: npt.NDArray[np.uint32] = records.view(pair)["xy"]
+    return view
 
 
 def parse_ros1_event_array(raw: bytes | memoryview) -> tuple[int, int, EventArray]:

@@ -2,12 +2,19 @@
 
 The ``mcap`` package's writer compresses each chunk on the calling thread at zstd's
 default level, which caps event recording near 20 M events/s here.  Event payloads are
-high-entropy 8-byte words, and zstd's ``fast`` strategy with a 4-byte minimum match and
-small hash tables packs them *smaller* than level 3 (≈4.4 vs 4.7 bytes/event on
-realistic streams) and about 50 % faster; running it on worker threads (zstd releases the
-GIL) overlaps compression with packing.  Output is a standard MCAP file: record
+high-entropy 8-byte words, where zstd spends its time per match: its ``fast`` strategy
+with a 5-byte minimum match and a small hash table packs them as small as level 3 (≈4.65
+bytes/event on realistic streams) about 35 % faster, and the chunks decompress as fast
+as level 3's.  (A 4-byte minimum saves another 7 % of size but costs 15 % more to
+compress and 20 % more to decompress; on a two-core laptop that is the difference
+between keeping up and not.)  Running it on worker threads (zstd releases the GIL)
+overlaps compression with packing.  Output is a standard MCAP file: record
 serialisation is done by the ``mcap`` package's record classes, and any zstd decoder
 reads the chunks.
+
+Chunks are assembled without copying payloads twice: messages are kept as the list of
+buffers they arrived in (a payload may be a view of the caller's array) and joined once,
+on the worker that compresses them.
 
 Only the calling thread writes to the file, in submission order, so offsets in the
 indexes are exact; workers only compress.
@@ -23,6 +30,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import IO
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.records import (
@@ -31,7 +39,6 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
-    MessageIndex,
     Metadata,
     MetadataIndex,
     Schema,
@@ -54,25 +61,32 @@ def _zstd_params() -> zstandard.ZstdCompressionParameters:
     return zstandard.ZstdCompressionParameters(
         write_checksum=True,
         window_log=20,
-        hash_log=13,
+        hash_log=11,
         chain_log=13,
         search_log=1,
-        min_match=4,
+        min_match=5,
         target_length=0,
         strategy=zstandard.STRATEGY_FAST,
     )
 
 
 _local = threading.local()
+_NO_TIME = 1 << 64
+_MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel, records length
+_OP_MESSAGE_INDEX = 0x07
 
 
-def _compress(records: bytes, compression: str) -> tuple[bytes, int]:
-    """Compress one chunk's records; returns ``(data, crc32 of the records or 0)``.
+def _compress(parts: list[bytes | memoryview], compression: str) -> tuple[bytes, int]:
+    """Join and compress one chunk's records; returns ``(data, crc32 of the records or 0)``.
+
+    The records arrive as the list of buffers they were added as (message headers and
+    payload views), so the one copy that assembles the chunk happens here, on the worker.
 
     zstd chunks carry zstd's own content checksum (XXH64, checked by every zstd decoder
     and several times cheaper than CRC-32), so their MCAP CRC is left at 0, which the
     format defines as "not computed". Other chunks get the CRC-32.
     """
+    records = b"".join(parts)
     if compression == "zstd":
         cctx = getattr(_local, "cctx", None)
         if cctx is None:
@@ -88,11 +102,13 @@ def _compress(records: bytes, compression: str) -> tuple[bytes, int]:
 
 @dataclass
 class _OpenChunk:
-    records: bytearray = field(default_factory=bytearray)
-    start_ns: int = 0
-    end_ns: int = 0
+    parts: list[bytes | memoryview] = field(default_factory=list)
+    size: int = 0
+    start_ns: int = _NO_TIME
+    end_ns: int = -1
     count: int = 0
-    index: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
+    # per channel: log time, offset, log time, offset, ... (flat: one list append per message)
+    index: dict[int, list[int]] = field(default_factory=dict)
 
 
 @dataclass
@@ -101,7 +117,7 @@ class _PendingChunk:
     uncompressed_size: int
     start_ns: int
     end_ns: int
-    index: dict[int, list[tuple[int, int]]]
+    index: dict[int, list[int]]
 
 
 class McapFileWriter:
@@ -195,11 +211,17 @@ class McapFileWriter:
         chunk_length = self._offset - start
         index_start = self._offset
         offsets: dict[int, int] = {}
-        builder = RecordBuilder()
+        parts: list[bytes] = []
+        pos = index_start
         for ch_id in sorted(chunk.index):
-            offsets[ch_id] = index_start + builder.count
-            MessageIndex(channel_id=ch_id, records=chunk.index[ch_id]).write(builder)
-        index_bytes = builder.end()
+            entries = np.array(chunk.index[ch_id], dtype="<u8").tobytes()
+            offsets[ch_id] = pos
+            head = _MESSAGE_INDEX_HEAD.pack(
+                _OP_MESSAGE_INDEX, 6 + len(entries), ch_id, len(entries)
+            )
+            parts += (head, entries)
+            pos += len(head) + len(entries)
+        index_bytes = b"".join(parts)
         self._write(index_bytes)
         self._chunk_indexes.append(
             ChunkIndex(
@@ -220,10 +242,18 @@ class McapFileWriter:
         chunk = self._chunk
         if not chunk.count:
             return
-        records = bytes(chunk.records)
-        future = self._pool.submit(_compress, records, self._compression)
+        stats = self._stats
+        if stats.message_count == 0:
+            stats.message_start_time, stats.message_end_time = chunk.start_ns, chunk.end_ns
+        else:
+            stats.message_start_time = min(stats.message_start_time, chunk.start_ns)
+            stats.message_end_time = max(stats.message_end_time, chunk.end_ns)
+        stats.message_count += chunk.count
+        for ch_id, entries in chunk.index.items():
+            stats.channel_message_counts[ch_id] += len(entries) // 2
+        future = self._pool.submit(_compress, chunk.parts, self._compression)
         self._queue.append(
-            _PendingChunk(future, len(records), chunk.start_ns, chunk.end_ns, chunk.index)
+            _PendingChunk(future, chunk.size, chunk.start_ns, chunk.end_ns, chunk.index)
         )
         self._chunk = _OpenChunk()
         self._drain(block=False)
@@ -256,31 +286,46 @@ class McapFileWriter:
         return channel.id
 
     def add_message(
-        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+        self,
+        channel_id: int,
+        log_time: int,
+        data: bytes | tuple[bytes, memoryview],
+        publish_time: int,
+        sequence: int = 0,
     ) -> None:
-        """Append a message to the open chunk (compressed once the chunk is full)."""
+        """Append a message to the open chunk (compressed once the chunk is full).
+
+        ``data`` is the serialised message, or ``(head, body)`` whose concatenation is:
+        the body (a view of a large payload) is then copied only once, into the chunk.
+        The caller must not modify a body's memory after handing it over.
+        """
         chunk = self._chunk
-        offset = len(chunk.records)
-        chunk.records += _MESSAGE.pack(
-            _OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time
-        )
-        chunk.records += data
-        if chunk.count == 0:
-            chunk.start_ns = chunk.end_ns = log_time
+        offset = chunk.size
+        if isinstance(data, tuple):
+            head, body = data
+            n = len(head) + body.nbytes
+            chunk.parts += (
+                _MESSAGE.pack(_OP_MESSAGE, 22 + n, channel_id, sequence, log_time, publish_time),
+                head,
+                body,
+            )
         else:
-            chunk.start_ns = min(chunk.start_ns, log_time)
-            chunk.end_ns = max(chunk.end_ns, log_time)
+            n = len(data)
+            chunk.parts += (
+                _MESSAGE.pack(_OP_MESSAGE, 22 + n, channel_id, sequence, log_time, publish_time),
+                data,
+            )
+        chunk.size += 31 + n
+        if log_time < chunk.start_ns:
+            chunk.start_ns = log_time
+        if log_time > chunk.end_ns:
+            chunk.end_ns = log_time
         chunk.count += 1
-        chunk.index.setdefault(channel_id, []).append((log_time, offset))
-        stats = self._stats
-        if stats.message_count == 0:
-            stats.message_start_time = stats.message_end_time = log_time
-        else:
-            stats.message_start_time = min(stats.message_start_time, log_time)
-            stats.message_end_time = max(stats.message_end_time, log_time)
-        stats.message_count += 1
-        stats.channel_message_counts[channel_id] += 1
-        if len(chunk.records) >= self._chunk_bytes:
+        entries = chunk.index.get(channel_id)
+        if entries is None:
+            entries = chunk.index[channel_id] = []
+        entries += (log_time, offset)
+        if chunk.size >= self._chunk_bytes:
             self._finalize_chunk()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:

@@ -271,6 +271,31 @@ def pack_event_words(
     a few ``struct`` calls, since it runs for every millisecond of a recording.
     ``first_t_us`` is the first event's time; it fixes ``time_base``.
     """
+    head = event_packet_head(
+        words.size,
+        first_t_us,
+        seq=seq,
+        sensor_size=sensor_size,
+        frame_id=frame_id,
+        stamp_us=stamp_us,
+    )
+    return head + words.tobytes()
+
+
+def event_packet_head(
+    n_bytes: int,
+    first_t_us: int,
+    *,
+    seq: int,
+    sensor_size: tuple[int, int],
+    frame_id: str,
+    stamp_us: int | None = None,
+) -> bytes:
+    """Return the serialised ``EventPacket`` up to its ``n_bytes`` of ``libcaer`` words.
+
+    The packet is this head followed by the words themselves, so a writer can hand the
+    words over as a view instead of copying them into one ``bytes`` first.
+    """
     time_base_ns = (first_t_us & ~TS_MASK) * 1000
     sec, rem_us = divmod(first_t_us if stamp_us is None else int(stamp_us), 1_000_000)
     fid = frame_id.encode("utf-8") + b"\x00"
@@ -290,8 +315,7 @@ def pack_event_words(
             _SEQ_BASE.pack(seq, time_base_ns),
             _LIBCAER_STR + b"\x00",  # encoding, then is_bigendian = false
             b"\x00" * _pad(pos, 4),
-            _U32.pack(words.size),
-            words.tobytes(),
+            _U32.pack(n_bytes),
         )
     )
 
@@ -474,6 +498,68 @@ def pack_imu(sample: np.void, frame_id: str) -> bytes:
 
 
 _ZERO9 = (0.0,) * 9
+
+
+def _stamped_layout(frame_id: str, n_doubles: int) -> tuple[np.dtype[np.void], bytes]:
+    """Return a record dtype for a header-then-float64 message, and its fixed prefix.
+
+    ``sensor_msgs/Imu`` and ``sensor_msgs/Temperature`` are a ``std_msgs/Header``
+    followed by float64s, so for one ``frame_id`` every message has the same length and
+    only the stamp and the values differ: a batch is serialised as one numpy array.
+    """
+    fid = frame_id.encode("utf-8") + b"\x00"
+    pos = 12 + len(fid)
+    body = 4 + pos + _pad(pos, 8)
+    dtype = np.dtype(
+        {
+            "names": ["sec", "nsec", "v"],
+            "formats": ["<i4", "<u4", ("<f8", (n_doubles,))],
+            "offsets": [4, 8, body],
+            "itemsize": body + 8 * n_doubles,
+        }
+    )
+    prefix = b"\x00\x01\x00\x00" + bytes(8) + _U32.pack(len(fid)) + fid
+    return dtype, prefix
+
+
+def _stamped_batch(
+    t_us: npt.NDArray[np.int64], frame_id: str, values: npt.NDArray[np.float64]
+) -> list[bytes]:
+    dtype, prefix = _stamped_layout(frame_id, values.shape[1])
+    n = t_us.size
+    rec = np.zeros(n, dtype=dtype)
+    raw = rec.view(np.uint8).reshape(n, dtype.itemsize)
+    raw[:, : len(prefix)] = np.frombuffer(prefix, dtype=np.uint8)
+    sec, rem = np.divmod(t_us, 1_000_000)
+    rec["sec"] = sec
+    rec["nsec"] = rem * 1000
+    rec["v"] = values
+    size = dtype.itemsize
+    buf = rec.tobytes()
+    return [buf[i : i + size] for i in range(0, n * size, size)]
+
+
+def pack_imu_batch(samples: npt.NDArray[np.void], frame_id: str) -> list[bytes]:
+    """Serialise IMU samples as ``sensor_msgs/Imu`` messages, one per sample.
+
+    The same bytes as :func:`pack_imu` per sample (a test checks it), built with one
+    numpy array per batch: IMU at 1 kHz is a recording's most frequent message.
+    """
+    values = np.zeros((samples.size, 37), dtype=np.float64)
+    values[:, 3] = 1.0
+    values[:, 4] = -1.0  # no orientation estimate (REP 145), as in pack_imu
+    for col, name in ((13, "gx"), (14, "gy"), (15, "gz"), (25, "ax"), (26, "ay"), (27, "az")):
+        values[:, col] = samples[name]
+    return _stamped_batch(samples["t"].astype(np.int64), frame_id, values)
+
+
+def pack_temperature_batch(
+    t_us: npt.NDArray[np.int64], temperature_c: npt.NDArray[np.float64], frame_id: str
+) -> list[bytes]:
+    """Serialise ``sensor_msgs/Temperature`` messages (variance 0 = unknown), one per time."""
+    values = np.zeros((t_us.size, 2), dtype=np.float64)
+    values[:, 0] = temperature_c
+    return _stamped_batch(np.asarray(t_us, dtype=np.int64), frame_id, values)
 
 
 def parse_imu(data: bytes | memoryview) -> tuple[int, float, float, float, float, float, float]:

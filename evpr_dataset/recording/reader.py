@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.errors import RecordingError
-from evpr_dataset.events import EVENT_DTYPE, EventArray, SensorSize, empty_events, join_events
+from evpr_dataset.events import EVENT_DTYPE, EventArray, SensorSize, join_events
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording import messages as msgs
 from evpr_dataset.recording.mcap_io import (
@@ -398,7 +398,8 @@ class RecordingReader:
         last_log = -1
         def work(ref: ChunkRef) -> tuple[EventArray, npt.NDArray[np.int64], int, int]:
             records = decompress_chunk(self._stream, ref, self._what, verify_crc=self.verify_crc)
-            return self._decode_records(records, ch_id, start_ns, end_ns)
+            t, data, first, last = self._chunk_columns(records, ch_id, start_ns, end_ns)
+            return _events_from_columns(t, data), t, first, last
 
         for decoded, t, first_log, final_log in _prefetch(work, refs):
             if final_log < 0:
@@ -407,27 +408,97 @@ class RecordingReader:
                 raise self._order_error(first_log // 1000, last_log // 1000)
             last_log = final_log
             yield decoded, t, final_log // 1000
-        if self._index.loose_messages:
-            blobs: list[memoryview] = []
-            bases: list[int] = []
-            sizes: list[int] = []
-            for _key, log_ns, payload in self._payloads(["events"], start_ns, end_ns):
-                blob, base = self._event_blob(payload)
-                blobs.append(blob)
-                bases.append(base)
-                sizes.append(blob.nbytes // 8)
-                last_log = log_ns
-            if blobs:
-                decoded, t = self._checked(*self._decode(blobs, bases, sizes))
-                yield decoded, t, last_log // 1000
+        loose = self._loose_columns(start_ns, end_ns)
+        if loose is not None:
+            t, data, final_log = loose
+            yield _events_from_columns(t, data), t, final_log // 1000
 
-    def _decode_records(
+    def _loose_columns(
+        self, start_ns: int | None, end_ns: int | None
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32], int] | None:
+        """Decode event packets stored outside chunks: times, data words, last log time."""
+        if not self._index.loose_messages:
+            return None
+        blobs: list[memoryview] = []
+        bases: list[int] = []
+        sizes: list[int] = []
+        last_log = -1
+        for _key, log_ns, payload in self._payloads(["events"], start_ns, end_ns):
+            blob, base = self._event_blob(payload)
+            blobs.append(blob)
+            bases.append(base)
+            sizes.append(blob.nbytes // 8)
+            last_log = log_ns
+        if not blobs:
+            return None
+        t, data = self._checked(*_columns(blobs, bases, sizes))
+        return t, data, last_log
+
+    def map_event_chunks(
+        self,
+        func: Callable[[npt.NDArray[np.int64], npt.NDArray[np.uint32]], _R],
+        *,
+        start_us: int | None = None,
+        end_us: int | None = None,
+    ) -> Iterator[_R]:
+        """Yield ``func(t, words)`` for the events of each chunk, in time order.
+
+        ``t`` holds the events' times (int64 µs, contiguous) and ``words`` their
+        ``libcaer`` data words (``x << 17 | y << 2 | p << 1 | 1``, uint32), restricted
+        to ``start_us <= t < end_us``; chunks without such events are skipped.  ``func``
+        runs on the reader's worker threads, several chunks at a time, so it must not
+        change shared state; its results come back in chunk order.  This is the fast
+        way to compute statistics over a whole recording: no event array is built.
+        """
+        ch_id = self._topic_ids.get("events")
+        if ch_id is None:
+            return
+        start_ns = None
+        if start_us is not None and self.packet_us > 0:
+            start_ns = (start_us - self.packet_us) * 1000
+        end_ns = None if end_us is None else end_us * 1000
+        wanted = frozenset((ch_id,))
+        refs = [r for r in self._index.chunks if self._chunk_matches(r, wanted, start_ns, end_ns)]
+
+        def trimmed(
+            t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+        ) -> tuple[int, int, _R] | None:
+            if start_us is not None or end_us is not None:
+                lo = 0 if start_us is None else int(np.searchsorted(t, start_us, side="left"))
+                hi = t.size if end_us is None else int(np.searchsorted(t, end_us, side="left"))
+                t, data = t[lo:hi], data[lo:hi]
+            if t.size == 0:
+                return None
+            return int(t[0]), int(t[-1]), func(t, data)
+
+        def work(ref: ChunkRef) -> tuple[int, int, _R] | None:
+            records = decompress_chunk(self._stream, ref, self._what, verify_crc=self.verify_crc)
+            t, data, _first, _last = self._chunk_columns(records, ch_id, start_ns, end_ns)
+            return trimmed(t, data)
+
+        def results() -> Iterator[tuple[int, int, _R] | None]:
+            yield from _prefetch(work, refs)
+            loose = self._loose_columns(start_ns, end_ns)
+            if loose is not None:
+                yield trimmed(loose[0], loose[1])
+
+        last_t: int | None = None
+        for item in results():
+            if item is None:
+                continue
+            first, last, result = item
+            if last_t is not None and first < last_t:
+                raise self._order_error(first, last_t)
+            last_t = last
+            yield result
+
+    def _chunk_columns(
         self, records: bytes, ch_id: int, start_ns: int | None, end_ns: int | None
-    ) -> tuple[EventArray, npt.NDArray[np.int64], int, int]:
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32], int, int]:
         """Decode the event packets in ``[start_ns, end_ns)`` of one decompressed chunk.
 
-        Returns the events, their times, and the log times of the first and last packet
-        (-1 if none).
+        Returns the events' times and data words, and the log times of the first and
+        last packet (-1 if none).
         """
         view = memoryview(records)
         blobs: list[memoryview] = []
@@ -451,16 +522,16 @@ class RecordingReader:
                 blobs.append(blob)
                 bases.append(base)
                 sizes.append(blob.nbytes // 8)
-        decoded, t = self._checked(*self._decode(blobs, bases, sizes))
-        return decoded, t, first, last
+        t, data = self._checked(*_columns(blobs, bases, sizes))
+        return t, data, first, last
 
     def _checked(
-        self, events: EventArray, t: npt.NDArray[np.int64]
-    ) -> tuple[EventArray, npt.NDArray[np.int64]]:
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]]:
         if t.size > 1 and np.any(t[1:] < t[:-1]):
             bad = int(np.argmax(t[1:] < t[:-1]))
             raise self._order_error(int(t[bad + 1]), int(t[bad]))
-        return events, t
+        return t, data
 
     def _order_error(self, t: int, last: int) -> RecordingError:
         return RecordingError(
@@ -481,42 +552,6 @@ class RecordingReader:
                 f"{self._what}: an EventPacket holds {events.nbytes} bytes, not a multiple of 8"
             )
         return events, time_base
-
-    @staticmethod
-    def _decode(
-        blobs: list[memoryview], bases: list[int], sizes: list[int]
-    ) -> tuple[EventArray, npt.NDArray[np.int64]]:
-        """Decode gathered ``libcaer`` payloads in one vectorised pass; returns events, t."""
-        if not blobs:
-            return empty_events(), np.empty(0, dtype=np.int64)
-        words = np.frombuffer(b"".join(blobs), dtype="<u4")
-        data, ts = words[0::2], words[1::2]  # ts holds 31 bits, so uint32 is exact
-        n = data.size
-        if all(b == bases[0] for b in bases) and bases[0] % 1000 == 0:
-            t = np.add(ts, np.int64(bases[0] // 1000), dtype=np.int64)
-        elif all(b % 1000 == 0 for b in bases):
-            t = np.add(
-                ts, np.repeat(np.asarray(bases, dtype=np.int64) // 1000, sizes), dtype=np.int64
-            )
-        else:  # a foreign writer with a sub-µs time base: compute in ns, then floor
-            base_ns = np.repeat(np.asarray(bases, dtype=np.int64), sizes)
-            t = (ts.astype(np.int64) * 1000 + base_ns) // 1000
-        out = np.empty(n, dtype=EVENT_DTYPE)
-        out["t"] = t
-        tmp = np.empty(n, dtype=np.uint32)
-        np.right_shift(data, 17, out=tmp)
-        out["x"] = tmp
-        np.right_shift(data, 2, out=tmp)
-        np.bitwise_and(tmp, 0x7FFF, out=tmp)
-        out["y"] = tmp
-        np.right_shift(data, 1, out=tmp)
-        np.bitwise_and(tmp, 1, out=tmp)
-        out["p"] = tmp
-        np.bitwise_and(data, 1, out=tmp)
-        if not tmp.all():  # libcaer's valid mark: skip events a writer invalidated
-            valid = tmp.astype(bool)
-            return out[valid], t[valid]
-        return out, t
 
     def events_between(self, start_us: int, end_us: int) -> EventArray:
         """Return all events with ``start_us <= t < end_us`` as one array.
@@ -702,6 +737,50 @@ class RecordingReader:
             channels=channels,
             metadata=meta,
         )
+
+
+def _columns(
+    blobs: list[memoryview], bases: list[int], sizes: list[int]
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]]:
+    """Decode gathered ``libcaer`` payloads: times (µs) and data words of the valid events."""
+    if not blobs:
+        return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.uint32)
+    words = np.frombuffer(b"".join(blobs), dtype="<u4")
+    data, ts = words[0::2], words[1::2]  # ts holds 31 bits, so uint32 is exact
+    if all(b == bases[0] for b in bases) and bases[0] % 1000 == 0:
+        t = np.add(ts, np.int64(bases[0] // 1000), dtype=np.int64)
+    elif all(b % 1000 == 0 for b in bases):
+        t = np.add(
+            ts, np.repeat(np.asarray(bases, dtype=np.int64) // 1000, sizes), dtype=np.int64
+        )
+    else:  # a foreign writer with a sub-µs time base: compute in ns, then floor
+        base_ns = np.repeat(np.asarray(bases, dtype=np.int64), sizes)
+        t = (ts.astype(np.int64) * 1000 + base_ns) // 1000
+    data = np.ascontiguousarray(data)
+    valid = np.bitwise_and(data, 1)
+    if not valid.all():  # libcaer's valid mark: skip events a writer invalidated
+        keep = valid.astype(bool)
+        return t[keep], data[keep]
+    return t, data
+
+
+def _events_from_columns(
+    t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+) -> EventArray:
+    """Build an event array from times and ``libcaer`` data words."""
+    n = data.size
+    out = np.empty(n, dtype=EVENT_DTYPE)
+    out["t"] = t
+    tmp = np.empty(n, dtype=np.uint32)
+    np.right_shift(data, 17, out=tmp)
+    out["x"] = tmp
+    np.right_shift(data, 2, out=tmp)
+    np.bitwise_and(tmp, 0x7FFF, out=tmp)
+    out["y"] = tmp
+    np.right_shift(data, 1, out=tmp)
+    np.bitwise_and(tmp, 1, out=tmp)
+    out["p"] = tmp
+    return out
 
 
 def _take_before(

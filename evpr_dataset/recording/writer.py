@@ -24,6 +24,7 @@ from evpr_dataset._version import __version__
 from evpr_dataset.errors import EventError, RecordingError
 from evpr_dataset.events import (
     DAVIS346_SENSOR_SIZE,
+    EVENT_DTYPE,
     EventArray,
     SensorSize,
     empty_events,
@@ -183,7 +184,9 @@ class RecordingWriter:
         if self._closed:
             raise RecordingError(f"{self.path} is closed; open a new RecordingWriter to write")
 
-    def _add(self, key: str, t_us: int, data: bytes, sequence: int = 0) -> None:
+    def _add(
+        self, key: str, t_us: int, data: bytes | tuple[bytes, memoryview], sequence: int = 0
+    ) -> None:
         t_ns = int(t_us) * 1000
         if t_ns < 0:
             raise RecordingError(
@@ -201,10 +204,12 @@ class RecordingWriter:
         Raises :class:`EventError` and writes nothing of the batch when it is invalid.
         """
         self._check_open()
-        validate_events(events, self.sensor_size)
-        if events.size == 0:
+        ok = isinstance(events, np.ndarray) and events.dtype == EVENT_DTYPE and events.ndim == 1
+        t = np.ascontiguousarray(events["t"]) if ok else None
+        validate_events(events, self.sensor_size, times=t)  # raises unless ``ok``
+        if events.size == 0 or t is None:
             return
-        first = int(events["t"][0])
+        first = int(t[0])
         if first < 0:
             raise EventError(f"event time {first} µs is before the Unix epoch")
         if self._last_t is not None and first < self._last_t:
@@ -212,11 +217,10 @@ class RecordingWriter:
                 f"events out of order: batch starts at t={first} µs but t={self._last_t} µs "
                 "was already written; write batches in time order"
             )
-        self._last_t = int(events["t"][-1])
+        self._last_t = int(t[-1])
         if self._first_event_t is None:
             self._first_event_t = first
         self._n_events += events.size
-        t = np.ascontiguousarray(events["t"])
         if self._pending.size:
             # Complete the held-back cell with the batch's head only (copying the whole
             # batch onto it would cost more than everything else the writer does).
@@ -261,20 +265,22 @@ class RecordingWriter:
     ) -> None:
         """Write complete packets; ``cuts`` are the packet starts after the first."""
         words = msgs.encode_libcaer(events).view(np.uint8)  # one vectorised pass per batch
+        view = words.data
         bounds = np.concatenate(([0], cuts, [events.size])).tolist()
         cap = self.max_packet_events
         for lo, hi in itertools.pairwise(bounds):
             for start in range(lo, hi, cap):
                 end = min(hi, start + cap)
                 t0 = int(t[start])
-                data = msgs.pack_event_words(
-                    words[start * 8 : end * 8],
+                head = msgs.event_packet_head(
+                    (end - start) * 8,
                     t0,
                     seq=self._seq,
                     sensor_size=self.sensor_size,
                     frame_id=self.frame_id,
                 )
-                self._add("events", t0, data, self._seq)
+                # The words go into the chunk as a view: ``words`` is this call's own array.
+                self._add("events", t0, (head, view[start * 8 : end * 8]), self._seq)
                 self._seq += 1
 
     def _flush_events(self) -> None:
@@ -338,12 +344,19 @@ class RecordingWriter:
         self._check_open()
         if not isinstance(samples, np.ndarray) or samples.dtype != IMU_DTYPE:
             raise RecordingError("write_imu takes an array of evpr_dataset.samples.IMU_DTYPE")
-        for sample in samples:
-            t = int(sample["t"])
-            self._add("imu", t, msgs.pack_imu(sample, self.frame_id))
-            temp = float(sample["temperature_c"])
-            if not np.isnan(temp):
-                self._add("temperature", t, msgs.pack_temperature(t, temp, self.frame_id))
+        if samples.size == 0:
+            return
+        times = samples["t"].astype(np.int64)
+        imu = msgs.pack_imu_batch(samples, self.frame_id)
+        temps = samples["temperature_c"]
+        has_temp = ~np.isnan(temps)
+        temp_msgs = iter(
+            msgs.pack_temperature_batch(times[has_temp], temps[has_temp], self.frame_id)
+        )
+        for t, data, with_temp in zip(times.tolist(), imu, has_temp.tolist(), strict=True):
+            self._add("imu", t, data)
+            if with_temp:
+                self._add("temperature", t, next(temp_msgs))
 
     def write_special(self, specials: npt.NDArray[np.void]) -> None:
         """Write a batch of special events (an array of ``SPECIAL_DTYPE``) as one message."""

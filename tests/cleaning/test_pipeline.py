@@ -270,3 +270,43 @@ def test_pass_two_refuses_events_pass_one_did_not_see() -> None:
     cleaner = Cleaner(scan([data.events[:1000]], SENSOR), CleanOptions())
     with pytest.raises(CleaningError, match="the input changed between the passes"):
         cleaner.push(data.events)
+
+
+@pytest.mark.parametrize("per_polarity", [False, True])
+def test_pass_one_over_stored_words_equals_the_scan_of_decoded_events(
+    tmp_path: Path, per_polarity: bool
+) -> None:
+    # Small chunks: many chunk boundaries, most of them inside a burst-detection bin.
+    from evpr_dataset.cleaning.pipeline import _scan_recording
+
+    data = planted()
+    path = tmp_path / "in.mcap"
+    with RecordingWriter(path, sensor_size=SENSOR, chunk_bytes=4096) as rec:
+        for part in np.array_split(data.events, 23):
+            rec.write_events(part)
+    opts = CleanOptions(hot_per_polarity=per_polarity)
+    with RecordingReader(path) as reader:
+        assert len(reader._index.chunks) > 20
+        fast = _scan_recording(reader, opts, None, data.events.size, progress=False)
+    slow = scan(np.array_split(data.events, 7), SENSOR, opts)
+    np.testing.assert_array_equal(fast.counts, slow.counts)
+    assert (fast.events, fast.first_event_us, fast.last_event_us) == (
+        slow.events, slow.first_event_us, slow.last_event_us)
+    assert fast.hot_pixels.to_dict() == slow.hot_pixels.to_dict()
+    assert fast.burst_stats is not None and slow.burst_stats is not None
+    assert fast.burst_stats.to_dict() == slow.burst_stats.to_dict()
+    assert fast.burst_stats.n_bins == slow.burst_stats.n_bins
+
+
+def test_word_counts_equal_event_counts_and_reject_events_outside_the_sensor() -> None:
+    from evpr_dataset.cleaning.hotpixels import PixelCounter, plane_counts_of_words
+    from evpr_dataset.recording.messages import encode_libcaer
+
+    events = planted().events
+    data = np.ascontiguousarray(encode_libcaer(events)["data"])
+    counter = PixelCounter(SENSOR)
+    counter.add(events)
+    np.testing.assert_array_equal(plane_counts_of_words(data, SENSOR),
+                                  counter.counts.ravel())
+    with pytest.raises(CleaningError, match="outside the 32x48 sensor"):
+        plane_counts_of_words(data, (32, SENSOR[1]))

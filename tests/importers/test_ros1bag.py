@@ -56,3 +56,30 @@ def test_header_fields_parse() -> None:
         parse_header(b"\x03\x00\x00\x00abc", "x")
     with pytest.raises(BagFormatError, match="runs past"):
         parse_header(b"\x09\x00\x00\x00abc", "x")
+
+
+@pytest.mark.parametrize("order", ["conn-op-time", "time-conn-op"])
+def test_message_headers_in_any_field_order_read_the_same(tmp_path: Path, order: str) -> None:
+    # rosbags writes op, conn, time; the C++ recorder writes conn, op, time (a std::map);
+    # any other order must still be read by the generic header parser.
+    import re
+
+    bag = tmp_path / "b.bag"
+    write_bag(bag, n_events=3000, compression=None)
+    pattern = re.compile(
+        rb"(\x04\x00\x00\x00op=\x02)(\x09\x00\x00\x00conn=.{4})(\x0d\x00\x00\x00time=.{8})",
+        re.S,
+    )
+
+    def reorder(m: re.Match[bytes]) -> bytes:
+        op, conn, time = m.groups()
+        return conn + op + time if order == "conn-op-time" else time + conn + op
+
+    data, n = pattern.subn(reorder, bag.read_bytes())
+    assert n > 10
+    other = tmp_path / "reordered.bag"
+    other.write_bytes(data)
+    with Ros1BagReader(bag) as a, Ros1BagReader(other) as b:
+        want = [(c.topic, t, bytes(raw)) for c, t, raw in a.messages()]
+        got = [(c.topic, t, bytes(raw)) for c, t, raw in b.messages()]
+    assert got == want

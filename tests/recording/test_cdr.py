@@ -167,3 +167,23 @@ def test_fast_imu_codec_equals_the_generic_one(frame_id: str) -> None:
     assert msgs.parse_imu(generic) == (T0_US + 1234, 1.0, -2.0, 9.81, 0.1, 0.2, -0.3)
     with pytest.raises(RecordingError, match="truncated"):
         msgs.parse_imu(generic[:-8])
+
+
+@pytest.mark.parametrize("frame_id", ["", "davis", "imu_link0"])
+def test_batch_packing_of_imu_and_temperature_matches_the_per_message_forms(
+    frame_id: str,
+) -> None:
+    from evpr_dataset.samples import IMU_DTYPE
+
+    rng = np.random.default_rng(3)
+    samples = np.zeros(40, dtype=IMU_DTYPE)
+    samples["t"] = T0_US + np.sort(rng.integers(0, 10**9, 40))
+    for name in ("ax", "ay", "az", "gx", "gy", "gz", "temperature_c"):
+        samples[name] = rng.normal(size=40)
+    batch = msgs.pack_imu_batch(samples, frame_id)
+    assert batch == [msgs.pack_imu(s, frame_id) for s in samples]
+    temps = msgs.pack_temperature_batch(samples["t"], samples["temperature_c"], frame_id)
+    assert temps == [
+        msgs.pack_temperature(int(s["t"]), float(s["temperature_c"]), frame_id) for s in samples
+    ]
+    assert msgs.pack_imu_batch(samples[:0], frame_id) == []

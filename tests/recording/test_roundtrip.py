@@ -282,3 +282,39 @@ def test_gps_camera_info_and_vehicle_signals_round_trip(tmp_path: Path) -> None:
     assert seen["/gps/fix"].latitude == fixes["latitude_deg"][0]
     assert seen["/dvs/camera_info"].distortion_model == "plumb_bob"
     assert seen["/vehicle/vehicle_speed"].unit == "km/h"
+
+
+def test_map_event_chunks_sees_every_stored_word_in_order(tmp_path: Path) -> None:
+    import threading
+
+    from evpr_dataset.recording.messages import encode_libcaer
+
+    events = random_events(60_000, span_us=3_000_000)
+    path = tmp_path / "m.mcap"
+    with RecordingWriter(path, chunk_bytes=16_384) as rec:
+        for part in np.array_split(events, 9):
+            rec.write_events(part)
+    threads: set[str] = set()
+
+    def columns(t: np.ndarray[Any, Any], data: np.ndarray[Any, Any]) -> tuple[Any, Any]:
+        threads.add(threading.current_thread().name)
+        return t.copy(), data.copy()
+
+    with RecordingReader(path) as rec:
+        parts = list(rec.map_event_chunks(columns))
+        assert len(parts) > 10
+        t = np.concatenate([p[0] for p in parts])
+        data = np.concatenate([p[1] for p in parts])
+        np.testing.assert_array_equal(t, events["t"])
+        np.testing.assert_array_equal(data, encode_libcaer(events)["data"])
+        assert threading.current_thread().name not in threads  # computed on the workers
+        lo, hi = int(events["t"][1234]), int(events["t"][45_678])
+        inside = list(rec.map_event_chunks(lambda t, d: t.copy(), start_us=lo, end_us=hi))
+        np.testing.assert_array_equal(np.concatenate(inside),
+                                      time_slice(events, lo, hi)["t"])
+
+        def fail(t: np.ndarray[Any, Any], data: np.ndarray[Any, Any]) -> None:
+            raise ValueError("from the worker")
+
+        with pytest.raises(ValueError, match="from the worker"):
+            list(rec.map_event_chunks(fail))

@@ -207,6 +207,69 @@ class BinCutter:
         return [out] if out.size else []
 
 
+Words = tuple["npt.NDArray[np.int64]", "npt.NDArray[np.uint32]"]
+"""Events as a recording stores them: times (µs) and ``libcaer`` data words."""
+
+
+class WordBinCutter:
+    """:class:`BinCutter` for events given as times and data words (see :data:`Words`)."""
+
+    def __init__(self, bin_us: int, origin_us: int | None = None) -> None:
+        self.bin_us = int(bin_us)
+        self.origin_us = origin_us
+        self._tail: Words = (np.empty(0, np.int64), np.empty(0, np.uint32))
+        self._tail_bin = -1
+        self._last_t: int | None = None
+
+    def push(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> list[Words]:
+        """Add a batch; return the pieces of the bins it completed (maybe none)."""
+        if t.size == 0:
+            return []
+        first = int(t[0])
+        if self._last_t is not None and first < self._last_t:
+            raise CleaningError(
+                f"batches are out of time order: t={first} µs after t={self._last_t} µs; "
+                "pass batches sorted by time"
+            )
+        self._last_t = int(t[-1])
+        if self.origin_us is None:
+            self.origin_us = first
+        if first < self.origin_us:
+            raise CleaningError(
+                f"event at t={first} µs lies before the bin origin {self.origin_us} µs "
+                "(the first event of the recording)"
+            )
+        origin, step = self.origin_us, self.bin_us
+        last_bin = (self._last_t - origin) // step
+        cut = int(np.searchsorted(t, origin + last_bin * step, "left"))
+        pieces: list[Words] = []
+        start = 0
+        tail_t, tail_d = self._tail
+        if tail_t.size:
+            if (first - origin) // step == self._tail_bin:
+                # The batch continues the held-back bin: join just that bin's events.
+                start = int(np.searchsorted(t, origin + (self._tail_bin + 1) * step, "left"))
+                joined = np.concatenate((tail_t, t[:start])), np.concatenate((tail_d, data[:start]))
+                if start == t.size:
+                    self._tail = joined
+                    return []
+                pieces.append(joined)
+            else:
+                pieces.append(self._tail)
+        if cut > start:
+            pieces.append((t[start:cut], data[start:cut]))
+        lo = max(cut, start)
+        self._tail = t[lo:].copy(), data[lo:].copy()
+        self._tail_bin = last_bin
+        return pieces
+
+    def flush(self) -> list[Words]:
+        """Return the held-back events (the last bin)."""
+        out = self._tail
+        self._tail = (np.empty(0, np.int64), np.empty(0, np.uint32))
+        return [out] if out[0].size else []
+
+
 def bin_counts(
     t: npt.NDArray[np.int64], origin_us: int, bin_us: int
 ) -> tuple[int, npt.NDArray[np.int64]]:
@@ -339,6 +402,10 @@ class BurstScanner:
 Flagged = tuple[EventArray, "npt.NDArray[np.bool_] | None"]
 """A piece of events and, per event, whether it lies in a burst (None: none does)."""
 
+FlaggedWords = tuple["npt.NDArray[np.int64]", "npt.NDArray[np.uint32]",
+                     "npt.NDArray[np.bool_] | None"]
+""":data:`Flagged` for events given as times and data words."""
+
 
 class BurstRemover:
     """Pass 2 of burst detection: flag the burst bins of each piece and list the bursts."""
@@ -346,16 +413,29 @@ class BurstRemover:
     def __init__(self, stats: BurstStats) -> None:
         self.stats = stats
         self._cutter = BinCutter(stats.rule.bin_us, stats.origin_us)
+        self._word_cutter = WordBinCutter(stats.rule.bin_us, stats.origin_us)
         self._bursts: list[Burst] = []
         self._open: list[int] | None = None  # [first bin, last bin, events, peak]
 
     def push(self, events: EventArray) -> list[Flagged]:
         """Add a batch; return the completed pieces with their burst flags."""
-        return [self._flag(piece) for piece in self._cutter.push(events)]
+        return [(piece, self._flag(piece["t"])) for piece in self._cutter.push(events)]
 
     def flush(self) -> list[Flagged]:
         """Return the held-back piece with its burst flags; closes the last burst."""
-        out = [self._flag(piece) for piece in self._cutter.flush()]
+        out = [(piece, self._flag(piece["t"])) for piece in self._cutter.flush()]
+        self._close()
+        return out
+
+    def push_words(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> list[FlaggedWords]:
+        """:meth:`push` for events given as times and data words (see :data:`Words`)."""
+        return [(pt, pd, self._flag(pt)) for pt, pd in self._word_cutter.push(t, data)]
+
+    def flush_words(self) -> list[FlaggedWords]:
+        """:meth:`flush` for events given as times and data words."""
+        out = [(pt, pd, self._flag(pt)) for pt, pd in self._word_cutter.flush()]
         self._close()
         return out
 
@@ -373,11 +453,12 @@ class BurstRemover:
             self._open = None
 
     def _origin(self) -> int:
-        assert self._cutter.origin_us is not None
-        return self._cutter.origin_us
+        assert self.stats.origin_us is not None
+        return self.stats.origin_us
 
-    def _flag(self, piece: EventArray) -> Flagged:
-        b0, counts = bin_counts(piece["t"], self._origin(), self.stats.rule.bin_us)
+    def _flag(self, t: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_] | None:
+        """Flag the events of bin-aligned times ``t`` that lie in bursts (None: none)."""
+        b0, counts = bin_counts(t, self._origin(), self.stats.rule.bin_us)
         flagged = np.zeros(counts.size, dtype=bool)
         if self.stats.count_threshold is not None:
             flagged |= counts.astype(np.float64) > self.stats.count_threshold
@@ -388,7 +469,7 @@ class BurstRemover:
         flagged &= counts > 0
         idx = np.flatnonzero(flagged)
         if idx.size == 0:
-            return piece, None
+            return None
         for run in np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1):
             first, last = int(run[0]) + b0, int(run[-1]) + b0
             n, peak = int(counts[run].sum()), int(counts[run].max())
@@ -399,7 +480,7 @@ class BurstRemover:
             else:
                 self._close()
                 self._open = [first, last, n, peak]
-        return piece, np.repeat(flagged, counts)
+        return np.repeat(flagged, counts)
 
 
 def scan_bursts(

@@ -25,7 +25,7 @@ import os
 import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -182,6 +182,36 @@ class PixelCounter:
         return self._flat.reshape(2, height, width).copy()
 
 
+def plane_index_of_words(
+    data: npt.NDArray[np.uint32], sensor_size: SensorSize, *, polarity: bool = True
+) -> npt.NDArray[np.uint32]:
+    """Index of each ``libcaer`` data word's cell in a flat ``(2, H, W)`` image.
+
+    ``p·H·W + y·W + x``, or ``y·W + x`` when ``polarity`` is false; computed in uint32
+    (half the memory traffic of int64).  Raises :class:`CleaningError` for a pixel
+    outside the sensor, whose index would fall on another pixel.
+    """
+    width, height = sensor_size
+    x = data >> 17
+    index = cast("npt.NDArray[np.uint32]", data >> 2)  # uint32 (NEP 50); stubs say int
+    index &= 0x7FFF
+    if data.size:
+        x_max, y_max = int(x.max()), int(index.max())
+        if x_max >= width or y_max >= height:
+            raise CleaningError(
+                f"an event at x={x_max} or y={y_max} lies outside the {width}x{height} "
+                "sensor; pass the recording's sensor size (width, height)"
+            )
+    index *= width
+    index += x
+    if polarity:
+        p = data >> 1
+        p &= 1
+        p *= width * height
+        index += p
+    return index
+
+
 def plane_counts_of_words(
     data: npt.NDArray[np.uint32], sensor_size: SensorSize
 ) -> npt.NDArray[np.int64]:
@@ -192,25 +222,7 @@ def plane_counts_of_words(
     building an event array.
     """
     width, height = sensor_size
-    if data.size == 0:
-        return np.zeros(2 * width * height, dtype=np.int64)
-    x = data >> 17
-    y = data >> 2
-    y &= 0x7FFF
-    x_max, y_max = int(x.max()), int(y.max())
-    if x_max >= width or y_max >= height:
-        raise CleaningError(
-            f"counting pixels: an event at x={x_max} or y={y_max} lies outside the "
-            f"{width}x{height} sensor; pass the recording's sensor size (width, height)"
-        )
-    index = y
-    index *= width
-    index += x
-    polarity = data >> 1
-    polarity &= 1
-    polarity *= width * height
-    index += polarity
-    return np.bincount(index, minlength=2 * width * height)
+    return np.bincount(plane_index_of_words(data, sensor_size), minlength=2 * width * height)
 
 
 def pixel_counts(

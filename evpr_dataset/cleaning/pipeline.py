@@ -31,8 +31,6 @@ from evpr_dataset.cleaning._common import (
     CleaningError,
     check_number,
     check_sensor_size,
-    compress,
-    plane_pixels,
 )
 from evpr_dataset.cleaning.bursts import (
     DEFAULT_BIN_US,
@@ -42,6 +40,7 @@ from evpr_dataset.cleaning.bursts import (
     BurstRule,
     BurstScanner,
     BurstStats,
+    Words,
     bin_counts,
 )
 from evpr_dataset.cleaning.filters import (
@@ -55,6 +54,7 @@ from evpr_dataset.cleaning.hotpixels import (
     PixelCounter,
     detect_hot_pixels,
     plane_counts_of_words,
+    plane_index_of_words,
     read_hot_pixels,
 )
 from evpr_dataset.events import (
@@ -66,6 +66,7 @@ from evpr_dataset.events import (
 )
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
+from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 
 METADATA_NAME = "evpr.cleaning"
 """Name of the metadata record a cleaned recording carries."""
@@ -339,55 +340,70 @@ class Cleaner:
         Pieces are returned as they are (joining would copy every batch once more);
         concatenated, the pieces of every call and of :meth:`finish` are the output.
         """
-        if self._bursts is None:
-            return [self._clean(events, None)]
-        return [self._clean(piece, burst) for piece, burst in self._bursts.push(events)]
+        t = np.ascontiguousarray(events["t"])
+        return [libcaer_events(*w) for w in self.push_words(t, libcaer_data(events))]
 
     def finish(self) -> list[EventArray]:
         """Clean the held-back events; call once after the last batch."""
+        return [libcaer_events(*w) for w in self.finish_words()]
+
+    def push_words(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> list[Words]:
+        """:meth:`push` for events given as times and ``libcaer`` data words.
+
+        The form a recording stores (``RecordingReader.map_event_chunks``) and its writer
+        takes (``write_event_words``): cleaning a recording never builds event arrays
+        unless a noise filter needs them.
+        """
+        if self._bursts is None:
+            return [self._clean(t, data, None)]
+        return [self._clean(pt, pd, burst) for pt, pd, burst in self._bursts.push_words(t, data)]
+
+    def finish_words(self) -> list[Words]:
+        """:meth:`finish` for events given as times and data words."""
         if self._bursts is None:
             return []
-        return [self._clean(piece, burst) for piece, burst in self._bursts.flush()]
+        return [self._clean(pt, pd, burst) for pt, pd, burst in self._bursts.flush_words()]
 
     def _timeline(self, target: npt.NDArray[np.int64], t: npt.NDArray[np.int64]) -> None:
         if t.size:
             b0, counts = bin_counts(t, self.detection.first_event_us, self.timeline_bin_us)
             target[b0 : b0 + counts.size] += counts
 
-    def _subtract(self, planes: npt.NDArray[np.int64]) -> None:
-        """Take removed events (their plane pixel indices) off the output's counts."""
-        if planes.size:
+    def _subtract(self, data: npt.NDArray[np.uint32]) -> None:
+        """Take removed events (their data words) off the output's counts."""
+        if data.size:
+            planes = plane_index_of_words(data, self._size)
             self._after -= np.bincount(planes, minlength=self._after.size)
 
-    def _hot(self, events: EventArray) -> npt.NDArray[np.bool_] | None:
+    def _hot(self, data: npt.NDArray[np.uint32]) -> npt.NDArray[np.bool_] | None:
         """Return which events lie on hot pixels (None when there are none)."""
         if self._hot_mask is None:
             return None
         width, height = self._size
-        # uint32 indices: half the memory traffic of int64, and y·W + x + p·W·H fits.
-        index = events["y"].astype(np.uint32)
-        index *= width
-        index += events["x"]
         if self._hot_per_plane:
-            index += events["p"].astype(np.uint32) * np.uint32(width * height)
-            hot: npt.NDArray[np.bool_] = self._hot_mask[index]
-        else:
-            hot = self._hot_mask[: width * height][index]
+            hot: npt.NDArray[np.bool_] = self._hot_mask[plane_index_of_words(data, self._size)]
+        else:  # both planes agree: the pixel alone decides
+            pixels = plane_index_of_words(data, self._size, polarity=False)
+            hot = self._hot_mask[: width * height][pixels]
         return hot
 
-    def _clean(self, events: EventArray, burst: npt.NDArray[np.bool_] | None) -> EventArray:
-        if events.size == 0:
-            return events
+    def _clean(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32],
+        burst: npt.NDArray[np.bool_] | None,
+    ) -> Words:
+        if t.size == 0:
+            return t, data
         det = self.detection
-        t = np.ascontiguousarray(events["t"])  # one copy for every time test below
         if int(t[0]) < det.first_event_us or int(t[-1]) > det.last_event_us:
             raise CleaningError(
                 f"pass 2 met events outside [{det.first_event_us}, {det.last_event_us}] µs, "
                 "the extent pass 1 saw; the input changed between the passes"
             )
-        self.events_in += int(events.size)
+        self.events_in += int(t.size)
         self._timeline(self._tl_in, t)
-        removed = self._hot(events)
+        removed = self._hot(data)
         if removed is not None:
             self.removed["hot_pixels"] += int(np.count_nonzero(removed))
         if burst is not None:
@@ -405,24 +421,22 @@ class Cleaner:
                 early &= ~removed
                 removed |= early
             self.removed["first_seconds"] += int(np.count_nonzero(early))
-        out, t_out = events, t
         if removed is not None and removed.any():
-            gone = np.flatnonzero(removed)  # few: cheaper than a mask over every record
-            self._subtract(plane_pixels(_records(events)[gone].view(EVENT_DTYPE), self._size))
+            self._subtract(data[removed])
             keep = ~removed
-            out, t_out = compress(events, keep), t[keep]
+            t, data = t[keep], data[keep]
         for stage, filt in (("refractory", self._refractory),
                             ("background_activity", self._ba)):
-            if filt is not None and out.size:
-                kept = filt.keep_mask(out)
-                dropped = int(out.size - np.count_nonzero(kept))
+            if filt is not None and t.size:
+                kept = filt.keep_mask(libcaer_events(t, data))
+                dropped = int(t.size - np.count_nonzero(kept))
                 if dropped:
                     self.removed[stage] += dropped
-                    self._subtract(plane_pixels(compress(out, ~kept), self._size))
-                    out, t_out = compress(out, kept), t_out[kept]
-        self._timeline(self._tl_out, t_out)
-        self.events_out += int(out.size)
-        return out
+                    self._subtract(data[~kept])
+                    t, data = t[kept], data[kept]
+        self._timeline(self._tl_out, t)
+        self.events_out += int(t.size)
+        return t, data
 
     def result(self, *, copied: dict[str, int] | None = None, source: str | None = None,
                target: str | None = None) -> CleanResult:
@@ -581,12 +595,15 @@ def clean_recording(
                 for name, record in meta.items():
                     if name not in _RESERVED:
                         writer.set_metadata(name, record)
-                for batch in _progress(reader.iter_events(batch_us=batch_us), total,
-                                       "pass 2/2", progress, len):
-                    for piece in cleaner.push(batch):
-                        writer.write_events(piece)
-                for piece in cleaner.finish():
-                    writer.write_events(piece)
+                # Events travel as the stored times and data words: chunk-sized pieces
+                # decoded on the reader's workers, filtered, and packed again.
+                chunks = reader.map_event_chunks(lambda t, data: (t, data))
+                for t, data in _progress(chunks, total, "pass 2/2", progress,
+                                         lambda c: len(c[0])):
+                    for kept_t, kept_data in cleaner.push_words(t, data):
+                        writer.write_event_words(kept_t, kept_data)
+                for kept_t, kept_data in cleaner.finish_words():
+                    writer.write_event_words(kept_t, kept_data)
                 copied = _copy_channels(reader, writer)
                 result = cleaner.result(copied=copied, source=str(src), target=str(dst))
                 record = result.summary()

@@ -186,19 +186,49 @@ def stamp_us(hdr: dict[str, Any]) -> int:
 # --- events -----------------------------------------------------------------------------
 
 
-def encode_libcaer(events: EventArray) -> npt.NDArray[np.void]:
-    """Pack events into ``libcaer`` 8-byte words (one packet's events share ``t >> 31``)."""
-    n = events.size
-    words = np.empty(n, dtype=LIBCAER_WORD)
-    data = np.left_shift(events["x"], 17, dtype=np.uint32)
+def libcaer_data(events: EventArray) -> npt.NDArray[np.uint32]:
+    """Return the ``libcaer`` data word of each event: ``x << 17 | y << 2 | p << 1 | 1``."""
+    data: npt.NDArray[np.uint32] = np.left_shift(events["x"], 17, dtype=np.uint32)
     tmp = np.left_shift(events["y"], 2, dtype=np.uint32)
     np.bitwise_or(data, tmp, out=data)
     np.left_shift(events["p"], 1, out=tmp, dtype=np.uint32)
     np.bitwise_or(data, tmp, out=data)
     np.bitwise_or(data, 1, out=data)  # libcaer's valid mark
+    return data
+
+
+def libcaer_words(
+    t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+) -> npt.NDArray[np.void]:
+    """Interleave data words and times into ``libcaer`` 8-byte words (ts = t mod 2^31)."""
+    words = np.empty(t.size, dtype=LIBCAER_WORD)
     words["data"] = data
-    words["ts"] = events["t"] & TS_MASK
+    np.bitwise_and(t, TS_MASK, out=words["ts"], casting="unsafe")
     return words
+
+
+def libcaer_events(
+    t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+) -> EventArray:
+    """Build an event array from times (µs) and ``libcaer`` data words."""
+    n = data.size
+    out = np.empty(n, dtype=EVENT_DTYPE)
+    out["t"] = t
+    tmp = np.empty(n, dtype=np.uint32)
+    np.right_shift(data, 17, out=tmp)
+    out["x"] = tmp
+    np.right_shift(data, 2, out=tmp)
+    np.bitwise_and(tmp, 0x7FFF, out=tmp)
+    out["y"] = tmp
+    np.right_shift(data, 1, out=tmp)
+    np.bitwise_and(tmp, 1, out=tmp)
+    out["p"] = tmp
+    return out
+
+
+def encode_libcaer(events: EventArray) -> npt.NDArray[np.void]:
+    """Pack events into ``libcaer`` 8-byte words (one packet's events share ``t >> 31``)."""
+    return libcaer_words(np.ascontiguousarray(events["t"]), libcaer_data(events))
 
 
 def decode_libcaer(payload: npt.NDArray[np.uint8] | bytes, time_base_ns: int) -> EventArray:

@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.errors import RecordingError
-from evpr_dataset.events import EVENT_DTYPE, EventArray, SensorSize, join_events
+from evpr_dataset.events import EventArray, SensorSize, join_events
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording import messages as msgs
 from evpr_dataset.recording.mcap_io import (
@@ -399,7 +399,7 @@ class RecordingReader:
         def work(ref: ChunkRef) -> tuple[EventArray, npt.NDArray[np.int64], int, int]:
             records = decompress_chunk(self._stream, ref, self._what, verify_crc=self.verify_crc)
             t, data, first, last = self._chunk_columns(records, ch_id, start_ns, end_ns)
-            return _events_from_columns(t, data), t, first, last
+            return msgs.libcaer_events(t, data), t, first, last
 
         for decoded, t, first_log, final_log in _prefetch(work, refs):
             if final_log < 0:
@@ -411,7 +411,7 @@ class RecordingReader:
         loose = self._loose_columns(start_ns, end_ns)
         if loose is not None:
             t, data, final_log = loose
-            yield _events_from_columns(t, data), t, final_log // 1000
+            yield msgs.libcaer_events(t, data), t, final_log // 1000
 
     def _loose_columns(
         self, start_ns: int | None, end_ns: int | None
@@ -762,25 +762,6 @@ def _columns(
         keep = valid.astype(bool)
         return t[keep], data[keep]
     return t, data
-
-
-def _events_from_columns(
-    t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
-) -> EventArray:
-    """Build an event array from times and ``libcaer`` data words."""
-    n = data.size
-    out = np.empty(n, dtype=EVENT_DTYPE)
-    out["t"] = t
-    tmp = np.empty(n, dtype=np.uint32)
-    np.right_shift(data, 17, out=tmp)
-    out["x"] = tmp
-    np.right_shift(data, 2, out=tmp)
-    np.bitwise_and(tmp, 0x7FFF, out=tmp)
-    out["y"] = tmp
-    np.right_shift(data, 1, out=tmp)
-    np.bitwise_and(tmp, 1, out=tmp)
-    out["p"] = tmp
-    return out
 
 
 def _take_before(

@@ -27,8 +27,6 @@ from evpr_dataset.events import (
     EVENT_DTYPE,
     EventArray,
     SensorSize,
-    empty_events,
-    join_events,
     validate_events,
 )
 from evpr_dataset.recording import channels as ch
@@ -49,6 +47,12 @@ DEFAULT_MAX_PACKET_EVENTS = 131_072  # 1 MiB of libcaer words, libcaer_driver's 
 DEFAULT_CHUNK_BYTES = 1 << 20
 
 _COMPRESSION = ("zstd", "lz4", "none")
+
+
+_NO_EVENTS: tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]] = (
+    np.empty(0, dtype=np.int64),
+    np.empty(0, dtype=np.uint32),
+)
 
 
 class RecordingWriter:
@@ -114,7 +118,8 @@ class RecordingWriter:
         self.max_packet_events = int(max_packet_events)
         self.frame_id = frame_id
         self._closed = False
-        self._pending: EventArray = empty_events()
+        # Events of the last, still open packet cell: times and libcaer data words.
+        self._pending: tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]] = _NO_EVENTS
         self._n_events = 0
         self._n_special = 0
         self._first_event_t: int | None = None
@@ -209,6 +214,49 @@ class RecordingWriter:
         validate_events(events, self.sensor_size, times=t)  # raises unless ``ok``
         if events.size == 0 or t is None:
             return
+        self._append(t, msgs.libcaer_data(events))
+
+    def write_event_words(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> None:
+        """Append events given as times (int64 µs) and ``libcaer`` data words.
+
+        The form :meth:`RecordingReader.map_event_chunks` hands out, so a tool that
+        only drops events (cleaning) writes them without building event arrays.  The
+        same checks as :meth:`write_events` apply: times sorted and after earlier ones,
+        pixels inside the sensor, and every word carrying libcaer's valid bit.
+        """
+        self._check_open()
+        t = np.ascontiguousarray(t)
+        data = np.ascontiguousarray(data)
+        if t.dtype != np.int64 or data.dtype != np.uint32 or t.ndim != 1 or t.shape != data.shape:
+            raise EventError(
+                "write_event_words takes equally long 1-D arrays of int64 times and uint32 "
+                f"libcaer data words, got {t.dtype}{t.shape} and {data.dtype}{data.shape}"
+            )
+        if t.size == 0:
+            return
+        back = np.flatnonzero(t[1:] < t[:-1])
+        if back.size:
+            i = int(back[0]) + 1
+            raise EventError(
+                f"events are not sorted by time: event {i} has t={int(t[i])} µs before its "
+                f"predecessor's t={int(t[i - 1])} µs"
+            )
+        width, height = self.sensor_size
+        x_max = int((data >> 17).max())
+        y_max = int(((data >> 2) & 0x7FFF).max())
+        if x_max >= width or y_max >= height:
+            raise EventError(
+                f"an event at x={x_max} or y={y_max} lies outside the {width}x{height} sensor; "
+                "pass the right sensor_size=(width, height) or drop those events"
+            )
+        if not np.bitwise_and(data, 1).all():
+            raise EventError("a libcaer data word lacks its valid bit (bit 0); drop such events")
+        self._append(t, data)
+
+    def _append(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> None:
+        """Packetise checked events given as contiguous times and data words."""
         first = int(t[0])
         if first < 0:
             raise EventError(f"event time {first} µs is before the Unix epoch")
@@ -220,25 +268,26 @@ class RecordingWriter:
         self._last_t = int(t[-1])
         if self._first_event_t is None:
             self._first_event_t = first
-        self._n_events += events.size
-        if self._pending.size:
+        self._n_events += t.size
+        pt, pd = self._pending
+        if pt.size:
             # Complete the held-back cell with the batch's head only (copying the whole
             # batch onto it would cost more than everything else the writer does).
-            head = int(self._packet_cuts_from(int(self._pending["t"][0]), t))
-            self._pending = join_events((self._pending, events[:head]))
-            if head == events.size:
+            head = int(self._packet_cuts_from(int(pt[0]), t))
+            pt, pd = np.concatenate((pt, t[:head])), np.concatenate((pd, data[:head]))
+            if head == t.size:
+                self._pending = pt, pd
                 return
-            pt = np.ascontiguousarray(self._pending["t"])
-            self._emit(self._pending, pt, self._packet_cuts(pt))
-            self._pending = self._pending[:0]
-            events, t = events[head:], t[head:]
+            self._emit(pt, pd, self._packet_cuts(pt))
+            self._pending = _NO_EVENTS
+            t, data = t[head:], data[head:]
         cuts = self._packet_cuts(t)
         if cuts.size == 0:
-            self._pending = events.copy()
+            self._pending = t.copy(), data.copy()
             return
         done = int(cuts[-1])
-        self._emit(events[:done], t[:done], cuts[:-1])
-        self._pending = events[done:].copy()
+        self._emit(t[:done], data[:done], cuts[:-1])
+        self._pending = t[done:].copy(), data[done:].copy()
 
     def _packet_cuts_from(self, first_t: int, t: npt.NDArray[np.int64]) -> int:
         """Return how many leading times of ``t`` still belong to the cell of ``first_t``."""
@@ -261,12 +310,12 @@ class RecordingWriter:
         return cuts[(cuts > 0) & (cuts < t.size)] if cuts.size else cuts
 
     def _emit(
-        self, events: EventArray, t: npt.NDArray[np.int64], cuts: npt.NDArray[np.intp]
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], cuts: npt.NDArray[np.intp]
     ) -> None:
         """Write complete packets; ``cuts`` are the packet starts after the first."""
-        words = msgs.encode_libcaer(events).view(np.uint8)  # one vectorised pass per batch
+        words = msgs.libcaer_words(t, data).view(np.uint8)  # one pass per batch
         view = words.data
-        bounds = np.concatenate(([0], cuts, [events.size])).tolist()
+        bounds = np.concatenate(([0], cuts, [t.size])).tolist()
         cap = self.max_packet_events
         for lo, hi in itertools.pairwise(bounds):
             for start in range(lo, hi, cap):
@@ -284,10 +333,10 @@ class RecordingWriter:
                 self._seq += 1
 
     def _flush_events(self) -> None:
-        if self._pending.size:
-            t = np.ascontiguousarray(self._pending["t"])
-            self._emit(self._pending, t, np.empty(0, dtype=np.intp))
-            self._pending = self._pending[:0]
+        pt, pd = self._pending
+        if pt.size:
+            self._emit(pt, pd, np.empty(0, dtype=np.intp))
+            self._pending = _NO_EVENTS
 
     def write_frame(
         self,

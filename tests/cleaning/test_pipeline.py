@@ -232,17 +232,18 @@ def test_a_failure_mid_way_leaves_no_output(tmp_path: Path,
     src = tmp_path / "in.mcap"
     _write_recording(src, planted().events, extras=False)
     calls = {"n": 0}
-    original = Cleaner.push
+    original = RecordingWriter.write_event_words
 
-    def failing(self: Cleaner, events: EventArray) -> list[EventArray]:
+    def failing(self: RecordingWriter, t: Any, data: Any) -> None:
         calls["n"] += 1
-        if calls["n"] == 5:
+        if calls["n"] == 3:
             raise CleaningError("disk full (simulated)")
-        return original(self, events)
+        original(self, t, data)
 
-    monkeypatch.setattr(Cleaner, "push", failing)
+    monkeypatch.setattr(RecordingWriter, "write_event_words", failing)
     with pytest.raises(CleaningError, match="simulated"):
         clean_recording(src, tmp_path / "out.mcap")
+    assert calls["n"] == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]
 
 

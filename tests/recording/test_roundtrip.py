@@ -300,8 +300,8 @@ def test_map_event_chunks_sees_every_stored_word_in_order(tmp_path: Path) -> Non
         threads.add(threading.current_thread().name)
         return t.copy(), data.copy()
 
-    with RecordingReader(path) as rec:
-        parts = list(rec.map_event_chunks(columns))
+    with RecordingReader(path) as reader:
+        parts = list(reader.map_event_chunks(columns))
         assert len(parts) > 10
         t = np.concatenate([p[0] for p in parts])
         data = np.concatenate([p[1] for p in parts])
@@ -309,7 +309,7 @@ def test_map_event_chunks_sees_every_stored_word_in_order(tmp_path: Path) -> Non
         np.testing.assert_array_equal(data, encode_libcaer(events)["data"])
         assert threading.current_thread().name not in threads  # computed on the workers
         lo, hi = int(events["t"][1234]), int(events["t"][45_678])
-        inside = list(rec.map_event_chunks(lambda t, d: t.copy(), start_us=lo, end_us=hi))
+        inside = list(reader.map_event_chunks(lambda t, d: t.copy(), start_us=lo, end_us=hi))
         np.testing.assert_array_equal(np.concatenate(inside),
                                       time_slice(events, lo, hi)["t"])
 
@@ -317,4 +317,35 @@ def test_map_event_chunks_sees_every_stored_word_in_order(tmp_path: Path) -> Non
             raise ValueError("from the worker")
 
         with pytest.raises(ValueError, match="from the worker"):
-            list(rec.map_event_chunks(fail))
+            list(reader.map_event_chunks(fail))
+
+
+def test_events_written_as_words_equal_events_written_as_arrays(tmp_path: Path) -> None:
+    from evpr_dataset.recording.messages import libcaer_data
+
+    events = random_events(30_000, span_us=2_000_000)
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    with RecordingWriter(a) as rec:
+        for part in np.array_split(events, 5):
+            rec.write_events(part)
+    with RecordingReader(a) as src, RecordingWriter(b) as rec:
+        for t, data in src.map_event_chunks(lambda t, d: (t.copy(), d.copy())):
+            rec.write_event_words(t, data)
+    with RecordingReader(b) as rec:
+        np.testing.assert_array_equal(rec.read_events(), events)
+    t = np.ascontiguousarray(events["t"])
+    data = libcaer_data(events)
+    with RecordingWriter(tmp_path / "c.mcap") as rec:
+        with pytest.raises(EventError, match="not sorted"):
+            rec.write_event_words(t[::-1], data)
+        with pytest.raises(EventError, match="valid bit"):
+            rec.write_event_words(t, data & ~np.uint32(1))
+        with pytest.raises(EventError, match="int64 times and uint32"):
+            rec.write_event_words(t.astype(np.float64), data)
+        rec.write_event_words(t[10:], data[10:])
+        with pytest.raises(EventError, match="out of order"):
+            rec.write_event_words(t[:10], data[:10])
+    with RecordingWriter(tmp_path / "d.mcap", sensor_size=(10, 10)) as rec, pytest.raises(
+        EventError, match="outside the 10x10 sensor"
+    ):
+        rec.write_event_words(t, data)

@@ -693,8 +693,10 @@ class _BagImport:
         self._signal_buf: dict[str, tuple[str, list[int], list[float]]] = {}
         self.n_signal = 0
         self.odd_frames = 0
-        self._imu_buf = np.zeros(_IMU_FLUSH, dtype=IMU_DTYPE)
-        self._imu_n = 0
+        # Samples gathered as plain tuples (a structured-array row assignment per sample
+        # costs more than the rest of the IMU path) and converted per flush.
+        self._imu_rows: list[tuple[float, ...]] = []
+        self._imu_times: list[int] = []
         self.writer: RecordingWriter | None = None
         self._decode_events = self._choose_event_decoder()
 
@@ -796,20 +798,25 @@ class _BagImport:
 
     def _imu_sample(self, t_us: int, values: tuple[float, ...],
                     temperature: float | None) -> None:
-        ax, ay, az, gx, gy, gz = values
-        sign = -1.0 if self.imu_axes == "rpg" else 1.0
-        self._imu_buf[self._imu_n] = (t_us, sign * ax, ay, sign * az, sign * gx, gy, sign * gz,
-                                      np.nan if temperature is None else temperature)
-        self._imu_n += 1
-        if self._imu_n == _IMU_FLUSH:
+        self._imu_times.append(t_us)
+        self._imu_rows.append((*values, np.nan if temperature is None else temperature))
+        if len(self._imu_times) == _IMU_FLUSH:
             self._flush_imu()
 
     def _flush_imu(self) -> None:
-        if self._imu_n:
+        n = len(self._imu_times)
+        if n:
             assert self.writer is not None
-            self.writer.write_imu(self._imu_buf[: self._imu_n].copy())
-            self.n_imu += self._imu_n
-            self._imu_n = 0
+            rows = np.array(self._imu_rows, dtype=np.float64).reshape(n, 7)
+            if self.imu_axes == "rpg":  # rpg_dvs_ros flips x and z of both sensors
+                rows[:, [0, 2, 3, 5]] *= -1.0
+            out = np.empty(n, dtype=IMU_DTYPE)
+            out["t"] = self._imu_times
+            for i, name in enumerate(("ax", "ay", "az", "gx", "gy", "gz", "temperature_c")):
+                out[name] = rows[:, i]
+            self.writer.write_imu(out)
+            self.n_imu += n
+            self._imu_rows, self._imu_times = [], []
 
     def _special(self, msg: Any) -> None:
         assert self.writer is not None

@@ -11,7 +11,9 @@ Figures: events recorded; events lost (target 0) on the host, in transfers dropp
 full queue, and in the camera, counted by the FPGA's (here the mock's) DVS drop counter
 when the host reads too late; mean and max queue lag (time from a
 transfer's arrival to its decoding), CPU seconds of the reader thread (mock + USB
-reads) and of the rest (decode + write), CPU utilisation per core, output size.
+reads + decoding) and of the whole process (with writing), CPU utilisation per core,
+output size, and the machine's 1-minute load average before and after (other programs
+sharing the cores make the host read late, which the camera answers with drops).
 The last line is one JSON object.
 """
 
@@ -41,6 +43,7 @@ def main() -> None:
     args = ap.parse_args()
     url = f"mock://?scene=bars&seed=1&rate={args.rate:g}&speed={args.speed:g}"
     proc = psutil.Process()
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         out = args.keep or Path(tmp) / "record_mock.mcap"
         psutil.cpu_percent(percpu=True)
@@ -90,6 +93,8 @@ def main() -> None:
         "cpu_s_reader_thread": round(reader_cpu[0], 2),
         "cpu_per_core_percent": per_core, "cores": os.cpu_count(),
         "file_mb": round(size / 1e6, 1), "garbled_words": result.decoder.garbled_words,
+        "load_average_1m_before": round(load_before, 2),
+        "load_average_1m_after": round(os.getloadavg()[0], 2),
     }
     print(f"{result.events:,} events in {result.duration_s:.1f} s "
           f"({figures['event_rate_hz'] / 1e6:.2f} Mev/s), lost {dropped_events:,} events "

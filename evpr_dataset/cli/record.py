@@ -64,7 +64,8 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     """Record a camera into OUT.mcap: events, frames, IMU, health, configuration.
 
     Ctrl-C stops and finishes the file (exit 0); an unplugged camera also finishes it,
-    then exits 1 with the reason.
+    then exits 1 with the reason.  A mocked camera streaming a scene of finite length
+    (``duration_s=``, ``scene=route``) stops by itself when the scene is over (exit 0).
     """
     if out.exists() and not overwrite:
         raise click.UsageError(f"{out} already exists; choose another name or pass --overwrite")
@@ -103,6 +104,9 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
             f"frames, {result.imu_samples:,} IMU samples, {size_mb:.1f} MB; dropped "
             f"{result.dropped_transfers} transfers, {result.decoder.garbled_words} garbled "
             f"words ({result.stop_reason})")
+    if result.stop_reason == "ended":
+        click.echo(f"the camera's stream ended after {result.duration_s:.2f} s (the scene "
+                   f"is over); {out} is complete", err=True)
     if result.stop_reason in ("disconnected", "error"):
         click.echo(f"error: {result.error}; the recording up to then is complete in {out}",
                    err=True)

@@ -275,6 +275,8 @@ class Davis346:
         queue_transfers: queue bound, in transfers.
         block_when_full: make the reader wait instead of dropping (simulated cameras only).
         read_timeout_ms: how long one bulk read may wait before the reader checks for stop.
+        end_of_stream: asked after a read that brought nothing; True ends the stream (a
+            simulated camera whose scene is over; a real camera streams until stopped).
 
     """
 
@@ -285,6 +287,7 @@ class Davis346:
                  transfer_bytes: int = DEFAULT_TRANSFER_BYTES,
                  queue_transfers: int = DEFAULT_QUEUE_TRANSFERS,
                  block_when_full: bool = False, read_timeout_ms: int = 100,
+                 end_of_stream: Callable[[], bool] | None = None,
                  url: str = "") -> None:
         if transfer_bytes < 512 or transfer_bytes % 512:
             raise DeviceStateError(f"transfer_bytes = {transfer_bytes} must be a positive "
@@ -299,6 +302,7 @@ class Davis346:
         self.transfer_bytes = transfer_bytes
         self.block_when_full = block_when_full
         self.read_timeout_ms = read_timeout_ms
+        self._end_of_stream = end_of_stream
         self.config: DeviceConfig | None = None
         self.anchor: ClockAnchor | None = None
         self._queue = _Queue(queue_transfers)
@@ -663,6 +667,8 @@ class Davis346:
                 if data:
                     pending.append((now, self._host_clock_us(), data))
                     size += len(data)
+                elif self._end_of_stream is not None and self._end_of_stream():
+                    break
                 # Decode in batches: one numpy pass over many small transfers is cheaper,
                 # and a batch waits at most DECODE_WAIT_S.
                 if pending and (not data or size >= DECODE_PIECE_BYTES
@@ -672,6 +678,11 @@ class Davis346:
         except CameraError as exc:
             with self._queue.cv:
                 self._queue.error = exc
+        except Exception as exc:  # a failure must not pass for the end of the stream
+            with self._queue.cv:
+                self._queue.error = DeviceStateError(
+                    f"the reader thread failed ({type(exc).__name__}: {exc}); the data "
+                    "received before it is kept")
         finally:
             if pending:
                 self._enqueue(pending, size)

@@ -1229,9 +1229,13 @@ class Encoder:
         col_w <<= 12
         col_w |= col_v
         col_w |= 0x2000
-        # Groups go after the events of equal time; events between groups are encoded
-        # as one vectorised run each.
+        # Groups go after the events of equal time.
         cuts = np.searchsorted(ev_t, [t for t, _ in groups], side="right").tolist()
+        if n and groups:
+            merged = self._interleave(ev_t, row_v, col_w, groups, cuts)
+            if merged is not None:
+                return merged
+        # Events between groups encoded as one vectorised run each.
         pieces: list[U16] = []
         lo = 0
         for (t, words), hi in zip(groups, cuts, strict=True):
@@ -1242,6 +1246,55 @@ class Encoder:
         if lo < n:
             pieces.append(self._events(ev_t[lo:], row_v[lo:], col_w[lo:]))
         return pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
+
+    def _interleave(self, t: I64, row: npt.NDArray[Any], col_w: U16,
+                    groups: list[tuple[int, U16]], cuts: list[int]) -> U16 | None:
+        """Encode all events in one pass and splice the groups in between.
+
+        After a group, the next event needs a row word and, if time moved past the group,
+        a timestamp, as when the runs are encoded one by one (the few group heads are
+        worked out in order here).  Returns None for gaps too long for one wrap word.
+        """
+        n = t.size
+        heads: list[U16] = []
+        restart: dict[int, int] = {}
+        state_t = self._last_t
+        lo = 0
+        for (g_t, words), hi in zip(groups, cuts, strict=True):
+            if hi > lo:
+                state_t = int(t[hi - 1])
+            head: list[int] = []
+            wraps = (g_t >> k.TIMESTAMP_BITS) - (state_t >> k.TIMESTAMP_BITS)
+            if wraps > 0:
+                head.extend(_wrap_words(wraps).tolist())
+            if g_t != state_t and g_t & 0x7FFF:
+                head.append(0x8000 | (g_t & 0x7FFF))
+            heads.append(np.concatenate([np.array(head, dtype=np.uint16), words])
+                         if head else np.asarray(words, dtype=np.uint16))
+            state_t = int(g_t)
+            if hi < n:
+                restart[hi] = state_t
+            lo = hi
+        at = np.fromiter(restart.keys(), dtype=np.intp, count=len(restart))
+        at_t = np.fromiter(restart.values(), dtype=np.int64, count=len(restart))
+        encoded = self._event_words(t, row, col_w, at, at_t)
+        if encoded is None:
+            return None
+        words_ev, end = encoded
+        pieces: list[U16] = []
+        w_lo = 0
+        for head_w, hi in zip(heads, cuts, strict=True):
+            w_hi = int(end[hi - 1]) + 1 if hi else 0
+            if w_hi > w_lo:
+                pieces.append(words_ev[w_lo:w_hi])
+            pieces.append(head_w)
+            w_lo = w_hi
+        if w_lo < words_ev.size:
+            pieces.append(words_ev[w_lo:])
+        if cuts[-1] == n:
+            self._last_t = state_t
+            self._last_x = -1
+        return np.concatenate(pieces)
 
     def _group(self, t: int, words: U16) -> U16:
         """Encode a timed word group: wraps and a timestamp if time moved, then the words."""
@@ -1259,45 +1312,80 @@ class Encoder:
 
     def _events(self, t: I64, row: npt.NDArray[Any], col_w: U16) -> U16:
         """Words of a run of events: per event [wrap] [timestamp] [row] column."""
+        none = np.empty(0, dtype=np.intp)
+        encoded = self._event_words(t, row, col_w, none, none.astype(np.int64))
+        if encoded is not None:
+            return encoded[0]
+        # A gap of more than 134 s: split so no wrap word holds more than 4095.
+        hi = t >> k.TIMESTAMP_BITS
+        prev_hi = np.empty(t.size, dtype=np.int64)
+        prev_hi[0] = self._last_t >> k.TIMESTAMP_BITS
+        prev_hi[1:] = hi[:-1]
+        i = int(np.argmax(hi - prev_hi > 4095))
+        split = [self._events(t[:i], row[:i], col_w[:i])] if i else []
+        split.append(self._group(int(t[i]), np.empty(0, dtype=np.uint16)))
+        split.append(self._events(t[i:], row[i:], col_w[i:]))
+        return np.concatenate(split)
+
+    def _event_words(self, t: I64, row: npt.NDArray[Any], col_w: U16,
+                     restart_at: npt.NDArray[np.intp], restart_t: I64
+                     ) -> tuple[U16, npt.NDArray[np.int32]] | None:
+        """Encode events; return the words and the index of each event's last word.
+
+        Each event's words end at its column word; the column words are placed at the
+        running sum of the words per event and the rarer wrap, timestamp and row words
+        just before them (a real-time mock encodes up to 12 Mev/s, so no pass is spent on
+        words that are not sent).  At ``restart_at`` the previous time is ``restart_t``
+        and there is no previous row (a word group came between).  None when a gap needs
+        more than one wrap word.
+        """
         n = t.size
-        last_hi = self._last_t >> k.TIMESTAMP_BITS
-        wrapping = int(t[-1]) >> k.TIMESTAMP_BITS != last_hi
         prev_t = np.empty(n, dtype=np.int64)
         prev_t[0] = self._last_t
         prev_t[1:] = t[:-1]
-        if wrapping:
-            wraps = (t >> k.TIMESTAMP_BITS) - (prev_t >> k.TIMESTAMP_BITS)
-            if int(wraps.max()) > 4095:
-                # A gap of more than 134 s: split so no wrap word holds more than 4095.
-                i = int(np.argmax(wraps > 4095))
-                out = [self._events(t[:i], row[:i], col_w[:i])] if i else []
-                out.append(self._group(int(t[i]), np.empty(0, dtype=np.uint16)))
-                out.append(self._events(t[i:], row[i:], col_w[i:]))
-                return np.concatenate(out)
-        new_t = t != prev_t
         prev_row = np.empty(n, dtype=np.int32)
         prev_row[0] = self._last_x
         prev_row[1:] = row[:-1]
-        low = (t & 0x7FFF).astype(np.uint16)
-        # One row of candidate words per event, kept where needed, read out row-major:
-        # [wrap] [timestamp] [row] column, exactly the multiplexer's order.
-        cols = 4 if wrapping else 3
-        mat = np.empty((n, cols), dtype=np.uint16)
-        mask = np.empty((n, cols), dtype=bool)
-        c = 0
-        if wrapping:
-            mat[:, 0] = 0x7000 | wraps
-            mask[:, 0] = wraps > 0
-            c = 1
-        mat[:, c] = 0x8000 | low
-        mat[:, c + 1] = 0x1000 | row
-        mat[:, c + 2] = col_w
-        mask[:, c] = new_t & (low != 0)
-        mask[:, c + 1] = new_t | (row != prev_row)
-        mask[:, c + 2] = True
+        if restart_at.size:
+            prev_t[restart_at] = restart_t
+            prev_row[restart_at] = -1
+        # Times only grow, so a wrap happens somewhere iff the run ends in a later epoch.
+        if int(t[-1]) >> k.TIMESTAMP_BITS != self._last_t >> k.TIMESTAMP_BITS:
+            wraps = (t >> k.TIMESTAMP_BITS) - (prev_t >> k.TIMESTAMP_BITS)
+            wrap_at = np.flatnonzero(wraps)
+            wraps = wraps[wrap_at]
+            if wrap_at.size and int(wraps.max()) > 4095:
+                return None
+        else:
+            wrap_at = np.empty(0, dtype=np.intp)
+        new_t = t != prev_t
+        new_row = row != prev_row
+        new_row |= new_t
+        ts_at = np.flatnonzero(new_t)
+        low = (t[ts_at] & 0x7FFF).astype(np.uint16)
+        # A timestamp word of value 0 is never sent: a wrap word already says it.
+        nonzero = low != 0
+        ts_at, low = ts_at[nonzero], low[nonzero]
+        row_at = np.flatnonzero(new_row)
+        end = new_row.astype(np.int32)
+        end += 1
+        end[ts_at] += 1
+        if wrap_at.size:
+            end[wrap_at] += 1
+        np.cumsum(end, out=end)
+        words: U16 = np.empty(int(end[-1]), dtype=np.uint16)
+        end -= 1
+        words[end] = col_w
+        # A new time always starts a new row transaction: [wrap] timestamp row column.
+        words[end[row_at] - 1] = row[row_at] | 0x1000
+        words[end[ts_at] - 2] = low | 0x8000
+        if wrap_at.size:
+            first = end[wrap_at] - 2
+            first[np.isin(wrap_at, ts_at, assume_unique=True)] -= 1
+            words[first] = (wraps | 0x7000).astype(np.uint16)
         self._last_t = int(t[-1])
         self._last_x = int(row[-1])
-        return mat[mask]
+        return words, end
 
 
 def _wrap_words(wraps: int) -> U16:

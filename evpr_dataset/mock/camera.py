@@ -488,6 +488,23 @@ class MockCamera:
         """Device µs since power-on (only advances while streaming)."""
         return self._stream.device_us
 
+    @property
+    def scene_over(self) -> bool:
+        """True once a scene of finite length has ended and all its data was sent.
+
+        A real camera never runs out of scene; a mocked one streaming a finite scene (a
+        simulated traverse, ``duration_s=``) sends nothing more after its end, and says
+        so here so that a recording of it can finish by itself.
+        """
+        with self._lock:
+            return self._scene_done() and not self._out
+
+    def _scene_done(self) -> bool:
+        s = self._stream
+        duration = getattr(self.scene, "duration_us", None)
+        return (duration is not None and s.scene_origin_us is not None and not s.pending
+                and s.device_us - s.scene_origin_us >= duration)
+
     def bulk_read(self, size: int, timeout_ms: int) -> bytes:
         """One bulk IN transfer on 0x82: up to ``size`` bytes, fewer on a short packet."""
         with self._cond:
@@ -513,7 +530,8 @@ class MockCamera:
                 n = int(self._rng.integers(1, n // 2 + 1)) * 2
             if f.odd_reads and n > 1:
                 n = int(self._rng.integers(0, (n - 1) // 2 + 1)) * 2 + 1
-            data = bytes(self._out[:n])
+            with memoryview(self._out) as view:
+                data = bytes(view[:n])
             del self._out[:n]
             self.bytes_sent += n
             return data
@@ -545,6 +563,11 @@ class MockCamera:
                 self.clock.wait(self._cond, 0.1 if remaining is None else remaining)
                 woken = self._changes != changes
                 continue
+            if self._scene_done():
+                # The scene is over: what is buffered goes out, then nothing more comes.
+                if self._out:
+                    return
+                raise _usb_error("timeout", _MSG["timeout"])
             s = self._stream
             late = False
             if self.speed > 0 and s.wall0 is not None:
@@ -612,6 +635,12 @@ class MockCamera:
         while s.pending and s.pending[0][0] < t1:
             t_abs, _, words = heapq.heappop(s.pending)
             due.append((max(t_abs, t0) - s.ts_base_us, words))
+        duration = getattr(self.scene, "duration_us", None)
+        if (duration is not None and t0 < origin + duration <= t1
+                and origin + duration - s.ts_base_us >= self._encoder.time_us):
+            # The scene is over: a last timestamp word carries the stream's time to its end
+            # (after the last event), so a host knows how long the scene was.
+            due.append((origin + duration - s.ts_base_us, np.empty(0, dtype=np.uint16)))
         words = self._encoder.encode(events, groups=due, until_us=t1 - s.ts_base_us,
                                      time_offset_us=shift)
         words = self._inject(words, step)

@@ -13,7 +13,9 @@ chunks, with no wall clock inside.
 
 from __future__ import annotations
 
+import functools
 import math
+import statistics
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +35,12 @@ from evpr_dataset.samples import (
 GRAVITY = 9.80665
 FOCAL_PX = 320.0
 """Assumed focal length (pixels) linking the bars' image speed to the IMU's pan rate."""
+_MEAN_EDGE_SIZE = 4.5
+"""Mean events per edge transaction (sizes 1-8, uniform)."""
+_EDGE_JITTER_PX = 0.7
+"""Standard deviation of an edge event's x about the edge, pixels."""
+_FLIP_OF_256 = 13
+"""Edge events with the other polarity, in 256ths (about 5 %)."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +64,13 @@ class SyntheticConfig:
     imu_rate_hz: float = 1000.0
     duration_us: int | None = None
     block_us: int = 10_000
+
+
+@functools.cache
+def _normal_table() -> npt.NDArray[np.float64]:
+    """Return the edge jitter (normal, sigma 0.7 px) at the 65536 quantiles of a 16-bit draw."""
+    inv = statistics.NormalDist(0.0, _EDGE_JITTER_PX).inv_cdf
+    return np.array([inv((i + 0.5) / 65536) for i in range(65536)])
 
 
 class SyntheticScene:
@@ -159,39 +174,59 @@ class SyntheticScene:
         The chip reads events out in row transactions: several pixels of one chip row (one
         output x) at one time.  Transactions arrive as one Poisson process per µs; each is
         an edge transaction (1-8 events) or a single noise event.
+
+        This runs at up to 12 Mev/s in real time beside the host's decoding, so it draws
+        raw 64-bit words and cuts them into the per-transaction choices (one draw feeds
+        several fields) and expands transactions to events in one structured ``repeat``.
         """
         cfg = self.config
-        mean_size = 4.5
-        edge_tx = cfg.edge_rate_hz / mean_size if cfg.bars else 0.0
+        edge_tx = cfg.edge_rate_hz / _MEAN_EDGE_SIZE if cfg.bars else 0.0
         noise_tx = cfg.noise_rate_hz
         rate = (edge_tx + noise_tx) / 1e6
         if rate <= 0:
             return empty_events()
-        per_us = rng.poisson(rate, b)
-        gt = t0 + np.repeat(np.arange(b, dtype=np.int64), per_us)
-        g = gt.size
+        g = int(rng.poisson(rate * b))
         if g == 0:
             return empty_events()
-        is_noise = rng.random(g) < noise_tx / (edge_tx + noise_tx)
-        sizes = np.where(is_noise, 1, rng.integers(1, 9, g, dtype=np.uint8))
-        gx = rng.integers(0, width, g, dtype=np.uint16)
-        gp = rng.integers(0, 2, g, dtype=np.uint8)
+        raw = rng.bit_generator.random_raw(g)
+        # The positions of g Poisson arrivals are independent and uniform over the block:
+        # a counting sort of uniform µs offsets gives the arrival times in order.
+        when = ((raw & np.uint64(0xFFFFFFFF)) * np.uint64(b)) >> np.uint64(32)
+        per_us = np.bincount(when.astype(np.intp), minlength=b)
+        gt = np.repeat(np.arange(t0, t0 + b, dtype=np.int64), per_us)
+        hi = (raw >> np.uint64(32)).astype(np.uint32)
+        # Bits 0-15: noise or edge; 16-18: edge size - 1; 19-26: polarity flip; 27-31 and
+        # the second word: which edge, noise x, noise polarity.
+        noise_share = noise_tx / (edge_tx + noise_tx)
+        is_noise = (hi & 0xFFFF) < round(noise_share * 65536)
+        sizes = ((hi >> 16) & 7).astype(np.uint8)
+        sizes += 1
+        sizes[is_noise] = 1
+        raw2 = rng.bit_generator.random_raw(g).view(np.uint16).reshape(g, 4)
+        x = ((raw2[:, 0] * np.uint32(width)) >> np.uint32(16)).astype(np.uint16)
+        pol = (raw2[:, 1] & 1).astype(np.uint8)
         if cfg.bars:
-            edge_idx = np.flatnonzero(~is_noise)
-            edge = rng.integers(0, 2 * cfg.bars, edge_idx.size)
-            bar = edge >> 1
-            left = self._bar_x0[bar] + cfg.bar_speed_px_s * (gt[edge_idx] / 1e6)
-            x = left + np.where(edge & 1, self._bar_w[bar], 0.0) + rng.normal(0, 0.7, bar.size)
-            gx[edge_idx] = np.mod(np.rint(x), width).astype(np.uint16)
+            edge = (raw2[:, 2] * np.uint32(2 * cfg.bars)) >> np.uint32(16)
+            # Left and right edges of every bar at the block start, moved per µs below;
+            # the shift by a whole width keeps the jittered positions positive.
+            lefts = (self._bar_x0 + cfg.bar_speed_px_s * (t0 / 1e6)) % width
+            edges_x = np.stack([lefts, lefts + self._bar_w], axis=1).ravel() + (width + 0.5)
+            ex = edges_x[edge]
+            ex += (gt - t0) * (cfg.bar_speed_px_s / 1e6)
+            ex += _normal_table()[raw2[:, 3]]
+            edge_x = ex.astype(np.int32)
+            edge_x %= width
+            np.copyto(x, edge_x, where=~is_noise, casting="unsafe")
             # A bright bar moving +x raises brightness (ON) at its leading, right edge and
             # lowers it (OFF) at its trailing edge; a few events have the other polarity.
-            gp[edge_idx] = (edge & 1) ^ (rng.random(bar.size) < 0.05)
-        n = int(sizes.sum())
-        out = np.empty(n, dtype=EVENT_DTYPE)
-        out["t"] = np.repeat(gt, sizes)
-        out["x"] = np.repeat(gx, sizes)
-        out["y"] = rng.integers(0, height, n, dtype=np.uint16)
-        out["p"] = np.repeat(gp, sizes)
+            edge_p = ((edge & 1) ^ (((hi >> 19) & 0xFF) < _FLIP_OF_256)).astype(np.uint8)
+            np.copyto(pol, edge_p, where=~is_noise)
+        tx = np.empty(g, dtype=EVENT_DTYPE)
+        tx["t"] = gt
+        tx["x"] = x
+        tx["p"] = pol
+        out = np.repeat(tx, sizes)
+        out["y"] = rng.integers(0, height, out.size, dtype=np.uint16)
         return out
 
     # -- frames and IMU ------------------------------------------------------------------

@@ -87,13 +87,15 @@ def open_mock(camera: MockCamera, *, url: str = "mock://", **options: Any) -> Da
     """Open a :class:`Davis346` on ``camera`` through :class:`MockUsbBackend`.
 
     A camera with ``speed = 0`` runs as fast as it is read: the start sequence's waits are
-    skipped and a full queue makes the reader wait instead of dropping data.
+    skipped and a full queue makes the reader wait instead of dropping data.  A finite
+    scene ends the stream when it is over (:attr:`Davis346.stream_ended`).
     """
     backend = MockUsbBackend(camera)
     transport = UsbTransport.open(camera.identity.serial, backend=backend)
     free_running = camera.speed == 0
     options.setdefault("sleep", _no_sleep if free_running else time.sleep)
     options.setdefault("block_when_full", free_running)
+    options.setdefault("end_of_stream", lambda: camera.scene_over)
     return Davis346(transport, url=url, **options)
 
 

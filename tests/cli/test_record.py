@@ -132,3 +132,21 @@ def test_ctrl_c_finishes_the_file_and_exits_0(tmp_path: Path) -> None:
         assert s.complete and s.events > 0 and s.duration_s >= 0.25
         assert r.metadata["evpr.capture"]["stop_reason"] == "interrupted"
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_finite_scene_ends_the_recording_by_itself(tmp_path: Path) -> None:
+    out = tmp_path / "finite.mcap"
+    code, stdout, stderr = run(str(out), "--device", MOCK + "&duration_s=0.35",
+                               "--no-realtime", "--json")
+    assert code == 0, stderr
+    data = json.loads(stdout)
+    assert data["stop_reason"] == "ended" and data["error"] is None
+    assert data["duration_s"] == 0.35
+    assert "the camera's stream ended after" in stderr and "the scene is over" in stderr
+    with RecordingReader(out) as r:
+        assert r.summary().complete
+        ev = r.read_events()
+        t0 = r.metadata["evpr.device"]["clock"]["device_zero_unix_us"]
+        assert r.metadata["evpr.capture"]["stop_reason"] == "ended"
+    assert ev.size > 80_000
+    assert int(ev["t"][-1]) - t0 < 350_000 <= int(ev["t"][-1]) - t0 + 1000

@@ -19,8 +19,8 @@ from evpr_dataset.davis.device import Davis346, DeviceBatch
 from evpr_dataset.davis.errors import DeviceStateError, DeviceUrlError
 from evpr_dataset.davis.protocol import decode_registers
 from evpr_dataset.events import EVENT_DTYPE, join_events
-from evpr_dataset.mock import Faults, MockCamera, ReplayScene
-from evpr_dataset.samples import IMU_DTYPE
+from evpr_dataset.mock import Faults, MockCamera, ReplayScene, SyntheticScene
+from evpr_dataset.samples import IMU_DTYPE, SensorChunk
 from tests.davis.mockutil import HOST_T0_US, FakeHostClock, camera, device
 
 M = k.Module
@@ -47,12 +47,12 @@ def read_all(cam: Davis346) -> list[DeviceBatch]:
 
 
 def record_for(cam: Davis346, device_s: float) -> list[DeviceBatch]:
-    """Start, read until ``device_s`` of device time, stop, read the rest."""
+    """Start, read until ``device_s`` of device time (or the scene's end), stop, read the rest."""
     cam.start()
     out: list[DeviceBatch] = []
     assert cam.anchor is not None
     limit = cam.anchor.host_time_us + int(device_s * 1e6)
-    while not out or out[-1].end_time_us < limit:
+    while (not out or out[-1].end_time_us < limit) and not cam.stream_ended:
         batch = cam.read(timeout_s=2.0)
         if batch is not None:
             out.append(batch)
@@ -321,3 +321,21 @@ def test_block_when_full_waits_instead_of_dropping() -> None:
                 got.append(b)
         cam.stop()
         assert got[-1].dropped_transfers == 0 and got[-1].dropped_events == 0
+
+
+def test_a_failing_reader_is_an_error_not_the_end_of_the_stream() -> None:
+    class Broken(SyntheticScene):
+        def chunk(self, start_us: int, end_us: int) -> SensorChunk:
+            if start_us >= 50_000:
+                raise RuntimeError("scene bug")
+            return super().chunk(start_us, end_us)
+
+    got = 0
+    with device(MockCamera(Broken(seed=1))) as cam:
+        cam.start()
+        with pytest.raises(DeviceStateError, match=r"thread failed \(RuntimeError: scene bug"):
+            for _ in range(1000):
+                assert not cam.stream_ended
+                batch = cam.read(timeout_s=2.0)
+                got += 0 if batch is None else int(batch.events.size)
+    assert got > 0  # what came before the failure was delivered first

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -430,3 +431,63 @@ def test_output_is_time_ordered_and_independent_of_transfer_cuts(w: list[int],
     assert np.array_equal(ev, whole.events)
     assert np.concatenate([p.imu for p in parts]).tobytes() == whole.imu.tobytes()
     assert dec.stats.garbled_words == whole_dec.stats.garbled_words
+
+
+def _word_by_word(ev: EventArray, groups: list[tuple[int, list[int]]] | None = None
+                  ) -> list[int]:
+    """The multiplexer's rule (reference §5.4), one item at a time: [wraps] [timestamp]
+    [row] column for an event, [wraps] [timestamp] words for a word group (after the
+    events of equal time); a timestamp only when time moved and its low 15 bits are not
+    0, a row word when time moved, the row changed or a group came between (invert-XY:
+    the row is x)."""
+    items = [(t, 0, i) for i, t in enumerate(ev["t"].tolist())]
+    items += [(t, 1, i) for i, (t, _) in enumerate(groups or [])]
+    out: list[int] = []
+    last_t, last_row = 0, -1
+    for t, is_group, i in sorted(items):
+        wraps = (t >> 15) - (last_t >> 15)
+        while wraps > 0:
+            out.append(0x7000 | min(wraps, 4095))
+            wraps -= min(wraps, 4095)
+        if t != last_t and t & 0x7FFF:
+            out.append(0x8000 | (t & 0x7FFF))
+        if is_group:
+            out += (groups or [])[i][1]
+            last_t, last_row = t, -1
+            continue
+        x, y, p = int(ev["x"][i]), int(ev["y"][i]), int(ev["p"][i])
+        if t != last_t or x != last_row:
+            out.append(0x1000 | x)
+        out.append(0x2000 | (p << 12) | y)
+        last_t, last_row = t, x
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([0, 0, 0, 1, 7, 32_767, 32_768, 1 << 20, 200_000_000]),
+                          st.integers(0, 345), st.integers(0, 259), st.integers(0, 1)),
+                min_size=1, max_size=300))
+def test_vectorised_event_words_follow_the_word_by_word_rule(
+        steps: list[tuple[int, int, int, int]]) -> None:
+    ev = np.zeros(len(steps), dtype=EVENT_DTYPE)
+    ev["t"] = np.cumsum([s[0] for s in steps])
+    ev["x"] = [s[1] for s in steps]
+    ev["y"] = [s[2] for s in steps]
+    ev["p"] = [s[3] for s in steps]
+    half = len(steps) // 2
+    enc = Encoder()
+    words = np.concatenate([enc.encode(ev[:half]), enc.encode(ev[half:])]).tolist()
+    assert words == _word_by_word(ev)
+    # Word groups (IMU samples, frame parts) between, at and around the event times.
+    t = ev["t"].tolist()
+    groups = [(t[i] + d, [0x5000 | i, 0x5300 | d]) for i, d in
+              zip(range(0, len(t), 3), itertools.cycle([0, 1, 0, 40_000]))]
+    groups[0] = (0, [0x5001])
+    groups.append((t[-1] + 1, [0x5002]))
+    enc = Encoder()
+    cut = [g for g in groups if g[0] < t[half]]  # later ones follow events of equal time
+    words = np.concatenate([
+        enc.encode(ev[:half], groups=[(gt, np.array(w, dtype=np.uint16)) for gt, w in cut]),
+        enc.encode(ev[half:], groups=[(gt, np.array(w, dtype=np.uint16))
+                                      for gt, w in groups[len(cut):]])]).tolist()
+    assert words == _word_by_word(ev, groups)

@@ -272,3 +272,25 @@ def test_a_late_host_makes_the_real_time_camera_drop_dvs_events() -> None:
     assert (high << 32 | low) == cam.dvs_dropped
     write_reg(dev, M.MUX, 0, 0)
     assert read_reg(dev, M.MUX, 84) == 0  # statistics clear when the multiplexer stops
+
+
+def test_a_finite_scene_reports_its_end_after_its_last_data() -> None:
+    scene = SyntheticScene(SyntheticConfig(edge_rate_hz=2e5, noise_rate_hz=1e4,
+                                           duration_us=120_000), seed=1)
+    cam = MockCamera(scene)
+    dev = opened(cam)
+    _start(dev, (M.DVS, 3), (M.APS, 4))
+    dec = Decoder()
+    n = frames = 0
+    while not cam.scene_over:
+        assert cam.device_time_us() < 1_000_000, "the scene's end was never reported"
+        d = dec.decode(bytes(dev.read(0x82, 1 << 14, 100)))
+        n += d.events.size
+        frames += len(d.frames)
+        if d.events.size:
+            assert int(d.events["t"][-1]) < 120_000
+    assert n == scene.chunk(0, 120_000).events.size
+    assert frames == len(scene.chunk(0, 120_000).frames) == 3
+    with pytest.raises(usb.core.USBTimeoutError):
+        dev.read(0x82, 1 << 14, 100)  # nothing more comes
+    assert cam.scene_over

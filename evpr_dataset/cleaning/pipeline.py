@@ -72,6 +72,7 @@ METADATA_NAME = "evpr.cleaning"
 """Name of the metadata record a cleaned recording carries."""
 
 DEFAULT_BATCH_US = 100_000
+_SUBTRACT_BATCH = 1 << 20  # removed events gathered before their cells are counted
 TIMELINE_POINTS = 4000
 """Most points of the event-rate timeline kept for the report."""
 
@@ -326,6 +327,8 @@ class Cleaner:
         self.events_out = 0
         # Output counts = input counts minus what is removed (fewer events to count).
         self._after = detection.counts.ravel().copy()
+        self._removed_cells: list[npt.NDArray[np.uint32]] = []
+        self._removed_pending = 0
         bin_us = self.options.burst_bin_us
         span_bins = (detection.last_event_us - detection.first_event_us) // bin_us + 1
         self.timeline_bin_us = bin_us * max(1, math.ceil(span_bins / TIMELINE_POINTS))
@@ -372,10 +375,23 @@ class Cleaner:
             target[b0 : b0 + counts.size] += counts
 
     def _subtract(self, data: npt.NDArray[np.uint32]) -> None:
-        """Take removed events (their data words) off the output's counts."""
+        """Take removed events (their data words) off the output's counts.
+
+        Their cells are gathered and counted a few million at a time: one count over the
+        whole ``2·H·W`` image per piece would cost more than the cleaning itself.
+        """
         if data.size:
-            planes = plane_index_of_words(data, self._size)
-            self._after -= np.bincount(planes, minlength=self._after.size)
+            self._removed_cells.append(plane_index_of_words(data, self._size))
+            self._removed_pending += int(data.size)
+            if self._removed_pending >= _SUBTRACT_BATCH:
+                self._settle()
+
+    def _settle(self) -> None:
+        """Apply the gathered removals to the output's counts."""
+        if self._removed_cells:
+            cells = np.concatenate(self._removed_cells)
+            self._after -= np.bincount(cells, minlength=self._after.size)
+            self._removed_cells, self._removed_pending = [], 0
 
     def _hot(self, data: npt.NDArray[np.uint32]) -> npt.NDArray[np.bool_] | None:
         """Return which events lie on hot pixels (None when there are none)."""
@@ -443,6 +459,7 @@ class Cleaner:
         """Return the account of the run (call after :meth:`finish`)."""
         det = self.detection
         width, height = det.sensor_size
+        self._settle()
         return CleanResult(
             options=self.options, sensor_size=det.sensor_size, events_in=self.events_in,
             events_out=self.events_out, removed=dict(self.removed),

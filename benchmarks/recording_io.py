@@ -12,11 +12,14 @@ clustered on drifting edges, a bursty rate around 2 Mev/s) through
 * ``ros1_bag``: a ROS1 bag of ``dvs_msgs/EventArray`` (10 ms messages) written with
   ``rosbags`` and read back through its raw-bytes numpy path (the fastest way to read one).
 
-Every stage runs in a fresh child process so that its peak RSS is its own. Only the
-writer / reader calls are timed: generating the events is not, nor is building
-dv-processing's ``EventStore`` (it has no numpy constructor; per-event ``push_back`` is
-what a user would pay on top, so the dv peers get fewer events by default). ``ours`` is
-also run on a fifth of the events to show that peak memory does not grow with the file.
+Every stage runs in a fresh child process so that its peak RSS is its own. A write stage
+first builds its whole input in memory (the event blocks; for dv-processing its
+``EventStore`` objects, which have no numpy constructor — per-event ``push_back`` is what
+a user would pay on top, so the dv peers get fewer events by default), then times the
+writing alone, from the first call to the file's close: nothing else runs meanwhile, so
+work a writer leaves to background threads is inside the time.  Its memory figure is
+the peak RSS above that input.  ``ours`` is also run on a fifth of the events to show
+that peak memory does not grow with the file.
 
 The last line printed is one JSON object with every figure.
 """
@@ -50,6 +53,25 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _status_mb(field: str) -> float:
+    """A ``/proc/self/status`` memory field (VmRSS, VmHWM) in MB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) / 1024.0
+    raise SystemExit(f"/proc/self/status has no {field}")
+
+
+def _input_ready() -> float:
+    """Reset the peak-RSS mark once the input is built; returns the RSS the input takes."""
+    Path("/proc/self/clear_refs").write_text("5")  # Linux: VmHWM := VmRSS
+    return _status_mb("VmRSS")
+
+
+def _writer_memory(input_mb: float) -> float:
+    """Peak RSS above the input since :func:`_input_ready`, MB."""
+    return _status_mb("VmHWM") - input_mb
+
+
 def _blocks(n: int) -> Iterator[EventArray]:
     return synthetic_blocks(n, seed=1)
 
@@ -60,15 +82,15 @@ def _blocks(n: int) -> Iterator[EventArray]:
 def ours_write(path: Path, n: int, compression: str = "zstd") -> dict[str, Any]:
     from evpr_dataset.recording import RecordingWriter
 
-    spent = 0.0
+    blocks = list(_blocks(n))
+    input_mb = _input_ready()
+    t0 = time.perf_counter()
     with RecordingWriter(path, overwrite=True, compression=compression) as rec:
-        for block in _blocks(n):
-            t0 = time.perf_counter()
+        for block in blocks:
             rec.write_events(block)
-            spent += time.perf_counter() - t0
-        t0 = time.perf_counter()
-    spent += time.perf_counter() - t0  # close(): the last chunks and the summary
-    return {"seconds": spent, "bytes": path.stat().st_size}
+    spent = time.perf_counter() - t0  # close() included: the last chunks and the summary
+    return {"seconds": spent, "bytes": path.stat().st_size,
+            "writer_rss_mb": _writer_memory(input_mb)}
 
 
 def ours_read(path: Path, n: int) -> dict[str, Any]:
@@ -104,17 +126,16 @@ def dv_write(path: Path, n: int, compression: str) -> dict[str, Any]:
 
     comp = {"lz4": dv.CompressionType.LZ4, "zstd": dv.CompressionType.ZSTD}[compression]
     config = dv.io.MonoCameraWriter.EventOnlyConfig("DAVIS346_bench", SENSOR, comp)
-    spent = 0.0
-    writer = dv.io.MonoCameraWriter(str(path), config)
-    for block in _blocks(n):
-        store = _dv_store(block)  # not timed: the writer's input
-        t0 = time.perf_counter()
-        writer.writeEvents(store)
-        spent += time.perf_counter() - t0
+    stores = [_dv_store(block) for block in _blocks(n)]  # the writer's input, not timed
+    input_mb = _input_ready()
     t0 = time.perf_counter()
+    writer = dv.io.MonoCameraWriter(str(path), config)
+    for store in stores:
+        writer.writeEvents(store)
     del writer  # the destructor flushes and closes the file
-    spent += time.perf_counter() - t0
-    return {"seconds": spent, "bytes": path.stat().st_size}
+    spent = time.perf_counter() - t0
+    return {"seconds": spent, "bytes": path.stat().st_size,
+            "writer_rss_mb": _writer_memory(input_mb)}
 
 
 def dv_read(path: Path, n: int) -> dict[str, Any]:
@@ -161,23 +182,21 @@ def bag_write(path: Path, n: int) -> dict[str, Any]:
     types = get_types_from_msg(_EVENT_MSG, "dvs_msgs/msg/Event")
     types.update(get_types_from_msg(_EVENT_ARRAY_MSG, "dvs_msgs/msg/EventArray"))
     store.register(types)
-    spent = 0.0
     seq = 0
     path.unlink(missing_ok=True)
+    blocks = list(_blocks(n))
+    input_mb = _input_ready()
     t0 = time.perf_counter()
     with Writer(path) as writer:
         conn = writer.add_connection("/dvs/events", "dvs_msgs/msg/EventArray", typestore=store)
-        spent += time.perf_counter() - t0
-        for block in _blocks(n):
-            t0 = time.perf_counter()
+        for block in blocks:
             cuts = np.flatnonzero(np.diff(block["t"] // BAG_MESSAGE_US)) + 1
             for part in np.split(block, cuts):
                 writer.write(conn, int(part["t"][-1]) * 1000, _ros1_payload(seq, part))
                 seq += 1
-            spent += time.perf_counter() - t0
-        t0 = time.perf_counter()
-    spent += time.perf_counter() - t0
-    return {"seconds": spent, "bytes": path.stat().st_size}
+    spent = time.perf_counter() - t0
+    return {"seconds": spent, "bytes": path.stat().st_size,
+            "writer_rss_mb": _writer_memory(input_mb)}
 
 
 def bag_read(path: Path, n: int) -> dict[str, Any]:
@@ -275,14 +294,14 @@ def main() -> None:
                 "write_mev_s": n / w["seconds"] / 1e6,
                 "read_mev_s": n / r["seconds"] / 1e6,
                 "bytes_per_event": w["bytes"] / n,
-                "write_peak_rss_mb": w["peak_rss_mb"],
+                "write_peak_rss_mb": w["writer_rss_mb"],  # above the input held in memory
                 "read_peak_rss_mb": r["peak_rss_mb"],
             }
             f = figures[name]
             print(
                 f"{name:10s} {n / 1e6:6.1f} M events  write {f['write_mev_s']:6.1f} Mev/s  "
                 f"read {f['read_mev_s']:6.1f} Mev/s  {f['bytes_per_event']:5.2f} B/event  "
-                f"peak RSS write {f['write_peak_rss_mb']:6.0f} MB "
+                f"peak RSS write (above input) {f['write_peak_rss_mb']:5.0f} MB "
                 f"read {f['read_peak_rss_mb']:6.0f} MB",
                 flush=True,
             )

@@ -141,6 +141,27 @@ class BurstStats:
                 "max_active_fraction": self.max_active_fraction}
 
 
+def _accept_batch(
+    first: int, last: int, origin_us: int | None, last_t: int | None
+) -> tuple[int, int]:
+    """Check a batch spanning ``first..last`` µs; return the bin origin and the new last time.
+
+    The origin is fixed by the first batch's first event unless it was given.
+    """
+    if last_t is not None and first < last_t:
+        raise CleaningError(
+            f"batches are out of time order: t={first} µs after t={last_t} µs; "
+            "pass batches sorted by time"
+        )
+    origin = first if origin_us is None else origin_us
+    if first < origin:
+        raise CleaningError(
+            f"event at t={first} µs lies before the bin origin {origin} µs "
+            "(the first event of the recording)"
+        )
+    return origin, last
+
+
 class BinCutter:
     """Re-cut a time-ordered stream of batches into pieces that end on bin boundaries.
 
@@ -167,19 +188,8 @@ class BinCutter:
             return []
         t = events["t"]
         first = int(t[0])
-        if self._last_t is not None and first < self._last_t:
-            raise CleaningError(
-                f"batches are out of time order: t={first} µs after t={self._last_t} µs; "
-                "pass batches sorted by time"
-            )
-        self._last_t = int(t[-1])
-        if self.origin_us is None:
-            self.origin_us = first
-        if first < self.origin_us:
-            raise CleaningError(
-                f"event at t={first} µs lies before the bin origin {self.origin_us} µs "
-                "(the first event of the recording)"
-            )
+        self.origin_us, self._last_t = _accept_batch(first, int(t[-1]), self.origin_us,
+                                                     self._last_t)
         last_bin = self._bin(self._last_t)
         cut = int(np.searchsorted(t, self.origin_us + last_bin * self.bin_us, "left"))
         pieces: list[EventArray] = []
@@ -226,19 +236,8 @@ class WordBinCutter:
         if t.size == 0:
             return []
         first = int(t[0])
-        if self._last_t is not None and first < self._last_t:
-            raise CleaningError(
-                f"batches are out of time order: t={first} µs after t={self._last_t} µs; "
-                "pass batches sorted by time"
-            )
-        self._last_t = int(t[-1])
-        if self.origin_us is None:
-            self.origin_us = first
-        if first < self.origin_us:
-            raise CleaningError(
-                f"event at t={first} µs lies before the bin origin {self.origin_us} µs "
-                "(the first event of the recording)"
-            )
+        self.origin_us, self._last_t = _accept_batch(first, int(t[-1]), self.origin_us,
+                                                     self._last_t)
         origin, step = self.origin_us, self.bin_us
         last_bin = (self._last_t - origin) // step
         cut = int(np.searchsorted(t, origin + last_bin * step, "left"))

@@ -58,7 +58,6 @@ from evpr_dataset.cleaning.hotpixels import (
     read_hot_pixels,
 )
 from evpr_dataset.events import (
-    EVENT_DTYPE,
     EventArray,
     SensorSize,
     join_events,
@@ -471,11 +470,6 @@ class Cleaner:
             timeline_out=self._tl_out.copy(), copied=dict(copied or {}), source=source,
             target=target,
         )
-
-
-def _records(events: EventArray) -> npt.NDArray[np.void]:
-    """View events as opaque records, which numpy copies whole instead of field by field."""
-    return np.ascontiguousarray(events).view(f"V{EVENT_DTYPE.itemsize}")
 
 
 def _hot_from_file(options: CleanOptions, sensor_size: SensorSize) -> HotPixels | None:

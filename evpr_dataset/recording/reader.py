@@ -376,17 +376,13 @@ class RecordingReader:
             if pieces:
                 next_cut += ((int(pieces[0][1][0]) - next_cut) // batch_us + 1) * batch_us
 
-    def _event_pieces(
+    def _event_chunks(
         self, start_us: int | None, end_us: int | None
-    ) -> Iterator[tuple[EventArray, npt.NDArray[np.int64], int]]:
-        """Yield ``(events, t, final_us)`` per chunk (``t`` a contiguous copy of the times).
-
-        ``final_us`` is the log time of the piece's last packet: packets come in time order
-        and hold no event before their log time, so no later piece has events before it.
-        """
+    ) -> tuple[int, int | None, int | None, list[ChunkRef]] | None:
+        """Return the event channel, the log-time range and the chunks to read (None: none)."""
         ch_id = self._topic_ids.get("events")
         if ch_id is None:
-            return
+            return None
         # A packet starts at its first event and spans less than packet_us, so packets
         # logged up to packet_us before start_us may still hold events of the interval.
         start_ns = None
@@ -395,6 +391,20 @@ class RecordingReader:
         end_ns = None if end_us is None else end_us * 1000
         wanted = frozenset((ch_id,))
         refs = [r for r in self._index.chunks if self._chunk_matches(r, wanted, start_ns, end_ns)]
+        return ch_id, start_ns, end_ns, refs
+
+    def _event_pieces(
+        self, start_us: int | None, end_us: int | None
+    ) -> Iterator[tuple[EventArray, npt.NDArray[np.int64], int]]:
+        """Yield ``(events, t, final_us)`` per chunk (``t`` a contiguous copy of the times).
+
+        ``final_us`` is the log time of the piece's last packet: packets come in time order
+        and hold no event before their log time, so no later piece has events before it.
+        """
+        plan = self._event_chunks(start_us, end_us)
+        if plan is None:
+            return
+        ch_id, start_ns, end_ns, refs = plan
         last_log = -1
         def work(ref: ChunkRef) -> tuple[EventArray, npt.NDArray[np.int64], int, int]:
             records = decompress_chunk(self._stream, ref, self._what, verify_crc=self.verify_crc)
@@ -450,15 +460,10 @@ class RecordingReader:
         change shared state; its results come back in chunk order.  This is the fast
         way to compute statistics over a whole recording: no event array is built.
         """
-        ch_id = self._topic_ids.get("events")
-        if ch_id is None:
+        plan = self._event_chunks(start_us, end_us)
+        if plan is None:
             return
-        start_ns = None
-        if start_us is not None and self.packet_us > 0:
-            start_ns = (start_us - self.packet_us) * 1000
-        end_ns = None if end_us is None else end_us * 1000
-        wanted = frozenset((ch_id,))
-        refs = [r for r in self._index.chunks if self._chunk_matches(r, wanted, start_ns, end_ns)]
+        ch_id, start_ns, end_ns, refs = plan
 
         def trimmed(
             t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]

@@ -335,16 +335,10 @@ class BurstScanner:
         if t.size == 0:
             return
         t = np.ascontiguousarray(t)
-        first = int(t[0])
-        if self._cutter.origin_us is None:
-            self._cutter.origin_us = first
-        if self._last_t is not None and first < self._last_t:
-            raise CleaningError(
-                f"batches are out of time order: t={first} µs after t={self._last_t} µs; "
-                "pass batches sorted by time"
-            )
-        self._last_t = int(t[-1])
-        b0, counts = bin_counts(t, self._cutter.origin_us, self.rule.bin_us)
+        origin, self._last_t = _accept_batch(int(t[0]), int(t[-1]), self._cutter.origin_us,
+                                             self._last_t)
+        self._cutter.origin_us = origin
+        b0, counts = bin_counts(t, origin, self.rule.bin_us)
         if self._held is not None:
             if self._held[0] == b0:
                 counts[0] += self._held[1]

@@ -143,3 +143,21 @@ def test_cutter_releases_complete_bins_only() -> None:
 def test_bad_rules(kwargs: dict[str, float | None], needle: str) -> None:
     with pytest.raises(CleaningError, match=needle):
         BurstRule(**kwargs)  # type: ignore[arg-type]
+
+
+def test_scanning_times_alone_equals_scanning_events_and_checks_order() -> None:
+    from evpr_dataset.cleaning.bursts import BurstScanner
+
+    data = planted()
+    whole = BurstScanner(SENSOR)
+    whole.add(data.events)
+    parts = BurstScanner(SENSOR)
+    for part in np.array_split(data.events["t"], 37):
+        parts.add_times(part)
+    assert parts.finish().to_dict() == whole.finish().to_dict()
+    late = BurstScanner(SENSOR)
+    late.add_times(data.events["t"][100:])
+    with pytest.raises(CleaningError, match="out of time order"):
+        late.add_times(data.events["t"][:100])
+    with pytest.raises(CleaningError, match="needs the events"):
+        BurstScanner(SENSOR, BurstRule(active_fraction=0.5)).add_times(data.events["t"])

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Generic, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -40,7 +40,7 @@ from evpr_dataset.cleaning._common import (
     mean_std,
     sum_squares,
 )
-from evpr_dataset.events import EventArray, SensorSize, empty_events, join_events, validate_events
+from evpr_dataset.events import EventArray, SensorSize, validate_events
 
 DEFAULT_BIN_US = 500
 DEFAULT_BURST_K = 5.0
@@ -162,76 +162,33 @@ def _accept_batch(
     return origin, last
 
 
-class BinCutter:
+Words = tuple["npt.NDArray[np.int64]", "npt.NDArray[np.uint32]"]
+"""Events as a recording stores them: times (µs) and ``libcaer`` data words."""
+
+_Payload = TypeVar("_Payload", bound="np.ndarray[Any, Any]")
+
+
+class TimedBinCutter(Generic[_Payload]):
     """Re-cut a time-ordered stream of batches into pieces that end on bin boundaries.
 
-    ``push`` returns the pieces of the bins that are complete; the last bin seen is held
-    back, since the next batch may add to it, and ``flush`` returns it.  Pieces are views
-    of the batches where possible: only a bin that straddles two batches is copied.
-    ``origin_us`` is fixed by the first event unless given.
+    A batch is its sorted times (int64 µs, contiguous) and a payload array of the same
+    length whose items go with them (data words, or the events themselves).  ``push``
+    returns ``(times, payload)`` pieces of the bins that are complete; the last bin seen
+    is held back, since the next batch may add to it, and ``flush`` returns it.  Pieces
+    are views of the batches where possible: only a bin that straddles two batches is
+    copied.  ``origin_us`` is fixed by the first event unless given.
     """
 
     def __init__(self, bin_us: int, origin_us: int | None = None) -> None:
         self.bin_us = int(bin_us)
         self.origin_us = origin_us
-        self._tail = empty_events()
+        self._tail: tuple[npt.NDArray[np.int64], _Payload] | None = None
         self._tail_bin = -1
         self._last_t: int | None = None
 
-    def _bin(self, t: int) -> int:
-        assert self.origin_us is not None
-        return (t - self.origin_us) // self.bin_us
-
-    def push(self, events: EventArray) -> list[EventArray]:
-        """Add a batch; return the pieces of the bins it completed (maybe none)."""
-        if events.size == 0:
-            return []
-        t = events["t"]
-        first = int(t[0])
-        self.origin_us, self._last_t = _accept_batch(first, int(t[-1]), self.origin_us,
-                                                     self._last_t)
-        last_bin = self._bin(self._last_t)
-        cut = int(np.searchsorted(t, self.origin_us + last_bin * self.bin_us, "left"))
-        pieces: list[EventArray] = []
-        start = 0
-        if self._tail.size:
-            if self._bin(first) == self._tail_bin:
-                # The batch continues the held-back bin: join just that bin's events.
-                start = int(np.searchsorted(
-                    t, self.origin_us + (self._tail_bin + 1) * self.bin_us, "left"))
-                if start == events.size:
-                    self._tail = join_events((self._tail, events))
-                    return []
-                pieces.append(join_events((self._tail, events[:start])))
-            else:
-                pieces.append(self._tail)
-        if cut > start:
-            pieces.append(events[start:cut])
-        self._tail = events[max(cut, start):].copy()
-        self._tail_bin = last_bin
-        return pieces
-
-    def flush(self) -> list[EventArray]:
-        """Return the held-back events (the last bin)."""
-        out, self._tail = self._tail, empty_events()
-        return [out] if out.size else []
-
-
-Words = tuple["npt.NDArray[np.int64]", "npt.NDArray[np.uint32]"]
-"""Events as a recording stores them: times (µs) and ``libcaer`` data words."""
-
-
-class WordBinCutter:
-    """:class:`BinCutter` for events given as times and data words (see :data:`Words`)."""
-
-    def __init__(self, bin_us: int, origin_us: int | None = None) -> None:
-        self.bin_us = int(bin_us)
-        self.origin_us = origin_us
-        self._tail: Words = (np.empty(0, np.int64), np.empty(0, np.uint32))
-        self._tail_bin = -1
-        self._last_t: int | None = None
-
-    def push(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> list[Words]:
+    def push(
+        self, t: npt.NDArray[np.int64], payload: _Payload
+    ) -> list[tuple[npt.NDArray[np.int64], _Payload]]:
         """Add a batch; return the pieces of the bins it completed (maybe none)."""
         if t.size == 0:
             return []
@@ -241,14 +198,15 @@ class WordBinCutter:
         origin, step = self.origin_us, self.bin_us
         last_bin = (self._last_t - origin) // step
         cut = int(np.searchsorted(t, origin + last_bin * step, "left"))
-        pieces: list[Words] = []
+        pieces: list[tuple[npt.NDArray[np.int64], _Payload]] = []
         start = 0
-        tail_t, tail_d = self._tail
-        if tail_t.size:
+        if self._tail is not None:
+            tail_t, tail_p = self._tail
             if (first - origin) // step == self._tail_bin:
                 # The batch continues the held-back bin: join just that bin's events.
                 start = int(np.searchsorted(t, origin + (self._tail_bin + 1) * step, "left"))
-                joined = np.concatenate((tail_t, t[:start])), np.concatenate((tail_d, data[:start]))
+                joined = (np.concatenate((tail_t, t[:start])),
+                          cast(_Payload, np.concatenate((tail_p, payload[:start]))))
                 if start == t.size:
                     self._tail = joined
                     return []
@@ -256,17 +214,40 @@ class WordBinCutter:
             else:
                 pieces.append(self._tail)
         if cut > start:
-            pieces.append((t[start:cut], data[start:cut]))
+            pieces.append((t[start:cut], cast(_Payload, payload[start:cut])))
         lo = max(cut, start)
-        self._tail = t[lo:].copy(), data[lo:].copy()
+        self._tail = t[lo:].copy(), cast(_Payload, payload[lo:].copy())
         self._tail_bin = last_bin
         return pieces
 
-    def flush(self) -> list[Words]:
+    def flush(self) -> list[tuple[npt.NDArray[np.int64], _Payload]]:
         """Return the held-back events (the last bin)."""
-        out = self._tail
-        self._tail = (np.empty(0, np.int64), np.empty(0, np.uint32))
-        return [out] if out[0].size else []
+        out, self._tail = self._tail, None
+        return [out] if out is not None and out[0].size else []
+
+
+class BinCutter:
+    """:class:`TimedBinCutter` for event arrays: pieces are events, cut on bin boundaries."""
+
+    def __init__(self, bin_us: int, origin_us: int | None = None) -> None:
+        self._cutter: TimedBinCutter[EventArray] = TimedBinCutter(bin_us, origin_us)
+
+    @property
+    def origin_us(self) -> int | None:
+        """Start of bin 0, µs (the first event's time unless given)."""
+        return self._cutter.origin_us
+
+    @origin_us.setter
+    def origin_us(self, value: int | None) -> None:
+        self._cutter.origin_us = value
+
+    def push(self, events: EventArray) -> list[EventArray]:
+        """Add a batch; return the pieces of the bins it completed (maybe none)."""
+        return [p for _t, p in self._cutter.push(np.ascontiguousarray(events["t"]), events)]
+
+    def flush(self) -> list[EventArray]:
+        """Return the held-back events (the last bin)."""
+        return [p for _t, p in self._cutter.flush()]
 
 
 def bin_counts(
@@ -406,7 +387,8 @@ class BurstRemover:
     def __init__(self, stats: BurstStats) -> None:
         self.stats = stats
         self._cutter = BinCutter(stats.rule.bin_us, stats.origin_us)
-        self._word_cutter = WordBinCutter(stats.rule.bin_us, stats.origin_us)
+        self._word_cutter: TimedBinCutter[npt.NDArray[np.uint32]] = TimedBinCutter(
+            stats.rule.bin_us, stats.origin_us)
         self._bursts: list[Burst] = []
         self._open: list[int] | None = None  # [first bin, last bin, events, peak]
 

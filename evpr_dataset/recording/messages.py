@@ -274,36 +274,16 @@ def pack_event_packet(
     frame_id: str,
     stamp_us: int | None = None,
 ) -> bytes:
-    """Serialise one ``EventPacket`` (encoding ``libcaer``) holding ``events``."""
-    words = encode_libcaer(events).view(np.uint8)
-    return pack_event_words(
-        words,
-        int(events["t"][0]),
-        seq=seq,
-        sensor_size=sensor_size,
-        frame_id=frame_id,
-        stamp_us=stamp_us,
-    )
-
-
-def pack_event_words(
-    words: npt.NDArray[np.uint8],
-    first_t_us: int,
-    *,
-    seq: int,
-    sensor_size: tuple[int, int],
-    frame_id: str,
-    stamp_us: int | None = None,
-) -> bytes:
-    """Serialise an ``EventPacket`` around already encoded ``libcaer`` words.
+    """Serialise one ``EventPacket`` (encoding ``libcaer``) holding ``events``.
 
     Equivalent to ``serialize(EVENT_PACKET_SPEC, ...)`` (a test checks it) but built with
-    a few ``struct`` calls, since it runs for every millisecond of a recording.
-    ``first_t_us`` is the first event's time; it fixes ``time_base``.
+    a few ``struct`` calls around the words, since it runs for every millisecond of a
+    recording (the writer itself uses :func:`event_packet_head` and a view of the words).
     """
+    words = encode_libcaer(events).view(np.uint8)
     head = event_packet_head(
         words.size,
-        first_t_us,
+        int(events["t"][0]),
         seq=seq,
         sensor_size=sensor_size,
         frame_id=frame_id,
@@ -486,50 +466,6 @@ def unpack_exposure(data: bytes | memoryview) -> tuple[int, int, int, int]:
 _IMU_BODY = struct.Struct("<37d")  # orientation 4, covariance 9, gyro 3, 9, accel 3, 9
 
 
-def _header_prefix(t_us: int, frame_id: str) -> tuple[bytes, int]:
-    """Return the encapsulation and std_msgs/Header bytes, and the CDR position after them."""
-    sec, rem_us = divmod(int(t_us), 1_000_000)
-    fid = frame_id.encode("utf-8") + b"\x00"
-    return b"\x00\x01\x00\x00" + _STAMP.pack(sec, rem_us * 1000, len(fid)) + fid, 12 + len(fid)
-
-
-def pack_imu(sample: np.void, frame_id: str) -> bytes:
-    """Serialise one IMU sample as ``sensor_msgs/Imu`` (orientation marked unknown).
-
-    Built with ``struct`` (equivalent to ``serialize(IMU_SPEC, ...)``, a test checks it):
-    an IMU at 1 kHz makes this one of the most frequent messages.
-    """
-    head, pos = _header_prefix(int(sample["t"]), frame_id)
-    body = _IMU_BODY.pack(
-        0.0,
-        0.0,
-        0.0,
-        1.0,
-        # -1 in element 0: the DAVIS346's IMU gives no orientation estimate (REP 145).
-        -1.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        float(sample["gx"]),
-        float(sample["gy"]),
-        float(sample["gz"]),
-        *_ZERO9,
-        float(sample["ax"]),
-        float(sample["ay"]),
-        float(sample["az"]),
-        *_ZERO9,
-    )
-    return head + b"\x00" * _pad(pos, 8) + body
-
-
-_ZERO9 = (0.0,) * 9
-
-
 def _stamped_layout(frame_id: str, n_doubles: int) -> tuple[np.dtype[np.void], bytes]:
     """Return a record dtype for a header-then-float64 message, and its fixed prefix.
 
@@ -572,12 +508,12 @@ def _stamped_batch(
 def pack_imu_batch(samples: npt.NDArray[np.void], frame_id: str) -> list[bytes]:
     """Serialise IMU samples as ``sensor_msgs/Imu`` messages, one per sample.
 
-    The same bytes as :func:`pack_imu` per sample (a test checks it), built with one
-    numpy array per batch: IMU at 1 kHz is a recording's most frequent message.
+    Equivalent to ``serialize(IMU_SPEC, ...)`` per sample (a test checks it), built with
+    one numpy array per batch: IMU at 1 kHz is a recording's most frequent message.
     """
     values = np.zeros((samples.size, 37), dtype=np.float64)
     values[:, 3] = 1.0
-    values[:, 4] = -1.0  # no orientation estimate (REP 145), as in pack_imu
+    values[:, 4] = -1.0  # the DAVIS346's IMU gives no orientation estimate (REP 145)
     for col, name in ((13, "gx"), (14, "gy"), (15, "gz"), (25, "ax"), (26, "ay"), (27, "az")):
         values[:, col] = samples[name]
     return _stamped_batch(samples["t"].astype(np.int64), frame_id, values)
@@ -613,14 +549,6 @@ def unpack_imu(data: bytes | memoryview) -> npt.NDArray[np.void]:
     out = np.zeros(1, dtype=IMU_DTYPE)
     out[0] = (t, ax, ay, az, gx, gy, gz, np.nan)
     return out
-
-
-def pack_temperature(t_us: int, temperature_c: float, frame_id: str) -> bytes:
-    """Serialise a ``sensor_msgs/Temperature`` (variance 0 = unknown)."""
-    return serialize(
-        TEMPERATURE_SPEC,
-        {"header": header(t_us, frame_id), "temperature": temperature_c, "variance": 0.0},
-    )
 
 
 def unpack_temperature(data: bytes | memoryview) -> tuple[int, float]:

@@ -163,14 +163,14 @@ def test_fast_imu_codec_equals_the_generic_one(frame_id: str) -> None:
             "linear_acceleration_covariance": [0.0] * 9,
         },
     )
-    assert msgs.pack_imu(sample[0], frame_id) == generic
+    assert msgs.pack_imu_batch(sample, frame_id) == [generic]
     assert msgs.parse_imu(generic) == (T0_US + 1234, 1.0, -2.0, 9.81, 0.1, 0.2, -0.3)
     with pytest.raises(RecordingError, match="truncated"):
         msgs.parse_imu(generic[:-8])
 
 
 @pytest.mark.parametrize("frame_id", ["", "davis", "imu_link0"])
-def test_batch_packing_of_imu_and_temperature_matches_the_per_message_forms(
+def test_batch_packing_of_imu_and_temperature_equals_the_generic_codec(
     frame_id: str,
 ) -> None:
     from evpr_dataset.samples import IMU_DTYPE
@@ -180,10 +180,31 @@ def test_batch_packing_of_imu_and_temperature_matches_the_per_message_forms(
     samples["t"] = T0_US + np.sort(rng.integers(0, 10**9, 40))
     for name in ("ax", "ay", "az", "gx", "gy", "gz", "temperature_c"):
         samples[name] = rng.normal(size=40)
-    batch = msgs.pack_imu_batch(samples, frame_id)
-    assert batch == [msgs.pack_imu(s, frame_id) for s in samples]
-    temps = msgs.pack_temperature_batch(samples["t"], samples["temperature_c"], frame_id)
-    assert temps == [
-        msgs.pack_temperature(int(s["t"]), float(s["temperature_c"]), frame_id) for s in samples
+
+    def vec(s: np.void, a: str, b: str, c: str) -> dict[str, float]:
+        return {"x": float(s[a]), "y": float(s[b]), "z": float(s[c])}
+
+    imu = [
+        serialize(msgs.IMU_SPEC, {
+            "header": msgs.header(int(s["t"]), frame_id),
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            "orientation_covariance": [-1.0] + [0.0] * 8,
+            "angular_velocity": vec(s, "gx", "gy", "gz"),
+            "angular_velocity_covariance": [0.0] * 9,
+            "linear_acceleration": vec(s, "ax", "ay", "az"),
+            "linear_acceleration_covariance": [0.0] * 9,
+        })
+        for s in samples
     ]
+    assert msgs.pack_imu_batch(samples, frame_id) == imu
+    temps = [
+        serialize(msgs.TEMPERATURE_SPEC, {"header": msgs.header(int(s["t"]), frame_id),
+                                          "temperature": float(s["temperature_c"]),
+                                          "variance": 0.0})
+        for s in samples
+    ]
+    got = msgs.pack_temperature_batch(samples["t"], samples["temperature_c"], frame_id)
+    assert got == temps
+    assert [msgs.unpack_temperature(m) for m in got] == [
+        (int(s["t"]), float(s["temperature_c"])) for s in samples]
     assert msgs.pack_imu_batch(samples[:0], frame_id) == []

@@ -3,18 +3,26 @@
 Runs what ``evpr-dataset record OUT --device mock://?rate=12e6 --duration 60`` runs, in
 this process: the mock produces 12 Mev/s of moving-edge traffic (plus 25 fps frames and a
 1 kHz IMU) on the wall clock, the driver's reader thread reads it over the pyusb
-backend, and the main thread decodes and writes the MCAP file.  Note that the mocked
-camera's own work (rendering the scene and encoding the word stream, done by the FPGA on
-a real camera) runs on the same CPU here, inside the reader thread.
+backend, and the main thread decodes and writes the MCAP file.
 
-Figures: events recorded; events lost (target 0) on the host, in transfers dropped from a
-full queue, and in the camera, counted by the FPGA's (here the mock's) DVS drop counter
-when the host reads too late; mean and max queue lag (time from a
-transfer's arrival to its decoding), CPU seconds of the reader thread (mock + USB
-reads + decoding) and of the whole process (with writing), CPU utilisation per core,
-output size, and the machine's 1-minute load average before and after (other programs
-sharing the cores make the host read late, which the camera answers with drops).
-The last line is one JSON object.
+A real camera renders nothing on the host; the mock does, in a child process of its own
+(``process=1``, the default for a real-time mock).  It is measured two ways, one after
+the other:
+
+* ``live``: the mock renders the scene and encodes it as it streams.  On a machine with
+  few cores this competes with the recorder for CPU (about half a core at 12 Mev/s).
+* ``loop``: the mock renders the first ``--loop-s`` seconds once (``loop_s=``) and then
+  replays those words, so the camera costs the host almost nothing and the figures are
+  the recorder's own.  The first second or so, while the loop renders, carries only
+  timestamps; the event rate is given over the whole duration and over the looping part.
+
+Figures per mode: events recorded; events lost (target 0) on the host, in transfers
+dropped from a full queue, and in the camera, counted by the FPGA's (here the mock's)
+DVS drop counter when the host reads too late; mean and max queue lag (a transfer's
+arrival to its decoding); CPU seconds of the recorder's process, of its reader thread
+(USB reads and decoding) and of the mocked camera's process; CPU utilisation per core;
+output size; the 1-minute load average before and after.  The last line is one JSON
+object with both modes.
 """
 
 from __future__ import annotations
@@ -26,26 +34,28 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import psutil
 
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.davis import DeviceConfig, capture, open_device
-from evpr_dataset.recording import RecordingWriter
+from evpr_dataset.recording import RecordingReader, RecordingWriter
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rate", type=float, default=12e6, help="DVS events per second")
-    ap.add_argument("--duration", type=float, default=60.0, help="seconds of recording")
-    ap.add_argument("--speed", type=float, default=1.0, help="device s per wall s")
-    ap.add_argument("--keep", type=Path, default=None, help="keep the recording here")
-    args = ap.parse_args()
-    url = f"mock://?scene=bars&seed=1&rate={args.rate:g}&speed={args.speed:g}"
+def _camera_process(proc: psutil.Process) -> psutil.Process | None:
+    """The mocked camera's child process (``process=1``), if there is one."""
+    children = proc.children()
+    return children[0] if children else None
+
+
+def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
+    """Record ``url`` for ``duration`` s of device time and return the figures."""
     proc = psutil.Process()
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
-        out = args.keep or Path(tmp) / "record_mock.mcap"
+        out = keep or Path(tmp) / "record_mock.mcap"
         psutil.cpu_percent(percpu=True)
         samples: list[list[float]] = []
         reader_cpu = [0.0]
@@ -64,44 +74,79 @@ def main() -> None:
         cpu0 = proc.cpu_times()
         wall0 = time.perf_counter()
         with open_device(url) as cam:
+            child = _camera_process(proc)
+            child0 = child.cpu_times() if child is not None else None
             cam.configure(DeviceConfig())
             with RecordingWriter(out, overwrite=True) as rec:
                 cam.start()
                 if cam._thread is not None and cam._thread.native_id is not None:
                     reader_id.append(cam._thread.native_id)
-                result = capture(cam, rec, duration_s=args.duration)
+                result = capture(cam, rec, duration_s=duration)
+            child1 = child.cpu_times() if child is not None else None
         wall = time.perf_counter() - wall0
         cpu1 = proc.cpu_times()
         stop.set()
         sampler.join()
         size = out.stat().st_size
+        with RecordingReader(out) as r:
+            per_second = [s.events for s in r.iter_stats()]
     cpu_total = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
-    dropped_events = result.dropped_events + result.device_dropped_events
+    child_cpu = None
+    if child0 is not None and child1 is not None:
+        child_cpu = round((child1.user - child0.user) + (child1.system - child0.system), 2)
+    streaming = [n for n in per_second if n > 0]
     per_core = [round(sum(c) / len(c), 1) for c in zip(*samples, strict=True)] if samples else []
-    figures = {
-        "benchmark": "record_mock", "url": url, "duration_s": result.duration_s,
-        "wall_s": round(wall, 2), "stop_reason": result.stop_reason,
-        "events": result.events, "event_rate_hz": round(result.events / result.duration_s),
+    lost = result.dropped_events + result.device_dropped_events
+    return {
+        "url": url, "duration_s": result.duration_s, "wall_s": round(wall, 2),
+        "stop_reason": result.stop_reason, "events": result.events,
+        "event_rate_hz": round(result.events / result.duration_s),
+        "event_rate_streaming_hz": round(float(np.median(streaming))) if streaming else 0,
+        "seconds_streaming": len(streaming),
         "frames": result.frames, "imu_samples": result.imu_samples,
+        "lost_events": lost, "lost_percent": round(100 * lost / max(1, result.events + lost), 2),
         "dropped_transfers": result.dropped_transfers, "dropped_bytes": result.dropped_bytes,
         "dropped_events": result.dropped_events,
         "device_dropped_events": result.device_dropped_events, "target_dropped_events": 0,
         "mean_queue_lag_ms": round(result.mean_lag_us / 1000, 2),
         "max_queue_lag_ms": round(result.max_lag_us / 1000, 2),
         "max_queue_depth": result.max_queue_depth,
-        "cpu_s_total": round(cpu_total, 2),
+        "cpu_s_recorder": round(cpu_total, 2),
         "cpu_s_reader_thread": round(reader_cpu[0], 2),
+        "cpu_s_camera_process": child_cpu,
         "cpu_per_core_percent": per_core, "cores": os.cpu_count(),
         "file_mb": round(size / 1e6, 1), "garbled_words": result.decoder.garbled_words,
+        "incomplete_frames": result.decoder.incomplete_frames,
         "load_average_1m_before": round(load_before, 2),
         "load_average_1m_after": round(os.getloadavg()[0], 2),
     }
-    print(f"{result.events:,} events in {result.duration_s:.1f} s "
-          f"({figures['event_rate_hz'] / 1e6:.2f} Mev/s), lost {dropped_events:,} events "
-          f"({result.dropped_transfers} transfers dropped on the host, "
-          f"{result.device_dropped_events:,} events dropped in the camera), queue lag mean "
-          f"{figures['mean_queue_lag_ms']} ms / max {figures['max_queue_lag_ms']} ms, "
-          f"CPU {cpu_total:.1f} s over {wall:.1f} s wall, per core {per_core} %")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rate", type=float, default=12e6, help="DVS events per second")
+    ap.add_argument("--duration", type=float, default=60.0, help="seconds of recording")
+    ap.add_argument("--speed", type=float, default=1.0, help="device s per wall s")
+    ap.add_argument("--loop-s", type=float, default=1.0,
+                    help="seconds of stream the loop mode renders once and replays")
+    ap.add_argument("--modes", nargs="+", choices=("live", "loop"), default=["live", "loop"])
+    ap.add_argument("--keep", type=Path, default=None, help="keep the last recording here")
+    args = ap.parse_args()
+    base = f"mock://?scene=bars&seed=1&rate={args.rate:g}&speed={args.speed:g}"
+    figures: dict[str, Any] = {"benchmark": "record_mock"}
+    for mode in args.modes:
+        url = base if mode == "live" else f"{base}&loop_s={args.loop_s:g}"
+        f = run_once(url, args.duration, args.keep)
+        figures[mode] = f
+        print(f"{mode}: {f['events']:,} events in {f['duration_s']:.1f} s "
+              f"({f['event_rate_hz'] / 1e6:.2f} Mev/s; {f['event_rate_streaming_hz'] / 1e6:.2f} "
+              f"Mev/s over the {f['seconds_streaming']} s that carried events), lost "
+              f"{f['lost_events']:,} events ({f['lost_percent']} %: "
+              f"{f['dropped_transfers']} transfers dropped on the host, "
+              f"{f['device_dropped_events']:,} events dropped in the camera), queue lag mean "
+              f"{f['mean_queue_lag_ms']} ms / max {f['max_queue_lag_ms']} ms, CPU recorder "
+              f"{f['cpu_s_recorder']} s, camera process {f['cpu_s_camera_process']} s over "
+              f"{f['wall_s']} s wall, per core {f['cpu_per_core_percent']} %", flush=True)
     print(json.dumps(figures))
 
 

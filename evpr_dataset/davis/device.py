@@ -277,6 +277,7 @@ class Davis346:
         read_timeout_ms: how long one bulk read may wait before the reader checks for stop.
         end_of_stream: asked after a read that brought nothing; True ends the stream (a
             simulated camera whose scene is over; a real camera streams until stopped).
+        on_close: called once the camera is closed (a simulated camera ends its process).
 
     """
 
@@ -288,6 +289,7 @@ class Davis346:
                  queue_transfers: int = DEFAULT_QUEUE_TRANSFERS,
                  block_when_full: bool = False, read_timeout_ms: int = 100,
                  end_of_stream: Callable[[], bool] | None = None,
+                 on_close: Callable[[], None] | None = None,
                  url: str = "") -> None:
         if transfer_bytes < 512 or transfer_bytes % 512:
             raise DeviceStateError(f"transfer_bytes = {transfer_bytes} must be a positive "
@@ -303,6 +305,7 @@ class Davis346:
         self.block_when_full = block_when_full
         self.read_timeout_ms = read_timeout_ms
         self._end_of_stream = end_of_stream
+        self._on_close = on_close
         self.config: DeviceConfig | None = None
         self.anchor: ClockAnchor | None = None
         self._queue = _Queue(queue_transfers)
@@ -321,6 +324,8 @@ class Davis346:
             self.info = self._identify()
         except BaseException:
             self.transport.close()
+            if on_close is not None:
+                on_close()
             raise
 
     @classmethod
@@ -633,7 +638,11 @@ class Davis346:
             self.stop()
         finally:
             self._closed = True
-            self.transport.close()
+            try:
+                self.transport.close()
+            finally:
+                if self._on_close is not None:
+                    self._on_close()
 
     @property
     def running(self) -> bool:

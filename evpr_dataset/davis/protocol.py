@@ -1043,6 +1043,16 @@ class Encoder:
         self._last_x = -1
         return np.array([RESET_WORD], dtype=np.uint16)
 
+    def resume_at(self, t_us: int) -> None:
+        """Continue after words sent from elsewhere brought a decoder to ``t_us``.
+
+        Those words must have sent the wraps up to ``t_us``; what they timed after the
+        last wrap is not known here, so the next group gets a timestamp word whenever it
+        is later than that wrap, and the next DVS event its row address.
+        """
+        self._last_t = (int(t_us) >> k.TIMESTAMP_BITS) << k.TIMESTAMP_BITS
+        self._last_x = -1
+
     # -- building blocks -------------------------------------------------------------------
 
     def frame_groups(self, frame: FrameToEncode) -> list[tuple[int, U16]]:

@@ -33,6 +33,7 @@ from evpr_dataset.mock.camera import (
     MockIdentity,
     WallClock,
 )
+from evpr_dataset.mock.process import ProcessCamera, process_mode_available
 from evpr_dataset.mock.registry import (
     MockError,
     SceneFactory,
@@ -47,14 +48,21 @@ from evpr_dataset.mock.scenes import (
     SyntheticScene,
     register_builtin_scenes,
 )
-from evpr_dataset.mock.url import mock_camera_from_url, open_mock, register_mock_scheme
+from evpr_dataset.mock.url import (
+    mock_camera_from_url,
+    mock_device_from_url,
+    open_mock,
+    register_mock_scheme,
+)
 
 register_builtin_scenes()
 register_mock_scheme()
 
 __all__ = [
     "ControlRecord", "Faults", "ManualClock", "MockCamera", "MockClock", "MockError",
-    "MockIdentity", "MockUsbBackend", "ReplayScene", "SceneFactory", "SceneOptions",
+    "MockIdentity", "MockUsbBackend", "ProcessCamera", "ReplayScene", "SceneFactory",
+    "SceneOptions",
     "SyntheticConfig", "SyntheticScene", "WallClock", "available_scenes", "make_scene",
-    "mock_camera_from_url", "open_mock", "register_scene",
+    "mock_camera_from_url", "mock_device_from_url", "open_mock", "process_mode_available",
+    "register_scene",
 ]

@@ -19,6 +19,10 @@ import usb.util
 
 from evpr_dataset.davis import constants as k
 from evpr_dataset.mock.camera import MockCamera
+from evpr_dataset.mock.process import ProcessCamera
+
+AnyCamera = MockCamera | ProcessCamera
+"""A camera model the backend serves: in this process, or in a child process."""
 
 
 @dataclass
@@ -85,32 +89,32 @@ class _EndpointDescriptor:
 
 
 class _Handle:
-    def __init__(self, camera: MockCamera) -> None:
+    def __init__(self, camera: AnyCamera) -> None:
         self.camera = camera
 
 
 class MockUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
     """A pyusb backend that enumerates the given mocked cameras (unplugged ones vanish)."""
 
-    def __init__(self, *cameras: MockCamera) -> None:
+    def __init__(self, *cameras: AnyCamera) -> None:
         super().__init__()
         self.cameras = list(cameras)
 
-    def add(self, camera: MockCamera) -> None:
+    def add(self, camera: AnyCamera) -> None:
         """Plug in another camera."""
         self.cameras.append(camera)
 
     # -- enumeration and descriptors -------------------------------------------------------
 
-    def enumerate_devices(self) -> list[MockCamera]:
+    def enumerate_devices(self) -> list[AnyCamera]:
         """List the cameras still connected."""
         return [c for c in self.cameras if c.connected]
 
-    def get_parent(self, dev: MockCamera) -> None:
+    def get_parent(self, dev: AnyCamera) -> None:
         """Cameras hang off a root hub that is not modelled."""
         return None
 
-    def get_device_descriptor(self, dev: MockCamera) -> _DeviceDescriptor:
+    def get_device_descriptor(self, dev: AnyCamera) -> _DeviceDescriptor:
         """Device descriptor: 152A:841A, bcdDevice = firmware version (reference §8.1)."""
         ident = dev.identity
         superspeed = ident.superspeed
@@ -125,20 +129,20 @@ class MockUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
             speed=usb.util.SPEED_SUPER if superspeed else usb.util.SPEED_HIGH,
         )
 
-    def get_configuration_descriptor(self, dev: MockCamera, config: int) -> _ConfigDescriptor:
+    def get_configuration_descriptor(self, dev: AnyCamera, config: int) -> _ConfigDescriptor:
         """Return the single configuration."""
         if config != 0:
             raise IndexError("configuration index out of range")
         return _ConfigDescriptor()
 
-    def get_interface_descriptor(self, dev: MockCamera, intf: int, alt: int, config: int
+    def get_interface_descriptor(self, dev: AnyCamera, intf: int, alt: int, config: int
                                  ) -> _InterfaceDescriptor:
         """Interface 0, vendor class, two endpoints."""
         if intf != 0 or alt != 0 or config != 0:
             raise IndexError("interface index out of range")
         return _InterfaceDescriptor()
 
-    def get_endpoint_descriptor(self, dev: MockCamera, ep: int, intf: int, alt: int,
+    def get_endpoint_descriptor(self, dev: AnyCamera, ep: int, intf: int, alt: int,
                                 config: int) -> _EndpointDescriptor:
         """EP 0x81 interrupt IN (64 bytes) and EP 0x82 bulk IN (1024/512 bytes)."""
         if intf != 0 or alt != 0 or config != 0 or ep not in (0, 1):
@@ -150,7 +154,7 @@ class MockUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
 
     # -- handles ---------------------------------------------------------------------------
 
-    def open_device(self, dev: MockCamera) -> _Handle:
+    def open_device(self, dev: AnyCamera) -> _Handle:
         """Open (fails with EACCES under the access-denied fault)."""
         dev.open()
         return _Handle(dev)
@@ -187,9 +191,8 @@ class MockUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
         """Bulk IN on 0x82 into ``buff``; returns the byte count."""
         if ep != k.EP_DATA_IN:
             raise usb.core.USBError("Invalid parameter", -2, 22)
-        data = dev_handle.camera.bulk_read(len(buff) * buff.itemsize, timeout)
-        memoryview(buff).cast("B")[: len(data)] = data
-        return len(data)
+        with memoryview(buff) as view, view.cast("B") as raw:
+            return dev_handle.camera.bulk_read_into(raw, timeout)
 
     def intr_read(self, dev_handle: _Handle, ep: int, intf: int, buff: array.array[int],
                   timeout: int) -> int:

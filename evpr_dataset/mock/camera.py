@@ -32,6 +32,7 @@ from evpr_dataset.davis import constants as k
 from evpr_dataset.davis.protocol import Encoder, FrameToEncode, ImuEncoding, StreamLayout
 from evpr_dataset.events import empty_events
 from evpr_dataset.mock.registry import MockError
+from evpr_dataset.mock.stream_loop import LOOP_STEP_US, StreamLoop, render_loop
 from evpr_dataset.samples import Frame, Scene
 
 U16 = npt.NDArray[np.uint16]
@@ -46,6 +47,10 @@ FX3_BUFFER_BYTES = 16 * 1024
 """Bytes per 1 ms below which the FX3's buffer does not fill before the early-packet
 timer (1 ms) commits a short packet; an assumption, the firmware's buffer size is not in
 the reference."""
+
+
+_YIELD_S = 0.0002
+"""How long a producer thread that runs behind lets go of the camera between steps."""
 
 
 class MockClock(Protocol):
@@ -279,18 +284,31 @@ class MockCamera:
         speed: device seconds per clock second; 0 = as fast as the host reads.
         clock: time source when ``speed > 0`` (default: the wall clock).
         step_us: device-time step (µs) in which data is produced.
+        loop_us: render this much of the stream once and replay it (a whole number of
+            timestamp wraps; see :mod:`evpr_dataset.mock.stream_loop`); the step is then
+            :data:`~evpr_dataset.mock.stream_loop.LOOP_STEP_US`.
 
     """
 
     def __init__(self, scene: Scene, *, identity: MockIdentity | None = None,
                  faults: Faults | None = None, seed: int = 0, speed: float = 0.0,
-                 clock: MockClock | None = None, step_us: int = 10_000) -> None:
+                 clock: MockClock | None = None, step_us: int = 10_000,
+                 loop_us: int | None = None) -> None:
         self.scene = scene
         self.identity = identity or MockIdentity()
         self.faults = faults or Faults()
         self.speed = float(speed)
         self.clock: MockClock = clock or WallClock()
         self.step_us = int(step_us)
+        self.loop_us = loop_us
+        if loop_us is not None:
+            if loop_us <= 0 or loop_us % k.TIMESTAMP_WRAP_US:
+                raise MockError(f"loop_us = {loop_us} must be a whole number of timestamp "
+                                f"wraps ({k.TIMESTAMP_WRAP_US} µs)")
+            if getattr(scene, "duration_us", None) is not None:
+                raise MockError("a looping mock needs a scene without an end (drop "
+                                "duration_s)")
+            self.step_us = LOOP_STEP_US
         if len(self.identity.serial) > k.SERIAL_MAX_CHARS:
             raise MockError(f"serial {self.identity.serial!r} is longer than "
                             f"{k.SERIAL_MAX_CHARS} characters")
@@ -303,6 +321,10 @@ class MockCamera:
                                     imu_orientation=self.identity.imu_orientation)
         self._encoder = Encoder(self._layout)
         self._out = bytearray()
+        # Guards _out alone (taken inside _lock, never around it): with the producer
+        # thread on, bulk reads take only this one, so that they are not held up for the
+        # whole of a step the producer makes under _lock.
+        self._out_cond = threading.Condition(threading.RLock())
         self._stream = _Stream()
         self.connected = True
         self.opened = False
@@ -317,6 +339,13 @@ class MockCamera:
         self.control_log: list[ControlRecord] = []
         self._debug_sent = False
         self._aps_timing: tuple[int, int] | None = None
+        self._pump: threading.Thread | None = None
+        self._pump_stop = False
+        self._light = False
+        self._awaited = 0
+        self._loop: StreamLoop | None = None
+        self._loop_key: tuple[int, ...] = ()
+        self._loop_start: int | None = None
 
     # -- USB-level state -------------------------------------------------------------------
 
@@ -341,6 +370,7 @@ class MockCamera:
             self.opened = False
             self.claimed = False
             self._cond.notify_all()
+            self._wake_readers()
 
     def set_configuration(self, value: int) -> None:
         """SET_CONFIGURATION."""
@@ -382,6 +412,7 @@ class MockCamera:
         with self._cond:
             self.connected = False
             self._cond.notify_all()
+            self._wake_readers()
 
     # -- registers -------------------------------------------------------------------------
 
@@ -409,7 +440,8 @@ class MockCamera:
         if (module, param) == (k.Module.MUX, k.Mux.TIMESTAMP_RESET) and reg.value:
             self._timestamp_reset()
         if (module, param) == (k.Module.USB, k.UsbParam.RUN) and not reg.value:
-            self._out.clear()  # a stopped USB FIFO discards what it held
+            with self._out_cond:
+                self._out.clear()  # a stopped USB FIFO discards what it held
         if (module, param) == (k.Module.MUX, k.Mux.RUN) and not reg.value:
             self.dvs_dropped = 0  # statistics clear while the module is stopped
         if not old_streaming and self._streaming():
@@ -419,9 +451,17 @@ class MockCamera:
             s.wall0 = self.clock.now()
             s.wall0_device_us = s.device_us
         self._cond.notify_all()
+        self._wake_readers()
+
+    def _wake_readers(self) -> None:
+        with self._out_cond:
+            self._out_cond.notify_all()
 
     def _timestamp_reset(self) -> None:
-        self._out += self._encoder.reset().tobytes()
+        self._loop_start = None  # a loop restarts right after the reset
+        words = self._encoder.reset().tobytes()
+        with self._out_cond:
+            self._out += words
         self._stream.ts_base_us = self._stream.device_us
 
     def control(self, request_type: int, request: int, value: int, index: int,
@@ -507,37 +547,61 @@ class MockCamera:
 
     def bulk_read(self, size: int, timeout_ms: int) -> bytes:
         """One bulk IN transfer on 0x82: up to ``size`` bytes, fewer on a short packet."""
-        with self._cond:
-            self._check()
-            if not self.claimed:
-                raise _usb_error("io", "Input/output error (interface not claimed)")
-            f = self.faults
-            self.bulk_reads += 1
-            if f.disconnect_after_reads is not None and self.bulk_reads > f.disconnect_after_reads:
-                self.connected = False
-                self._cond.notify_all()
-                raise _usb_error("nodev", _MSG["nodev"])
-            if self.halted:
-                raise _usb_error("pipe", _MSG["pipe"])
-            if f.stall_every and self.bulk_reads % f.stall_every == 0:
-                self.halted = True
-                raise _usb_error("pipe", _MSG["pipe"])
-            if f.timeout_every and self.bulk_reads % f.timeout_every == 0:
-                raise _usb_error("timeout", _MSG["timeout"])
-            self._fill(size, timeout_ms)
-            n = min(size, len(self._out))
-            if f.short_reads and n > 2:
-                n = int(self._rng.integers(1, n // 2 + 1)) * 2
-            if f.odd_reads and n > 1:
-                n = int(self._rng.integers(0, (n - 1) // 2 + 1)) * 2 + 1
-            with memoryview(self._out) as view:
-                data = bytes(view[:n])
-            del self._out[:n]
-            self.bytes_sent += n
+        with self._read_lock():
+            n = self._transfer(size, timeout_ms)
+            with self._out_cond:
+                with memoryview(self._out) as view:
+                    data = bytes(view[:n])
+                del self._out[:n]
             return data
+
+    def bulk_read_into(self, buffer: memoryview, timeout_ms: int) -> int:
+        """:meth:`bulk_read` into ``buffer`` (bytes); returns how many were written."""
+        with self._read_lock():
+            n = self._transfer(len(buffer), timeout_ms)
+            with self._out_cond:
+                with memoryview(self._out) as view:
+                    buffer[:n] = view[:n]
+                del self._out[:n]
+            return n
+
+    def _read_lock(self) -> threading.Condition:
+        # With the producer thread on, reads only touch _out (and the fault counters,
+        # which only the reading thread changes).
+        return self._out_cond if self._pump is not None else self._cond
+
+    def _transfer(self, size: int, timeout_ms: int) -> int:
+        """Apply the faults and wait for data; return how many of ``_out``'s bytes go."""
+        self._check()
+        if not self.claimed:
+            raise _usb_error("io", "Input/output error (interface not claimed)")
+        f = self.faults
+        self.bulk_reads += 1
+        if f.disconnect_after_reads is not None and self.bulk_reads > f.disconnect_after_reads:
+            self.connected = False
+            self._read_lock().notify_all()  # the lock this read holds
+            raise _usb_error("nodev", _MSG["nodev"])
+        if self.halted:
+            raise _usb_error("pipe", _MSG["pipe"])
+        if f.stall_every and self.bulk_reads % f.stall_every == 0:
+            self.halted = True
+            raise _usb_error("pipe", _MSG["pipe"])
+        if f.timeout_every and self.bulk_reads % f.timeout_every == 0:
+            raise _usb_error("timeout", _MSG["timeout"])
+        self._fill(size, timeout_ms)
+        n = min(size, len(self._out))
+        if f.short_reads and n > 2:
+            n = int(self._rng.integers(1, n // 2 + 1)) * 2
+        if f.odd_reads and n > 1:
+            n = int(self._rng.integers(0, (n - 1) // 2 + 1)) * 2 + 1
+        self.bytes_sent += n
+        return n
 
     def _fill(self, size: int, timeout_ms: int) -> None:
         deadline = None if timeout_ms <= 0 else self.clock.now() + timeout_ms / 1000.0
+        if self._pump is not None:
+            self._await_pump(size, deadline)
+            return
         light = False
         changes = self._changes
         woken = False
@@ -586,15 +650,185 @@ class MockCamera:
                         wait_s = min(wait_s, remaining)
                     self.clock.wait(self._cond, wait_s)
                     continue
-            before = len(self._out)
             # Data of a step that is already past waited in the camera; beyond what it
             # can hold, the FPGA drops DVS events.
-            self._step(drop_dvs=late and self._backlog > FIFO_BYTES)
-            produced = len(self._out) - before
+            produced = self._step(drop_dvs=late and self._backlog > FIFO_BYTES)
             self._backlog = self._backlog + produced if late else 0
             light = produced < FX3_BUFFER_BYTES * self.step_us / 1000
 
-    def _step(self, *, drop_dvs: bool = False) -> None:
+    # -- the chip on a thread of its own -------------------------------------------------
+
+    @property
+    def pumped(self) -> bool:
+        """Whether a producer thread makes the data (:meth:`start_pump`)."""
+        return self._pump is not None
+
+    def start_pump(self) -> None:
+        """Produce the stream on the clock in a thread of its own, read or not.
+
+        By default a real-time camera makes each step's data when a bulk read asks for
+        it.  With the pump, a thread makes it as the device clock reaches each step, as a
+        real camera's chip does whatever the host does; reads only take what is there.
+        The camera then holds up to :data:`FIFO_BYTES`; while more than that waits, new
+        DVS events are dropped (and counted) as the FPGA drops them.  Only for
+        ``speed > 0``: a camera on virtual time has no clock to run on.
+        """
+        if self.speed <= 0:
+            raise MockError("the producer thread needs a real-time camera (speed > 0)")
+        with self._cond:
+            if self._pump is not None:
+                return
+            self._pump_stop = False
+            self._pump = threading.Thread(target=self._pump_loop, name="mock-davis346-chip",
+                                          daemon=True)
+            self._pump.start()
+
+    def stop_pump(self) -> None:
+        """Stop the producer thread (reads then make the data again)."""
+        with self._cond:
+            pump, self._pump_stop = self._pump, True
+            self._cond.notify_all()
+        if pump is not None:
+            pump.join()
+        with self._cond:
+            self._pump = None
+
+    def _pump_loop(self) -> None:
+        with self._cond:
+            while not self._pump_stop:
+                s = self._stream
+                if (not self.connected or not self.opened or not self._streaming()
+                        or s.wall0 is None or self._scene_done()):
+                    self.clock.wait(self._cond, 0.1)
+                    continue
+                now = self.clock.now()
+                allowed = s.wall0_device_us + (now - s.wall0) * self.speed * 1e6
+                need = s.device_us + self.step_us - allowed
+                if need > 0:
+                    self.clock.wait(self._cond, need / (self.speed * 1e6))
+                    continue
+                if self._loop_wanted():
+                    self._render_outside_lock()
+                    continue
+                # A bulk read that waits is a transfer the camera streams into as data
+                # comes: its room is not the FIFO's to fill.
+                with self._out_cond:
+                    held = len(self._out) - self._awaited
+                produced = self._step(drop_dvs=held > FIFO_BYTES)
+                with self._out_cond:
+                    self._light = produced < FX3_BUFFER_BYTES * self.step_us / 1000
+                    self._out_cond.notify_all()
+                if need < -self.step_us:
+                    # Behind the clock, the loop makes steps back to back: let the host's
+                    # control requests in between (a lock has no queue).
+                    self._cond.release()
+                    try:
+                        time.sleep(_YIELD_S)
+                    finally:
+                        self._cond.acquire()
+
+    def _render_outside_lock(self) -> None:
+        """Render the loop without holding the camera (the host's requests go on)."""
+        assert self.loop_us is not None
+        key = self._content_key()
+        self._cond.release()
+        try:
+            loop = render_loop(self, self.loop_us)
+        finally:
+            self._cond.acquire()
+        if key == self._content_key():
+            self._install_loop(loop, key)
+
+    def _await_pump(self, size: int, deadline: float | None) -> None:
+        """Wait until the producer thread has ``size`` bytes, a short packet or nothing."""
+        self._awaited = size
+        try:
+            self._await_data(size, deadline)
+        finally:
+            self._awaited = 0
+
+    def _await_data(self, size: int, deadline: float | None) -> None:
+        changes = self._changes
+        while len(self._out) < size:
+            if not self.connected or not self.opened:
+                raise _usb_error("nodev", _MSG["nodev"])
+            streaming = self._streaming()
+            if self._out and (self._light or not streaming or self._scene_done()):
+                return  # a short packet ends the transfer
+            if not self._out and (self._scene_done()
+                                  or (not streaming and self._changes != changes)):
+                # Over, or the host changed a register while nothing streamed (it is
+                # stopping): the transfer ends without data.
+                raise _usb_error("timeout", _MSG["timeout"])
+            remaining = None if deadline is None else deadline - self.clock.now()
+            if remaining is not None and remaining <= 0:
+                if self._out:
+                    return
+                raise _usb_error("timeout", _MSG["timeout"])
+            self.clock.wait(self._out_cond, 0.1 if remaining is None else remaining)
+
+    # -- a rendered loop ---------------------------------------------------------------
+
+    def _content_key(self) -> tuple[int, ...]:
+        """Return the registers a rendered loop depends on."""
+        m = k.Module
+        content = (m.MUX, m.DVS, m.APS, m.IMU, m.EXTINPUT)
+        return tuple(reg.value for (module, _), reg in self._regs.items() if module in content)
+
+    def _loop_wanted(self) -> bool:
+        return (self.loop_us is not None and self._streaming() and self._producing()
+                and (self._loop is None or self._loop_key != self._content_key()))
+
+    def _install_loop(self, loop: StreamLoop, key: tuple[int, ...]) -> None:
+        self._loop, self._loop_key, self._loop_start = loop, key, None
+
+    def _loop_step(self, *, drop_dvs: bool) -> int:
+        """One step of a looping camera: the loop's words, or timestamps until it starts."""
+        s = self._stream
+        step = self.step_us
+        t0, t1 = s.device_us, s.device_us + step
+        faults = self.faults
+        if faults.reset_storm_per_s and self._rng.random() < faults.reset_storm_per_s * step / 1e6:
+            self._timestamp_reset()
+        if self._loop is not None and self._loop_key != self._content_key():
+            self._loop = None  # the configuration changed: render again
+        if self._pump is None and self._loop_wanted():
+            assert self.loop_us is not None
+            self._install_loop(render_loop(self, self.loop_us), self._content_key())
+        rel0 = t0 - s.ts_base_us
+        loop = self._loop
+        if loop is not None and (self._loop_start is None or rel0 < self._loop_start):
+            # Start on a wrap, on a step that is on time by a real-time clock: rendering
+            # took time, and the steps a clock that ran on meanwhile missed carry only
+            # timestamps (made back to back, events would flood the buffer).
+            start, late = rel0, False
+            if self.speed > 0 and s.wall0 is not None:
+                allowed = s.wall0_device_us + (self.clock.now() - s.wall0) * self.speed * 1e6
+                ahead = int(allowed) - s.ts_base_us
+                late = ahead > rel0 + 3 * step
+                start = max(start, ahead + step)
+            if self._loop_start is None or late:
+                wrap = k.TIMESTAMP_WRAP_US
+                self._loop_start = -(-start // wrap) * wrap
+        if loop is not None and self._loop_start is not None and rel0 >= self._loop_start:
+            drop = (drop_dvs and self._on(k.Module.MUX, k.Mux.DROP_DVS_ON_TRANSFER_STALL))
+            data, events = loop.step((rel0 - self._loop_start) // step, drop_dvs=drop)
+            if drop:
+                self.dvs_dropped += events
+            if faults.garbage_per_s or faults.wrap_storm_per_s:
+                data = self._inject(np.frombuffer(data, dtype=np.uint16), step).tobytes()
+            self._encoder.resume_at(t1 - s.ts_base_us)
+        else:
+            data = self._encoder.encode(empty_events(), until_us=t1 - s.ts_base_us).tobytes()
+        with self._out_cond:
+            self._out += data
+        s.device_us = t1
+        return len(data)
+
+    def _step(self, *, drop_dvs: bool = False) -> int:
+        """Make one step's data; return how many bytes it added to the stream."""
+        if self.loop_us is not None:
+            return self._loop_step(drop_dvs=drop_dvs)
         s = self._stream
         step = self.step_us
         t0 = s.device_us
@@ -644,8 +878,11 @@ class MockCamera:
         words = self._encoder.encode(events, groups=due, until_us=t1 - s.ts_base_us,
                                      time_offset_us=shift)
         words = self._inject(words, step)
-        self._out += words.tobytes()
+        data = words.tobytes()
+        with self._out_cond:
+            self._out += data
         s.device_us = t1
+        return len(data)
 
     def _push(self, t_abs: int, words: U16) -> None:
         s = self._stream

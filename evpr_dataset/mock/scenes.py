@@ -342,6 +342,8 @@ class ReplayScene:
         ev = time_slice(events, t0, None).copy()
         ev["t"] -= t0
         self._events = ev
+        # Contiguous, because searchsorted copies a strided field on every call.
+        self._t = np.ascontiguousarray(ev["t"])
         self._frames = tuple(
             Frame(f.t_us - t0, f.image, f.exposure_start_us - t0, f.exposure_end_us - t0,
                   f.encoding, f.index) for f in frames if f.exposure_start_us >= t0)
@@ -376,7 +378,8 @@ class ReplayScene:
         return self._slice(start_us, end_us)
 
     def _slice(self, start_us: int, end_us: int) -> SensorChunk:
-        ev = time_slice(self._events, start_us, end_us)
+        lo, hi = np.searchsorted(self._t, (start_us, end_us), side="left").tolist()
+        ev = self._events[lo: max(lo, hi)]
         frames = tuple(f for f in self._frames if start_us <= f.exposure_start_us < end_us)
         imu = self._imu[(self._imu["t"] >= start_us) & (self._imu["t"] < end_us)]
         sp = self._special[(self._special["t"] >= start_us) & (self._special["t"] < end_us)]

@@ -6,6 +6,13 @@ Device options (everything else goes to the scene):
 
 * ``scene`` (default ``bars``), ``seed`` (0), ``speed`` (device seconds per wall second;
   0 = as fast as the host reads; default 1, or what ``realtime=`` asks for);
+* ``process`` (1 = the camera's chip runs in a child process, as a real camera's runs
+  outside the host; the default for a real-time camera on the wall clock where the
+  platform can fork; 0 = in this process, which is what virtual time and injected clocks
+  use);
+* ``loop_s`` (seconds, 0 = off): render that much of the stream once (rounded up to whole
+  timestamp wraps of 32.768 ms) and replay it, so that the mock itself costs the host
+  almost nothing (throughput tests of the host side; the content repeats);
 * identity: ``serial``, ``firmware``, ``logic``, ``patch``, ``chip``, ``imu_type``,
   ``color`` (colour filter), ``aps_orientation``, ``imu_orientation``, ``usb2`` (1 =
   high speed), ``fx2`` (1 = the FX2 product ID 0x841B), ``master``;
@@ -25,7 +32,9 @@ from evpr_dataset.davis.device import Davis346, DeviceUrl, register_url_scheme
 from evpr_dataset.davis.transport import UsbTransport
 from evpr_dataset.mock.backend import MockUsbBackend
 from evpr_dataset.mock.camera import Faults, MockCamera, MockClock, MockIdentity
+from evpr_dataset.mock.process import ProcessCamera, process_mode_available
 from evpr_dataset.mock.registry import MockError, SceneOptions, make_scene
+from evpr_dataset.mock.stream_loop import loop_length_us
 from evpr_dataset.samples import Scene
 
 
@@ -36,11 +45,29 @@ def _no_sleep(seconds: float) -> None:
 def mock_camera_from_url(url: DeviceUrl, *, realtime: bool | None = None,
                          clock: MockClock | None = None) -> MockCamera:
     """Build the :class:`MockCamera` a parsed ``mock://`` URL describes."""
+    return _camera_and_mode(url, realtime=realtime, clock=clock)[0]
+
+
+def mock_device_from_url(url: DeviceUrl, *, realtime: bool | None = None,
+                         clock: MockClock | None = None) -> MockCamera | ProcessCamera:
+    """Build the mocked camera a ``mock://`` URL describes (in a child process if asked)."""
+    camera, in_process = _camera_and_mode(url, realtime=realtime, clock=clock)
+    return camera if in_process else ProcessCamera(camera)
+
+
+def _camera_and_mode(url: DeviceUrl, *, realtime: bool | None,
+                     clock: MockClock | None) -> tuple[MockCamera, bool]:
     opts = SceneOptions("mock://", url.options)
     scene_name = opts.get_str("scene", "bars")
     seed = opts.get_int("seed", 0, minimum=0)
     default_speed = 1.0 if realtime in (None, True) else 0.0
     speed = opts.get_float("speed", default_speed, unit="x real time", minimum=0, maximum=1e6)
+    loop_s = opts.get_float("loop_s", 0.0, unit="s", minimum=0, maximum=600)
+    can_fork = speed > 0 and clock is None and process_mode_available()
+    in_child = opts.get_bool("process", can_fork)
+    if in_child and not can_fork:
+        raise MockError("process=1 needs a real-time mock (speed > 0) on the wall clock, on "
+                        "a platform that can fork; leave process out or set process=0")
     serial = url.target or opts.get_str("serial", "00000001")
     if len(serial) > k.SERIAL_MAX_CHARS or not serial.isascii():
         raise MockError(f"mock serial {serial!r} must be at most {k.SERIAL_MAX_CHARS} ASCII "
@@ -79,23 +106,33 @@ def mock_camera_from_url(url: DeviceUrl, *, realtime: bool | None = None,
     scene_options = {key: url.options[key] for key in url.options
                      if key not in set(opts._known)}
     scene: Scene = make_scene(scene_name, scene_options, seed=seed)
-    return MockCamera(scene, identity=identity, faults=faults, seed=seed, speed=speed,
-                      clock=clock)
+    camera = MockCamera(scene, identity=identity, faults=faults, seed=seed, speed=speed,
+                        clock=clock, loop_us=loop_length_us(loop_s) if loop_s else None)
+    return camera, not in_child
 
 
-def open_mock(camera: MockCamera, *, url: str = "mock://", **options: Any) -> Davis346:
+def open_mock(camera: MockCamera | ProcessCamera, *, url: str = "mock://", **options: Any
+              ) -> Davis346:
     """Open a :class:`Davis346` on ``camera`` through :class:`MockUsbBackend`.
 
     A camera with ``speed = 0`` runs as fast as it is read: the start sequence's waits are
     skipped and a full queue makes the reader wait instead of dropping data.  A finite
-    scene ends the stream when it is over (:attr:`Davis346.stream_ended`).
+    scene ends the stream when it is over (:attr:`Davis346.stream_ended`).  A
+    :class:`ProcessCamera`'s child process ends when the camera is closed.
     """
     backend = MockUsbBackend(camera)
-    transport = UsbTransport.open(camera.identity.serial, backend=backend)
+    on_close = camera.shutdown if isinstance(camera, ProcessCamera) else None
+    try:
+        transport = UsbTransport.open(camera.identity.serial, backend=backend)
+    except BaseException:
+        if on_close is not None:
+            on_close()
+        raise
     free_running = camera.speed == 0
     options.setdefault("sleep", _no_sleep if free_running else time.sleep)
     options.setdefault("block_when_full", free_running)
     options.setdefault("end_of_stream", lambda: camera.scene_over)
+    options.setdefault("on_close", on_close)
     return Davis346(transport, url=url, **options)
 
 
@@ -103,7 +140,7 @@ def _open(url: DeviceUrl, options: dict[str, Any]) -> Davis346:
     realtime = options.pop("realtime", None)
     clock = options.pop("clock", None)
     options.pop("backend", None)
-    camera = mock_camera_from_url(url, realtime=realtime, clock=clock)
+    camera = mock_device_from_url(url, realtime=realtime, clock=clock)
     return open_mock(camera, url=url.text, **options)
 
 

@@ -20,7 +20,7 @@ Figures per mode: events recorded; events lost (target 0) on the host, in transf
 dropped from a full queue, and in the camera, counted by the FPGA's (here the mock's)
 DVS drop counter when the host reads too late; mean and max queue lag (a transfer's
 arrival to its decoding); CPU seconds of the recorder's process, of its reader thread
-(USB reads and decoding) and of the mocked camera's process; CPU utilisation per core;
+(USB reads), of its decoder thread and of the mocked camera's process; CPU utilisation per core;
 output size; the 1-minute load average before and after.  The last line is one JSON
 object with both modes.
 """
@@ -58,16 +58,16 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
         out = keep or Path(tmp) / "record_mock.mcap"
         psutil.cpu_percent(percpu=True)
         samples: list[list[float]] = []
-        reader_cpu = [0.0]
-        reader_id: list[int] = []
+        thread_cpu = {"reader": 0.0, "decoder": 0.0}
+        thread_ids: dict[int, str] = {}
         stop = threading.Event()
 
         def sample_cpu() -> None:
             while not stop.wait(1.0):
                 samples.append(psutil.cpu_percent(percpu=True))
                 for t in proc.threads():
-                    if reader_id and t.id == reader_id[0]:
-                        reader_cpu[0] = t.user_time + t.system_time
+                    if t.id in thread_ids:
+                        thread_cpu[thread_ids[t.id]] = t.user_time + t.system_time
 
         sampler = threading.Thread(target=sample_cpu, daemon=True)
         sampler.start()
@@ -79,8 +79,9 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
             cam.configure(DeviceConfig())
             with RecordingWriter(out, overwrite=True) as rec:
                 cam.start()
-                if cam._thread is not None and cam._thread.native_id is not None:
-                    reader_id.append(cam._thread.native_id)
+                for name, thread in (("reader", cam._thread), ("decoder", cam._decode_thread)):
+                    if thread is not None and thread.native_id is not None:
+                        thread_ids[thread.native_id] = name
                 result = capture(cam, rec, duration_s=duration)
             child1 = child.cpu_times() if child is not None else None
         wall = time.perf_counter() - wall0
@@ -112,7 +113,8 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
         "max_queue_lag_ms": round(result.max_lag_us / 1000, 2),
         "max_queue_depth": result.max_queue_depth,
         "cpu_s_recorder": round(cpu_total, 2),
-        "cpu_s_reader_thread": round(reader_cpu[0], 2),
+        "cpu_s_reader_thread": round(thread_cpu["reader"], 2),
+        "cpu_s_decoder_thread": round(thread_cpu["decoder"], 2),
         "cpu_s_camera_process": child_cpu,
         "cpu_per_core_percent": per_core, "cores": os.cpu_count(),
         "file_mb": round(size / 1e6, 1), "garbled_words": result.decoder.garbled_words,

@@ -62,7 +62,7 @@ when traffic is lighter, as reads then return sooner with less)."""
 DECODE_PIECE_BYTES = 256 * 1024
 """The decoder's numpy passes run fastest on pieces that stay in the CPU cache."""
 DECODE_WAIT_S = 0.010
-"""The reader decodes what it has at least this often (seconds)."""
+"""The decoder thread decodes what it has at least this often (seconds)."""
 
 
 def _host_clock_us() -> int:
@@ -243,6 +243,18 @@ class _Item:
     synced: bool
 
 
+class _RawQueue:
+    """The transfers the reader thread received and the decoder thread has not taken."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.items: list[tuple[float, int, bytes]] = []
+        self.cv = threading.Condition()
+        self.done = False
+        self.flush = False
+        self.error: CameraError | None = None
+
+
 class _Queue:
     """Bounded FIFO of decoded transfers, bounded in transfers, with overflow counters."""
 
@@ -310,6 +322,8 @@ class Davis346:
         self.anchor: ClockAnchor | None = None
         self._queue = _Queue(queue_transfers)
         self._thread: threading.Thread | None = None
+        self._decode_thread: threading.Thread | None = None
+        self._raw = _RawQueue(queue_transfers)
         self._stop = threading.Event()
         self._decoder: Decoder | None = None
         self._running = False
@@ -552,7 +566,11 @@ class Davis346:
         self._offset_first = []
         self._offset_last = deque()
         self._resets = []
+        self._raw = _RawQueue(self._queue.capacity)
         self._thread = threading.Thread(target=self._reader, name="davis346-reader", daemon=True)
+        self._decode_thread = threading.Thread(target=self._decode_loop, name="davis346-decoder",
+                                               daemon=True)
+        self._decode_thread.start()
         self._thread.start()
         self._running = True
         try:
@@ -605,9 +623,12 @@ class Davis346:
         self._stop.set()
         with self._queue.cv:
             self._queue.cv.notify_all()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
+        with self._raw.cv:
+            self._raw.cv.notify_all()
+        for thread in (self._thread, self._decode_thread):
+            if thread is not None:
+                thread.join(timeout=5.0)
+        self._thread = self._decode_thread = None
 
     def read_statistics(self) -> dict[str, int]:
         """Read the FPGA's drop counters (MUX 81/82, 83/84) when the logic has them.
@@ -659,10 +680,15 @@ class Davis346:
     # -- the reader thread -----------------------------------------------------------------
 
     def _reader(self) -> None:
-        """Read, decode and queue.  Decoding here runs beside the consumer's writing."""
+        """Read the USB stream and hand each transfer to the decoder thread.
+
+        Reading is all this thread does, so that a read is pending almost all the time:
+        a pending transfer is where the camera's buffer drains.  The raw hand-over is
+        bounded; when the decoder falls that far behind, the reader waits, and the camera
+        drops DVS events and counts them, as it does for a host that reads too late.
+        """
         t = self.transport
-        pending: list[tuple[float, int, bytes]] = []
-        size = 0
+        raw = self._raw
         try:
             while not self._stop.is_set():
                 try:
@@ -672,30 +698,70 @@ class Davis346:
                     self._stalls += 1
                     t.clear_halt()
                     continue
-                now = self._monotonic()
                 if data:
-                    pending.append((now, self._host_clock_us(), data))
-                    size += len(data)
+                    item = (self._monotonic(), self._host_clock_us(), data)
+                    with raw.cv:
+                        while len(raw.items) >= raw.capacity and not self._stop.is_set():
+                            raw.cv.wait(0.1)
+                        raw.items.append(item)
+                        raw.cv.notify_all()
                 elif self._end_of_stream is not None and self._end_of_stream():
                     break
-                # Decode in batches: one numpy pass over many small transfers is cheaper,
-                # and a batch waits at most DECODE_WAIT_S.
-                if pending and (not data or size >= DECODE_PIECE_BYTES
-                                or now - pending[0][0] >= DECODE_WAIT_S):
+                else:
+                    with raw.cv:  # a read that brought nothing: decode what waits now
+                        raw.flush = True
+                        raw.cv.notify_all()
+        except CameraError as exc:
+            raw.error = exc
+        except Exception as exc:  # a failure must not pass for the end of the stream
+            raw.error = DeviceStateError(
+                f"the reader thread failed ({type(exc).__name__}: {exc}); the data "
+                "received before it is kept")
+        finally:
+            with raw.cv:
+                raw.done = True
+                raw.cv.notify_all()
+
+    def _decode_loop(self) -> None:
+        """Decode what the reader received, in batches, into the bounded queue.
+
+        One numpy pass over many small transfers is cheaper, so transfers are gathered
+        up to DECODE_PIECE_BYTES; a batch waits at most DECODE_WAIT_S.
+        """
+        raw = self._raw
+        pending: list[tuple[float, int, bytes]] = []
+        size = 0
+        since = 0.0  # when the oldest pending transfer was taken (for the batch wait)
+        try:
+            while True:
+                with raw.cv:
+                    while not raw.items and not raw.done and not raw.flush:
+                        wait = 0.1 if not pending else DECODE_WAIT_S - (time.monotonic() - since)
+                        if wait <= 0:
+                            break
+                        raw.cv.wait(wait)
+                    got, raw.items = raw.items, []
+                    flush, raw.flush = raw.flush, False
+                    done = raw.done
+                    raw.cv.notify_all()
+                if got and not pending:
+                    since = time.monotonic()
+                for item in got:
+                    pending.append(item)
+                    size += len(item[2])
+                if pending and (done or flush or size >= DECODE_PIECE_BYTES
+                                or time.monotonic() - since >= DECODE_WAIT_S):
                     self._enqueue(pending, size)
                     pending, size = [], 0
-        except CameraError as exc:
-            with self._queue.cv:
-                self._queue.error = exc
-        except Exception as exc:  # a failure must not pass for the end of the stream
-            with self._queue.cv:
-                self._queue.error = DeviceStateError(
-                    f"the reader thread failed ({type(exc).__name__}: {exc}); the data "
-                    "received before it is kept")
+                if done:
+                    break
+        except Exception as exc:  # a decoder failure must not pass for the end either
+            raw.error = raw.error or DeviceStateError(
+                f"the decoder thread failed ({type(exc).__name__}: {exc}); the data "
+                "decoded before it is kept")
         finally:
-            if pending:
-                self._enqueue(pending, size)
             with self._queue.cv:
+                self._queue.error = raw.error
                 self._queue.done = True
                 self._queue.cv.notify_all()
 

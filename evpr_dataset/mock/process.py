@@ -114,8 +114,10 @@ def _child_main(camera: MockCamera, conns: list[Connection],
     for conn in parent_ends:
         conn.close()
     # Ctrl-C reaches the whole process group; stopping is the recorder's decision, and it
-    # stops the camera through its registers.
+    # stops the camera through its registers.  (The parent forked with SIGINT blocked, so
+    # none can arrive before this.)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     # The producer thread holds the interpreter for whole steps; a bulk read that waits
     # the default 5 ms for its turn each time caps what the host can take.
     sys.setswitchinterval(_SWITCH_INTERVAL_S)
@@ -170,7 +172,13 @@ class ProcessCamera:
         self._process = ctx.Process(target=_child_main, name="mock-davis346", daemon=True,
                                     args=(camera, [pair[1] for pair in pipes.values()],
                                           list(self._conns.values()), self._slot))
-        self._process.start()
+        # Blocked across the fork, so that a Ctrl-C cannot reach the child before it has
+        # set itself to ignore them; the parent gets any that came meanwhile afterwards.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self._process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         for pair in pipes.values():
             pair[1].close()
         self._finalizer = weakref.finalize(self, _shutdown, self._conns, self._process)

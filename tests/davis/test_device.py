@@ -252,9 +252,10 @@ def test_queue_overflow_is_counted_not_silent() -> None:
     mc = camera(faults=Faults(disconnect_after_reads=40))
     cam = device(mc, queue_transfers=5, block_when_full=False)
     cam.start()
-    thread = cam._thread
-    assert thread is not None
-    thread.join(timeout=10)  # the reader fills the queue and then sees the unplug
+    threads = (cam._thread, cam._decode_thread)
+    for thread in threads:  # the reader sees the unplug; the decoder fills the queue
+        assert thread is not None
+        thread.join(timeout=10)
     batches = []
     with pytest.raises(DeviceDisconnectedError):
         while True:

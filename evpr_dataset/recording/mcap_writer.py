@@ -16,8 +16,12 @@ Chunks are assembled without copying payloads twice: messages are kept as the li
 buffers they arrived in (a payload may be a view of the caller's array) and joined once,
 on the worker that compresses them.
 
-Only the calling thread writes to the file, in submission order, so offsets in the
-indexes are exact; workers only compress.
+Records reach the file in submission order, so offsets in the indexes (counted on the
+calling thread) are exact.  The writing itself is done by one I/O thread: a ``write``
+into the page cache can block for milliseconds when the kernel is flushing, and the
+caller should be packing the next chunk meanwhile.  At most :data:`IO_QUEUE_BYTES` wait
+for it; a failed write (a full disk) is raised on the next call, and by ``flush`` and
+``finish``, which wait until everything is written.
 """
 
 from __future__ import annotations
@@ -120,6 +124,64 @@ class _PendingChunk:
     index: dict[int, list[int]]
 
 
+IO_QUEUE_BYTES = 64 * 1024 * 1024
+"""Bytes that may wait for the I/O thread before the calling thread waits for it."""
+
+
+class _FileWriterThread:
+    """Write byte strings to a stream in order, on a thread of its own."""
+
+    def __init__(self, stream: IO[bytes]) -> None:
+        self._stream = stream
+        self._items: deque[bytes | memoryview] = deque()
+        self._bytes = 0
+        self._cv = threading.Condition()
+        self._closing = False
+        self.error: Exception | None = None
+        self._thread = threading.Thread(target=self._run, name="mcap-io", daemon=True)
+        self._thread.start()
+
+    def put(self, data: bytes | memoryview) -> None:
+        """Queue ``data`` (waits while :data:`IO_QUEUE_BYTES` are already queued)."""
+        with self._cv:
+            while self._bytes > IO_QUEUE_BYTES and self.error is None:
+                self._cv.wait()
+            self._items.append(data)
+            self._bytes += len(data)
+            self._cv.notify_all()
+
+    def wait_written(self) -> None:
+        """Return once everything queued is written (or a write failed)."""
+        with self._cv:
+            while self._items and self.error is None:
+                self._cv.wait()
+
+    def close(self) -> None:
+        """Write what is queued, then end the thread."""
+        with self._cv:
+            self._closing = True
+            self._cv.notify_all()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._items and not self._closing:
+                    self._cv.wait()
+                if not self._items:
+                    return
+                data = self._items[0]
+            try:
+                if self.error is None:
+                    self._stream.write(data)
+            except Exception as exc:  # a full disk, or a stream closed under it
+                self.error = exc
+            with self._cv:
+                self._items.popleft()
+                self._bytes -= len(data)
+                self._cv.notify_all()
+
+
 class McapFileWriter:
     """Write one MCAP file: schemas, channels, chunked messages, metadata, full summary."""
 
@@ -158,21 +220,27 @@ class McapFileWriter:
         self._chunk = _OpenChunk()
         self._offset = 0
         self._finished = False
+        self._io = _FileWriterThread(stream)
         self._write(MAGIC)
         self._write(_record(Header(profile=profile, library=library)))
 
     # --- low level ----------------------------------------------------------------------
 
     def _write(self, data: bytes) -> None:
-        try:
-            self._stream.write(data)
-        except OSError as exc:
+        self._check_io()
+        self._io.put(data)
+        self._offset += len(data)
+
+    def _check_io(self) -> None:
+        """Raise the I/O thread's write failure, if there was one."""
+        exc = self._io.error
+        if exc is not None:
             name = getattr(self._stream, "name", "the recording")
             raise RecordingError(
-                f"cannot write {name}: {exc.strerror or exc}; free disk space or choose another "
+                f"cannot write {name}: {getattr(exc, 'strerror', None) or exc}; free disk space "
+                "or choose another "
                 "location (what was written so far can be recovered with `evpr-dataset recover`)"
             ) from exc
-        self._offset += len(data)
 
     def _drain(self, *, block: bool) -> None:
         """Write queued items in order; wait for compression when ``block`` or queue full."""
@@ -338,6 +406,8 @@ class McapFileWriter:
         """Finish the open chunk, write everything queued and flush the stream."""
         self._finalize_chunk()
         self._drain(block=True)
+        self._io.wait_written()
+        self._check_io()
         self._stream.flush()
 
     def finish(self) -> None:
@@ -345,6 +415,21 @@ class McapFileWriter:
         if self._finished:
             return
         self._finished = True
+        try:
+            self._finish()
+        finally:
+            self._io.close()
+        self._check_io()
+
+    def abort(self) -> None:
+        """Stop the worker threads after a failure; what was queued is still written."""
+        self._finished = True
+        try:
+            self._pool.shutdown(wait=True)
+        finally:
+            self._io.close()
+
+    def _finish(self) -> None:
         try:
             self._finalize_chunk()
             self._drain(block=True)

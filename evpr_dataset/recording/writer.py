@@ -8,6 +8,7 @@ that lets readers seek by time, and the ``rosbag2`` metadata record ROS 2 tools 
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import itertools
 import os
@@ -543,8 +544,14 @@ class RecordingWriter:
             )
             self._mcap.add_metadata(ch.ROSBAG2_METADATA, self._rosbag2_metadata())
             self._mcap.finish()
-        finally:
-            self._stream.close()
+        except BaseException:
+            self._mcap.abort()
+            # The failure that got here is the one to report, not a second one from
+            # flushing the file's buffer to the same full disk.
+            with contextlib.suppress(OSError):
+                self._stream.close()
+            raise
+        self._stream.close()
 
 
 def rosbag2_info(

@@ -26,7 +26,10 @@ for it; a failed write (a full disk) is raised on the next call, and by ``flush`
 
 from __future__ import annotations
 
+import contextlib
+import os
 import struct
+import sys
 import threading
 import zlib
 from collections import deque
@@ -124,6 +127,23 @@ class _PendingChunk:
     index: dict[int, list[int]]
 
 
+BACKGROUND_NICENESS = 5
+"""How much nicer than the caller the compression and I/O threads run (Linux only).
+
+They do throughput work with queues in front of them; the threads that must answer in
+time (a camera driver's USB reader) should win the cores when both want them."""
+
+
+def _lower_priority() -> None:
+    """Make the calling thread nicer by :data:`BACKGROUND_NICENESS`, where the OS allows."""
+    if sys.platform != "linux":
+        return  # elsewhere setpriority(PRIO_PROCESS) would renice the whole process
+    with contextlib.suppress(OSError):
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid)
+                       + BACKGROUND_NICENESS)
+
+
 IO_QUEUE_BYTES = 64 * 1024 * 1024
 """Bytes that may wait for the I/O thread before the calling thread waits for it."""
 
@@ -164,6 +184,7 @@ class _FileWriterThread:
         self._thread.join()
 
     def _run(self) -> None:
+        _lower_priority()
         while True:
             with self._cv:
                 while not self._items and not self._closing:
@@ -199,7 +220,8 @@ class McapFileWriter:
         self._stream = stream
         self._chunk_bytes = chunk_bytes
         self._compression = compression
-        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mcap-zstd")
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mcap-zstd",
+                                        initializer=_lower_priority)
         self._max_pending = max_pending
         self._queue: deque[_PendingChunk | bytes | tuple[bytes, str]] = deque()
         self._schemas: dict[int, Schema] = {}

@@ -202,8 +202,12 @@ def test_batches_carry_frames_imu_and_counters() -> None:
     assert f.image.shape == (260, 346) and f.encoding == "mono16"
     assert f.exposure_us == 4000 and f.t_us == f.exposure_start_us
     assert [fr.index for fr in frames] == list(range(len(frames)))
-    assert imu.dtype == IMU_DTYPE and imu.size >= 490
-    assert np.mean(imu["ay"]) == pytest.approx(9.81, abs=0.05)
+    assert imu.dtype == IMU_DTYPE
+    # The stop sequence turns the accelerometer and gyroscope off before the thermometer:
+    # samples read in between carry only a temperature (NaN elsewhere, as decoded).
+    full = imu[np.isfinite(imu["ay"])]
+    assert full.size >= 490 and np.all(np.isfinite(imu["temperature_c"]))
+    assert np.mean(full["ay"]) == pytest.approx(9.81, abs=0.05)
     last = batches[-1]
     assert last.decoder.garbled_words == 0 and last.dropped_transfers == 0
     assert last.queue_capacity == 256 and sum(b.bytes for b in batches) > 0

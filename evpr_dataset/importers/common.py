@@ -161,6 +161,18 @@ class EventOrderer:
         self._max_in: int | None = None  # latest time seen so far
         self._pending = empty_events()
 
+    def check(self, t: np.ndarray[Any, Any], where: str = "") -> None:
+        """Take a batch's sorted times as written (policy ``"error"`` only); raise if not.
+
+        For a caller that writes the batch itself, in another form than an event array.
+        """
+        if self.policy != "error":
+            raise ImporterError("EventOrderer.check is for the 'error' policy; use push")
+        if t.size:
+            self._check_sorted(t, where)
+            self._last_out = int(t[-1])
+            self.count += int(t.size)
+
     def push(self, events: EventArray, where: str = "") -> EventArray:
         """Add a batch; return the events that can be written now (maybe none)."""
         if events.size == 0:

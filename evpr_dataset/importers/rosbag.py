@@ -124,6 +124,7 @@ _EVENT_ARRAY_FIELDS = [("header", "Header"), ("height", "uint32"), ("width", "ui
 _EVENT_FIELDS = [("x", "uint16"), ("y", "uint16"), ("ts", "time"), ("polarity", "bool")]
 _IMU_FLUSH = 2048
 _SAMPLE_FLUSH = 4096  # GPS fixes and signal samples buffered per write call
+_VIEW_DECODER = "numpy view of the serialised EventArray"
 IMU_MD5 = "6a62c6daae103f4ff57a132d6f95cec2"
 """md5 of ROS 1 ``sensor_msgs/Imu`` (the layout :func:`parse_ros1_imu` reads)."""
 _IMU_BODY = struct.Struct("<37d")  # quaternion, 9 cov, angular velocity, 9 cov, accel, 9 cov
@@ -165,6 +166,39 @@ def parse_ros1_event_array(raw: bytes | memoryview) -> tuple[int, int, EventArra
     Returns ``(width, height, events)``.  Raises :class:`ImporterError` when the payload
     is shorter or longer than its own event count says.
     """
+    width, height, records = _ros1_event_records(raw)
+    return width, height, _to_events(records)
+
+
+def parse_ros1_event_words(
+    raw: bytes | memoryview,
+) -> tuple[int, int, npt.NDArray[np.int64], npt.NDArray[np.uint32]] | None:
+    """Decode a ROS 1 ``dvs_msgs/EventArray`` payload into times and ``libcaer`` words.
+
+    The form a recording stores: no event array is built on the way.  Returns
+    ``(width, height, t, data)``, or None when a coordinate does not fit libcaer's 15 bits
+    (:func:`parse_ros1_event_array` then gives the events, for a precise error).
+    """
+    width, height, records = _ros1_event_records(raw)
+    xy = _xy(records).astype(np.uint32)
+    if np.bitwise_and(xy, 0x8000_8000).any():
+        return None
+    t = records["sec"].astype(np.int64)
+    t *= 1_000_000
+    t += records["nsec"] // 1000
+    # x << 17 | y << 2 | p << 1 | valid, from x | y << 16.
+    data = np.left_shift(xy, 17)
+    np.right_shift(xy, 14, out=xy)
+    np.bitwise_and(xy, 0x7FFF << 2, out=xy)
+    np.bitwise_or(data, xy, out=data)
+    pol = np.not_equal(records["p"], 0).view(np.uint8)
+    np.bitwise_or(data, np.left_shift(pol, 1, dtype=np.uint32), out=data)
+    np.bitwise_or(data, 1, out=data)
+    return width, height, t, data
+
+
+def _ros1_event_records(raw: bytes | memoryview) -> tuple[int, int, npt.NDArray[np.void]]:
+    """View the events of a ROS 1 ``dvs_msgs/EventArray`` payload as 13-byte records."""
     buf = memoryview(raw)
     try:
         _seq, _sec, _nsec, fid_len = _ROS1_HEAD.unpack_from(buf, 0)
@@ -181,7 +215,7 @@ def parse_ros1_event_array(raw: bytes | memoryview) -> tuple[int, int, EventArra
             f"({13 * n} bytes) but carries {len(buf) - off} bytes after its header; "
             "the bag is corrupt"
         )
-    return width, height, _to_events(np.frombuffer(buf, dtype=ROS1_EVENT, count=n, offset=off))
+    return width, height, np.frombuffer(buf, dtype=ROS1_EVENT, count=n, offset=off)
 
 
 def parse_ros1_imu(raw: bytes | memoryview) -> tuple[int, tuple[float, ...]]:
@@ -699,6 +733,9 @@ class _BagImport:
         self._imu_times: list[int] = []
         self.writer: RecordingWriter | None = None
         self._decode_events = self._choose_event_decoder()
+        # Sorted ROS 1 EventArrays go straight to the recording's stored form.
+        self.words_path = (self.ros1 and self.decoder == _VIEW_DECODER
+                           and self.orderer.policy == "error")
 
     # --- set-up ---------------------------------------------------------------------
 
@@ -715,7 +752,7 @@ class _BagImport:
             return self._event_packet
         layout_ok = all(dvs_layout_matches(c.msgdef.data) for c in conns)
         if self.fast_path and layout_ok:
-            self.decoder = "numpy view of the serialised EventArray"
+            self.decoder = _VIEW_DECODER
             return (lambda c, raw: parse_ros1_event_array(raw)) if self.ros1 else (
                 lambda c, raw: parse_cdr_event_array(raw))
         if self.fast_path:
@@ -763,6 +800,11 @@ class _BagImport:
     # --- handlers -------------------------------------------------------------------
 
     def _events(self, conn: Connection, t_ns: int, raw: bytes | memoryview, index: int) -> None:
+        if self.words_path:
+            words = parse_ros1_event_words(raw)
+            if words is not None:
+                self._event_words(conn, t_ns, index, *words)
+                return
         width, height, events = self._decode_events(conn, raw)
         if self.forced_size is None and (width, height) != self.size_seen:
             raise ImporterError(
@@ -775,6 +817,27 @@ class _BagImport:
             return
         self._write_events(self.orderer.push(events, f"message {index} on {conn.topic}"),
                            f"message {index} on {conn.topic}")
+
+    def _event_words(self, conn: Connection, t_ns: int, index: int, width: int, height: int,
+                     t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> None:
+        """Write one message's events as times and data words (sorted input only)."""
+        where = f"message {index} on {conn.topic}"
+        if self.forced_size is None and (width, height) != self.size_seen:
+            raise ImporterError(
+                f"{self.src}: mixed sensor sizes: event message {index} on {conn.topic} "
+                f"(bag time {t_ns} ns) says {width}x{height} px, earlier ones "
+                f"{self.size_seen[0]}x{self.size_seen[1]} px; import one camera at a time "
+                "with --events-topic, or pass --sensor-size WxH big enough for all"
+            )
+        if t.size == 0:
+            return
+        self.orderer.check(t, where)
+        assert self.writer is not None
+        try:
+            self.writer.write_event_words(t, data)
+        except EvprError as exc:
+            raise ImporterError(f"{self.src}, {where}: {exc}") from None
+        self.first, self.last = time_range(self.first, self.last, t[[0, -1]])
 
     def _write_events(self, events: EventArray, where: str) -> None:
         if events.size == 0:

@@ -20,8 +20,10 @@ from evpr_dataset.importers.rosbag import (
     dvs_layout_matches,
     parse_cdr_event_array,
     parse_ros1_event_array,
+    parse_ros1_event_words,
 )
 from evpr_dataset.recording import RecordingReader
+from evpr_dataset.recording.messages import libcaer_data
 from evpr_dataset.samples import GPS_DTYPE
 from tests.importers.helpers import (
     EVENT_ARRAY_MSG,
@@ -85,6 +87,49 @@ def test_numpy_views_decode_what_rosbags_serialises(
         assert (width, height) == (346, 260)
         assert decoded.dtype == EVENT_DTYPE
         assert _events_of(decoded) == _expected(msg)
+
+
+wide_event_lists = st.lists(
+    st.tuples(st.integers(0, 2**16 - 1), st.integers(0, 2**16 - 1), st.integers(0, 2**31 - 1),
+              st.integers(0, 999_999_999), st.booleans()),
+    max_size=40,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(items=st.one_of(event_lists, wide_event_lists))
+def test_ros1_words_are_the_libcaer_words_of_the_decoded_events(
+    items: list[tuple[int, int, int, int, bool]],
+) -> None:
+    store = ros1_store()
+    t = store.types
+    msg = t["dvs_msgs/msg/EventArray"](
+        header=t["std_msgs/msg/Header"](seq=1, stamp=t["builtin_interfaces/msg/Time"](
+            sec=1, nanosec=2), frame_id="cam"),
+        height=260, width=346, events=[t["dvs_msgs/msg/Event"](
+            x=x, y=y, ts=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=ns), polarity=pol)
+            for x, y, sec, ns, pol in items])
+    raw = bytes(store.serialize_ros1(msg, "dvs_msgs/msg/EventArray"))
+    _w, _h, events = parse_ros1_event_array(raw)
+    got = parse_ros1_event_words(raw)
+    if any(x >= 1 << 15 or y >= 1 << 15 for x, y, *_ in items):
+        assert got is None  # libcaer has 15 bits per coordinate: the event path says why
+        return
+    assert got is not None
+    width, height, times, data = got
+    assert (width, height) == (346, 260)
+    assert times.dtype == np.int64 and data.dtype == np.uint32
+    assert np.array_equal(times, events["t"]) and np.array_equal(data, libcaer_data(events))
+
+
+def test_sorted_bags_import_the_same_through_words_and_through_the_orderer(
+    tmp_path: Path,
+) -> None:
+    bag = tmp_path / "in.bag"
+    write_bag(bag, n_events=5000, frames=(), n_imu=0)
+    import_bag(bag, tmp_path / "words.mcap")  # sorted input: straight to words
+    import_bag(bag, tmp_path / "sorted.mcap", unsorted="sort")  # through event arrays
+    assert_same_recording(tmp_path / "words.mcap", tmp_path / "sorted.mcap")
 
 
 def test_truncated_event_message_is_refused() -> None:

@@ -102,9 +102,8 @@ def validate_events(
     if require_sorted:
         # On a contiguous copy: comparing the strided field directly is several times slower.
         t = np.ascontiguousarray(events["t"]) if times is None else times
-        unsorted = t[1:] < t[:-1]
-        if unsorted.any():
-            i = int(np.argmax(unsorted)) + 1
+        i = first_step_back(t)
+        if i is not None:
             raise EventError(
                 f"events are not sorted by time: event {i} has t={int(events['t'][i])} µs "
                 f"before its predecessor's t={int(events['t'][i - 1])} µs; sort with "
@@ -125,6 +124,12 @@ def validate_events(
                 "right sensor_size=(width, height) or drop those events"
             )
     return events
+
+
+def first_step_back(t: npt.NDArray[np.int64]) -> int | None:
+    """Return the index of the first time earlier than the one before it (None: sorted)."""
+    back = np.flatnonzero(t[1:] < t[:-1])
+    return int(back[0]) + 1 if back.size else None
 
 
 def time_slice(events: EventArray, start_us: int | None, end_us: int | None) -> EventArray:

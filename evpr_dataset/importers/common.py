@@ -26,7 +26,13 @@ from tqdm import tqdm
 
 from evpr_dataset._version import __version__
 from evpr_dataset.errors import EvprError
-from evpr_dataset.events import EventArray, SensorSize, empty_events, join_events
+from evpr_dataset.events import (
+    EventArray,
+    SensorSize,
+    empty_events,
+    first_step_back,
+    join_events,
+)
 
 UnsortedPolicy = Literal["error", "sort"]
 UNSORTED_POLICIES: tuple[str, ...] = ("error", "sort")
@@ -193,9 +199,8 @@ class EventOrderer:
                 f"follows one at t={self._last_out} µs ({self._last_out - int(t[0])} µs "
                 f"earlier); pass {self.hint} to reorder them"
             )
-        back = np.flatnonzero(t[1:] < t[:-1])
-        if back.size:
-            i = int(back[0]) + 1
+        i = first_step_back(t)
+        if i is not None:
             raise ImporterError(
                 f"{self.source}: timestamps go back in time{at}: event {self.count + i} at "
                 f"t={int(t[i])} µs follows one at t={int(t[i - 1])} µs "

@@ -800,54 +800,43 @@ class _BagImport:
     # --- handlers -------------------------------------------------------------------
 
     def _events(self, conn: Connection, t_ns: int, raw: bytes | memoryview, index: int) -> None:
-        if self.words_path:
-            words = parse_ros1_event_words(raw)
-            if words is not None:
-                self._event_words(conn, t_ns, index, *words)
-                return
-        width, height, events = self._decode_events(conn, raw)
-        if self.forced_size is None and (width, height) != self.size_seen:
-            raise ImporterError(
-                f"{self.src}: mixed sensor sizes: event message {index} on {conn.topic} "
-                f"(bag time {t_ns} ns) says {width}x{height} px, earlier ones "
-                f"{self.size_seen[0]}x{self.size_seen[1]} px; import one camera at a time "
-                "with --events-topic, or pass --sensor-size WxH big enough for all"
-            )
-        if events.size == 0:
-            return
-        self._write_events(self.orderer.push(events, f"message {index} on {conn.topic}"),
-                           f"message {index} on {conn.topic}")
-
-    def _event_words(self, conn: Connection, t_ns: int, index: int, width: int, height: int,
-                     t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> None:
-        """Write one message's events as times and data words (sorted input only)."""
         where = f"message {index} on {conn.topic}"
+        words = parse_ros1_event_words(raw) if self.words_path else None
+        if words is not None:
+            # Sorted ROS 1 events go to the recording's stored form without an event array.
+            width, height, t, data = words
+            self._check_size(width, height, where, t_ns)
+            if t.size:
+                self.orderer.check(t, where)
+                self._guarded(where, lambda w: w.write_event_words(t, data), t)
+            return
+        width, height, events = self._decode_events(conn, raw)
+        self._check_size(width, height, where, t_ns)
+        if events.size:
+            self._write_events(self.orderer.push(events, where), where)
+
+    def _check_size(self, width: int, height: int, where: str, t_ns: int) -> None:
         if self.forced_size is None and (width, height) != self.size_seen:
             raise ImporterError(
-                f"{self.src}: mixed sensor sizes: event message {index} on {conn.topic} "
-                f"(bag time {t_ns} ns) says {width}x{height} px, earlier ones "
-                f"{self.size_seen[0]}x{self.size_seen[1]} px; import one camera at a time "
-                "with --events-topic, or pass --sensor-size WxH big enough for all"
+                f"{self.src}: mixed sensor sizes: event {where} (bag time {t_ns} ns) says "
+                f"{width}x{height} px, earlier ones {self.size_seen[0]}x{self.size_seen[1]} "
+                "px; import one camera at a time with --events-topic, or pass --sensor-size "
+                "WxH big enough for all"
             )
-        if t.size == 0:
-            return
-        self.orderer.check(t, where)
+
+    def _write_events(self, events: EventArray, where: str) -> None:
+        if events.size:
+            self._guarded(where, lambda w: w.write_events(events), events["t"])
+
+    def _guarded(self, where: str, write: Callable[[RecordingWriter], None],
+                 t: npt.NDArray[Any]) -> None:
+        """Run one write of sorted events at times ``t``, naming ``where`` if it fails."""
         assert self.writer is not None
         try:
-            self.writer.write_event_words(t, data)
+            write(self.writer)
         except EvprError as exc:
             raise ImporterError(f"{self.src}, {where}: {exc}") from None
         self.first, self.last = time_range(self.first, self.last, t[[0, -1]])
-
-    def _write_events(self, events: EventArray, where: str) -> None:
-        if events.size == 0:
-            return
-        assert self.writer is not None
-        try:
-            self.writer.write_events(events)
-        except EvprError as exc:
-            raise ImporterError(f"{self.src}, {where}: {exc}") from None
-        self.first, self.last = time_range(self.first, self.last, events["t"][[0, -1]])
 
     def _frame(self, t_us: int, image: tuple[str, npt.NDArray[Any]], exposure: Any) -> None:
         assert self.writer is not None

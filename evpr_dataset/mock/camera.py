@@ -547,13 +547,9 @@ class MockCamera:
 
     def bulk_read(self, size: int, timeout_ms: int) -> bytes:
         """One bulk IN transfer on 0x82: up to ``size`` bytes, fewer on a short packet."""
-        with self._read_lock():
-            n = self._transfer(size, timeout_ms)
-            with self._out_cond:
-                with memoryview(self._out) as view:
-                    data = bytes(view[:n])
-                del self._out[:n]
-            return data
+        buffer = bytearray(size)
+        n = self.bulk_read_into(memoryview(buffer), timeout_ms)
+        return bytes(buffer[:n])
 
     def bulk_read_into(self, buffer: memoryview, timeout_ms: int) -> int:
         """:meth:`bulk_read` into ``buffer`` (bytes); returns how many were written."""

@@ -28,6 +28,7 @@ from evpr_dataset.events import (
     EVENT_DTYPE,
     EventArray,
     SensorSize,
+    first_step_back,
     validate_events,
 )
 from evpr_dataset.recording import channels as ch
@@ -237,9 +238,8 @@ class RecordingWriter:
             )
         if t.size == 0:
             return
-        back = np.flatnonzero(t[1:] < t[:-1])
-        if back.size:
-            i = int(back[0]) + 1
+        i = first_step_back(t)
+        if i is not None:
             raise EventError(
                 f"events are not sorted by time: event {i} has t={int(t[i])} µs before its "
                 f"predecessor's t={int(t[i - 1])} µs"

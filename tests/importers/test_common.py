@@ -58,6 +58,16 @@ def test_error_policy_names_the_event() -> None:
         inside.push(_events([1, 9, 5]))
 
 
+def test_check_takes_sorted_times_in_place_of_events() -> None:
+    orderer = EventOrderer("error", source="cam.bag")
+    orderer.check(np.array([1, 2, 3], dtype=np.int64), "message 0")
+    assert orderer.count == 3
+    with pytest.raises(ImporterError, match=r"cam.bag: timestamps go back.*t=2 µs.*t=3 µs"):
+        orderer.check(np.array([2, 4], dtype=np.int64), "message 1")
+    with pytest.raises(ImporterError, match="for the 'error' policy; use push"):
+        EventOrderer("sort").check(np.array([1], dtype=np.int64))
+
+
 def test_sort_policy_refuses_an_event_it_can_no_longer_place() -> None:
     orderer = EventOrderer("sort", window_us=10)
     released = orderer.push(_events([0, 100, 200]))

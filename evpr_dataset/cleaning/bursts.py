@@ -44,6 +44,62 @@ from evpr_dataset.events import EventArray, SensorSize, validate_events
 
 DEFAULT_BIN_US = 500
 DEFAULT_BURST_K = 5.0
+BLOCK_BINS = 256
+"""Bins per block of :class:`BinMaxima` at the start (128 ms at the default bin)."""
+MAX_BLOCKS = 1 << 15
+"""Most blocks :class:`BinMaxima` keeps; beyond, neighbouring blocks are merged."""
+
+
+class BinMaxima:
+    """The largest bin count of each block of consecutive bins, in bounded memory.
+
+    Pass 2 asks, for each chunk, whether any of its bins can be a burst; a block whose
+    largest count is below the threshold holds none, and its chunks need no bin counts.
+    Blocks start at bin 0 and hold :data:`BLOCK_BINS` bins; when the recording needs
+    more than :data:`MAX_BLOCKS` of them, neighbours merge (the block doubles), so a
+    recording of any length costs at most ``MAX_BLOCKS`` counts.
+    """
+
+    def __init__(self) -> None:
+        self.block_bins = BLOCK_BINS
+        self._max = np.zeros(0, dtype=np.int64)
+        self._used = 0
+
+    def add(self, b0: int, counts: npt.NDArray[np.int64]) -> None:
+        """Account the complete counts of bins ``b0, b0 + 1, ...`` (in any order)."""
+        if counts.size == 0:
+            return
+        last_block = (b0 + counts.size - 1) // self.block_bins
+        while last_block >= MAX_BLOCKS:
+            self._merge()
+            last_block = (b0 + counts.size - 1) // self.block_bins
+        if last_block >= self._max.size:
+            grown = np.zeros(max(2 * self._max.size, last_block + 1, 64), dtype=np.int64)
+            grown[: self._max.size] = self._max
+            self._max = grown
+        self._used = max(self._used, last_block + 1)
+        first_block = b0 // self.block_bins
+        if first_block == last_block:
+            self._max[first_block] = max(int(self._max[first_block]), int(counts.max()))
+            return
+        # Where each block starts inside ``counts``: the first block, then every boundary.
+        starts = np.arange(first_block + 1, last_block + 1, dtype=np.int64) * self.block_bins - b0
+        peaks = np.maximum.reduceat(counts, np.concatenate(([0], starts)))
+        blocks = slice(first_block, last_block + 1)
+        np.maximum(self._max[blocks], peaks, out=self._max[blocks])
+
+    def _merge(self) -> None:
+        used = self._max[: self._used]
+        if used.size % 2:
+            used = np.append(used, 0)
+        self._max = used.reshape(-1, 2).max(axis=1)
+        self._used = self._max.size
+        self.block_bins *= 2
+
+    @property
+    def maxima(self) -> npt.NDArray[np.int64]:
+        """The largest count of each block so far (block ``i`` holds bins from ``i·block_bins``)."""
+        return self._max[: self._used].copy()
 
 
 @dataclass(frozen=True)
@@ -118,6 +174,8 @@ class BurstStats:
         active_bins: bins (indices from ``origin_us``) the active-pixel rule flags.
         max_active_fraction: largest active-pixel fraction of a bin (None when that
             rule is off, since it costs a sort per batch).
+        block_bins, block_max: the largest bin count of each block of ``block_bins``
+            bins (see :class:`BinMaxima`); ``block_bins = 0`` when not known.
 
     """
 
@@ -131,6 +189,26 @@ class BurstStats:
     max_bin_events: int
     active_bins: npt.NDArray[np.int64] = field(default_factory=_no_bins)
     max_active_fraction: float | None = None
+    block_bins: int = 0
+    block_max: npt.NDArray[np.int64] = field(default_factory=_no_bins)
+
+    def may_flag(self, first_bin: int, last_bin: int) -> bool:
+        """Whether a bin in ``first_bin..last_bin`` can be a burst.
+
+        False means none is, so their events need no bin counting; True means one may
+        be (the block maxima are coarser than the bins) or that no maxima are known.
+        """
+        if self.count_threshold is not None:
+            if self.block_bins <= 0:
+                return True
+            peaks = self.block_max[first_bin // self.block_bins : last_bin // self.block_bins + 1]
+            # The same comparison as the flagging itself, so the two cannot disagree.
+            if peaks.size and bool((peaks.astype(np.float64) > self.count_threshold).any()):
+                return True
+        if self.active_bins.size:
+            lo, hi = np.searchsorted(self.active_bins, [first_bin, last_bin + 1])
+            return bool(hi > lo)
+        return False
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready view (without the bin list)."""
@@ -282,10 +360,14 @@ def _active_pixels(
 class BurstScanner:
     """Pass 1 of burst detection: bin statistics over the whole stream."""
 
-    def __init__(self, sensor_size: SensorSize, rule: BurstRule | None = None) -> None:
+    def __init__(
+        self, sensor_size: SensorSize, rule: BurstRule | None = None, *,
+        origin_us: int | None = None,
+    ) -> None:
         self.sensor_size = check_sensor_size(sensor_size)
         self.rule = rule if rule is not None else BurstRule()
-        self._cutter = BinCutter(self.rule.bin_us)
+        self._cutter = BinCutter(self.rule.bin_us, origin_us)
+        self._maxima = BinMaxima()
         self._total = 0
         self._total_sq = 0
         self._max = 0
@@ -319,8 +401,26 @@ class BurstScanner:
         origin, self._last_t = _accept_batch(int(t[0]), int(t[-1]), self._cutter.origin_us,
                                              self._last_t)
         self._cutter.origin_us = origin
-        b0, counts = bin_counts(t, origin, self.rule.bin_us)
+        self.add_bin_counts(*bin_counts(t, origin, self.rule.bin_us))
+
+    def add_bin_counts(self, b0: int, counts: npt.NDArray[np.int64]) -> None:
+        """Scan bin counts made elsewhere: ``counts[i]`` events in bin ``b0 + i``.
+
+        What :meth:`add_times` does after counting, for counts made from the origin
+        given to the constructor (e.g. on worker threads with :func:`bin_counts`).
+        Batches come in time order; the first and last bin of each may be partial.
+        """
+        if self.rule.active_fraction is not None:
+            raise CleaningError("the active-pixel burst rule needs the events; use add()")
+        if counts.size == 0:
+            return
+        counts = counts.copy()  # the first bin may take the held-back count
         if self._held is not None:
+            if b0 < self._held[0]:
+                raise CleaningError(
+                    f"bin counts are out of time order: bin {b0} after bin {self._held[0]}; "
+                    "pass batches sorted by time"
+                )
             if self._held[0] == b0:
                 counts[0] += self._held[1]
             else:
@@ -335,6 +435,7 @@ class BurstScanner:
         self._total_sq += sum_squares(counts)
         self._max = max(self._max, int(counts.max()))
         self._last_bin = max(self._last_bin, b0 + counts.size - 1)
+        self._maxima.add(b0, counts)
 
     def _scan(self, piece: EventArray) -> None:
         assert self._cutter.origin_us is not None
@@ -343,6 +444,7 @@ class BurstScanner:
         self._total_sq += sum_squares(counts)
         self._max = max(self._max, int(counts.max()))
         self._last_bin = b0 + counts.size - 1
+        self._maxima.add(b0, counts)
         if self.rule.active_fraction is not None:
             active = _active_pixels(counts, piece, self.sensor_size)
             self._max_active = max(self._max_active, int(active.max()))
@@ -370,6 +472,7 @@ class BurstScanner:
             active_bins=np.concatenate(self._active) if self._active else _no_bins(),
             max_active_fraction=(None if self.rule.active_fraction is None
                                  else self._max_active / (width * height)),
+            block_bins=self._maxima.block_bins, block_max=self._maxima.maxima,
         )
 
 

@@ -299,11 +299,43 @@ def _detection(
                      None if bursts is None else bursts.finish())
 
 
+@dataclass(frozen=True, eq=False)
+class PreparedChunk:
+    """A batch made ready for :meth:`Cleaner.push_prepared` by :meth:`Cleaner.prepare`.
+
+    Attributes:
+        t, data: the batch's times and data words.
+        kept: when no bin of the batch can be a burst and no first seconds are dropped,
+            the events left after hot-pixel removal (else None: the batch takes the
+            bin-by-bin path on the calling thread).
+        hot_removed: events on hot pixels (with ``kept`` only).
+        timeline_in, timeline_out: ``(first point, counts)`` of the batch and of ``kept``
+            on the timeline (with ``kept`` only; ``timeline_out`` only without filters).
+
+    """
+
+    t: npt.NDArray[np.int64]
+    data: npt.NDArray[np.uint32]
+    kept: Words | None = None
+    hot_removed: int = 0
+    timeline_in: tuple[int, npt.NDArray[np.int64]] | None = None
+    timeline_out: tuple[int, npt.NDArray[np.int64]] | None = None
+
+    @property
+    def size(self) -> int:
+        """Events in the batch."""
+        return int(self.t.size)
+
+
 class Cleaner:
     """Pass 2: remove what pass 1 found, batch by batch, and account for it.
 
-    The events of a bin that may continue in the next batch are held back until that
-    batch or :meth:`finish` completes it.
+    Most of the work is per batch and needs no state: :meth:`prepare` may run on worker
+    threads (several batches at once), and :meth:`push_prepared`, called with the
+    prepared batches in time order, does the rest.  A batch none of whose bins can be a
+    burst (pass 1's block maxima say so) is cleaned whole by :meth:`prepare`; the others
+    are cut on bin boundaries, and the events of a bin that may continue in the next
+    batch are held back until that batch or :meth:`finish` completes it.
     """
 
     def __init__(self, detection: Detection, options: CleanOptions | None = None) -> None:
@@ -325,6 +357,8 @@ class Cleaner:
         self.events_in = 0
         self.events_out = 0
         # Output counts = input counts minus what is removed (fewer events to count).
+        # Every event of a hot cell is removed, so hot cells are set to 0 at the end and
+        # only the other stages' removals are counted here.
         self._after = detection.counts.ravel().copy()
         self._removed_cells: list[npt.NDArray[np.uint32]] = []
         self._removed_pending = 0
@@ -335,6 +369,7 @@ class Cleaner:
         self._tl_in = np.zeros(n_points + 1, dtype=np.int64)
         self._tl_out = np.zeros(n_points + 1, dtype=np.int64)
         self._drop_until = detection.first_event_us + int(self.options.drop_first_us)
+        self._filtered = self._refractory is not None or self._ba is not None
 
     def push(self, events: EventArray) -> list[EventArray]:
         """Clean one batch (batches in time order); return the kept events, in pieces.
@@ -358,9 +393,60 @@ class Cleaner:
         takes (``write_event_words``): cleaning a recording never builds event arrays
         unless a noise filter needs them.
         """
-        if self._bursts is None:
-            return [self._clean(t, data, None)]
-        return [self._clean(pt, pd, burst) for pt, pd, burst in self._bursts.push_words(t, data)]
+        return self.push_prepared(self.prepare(t, data))
+
+    def prepare(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> PreparedChunk:
+        """Do the stateless part of cleaning one batch; safe to call on worker threads.
+
+        Raises :class:`CleaningError` for events outside what pass 1 saw.
+        """
+        t = np.ascontiguousarray(t)
+        if t.size == 0:
+            return PreparedChunk(t, data)
+        det = self.detection
+        first, last = int(t[0]), int(t[-1])
+        if first < det.first_event_us or last > det.last_event_us:
+            raise CleaningError(
+                f"pass 2 met events outside [{det.first_event_us}, {det.last_event_us}] µs, "
+                "the extent pass 1 saw; the input changed between the passes"
+            )
+        if self.options.drop_first_us and first < self._drop_until:
+            return PreparedChunk(t, data)
+        if self._bursts is not None:
+            bin_us, origin = self.options.burst_bin_us, det.first_event_us
+            if self._bursts.stats.may_flag((first - origin) // bin_us, (last - origin) // bin_us):
+                return PreparedChunk(t, data)
+        hot = self._hot(data)
+        n_hot = 0 if hot is None else int(np.count_nonzero(hot))
+        kept_t, kept_data = t, data
+        if hot is not None and n_hot:
+            keep = ~hot
+            kept_t, kept_data = t[keep], data[keep]
+        return PreparedChunk(
+            t, data, (kept_t, kept_data), n_hot, self._timeline_counts(t),
+            None if self._filtered else self._timeline_counts(kept_t))
+
+    def push_prepared(self, chunk: PreparedChunk) -> list[Words]:
+        """Clean a batch made ready by :meth:`prepare` (batches in time order)."""
+        if chunk.kept is None:
+            if self._bursts is None:
+                return [self._clean(chunk.t, chunk.data, None)]
+            return [self._clean(pt, pd, burst)
+                    for pt, pd, burst in self._bursts.push_words(chunk.t, chunk.data)]
+        # No bin of this batch is a burst, so neither is the held-back bin where it
+        # continues into it: release that bin first, with its flags.
+        out = self.finish_words() if self._bursts is not None else []
+        self.events_in += chunk.size
+        self.removed["hot_pixels"] += chunk.hot_removed
+        self._add_timeline(self._tl_in, chunk.timeline_in)
+        t, data = self._filter(*chunk.kept)
+        if chunk.timeline_out is not None:
+            self._add_timeline(self._tl_out, chunk.timeline_out)
+        else:
+            self._add_timeline(self._tl_out, self._timeline_counts(t))
+        self.events_out += int(t.size)
+        out.append((t, data))
+        return out
 
     def finish_words(self) -> list[Words]:
         """:meth:`finish` for events given as times and data words."""
@@ -368,10 +454,20 @@ class Cleaner:
             return []
         return [self._clean(pt, pd, burst) for pt, pd, burst in self._bursts.flush_words()]
 
-    def _timeline(self, target: npt.NDArray[np.int64], t: npt.NDArray[np.int64]) -> None:
-        if t.size:
-            b0, counts = bin_counts(t, self.detection.first_event_us, self.timeline_bin_us)
-            target[b0 : b0 + counts.size] += counts
+    def _timeline_counts(
+        self, t: npt.NDArray[np.int64]
+    ) -> tuple[int, npt.NDArray[np.int64]] | None:
+        if t.size == 0:
+            return None
+        return bin_counts(t, self.detection.first_event_us, self.timeline_bin_us)
+
+    @staticmethod
+    def _add_timeline(
+        target: npt.NDArray[np.int64], counts: tuple[int, npt.NDArray[np.int64]] | None
+    ) -> None:
+        if counts is not None:
+            b0, n = counts
+            target[b0 : b0 + n.size] += n
 
     def _subtract(self, data: npt.NDArray[np.uint32]) -> None:
         """Take removed events (their data words) off the output's counts.
@@ -404,42 +500,10 @@ class Cleaner:
             hot = self._hot_mask[: width * height][pixels]
         return hot
 
-    def _clean(
-        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32],
-        burst: npt.NDArray[np.bool_] | None,
+    def _filter(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
     ) -> Words:
-        if t.size == 0:
-            return t, data
-        det = self.detection
-        if int(t[0]) < det.first_event_us or int(t[-1]) > det.last_event_us:
-            raise CleaningError(
-                f"pass 2 met events outside [{det.first_event_us}, {det.last_event_us}] µs, "
-                "the extent pass 1 saw; the input changed between the passes"
-            )
-        self.events_in += int(t.size)
-        self._timeline(self._tl_in, t)
-        removed = self._hot(data)
-        if removed is not None:
-            self.removed["hot_pixels"] += int(np.count_nonzero(removed))
-        if burst is not None:
-            if removed is None:
-                self.removed["bursts"] += int(np.count_nonzero(burst))
-                removed = burst
-            else:
-                self.removed["bursts"] += int(np.count_nonzero(burst & ~removed))
-                removed = removed | burst
-        if self.options.drop_first_us and int(t[0]) < self._drop_until:
-            early = t < self._drop_until
-            if removed is None:
-                removed = early
-            else:
-                early &= ~removed
-                removed |= early
-            self.removed["first_seconds"] += int(np.count_nonzero(early))
-        if removed is not None and removed.any():
-            self._subtract(data[removed])
-            keep = ~removed
-            t, data = t[keep], data[keep]
+        """Apply the optional noise filters (stateful: batches in time order)."""
         for stage, filt in (("refractory", self._refractory),
                             ("background_activity", self._ba)):
             if filt is not None and t.size:
@@ -449,7 +513,41 @@ class Cleaner:
                     self.removed[stage] += dropped
                     self._subtract(data[~kept])
                     t, data = t[kept], data[kept]
-        self._timeline(self._tl_out, t)
+        return t, data
+
+    def _clean(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32],
+        burst: npt.NDArray[np.bool_] | None,
+    ) -> Words:
+        """Clean a piece bin by bin (``burst``: its events in burst bins, or None)."""
+        if t.size == 0:
+            return t, data
+        self.events_in += int(t.size)
+        self._add_timeline(self._tl_in, self._timeline_counts(t))
+        hot = self._hot(data)
+        removed = hot
+        if hot is not None:
+            self.removed["hot_pixels"] += int(np.count_nonzero(hot))
+        later: npt.NDArray[np.bool_] | None = None  # removed by a later stage, not hot
+        if burst is not None:
+            later = burst if hot is None else burst & ~hot
+            self.removed["bursts"] += int(np.count_nonzero(later))
+        if self.options.drop_first_us and int(t[0]) < self._drop_until:
+            early = t < self._drop_until
+            if hot is not None:
+                early &= ~hot
+            if later is not None:
+                early &= ~later
+            self.removed["first_seconds"] += int(np.count_nonzero(early))
+            later = early if later is None else later | early
+        if later is not None:
+            removed = later if removed is None else removed | later
+            self._subtract(data[later])
+        if removed is not None and removed.any():
+            keep = ~removed
+            t, data = t[keep], data[keep]
+        t, data = self._filter(t, data)
+        self._add_timeline(self._tl_out, self._timeline_counts(t))
         self.events_out += int(t.size)
         return t, data
 
@@ -459,6 +557,8 @@ class Cleaner:
         det = self.detection
         width, height = det.sensor_size
         self._settle()
+        if self._hot_mask is not None:
+            self._after[self._hot_mask] = 0
         return CleanResult(
             options=self.options, sensor_size=det.sensor_size, events_in=self.events_in,
             events_out=self.events_out, removed=dict(self.removed),
@@ -522,24 +622,34 @@ def _scan_recording(
         return scan(_progress(batches, total, "pass 1/2", progress, len), size, opts,
                     hot_pixels=hot_pixels)
     counter = PixelCounter(size)
-    bursts = BurstScanner(size, opts.burst_rule) if opts.bursts else None
+    bin_us = opts.burst_bin_us
+    # Bins start at the first event; knowing it up front lets the workers count them.
+    firsts = reader.map_event_chunks(lambda t, _data: int(t[0]))
+    try:
+        origin = next(firsts, None)
+    finally:
+        firsts.close()  # stop reading ahead
+    bursts = (BurstScanner(size, opts.burst_rule, origin_us=origin)
+              if opts.bursts and origin is not None else None)
 
     def count(
         t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
-    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-        return t, plane_counts_of_words(data, size)
+    ) -> tuple[int, int, int, npt.NDArray[np.int64], tuple[int, npt.NDArray[np.int64]] | None]:
+        bins = None if bursts is None or origin is None else bin_counts(t, origin, bin_us)
+        return int(t[0]), int(t[-1]), int(t.size), plane_counts_of_words(data, size), bins
 
     n = 0
     first: int | None = None
     last: int | None = None
     chunks = reader.map_event_chunks(count)
-    for t, counts in _progress(chunks, total, "pass 1/2", progress, lambda c: len(c[0])):
+    for t_first, t_last, size_n, counts, bins in _progress(chunks, total, "pass 1/2",
+                                                           progress, lambda c: c[2]):
         counter.add_counts(counts)
-        if bursts is not None:
-            bursts.add_times(t)
-        n += int(t.size)
-        first = int(t[0]) if first is None else first
-        last = int(t[-1])
+        if bursts is not None and bins is not None:
+            bursts.add_bin_counts(*bins)
+        n += size_n
+        first = t_first if first is None else first
+        last = t_last
     return _detection(size, opts, counter, bursts, n, first, last, hot_pixels)
 
 
@@ -608,10 +718,12 @@ def clean_recording(
                         writer.set_metadata(name, record)
                 # Events travel as the stored times and data words: chunk-sized pieces
                 # decoded on the reader's workers, filtered, and packed again.
-                chunks = reader.map_event_chunks(lambda t, data: (t, data))
-                for t, data in _progress(chunks, total, "pass 2/2", progress,
-                                         lambda c: len(c[0])):
-                    for kept_t, kept_data in cleaner.push_words(t, data):
+                # The reader's workers prepare each chunk (most are cleaned whole there);
+                # this thread finishes them in order and packs what is kept.
+                chunks = reader.map_event_chunks(cleaner.prepare)
+                for chunk in _progress(chunks, total, "pass 2/2", progress,
+                                       lambda c: c.size):
+                    for kept_t, kept_data in cleaner.push_prepared(chunk):
                         writer.write_event_words(kept_t, kept_data)
                 for kept_t, kept_data in cleaner.finish_words():
                     writer.write_event_words(kept_t, kept_data)

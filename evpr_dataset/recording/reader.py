@@ -13,7 +13,7 @@ import itertools
 import os
 import re
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -450,7 +450,7 @@ class RecordingReader:
         *,
         start_us: int | None = None,
         end_us: int | None = None,
-    ) -> Iterator[_R]:
+    ) -> Generator[_R, None, None]:
         """Yield ``func(t, words)`` for the events of each chunk, in time order.
 
         ``t`` holds the events' times (int64 µs, contiguous) and ``words`` their

@@ -6,6 +6,7 @@ import pytest
 from evpr_dataset.cleaning import (
     BurstRemover,
     BurstRule,
+    BurstStats,
     CleaningError,
     find_bursts,
     remove_bursts,
@@ -161,3 +162,45 @@ def test_scanning_times_alone_equals_scanning_events_and_checks_order() -> None:
         late.add_times(data.events["t"][:100])
     with pytest.raises(CleaningError, match="needs the events"):
         BurstScanner(SENSOR, BurstRule(active_fraction=0.5)).add_times(data.events["t"])
+
+
+def test_bin_maxima_keep_each_blocks_largest_count(monkeypatch: pytest.MonkeyPatch) -> None:
+    from evpr_dataset.cleaning import bursts
+
+    rng = np.random.default_rng(5)
+    counts = rng.integers(0, 1000, 5000).astype(np.int64)
+    for max_blocks in (1 << 15, 4):  # the second forces blocks to merge several times
+        monkeypatch.setattr(bursts, "MAX_BLOCKS", max_blocks)
+        maxima = bursts.BinMaxima()
+        cuts = np.sort(rng.integers(0, counts.size, 30))
+        starts = np.concatenate(([0], cuts))
+        for lo, hi in zip(starts, np.concatenate((cuts, [counts.size])), strict=True):
+            maxima.add(int(lo), counts[lo:hi])
+        block = maxima.block_bins
+        assert block == bursts.BLOCK_BINS or max_blocks == 4
+        padded = np.zeros(-(-counts.size // block) * block, dtype=np.int64)
+        padded[: counts.size] = counts
+        np.testing.assert_array_equal(maxima.maxima, padded.reshape(-1, block).max(axis=1))
+        assert maxima.maxima.size <= max_blocks
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_may_flag_is_false_only_where_no_bin_is_a_burst(seed: int) -> None:
+    data = planted(hot=(), seed=seed)
+    stats = scan_bursts([data.events], SENSOR)
+    assert stats.block_bins > 0 and stats.count_threshold is not None
+    bins = np.bincount((data.events["t"] - T0_US) // BIN_US, minlength=stats.n_bins)
+    flagged = bins > stats.count_threshold
+    assert flagged.sum() == len(data.burst_bins)
+    rng = np.random.default_rng(seed)
+    free = 0
+    for first in rng.integers(0, stats.n_bins, 300).tolist():
+        last = first + int(rng.integers(0, 200))
+        if not stats.may_flag(first, last):
+            free += 1
+            assert not flagged[first : last + 1].any()
+    assert free > 100  # most ranges hold no burst and are told so
+    assert all(stats.may_flag(b, b) for b in data.burst_bins)
+    unknown = BurstStats(stats.rule, stats.origin_us, stats.n_bins, stats.events, stats.mean,
+                         stats.std, stats.count_threshold, stats.max_bin_events)
+    assert unknown.may_flag(0, 0)  # without maxima, every range may hold a burst

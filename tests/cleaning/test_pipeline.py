@@ -20,6 +20,7 @@ from evpr_dataset.cleaning.pipeline import Cleaner, scan
 from evpr_dataset.events import EventArray
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
+from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 from evpr_dataset.samples import IMU_DTYPE, SPECIAL_DTYPE, Frame, RecordingStats
 from tests.cleaning.planted import BIN_US, SENSOR, background, planted
 from tests.conftest import T0_US
@@ -311,3 +312,44 @@ def test_word_counts_equal_event_counts_and_reject_events_outside_the_sensor() -
                                   counter.counts.ravel())
     with pytest.raises(CleaningError, match="outside the 32x48 sensor"):
         plane_counts_of_words(data, (32, SENSOR[1]))
+
+
+@pytest.mark.parametrize("options", [
+    CleanOptions(),
+    CleanOptions(refractory_us=700, ba_duration_us=2500),
+    CleanOptions(hot_per_polarity=True, drop_first_us=50_000),
+], ids=["default", "filters", "per-polarity-drop-first"])
+def test_batches_cleaned_whole_and_bin_by_bin_give_the_in_memory_result(
+    options: CleanOptions,
+) -> None:
+    # Most batches hold no burst and are cleaned whole by prepare(); those near a burst
+    # go bin by bin.  Mixed in any order, the output is that of one in-memory call.
+    data = planted(seed=3)
+    expected, whole = clean_events(data.events, SENSOR, options)
+    rng = np.random.default_rng(3)
+    parts = np.split(data.events, np.sort(rng.integers(0, data.events.size, 80)))
+    cleaner = Cleaner(scan(parts, SENSOR, options), options)
+    prepared = [cleaner.prepare(np.ascontiguousarray(p["t"]), libcaer_data(p)) for p in parts]
+    whole_batches = sum(p.kept is not None for p in prepared)
+    assert 0 < whole_batches < len(parts) - 3
+    pieces = [w for p in prepared for w in cleaner.push_prepared(p)] + cleaner.finish_words()
+    np.testing.assert_array_equal(
+        libcaer_events(np.concatenate([w[0] for w in pieces]),
+                       np.concatenate([w[1] for w in pieces])), expected)
+    result = cleaner.result()
+    assert result.removed == whole.removed
+    assert result.events_out == whole.events_out == expected.size
+    np.testing.assert_array_equal(result.counts_after, whole.counts_after)
+    np.testing.assert_array_equal(result.timeline_in, whole.timeline_in)
+    np.testing.assert_array_equal(result.timeline_out, whole.timeline_out)
+    assert result.bursts == whole.bursts
+
+
+def test_counts_after_equal_the_count_of_the_output() -> None:
+    from evpr_dataset.cleaning.hotpixels import pixel_counts
+
+    data = planted(seed=4)
+    options = CleanOptions(hot_per_polarity=True, refractory_us=500, drop_first_us=10_000)
+    out, result = clean_events(data.events, SENSOR, options)
+    np.testing.assert_array_equal(result.counts_after,
+                                  pixel_counts(out, SENSOR, per_polarity=True))

@@ -762,9 +762,9 @@ def _columns(
         base_ns = np.repeat(np.asarray(bases, dtype=np.int64), sizes)
         t = (ts.astype(np.int64) * 1000 + base_ns) // 1000
     data = np.ascontiguousarray(data)
-    valid = np.bitwise_and(data, 1)
-    if not valid.all():  # libcaer's valid mark: skip events a writer invalidated
-        keep = valid.astype(bool)
+    # libcaer's valid mark is bit 0: one AND over all words tells whether every one has it.
+    if data.size and not int(np.bitwise_and.reduce(data)) & 1:
+        keep = np.bitwise_and(data, 1).astype(bool)  # skip events a writer invalidated
         return t[keep], data[keep]
     return t, data
 

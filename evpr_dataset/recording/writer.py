@@ -245,14 +245,15 @@ class RecordingWriter:
                 f"predecessor's t={int(t[i - 1])} µs"
             )
         width, height = self.sensor_size
-        x_max = int((data >> 17).max())
-        y_max = int(((data >> 2) & 0x7FFF).max())
+        x_max = int(data.max()) >> 17  # x is the top field, so the largest word has it
+        y_max = int(np.bitwise_and(data, 0x7FFF << 2).max()) >> 2
         if x_max >= width or y_max >= height:
             raise EventError(
                 f"an event at x={x_max} or y={y_max} lies outside the {width}x{height} sensor; "
                 "pass the right sensor_size=(width, height) or drop those events"
             )
-        if not np.bitwise_and(data, 1).all():
+        # Bit 0 is libcaer's valid mark: one AND over all words tells whether all have it.
+        if not int(np.bitwise_and.reduce(data)) & 1:
             raise EventError("a libcaer data word lacks its valid bit (bit 0); drop such events")
         self._append(t, data)
 

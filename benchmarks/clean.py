@@ -12,8 +12,11 @@ What it does:
    along) and **planted** bursts (``--burst-events``
    events on random pixels within 1 ms, once a second);
 2. for each N, in a fresh process each (so that peak RSS is that run's): a read-only
-   pass (the floor of one pass), a read+write copy (the floor of pass 2) and
-   ``clean_recording`` with the default rules — wall time, Mev/s, peak RSS (VmHWM);
+   pass over the stored words (the floor of pass 1), a read+write copy of them (the
+   floor of pass 2) and ``clean_recording`` with the default rules — wall time, Mev/s,
+   peak RSS (VmHWM).  Each process first tunes glibc's allocator as the ``evpr-dataset``
+   command does (``evpr_dataset.allocator``); ``--compare-allocator`` also cleans
+   without that;
 3. on one in-memory array: our hot-pixel and burst detection and noise filters next to
    tonic's ``DropPixel``/``RefractoryPeriod`` and dv-processing's ``EventMaskFilter`` /
    ``BackgroundActivityNoiseFilter``, with the agreement of their outputs.
@@ -44,6 +47,7 @@ import numpy.typing as npt
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.synthetic import T0_US, synthetic_blocks
+from evpr_dataset.allocator import tune_for_streaming
 from evpr_dataset.cleaning import (
     BackgroundActivityFilter,
     RefractoryFilter,
@@ -155,21 +159,23 @@ def write_planted(path: Path, n_total: int, args: argparse.Namespace) -> dict[st
 # --- the streaming runs, one process each ------------------------------------------------
 
 
-def child(mode: str, src: Path, dst: Path) -> dict[str, Any]:
+def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
+    # As the `evpr-dataset` command does at start (see evpr_dataset.allocator).
+    tuned = tune_for_streaming() if tune else False
     rss_start = _rss_mb()
     start = time.perf_counter()
     n = 0
-    out: dict[str, Any] = {"mode": mode}
-    if mode == "read":
+    out: dict[str, Any] = {"mode": mode, "allocator_tuned": tuned}
+    if mode == "read":  # the floor of pass 1: every stored event read once
         with RecordingReader(src) as rec:
-            for batch in rec.iter_events(batch_us=100_000):
-                n += batch.size
-    elif mode == "copy":
+            for t, _data in rec.map_event_chunks(lambda t, data: (t, data)):
+                n += t.size
+    elif mode == "copy":  # the floor of pass 2: every stored event read and written
         with RecordingReader(src) as rec, RecordingWriter(dst, sensor_size=rec.sensor_size,
                                                           overwrite=True) as w:
-            for batch in rec.iter_events(batch_us=100_000):
-                w.write_events(batch)
-                n += batch.size
+            for t, data in rec.map_event_chunks(lambda t, data: (t, data)):
+                w.write_event_words(t, data)
+                n += t.size
     elif mode == "clean":
         result = clean_recording(src, dst, overwrite=True, progress=False)
         n = result.events_in
@@ -194,9 +200,10 @@ def child(mode: str, src: Path, dst: Path) -> dict[str, Any]:
     return out
 
 
-def run_child(mode: str, src: Path, dst: Path) -> dict[str, Any]:
+def run_child(mode: str, src: Path, dst: Path, tune: bool = True) -> dict[str, Any]:
     proc = subprocess.run(
-        [sys.executable, __file__, "--child", mode, str(src), str(dst)],
+        [sys.executable, __file__, "--child", mode, str(src), str(dst)]
+        + ([] if tune else ["--default-allocator"]),
         check=True, capture_output=True, text=True,
     )
     result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -373,11 +380,14 @@ def main() -> None:
     parser.add_argument("--burst-events", type=int, default=40_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workdir", type=Path, default=None)
+    parser.add_argument("--compare-allocator", action="store_true",
+                        help="also clean with glibc's default allocator settings")
     parser.add_argument("--child", nargs=3, metavar=("MODE", "SRC", "DST"))
+    parser.add_argument("--default-allocator", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         mode, src, dst = args.child
-        print(json.dumps(child(mode, Path(src), Path(dst))))
+        print(json.dumps(child(mode, Path(src), Path(dst), not args.default_allocator)))
         return
 
     work = Path(tempfile.mkdtemp(prefix="evpr_clean_bench_", dir=args.workdir))
@@ -412,6 +422,16 @@ def main() -> None:
                       f"peak RSS {r['peak_rss_mb']:7.1f} MB", flush=True)
                 if dst.exists():
                     dst.unlink()
+            row["allocator_tuned"] = r["allocator_tuned"]
+            if args.compare_allocator:
+                dst = work / f"clean_default_{size}.mcap"
+                r = run_child("clean", src, dst, tune=False)
+                row["clean_default_allocator"] = {k: r[k] for k in (
+                    "wall_s", "mev_s", "peak_rss_mb", "rss_at_start_mb")}
+                print(f"    clean {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  "
+                      f"peak RSS {r['peak_rss_mb']:7.1f} MB  (glibc's default allocator)",
+                      flush=True)
+                dst.unlink(missing_ok=True)
             print(f"    planted: {row['planted']}", flush=True)
             results["streaming"].append(row)
             src.unlink()

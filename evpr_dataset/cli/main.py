@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from evpr_dataset._version import __version__
+from evpr_dataset.allocator import tune_for_streaming
 from evpr_dataset.errors import EvprError
 
 # Commands are imported only when used, so `evpr-dataset info` does not pay for loading the
@@ -96,6 +97,8 @@ def cli() -> None:
     Record traverses into MCAP files, import existing datasets, clean them, build
     ground truth and run the ensemble-of-temporal-windows benchmark.
     """
+    # Streaming commands churn megabyte buffers; keeping freed memory saves page faults.
+    tune_for_streaming()
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -14,9 +14,9 @@ What it does:
 2. for each N, in a fresh process each (so that peak RSS is that run's): a read-only
    pass over the stored words (the floor of pass 1), a read+write copy of them (the
    floor of pass 2) and ``clean_recording`` with the default rules — wall time, Mev/s,
-   peak RSS (VmHWM).  Each process first tunes glibc's allocator as the ``evpr-dataset``
-   command does (``evpr_dataset.allocator``); ``--compare-allocator`` also cleans
-   without that;
+   peak RSS (VmHWM).  Each process starts as the ``evpr-dataset`` command does
+   (``evpr_dataset.runtime``: its environment defaults, glibc's allocator tuned);
+   ``--compare-allocator`` also cleans with glibc's default allocator settings;
 3. on one in-memory array: our hot-pixel and burst detection and noise filters next to
    tonic's ``DropPixel``/``RefractoryPeriod`` and dv-processing's ``EventMaskFilter`` /
    ``BackgroundActivityNoiseFilter``, with the agreement of their outputs.
@@ -47,7 +47,6 @@ import numpy.typing as npt
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.synthetic import T0_US, synthetic_blocks
-from evpr_dataset.allocator import tune_for_streaming
 from evpr_dataset.cleaning import (
     BackgroundActivityFilter,
     RefractoryFilter,
@@ -65,6 +64,7 @@ from evpr_dataset.events import (
     to_tonic,
 )
 from evpr_dataset.recording import RecordingReader, RecordingWriter
+from evpr_dataset.runtime import PROCESS_ENV, tune_for_streaming
 
 SENSOR = (346, 260)
 BASE_EVENTS = 2_000_000  # one synthetic tile (~1 s), repeated with a time offset
@@ -160,7 +160,7 @@ def write_planted(path: Path, n_total: int, args: argparse.Namespace) -> dict[st
 
 
 def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
-    # As the `evpr-dataset` command does at start (see evpr_dataset.allocator).
+    # As the `evpr-dataset` command does at start (see evpr_dataset.runtime).
     tuned = tune_for_streaming() if tune else False
     rss_start = _rss_mb()
     start = time.perf_counter()
@@ -205,6 +205,7 @@ def run_child(mode: str, src: Path, dst: Path, tune: bool = True) -> dict[str, A
         [sys.executable, __file__, "--child", mode, str(src), str(dst)]
         + ([] if tune else ["--default-allocator"]),
         check=True, capture_output=True, text=True,
+        env={**PROCESS_ENV, **os.environ},  # as the command starts (a user's values win)
     )
     result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
     return result

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from typing import Any
 
 import click
 
 from evpr_dataset._version import __version__
-from evpr_dataset.allocator import tune_for_streaming
 from evpr_dataset.errors import EvprError
+from evpr_dataset.runtime import PROCESS_ENV, tune_for_streaming
+
+# Before any command imports numpy (nothing above does): libraries read these on loading.
+for _name, _value in PROCESS_ENV.items():
+    os.environ.setdefault(_name, _value)
 
 # Commands are imported only when used, so `evpr-dataset info` does not pay for loading the
 # benchmark's or the annotation server's dependencies. name -> "module:attribute".

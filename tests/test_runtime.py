@@ -1,26 +1,29 @@
 from __future__ import annotations
 
+import os
 import platform
+import subprocess
+import sys
 
 import pytest
 
-from evpr_dataset import allocator
+from evpr_dataset import runtime
 
 
 def test_tuning_applies_on_glibc_once(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(allocator, "_tuned", False)
-    for name in allocator._ENV:
+    monkeypatch.setattr(runtime, "_tuned", False)
+    for name in runtime._ENV:
         monkeypatch.delenv(name, raising=False)
     expected = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
-    assert allocator.tune_for_streaming() is expected
-    assert allocator.tune_for_streaming() is expected  # a second call changes nothing
+    assert runtime.tune_for_streaming() is expected
+    assert runtime.tune_for_streaming() is expected  # a second call changes nothing
 
 
 def test_the_users_environment_wins(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(allocator, "_tuned", False)
+    monkeypatch.setattr(runtime, "_tuned", False)
     monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
-    assert allocator.tune_for_streaming() is False
-    assert allocator._tuned is False
+    assert runtime.tune_for_streaming() is False
+    assert runtime._tuned is False
 
 
 def test_the_command_tunes_before_any_subcommand(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -39,3 +42,12 @@ def test_the_command_tunes_before_any_subcommand(monkeypatch: pytest.MonkeyPatch
     cli = main_module.cli
     result = CliRunner().invoke(cli, ["info", "/nonexistent/recording.mcap"])
     assert result.exit_code != 0 and calls == [True]
+
+
+def test_the_command_sets_its_environment_defaults_before_numpy() -> None:
+    code = ("import os, sys; import evpr_dataset.cli.main; "
+            "print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'), 'numpy' in sys.modules)")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_THREAD_TIMEOUT"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env=env).stdout.split()
+    assert out == [runtime.PROCESS_ENV["OPENBLAS_THREAD_TIMEOUT"], "False"]

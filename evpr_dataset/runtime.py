@@ -1,4 +1,12 @@
-"""Keep freed memory in the process while streaming (glibc's allocator, Linux).
+"""Process-wide settings of the ``evpr-dataset`` command for streaming work.
+
+Two settings, both about CPU time that does no work:
+
+* :data:`PROCESS_ENV`: environment defaults read by libraries when they load, so set
+  before numpy is imported.  numpy's OpenBLAS starts its threads spinning (about 0.1
+  CPU-second per process on a laptop); a short spin lets them sleep instead.  Matrix
+  products still run on all cores.
+* :func:`tune_for_streaming`: keep freed memory in the process (glibc's allocator, Linux).
 
 The streaming commands allocate and free a few buffers of about a megabyte per chunk
 (decompressed chunks, event columns, packed packets), on several threads.  With glibc's
@@ -10,9 +18,10 @@ only beyond :data:`TRIM_THRESHOLD` of free space at a heap's top.  Memory then s
 its peak instead of breathing, which for a streaming command is a few tens of
 megabytes more, whatever the recording's length.
 
-The ``evpr-dataset`` command calls it at start; library users may call it too.  It does
-nothing elsewhere than glibc, or where the ``MALLOC_MMAP_THRESHOLD_`` or
-``MALLOC_TRIM_THRESHOLD_`` environment variables already choose.
+The ``evpr-dataset`` command applies both at start; library users may call
+:func:`tune_for_streaming` too.  It does nothing elsewhere than glibc, or where the
+``MALLOC_MMAP_THRESHOLD_`` or ``MALLOC_TRIM_THRESHOLD_`` environment variables already
+choose.
 """
 
 from __future__ import annotations
@@ -25,6 +34,9 @@ MMAP_THRESHOLD = 32 << 20
 """Blocks up to this size (bytes) come from the heaps, not from fresh mappings."""
 TRIM_THRESHOLD = 256 << 20
 """Free bytes at the top of a heap before any goes back to the kernel."""
+
+PROCESS_ENV = {"OPENBLAS_THREAD_TIMEOUT": "4"}
+"""Environment defaults (a user's own values win): OpenBLAS threads spin 2^4 cycles."""
 
 _M_TRIM_THRESHOLD = -1  # mallopt parameters of <malloc.h>
 _M_MMAP_THRESHOLD = -3

@@ -182,6 +182,23 @@ class PixelCounter:
         return self._flat.reshape(2, height, width).copy()
 
 
+def check_words_inside(data: npt.NDArray[np.uint32], sensor_size: SensorSize) -> None:
+    """Raise :class:`CleaningError` when a ``libcaer`` data word's pixel is off the sensor."""
+    if data.size:
+        # x is the word's top field, so the largest word holds the largest x.
+        _check_pixels(int(data.max()) >> 17,
+                      int(np.bitwise_and(data, 0x7FFF << 2).max()) >> 2, sensor_size)
+
+
+def _check_pixels(x_max: int, y_max: int, sensor_size: SensorSize) -> None:
+    width, height = sensor_size
+    if x_max >= width or y_max >= height:
+        raise CleaningError(
+            f"an event at x={x_max} or y={y_max} lies outside the {width}x{height} "
+            "sensor; pass the recording's sensor size (width, height)"
+        )
+
+
 def plane_index_of_words(
     data: npt.NDArray[np.uint32], sensor_size: SensorSize, *, polarity: bool = True
 ) -> npt.NDArray[np.uint32]:
@@ -196,12 +213,7 @@ def plane_index_of_words(
     index = cast("npt.NDArray[np.uint32]", data >> 2)  # uint32 (NEP 50); stubs say int
     index &= 0x7FFF
     if data.size:
-        x_max, y_max = int(x.max()), int(index.max())
-        if x_max >= width or y_max >= height:
-            raise CleaningError(
-                f"an event at x={x_max} or y={y_max} lies outside the {width}x{height} "
-                "sensor; pass the recording's sensor size (width, height)"
-            )
+        _check_pixels(int(x.max()), int(index.max()), sensor_size)
     index *= width
     index += x
     if polarity:

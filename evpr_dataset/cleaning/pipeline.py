@@ -52,6 +52,7 @@ from evpr_dataset.cleaning.hotpixels import (
     DEFAULT_HOT_K,
     HotPixels,
     PixelCounter,
+    check_words_inside,
     detect_hot_pixels,
     plane_counts_of_words,
     plane_index_of_words,
@@ -417,6 +418,8 @@ class Cleaner:
             if self._bursts.stats.may_flag((first - origin) // bin_us, (last - origin) // bin_us):
                 return PreparedChunk(t, data)
         hot = self._hot(data)
+        if hot is None:  # the hot-pixel lookup checks pixels; without it, check here
+            check_words_inside(data, self._size)
         n_hot = 0 if hot is None else int(np.count_nonzero(hot))
         kept_t, kept_data = t, data
         if hot is not None and n_hot:
@@ -528,6 +531,8 @@ class Cleaner:
         self.events_in += int(t.size)
         self._add_timeline(self._tl_in, self._timeline_counts(t))
         hot = self._hot(data)
+        if hot is None:  # the hot-pixel lookup checks pixels; without it, check here
+            check_words_inside(data, self._size)
         removed = hot
         if hot is not None:
             self.removed["hot_pixels"] += int(np.count_nonzero(hot))
@@ -722,14 +727,16 @@ def clean_recording(
                 # Events travel as the stored times and data words: chunk-sized pieces
                 # decoded on the reader's workers, filtered, and packed again.
                 # The reader's workers prepare each chunk (most are cleaned whole there);
-                # this thread finishes them in order and packs what is kept.
+                # this thread finishes them in order and packs what is kept.  The reader
+                # checked each chunk's order and words, and pass 2 only drops events,
+                # so the writer need not check them again.
                 chunks = reader.map_event_chunks(cleaner.prepare)
                 for chunk in _progress(chunks, total, "pass 2/2", progress,
                                        lambda c: c.size):
                     for kept_t, kept_data in cleaner.push_prepared(chunk):
-                        writer.write_event_words(kept_t, kept_data)
+                        writer.write_event_words(kept_t, kept_data, words_checked=True)
                 for kept_t, kept_data in cleaner.finish_words():
-                    writer.write_event_words(kept_t, kept_data)
+                    writer.write_event_words(kept_t, kept_data, words_checked=True)
                 copied = _copy_channels(reader, writer)
                 result = cleaner.result(copied=copied, source=str(src), target=str(dst))
                 record = result.summary()

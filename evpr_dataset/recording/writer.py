@@ -219,7 +219,8 @@ class RecordingWriter:
         self._append(t, msgs.libcaer_data(events))
 
     def write_event_words(
-        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], *,
+        words_checked: bool = False,
     ) -> None:
         """Append events given as times (int64 µs) and ``libcaer`` data words.
 
@@ -227,6 +228,12 @@ class RecordingWriter:
         only drops events (cleaning) writes them without building event arrays.  The
         same checks as :meth:`write_events` apply: times sorted and after earlier ones,
         pixels inside the sensor, and every word carrying libcaer's valid bit.
+
+        ``words_checked`` skips the checks within the batch (sorted times, pixels, valid
+        bits) for a caller that took the batch from a recording of the same sensor
+        (whose reader checked it) and only dropped events; the batch must still start
+        after the events written before.  The checks read every event once more, a
+        tenth of what writing costs.
         """
         self._check_open()
         t = np.ascontiguousarray(t)
@@ -238,6 +245,12 @@ class RecordingWriter:
             )
         if t.size == 0:
             return
+        if not words_checked:
+            self._check_words(t, data)
+        self._append(t, data)
+
+    def _check_words(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> None:
+        """Raise :class:`EventError` unless times are sorted and words valid and inside."""
         i = first_step_back(t)
         if i is not None:
             raise EventError(
@@ -255,7 +268,6 @@ class RecordingWriter:
         # Bit 0 is libcaer's valid mark: one AND over all words tells whether all have it.
         if not int(np.bitwise_and.reduce(data)) & 1:
             raise EventError("a libcaer data word lacks its valid bit (bit 0); drop such events")
-        self._append(t, data)
 
     def _append(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> None:
         """Packetise checked events given as contiguous times and data words."""

@@ -235,11 +235,11 @@ def test_a_failure_mid_way_leaves_no_output(tmp_path: Path,
     calls = {"n": 0}
     original = RecordingWriter.write_event_words
 
-    def failing(self: RecordingWriter, t: Any, data: Any) -> None:
+    def failing(self: RecordingWriter, t: Any, data: Any, **kwargs: Any) -> None:
         calls["n"] += 1
         if calls["n"] == 3:
             raise CleaningError("disk full (simulated)")
-        original(self, t, data)
+        original(self, t, data, **kwargs)
 
     monkeypatch.setattr(RecordingWriter, "write_event_words", failing)
     with pytest.raises(CleaningError, match="simulated"):
@@ -353,3 +353,14 @@ def test_counts_after_equal_the_count_of_the_output() -> None:
     out, result = clean_events(data.events, SENSOR, options)
     np.testing.assert_array_equal(result.counts_after,
                                   pixel_counts(out, SENSOR, per_polarity=True))
+
+
+def test_pass_two_checks_pixels_without_hot_pixels_too() -> None:
+    data = planted(hot=(), seed=5)
+    options = CleanOptions(hot_pixels=False)
+    cleaner = Cleaner(scan([data.events], SENSOR, options), options)
+    t = np.ascontiguousarray(data.events["t"][:5000])
+    words = libcaer_data(data.events[:5000])
+    words[100] = (np.uint32(SENSOR[0]) << 17) | (words[100] & np.uint32(0x1FFFF))  # x = width
+    with pytest.raises(CleaningError, match="outside the 64x48"):
+        cleaner.prepare(t, words)

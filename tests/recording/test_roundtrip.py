@@ -320,6 +320,27 @@ def test_map_event_chunks_sees_every_stored_word_in_order(tmp_path: Path) -> Non
             list(reader.map_event_chunks(fail))
 
 
+def test_words_read_from_a_recording_may_skip_the_checks(tmp_path: Path) -> None:
+    events = random_events(30_000, span_us=2_000_000)
+    a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
+    with RecordingWriter(a) as rec:
+        rec.write_events(events)
+    for path, checked in ((b, False), (c, True)):
+        with RecordingReader(a) as src, RecordingWriter(path) as rec:
+            for t, data in src.map_event_chunks(lambda t, d: (t.copy(), d.copy())):
+                rec.write_event_words(t[::2], data[::2], words_checked=checked)
+    with RecordingReader(b) as rb, RecordingReader(c) as rc:
+        np.testing.assert_array_equal(rc.read_events(), rb.read_events())
+        np.testing.assert_array_equal(rc.read_events(), events[::2])
+    from evpr_dataset.recording.messages import libcaer_data
+
+    t = np.ascontiguousarray(events["t"])
+    with RecordingWriter(tmp_path / "d.mcap") as rec:
+        rec.write_event_words(t[10:], libcaer_data(events[10:]), words_checked=True)
+        with pytest.raises(EventError, match="out of order"):  # across batches: still checked
+            rec.write_event_words(t[:10], libcaer_data(events[:10]), words_checked=True)
+
+
 def test_events_written_as_words_equal_events_written_as_arrays(tmp_path: Path) -> None:
     from evpr_dataset.recording.messages import libcaer_data
 

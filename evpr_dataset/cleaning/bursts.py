@@ -44,10 +44,12 @@ from evpr_dataset.events import EventArray, SensorSize, validate_events
 
 DEFAULT_BIN_US = 500
 DEFAULT_BURST_K = 5.0
-BLOCK_BINS = 256
-"""Bins per block of :class:`BinMaxima` at the start (128 ms at the default bin)."""
-MAX_BLOCKS = 1 << 15
-"""Most blocks :class:`BinMaxima` keeps; beyond, neighbouring blocks are merged."""
+BLOCK_BINS = 32
+"""Bins per block of :class:`BinMaxima` at the start (16 ms at the default bin): about a
+chunk's span at the camera's busiest, so that a burst sends few chunks bin by bin."""
+MAX_BLOCKS = 1 << 17
+"""Most blocks :class:`BinMaxima` keeps (1 MiB; 35 min before the first merge at the
+default bin); beyond, neighbouring blocks are merged."""
 
 
 class BinMaxima:

@@ -43,9 +43,9 @@ _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publis
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ChunkRef:
-    """Where one chunk lies and what it covers."""
+    """Where one chunk lies and what it covers (slots: a reader holds one per chunk)."""
 
     offset: int  # of the chunk record's opcode byte
     length: int  # of the whole record, opcode and length included
@@ -97,13 +97,21 @@ def load_index(stream: IO[bytes], what: str) -> McapIndex:
     idx = McapIndex(complete=True)
     idx.schemas = dict(summary.schemas)
     idx.channels = dict(summary.channels)
+    channel_sets: dict[frozenset[int], frozenset[int]] = {}  # one set object per mix
+
+    def channels_of(offsets: dict[int, int]) -> frozenset[int] | None:
+        if not offsets:
+            return None
+        ids = frozenset(offsets)
+        return channel_sets.setdefault(ids, ids)
+
     idx.chunks = [
         ChunkRef(
             c.chunk_start_offset,
             c.chunk_length,
             c.message_start_time,
             c.message_end_time,
-            frozenset(c.message_index_offsets) if c.message_index_offsets else None,
+            channels_of(c.message_index_offsets),
         )
         for c in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
     ]

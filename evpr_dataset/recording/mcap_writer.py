@@ -226,7 +226,10 @@ class McapFileWriter:
         self._queue: deque[_PendingChunk | bytes | tuple[bytes, str]] = deque()
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
-        self._chunk_indexes: list[ChunkIndex] = []
+        # The summary's chunk indexes, serialised as they are made: a file holds one per
+        # MiB of messages, and as objects they would cost ~1.5 KiB each (0.5 GB for an
+        # hour at the camera's full rate); as records, ~100 bytes.
+        self._chunk_indexes = bytearray()
         self._metadata_indexes: list[MetadataIndex] = []
         self._stats = Statistics(
             attachment_count=0,
@@ -313,7 +316,7 @@ class McapFileWriter:
             pos += len(head) + len(entries)
         index_bytes = b"".join(parts)
         self._write(index_bytes)
-        self._chunk_indexes.append(
+        self._chunk_indexes += _record(
             ChunkIndex(
                 message_start_time=chunk.start_ns,
                 message_end_time=chunk.end_ns,
@@ -467,12 +470,15 @@ class McapFileWriter:
             records: list[Schema]
             | list[Channel]
             | list[Statistics]
-            | list[ChunkIndex]
-            | list[MetadataIndex],
+            | list[MetadataIndex]
+            | bytearray,
         ) -> None:
             start = builder.count
-            for rec in records:
-                rec.write(builder)
+            if isinstance(records, bytearray):  # already serialised
+                builder.write(records)
+            else:
+                for rec in records:
+                    rec.write(builder)
             if builder.count > start:
                 offsets.append(
                     SummaryOffset(
@@ -509,7 +515,7 @@ class McapFileWriter:
 
 
 def _record(
-    rec: Header | Schema | Channel | Metadata | DataEnd | Footer,
+    rec: Header | Schema | Channel | Metadata | DataEnd | Footer | ChunkIndex,
 ) -> bytes:
     builder = RecordBuilder()
     rec.write(builder)

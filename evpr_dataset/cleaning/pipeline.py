@@ -8,8 +8,15 @@ after the first event, and then, optionally, what the refractory-period and the
 background-activity filters reject (each filter sees only the events that survived the
 stages before it).  An event removed by several stages is counted for the first.
 
-Memory is bounded whatever the recording's length: per-pixel counts, one batch, a
-timeline of at most :data:`TIMELINE_POINTS` points and the lists of what was removed.
+Pass 1 also keeps the largest bin count of each block of bins (``BurstStats.block_max``),
+so pass 2 knows which chunks hold no burst: those are cleaned whole on the reader's
+worker threads (:meth:`Cleaner.prepare`), and only the chunks next to a burst are cut on
+bin boundaries and cleaned bin by bin on the calling thread.  Both ways give the same
+events and the same account.
+
+Memory is bounded whatever the recording's length: per-pixel counts, a few batches, the
+block maxima (at most 1 MiB), a timeline of at most :data:`TIMELINE_POINTS` points and
+the lists of what was removed.
 """
 
 from __future__ import annotations

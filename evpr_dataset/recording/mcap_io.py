@@ -17,13 +17,12 @@ import threading
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import IO
 
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import Channel, Metadata, Schema
+from mcap.records import Channel, Metadata, MetadataIndex, Schema, Statistics
 
 from evpr_dataset.errors import RecordingError
 
@@ -35,12 +34,19 @@ OP_SCHEMA = 0x03
 OP_CHANNEL = 0x04
 OP_MESSAGE = 0x05
 OP_CHUNK = 0x06
+OP_CHUNK_INDEX = 0x08
+OP_STATISTICS = 0x0B
 OP_METADATA = 0x0C
+OP_METADATA_INDEX = 0x0D
 OP_DATA_END = 0x0F
 
 _RECORD_HEAD = struct.Struct("<BQ")
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offsets start, crc
+# ChunkIndex up to its message index offsets: start, end, chunk offset and length, and
+# the byte length of the (channel u16, offset u64) entries that follow.
+_CHUNK_INDEX_HEAD = struct.Struct("<QQQQI")
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,7 +69,9 @@ class McapIndex:
     channels: dict[int, Channel] = field(default_factory=dict)
     chunks: list[ChunkRef] = field(default_factory=list)
     metadata: list[Metadata] = field(default_factory=list)
+    metadata_indexes: list[MetadataIndex] = field(default_factory=list)
     channel_message_counts: dict[int, int] | None = None
+    has_statistics: bool = False
     message_start_ns: int | None = None
     message_end_ns: int | None = None
     loose_messages: bool = False  # messages outside chunks (other writers)
@@ -85,44 +93,9 @@ def check_magic(stream: IO[bytes], what: str) -> None:
 def load_index(stream: IO[bytes], what: str) -> McapIndex:
     """Read the summary of a finished file, or scan an unfinished one."""
     check_magic(stream, what)
-    summary: Any = None
-    stream.seek(0)
-    try:
-        reader = make_reader(stream)
-        summary = reader.get_summary()
-    except (McapError, struct.error, EOFError, ValueError, KeyError, UnicodeDecodeError):
-        summary = None
-    if summary is None or (not summary.chunk_indexes and summary.statistics is None):
+    idx = _read_summary(stream, what)
+    if idx is None or (not idx.chunks and not idx.has_statistics):
         return scan(stream, what)
-    idx = McapIndex(complete=True)
-    idx.schemas = dict(summary.schemas)
-    idx.channels = dict(summary.channels)
-    channel_sets: dict[frozenset[int], frozenset[int]] = {}  # one set object per mix
-
-    def channels_of(offsets: dict[int, int]) -> frozenset[int] | None:
-        if not offsets:
-            return None
-        ids = frozenset(offsets)
-        return channel_sets.setdefault(ids, ids)
-
-    idx.chunks = [
-        ChunkRef(
-            c.chunk_start_offset,
-            c.chunk_length,
-            c.message_start_time,
-            c.message_end_time,
-            channels_of(c.message_index_offsets),
-        )
-        for c in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    ]
-    if summary.statistics is not None:
-        idx.channel_message_counts = dict(summary.statistics.channel_message_counts)
-        idx.message_start_ns = summary.statistics.message_start_time
-        idx.message_end_ns = summary.statistics.message_end_time
-    try:
-        idx.metadata = list(reader.iter_metadata())
-    except (McapError, struct.error, EOFError, ValueError) as exc:
-        raise RecordingError(f"{what}: its metadata records are corrupt ({exc})") from exc
     # Files whose statistics count more messages than their chunks index were written
     # without chunking for some channels; those are only found by a scan.
     if not idx.chunks and idx.channel_message_counts:
@@ -131,6 +104,101 @@ def load_index(stream: IO[bytes], what: str) -> McapIndex:
         scanned.channel_message_counts = idx.channel_message_counts
         return scanned
     return idx
+
+
+def _read_summary(stream: IO[bytes], what: str) -> McapIndex | None:
+    """Read a finished file's summary section (None: no valid footer or summary).
+
+    Parsed here rather than by the ``mcap`` package's reader, which builds an object per
+    chunk index (~0.7 KiB each, ~250 MB for an hour at the camera's full rate) where a
+    chunk reference is all a reader needs.  The summary CRC is checked when present.
+    """
+    try:
+        size = stream.seek(0, os.SEEK_END)
+        footer_at = size - len(MAGIC) - _FOOTER.size
+        if footer_at < len(MAGIC):
+            return None
+        stream.seek(footer_at)
+        tail = stream.read(_FOOTER.size + len(MAGIC))
+        if tail[_FOOTER.size :] != MAGIC:
+            return None
+        opcode, length, summary_start, offsets_start, crc = _FOOTER.unpack_from(tail)
+        if opcode != OP_FOOTER or length != _FOOTER.size - 9 or summary_start == 0:
+            return None
+        end = offsets_start or footer_at
+        if not len(MAGIC) <= summary_start <= end <= footer_at:
+            return None
+        stream.seek(summary_start)
+        summary = stream.read(footer_at - summary_start)
+        if crc and zlib.crc32(tail[: _FOOTER.size - 4], zlib.crc32(summary)) != crc:
+            return None
+        idx = _parse_summary(memoryview(summary)[: end - summary_start])
+        idx.metadata = [_read_metadata(stream, m) for m in idx.metadata_indexes]
+    except (McapError, struct.error, EOFError, ValueError, KeyError, UnicodeDecodeError,
+            OSError) as exc:
+        if isinstance(exc, _MetadataError):
+            raise RecordingError(f"{what}: its metadata records are corrupt ({exc})") from exc
+        return None
+    return idx
+
+
+class _MetadataError(ValueError):
+    """A metadata record the summary points to cannot be read."""
+
+
+def _parse_summary(section: memoryview) -> McapIndex:
+    idx = McapIndex(complete=True)
+    channel_sets: dict[frozenset[int], frozenset[int]] = {}  # one set object per mix
+    id_formats: dict[int, struct.Struct] = {}
+    pos, end = 0, len(section)
+    while pos + _RECORD_HEAD.size <= end:
+        opcode, length = _RECORD_HEAD.unpack_from(section, pos)
+        body, pos = pos + _RECORD_HEAD.size, pos + _RECORD_HEAD.size + length
+        if pos > end:
+            raise ValueError("a summary record runs past the summary's end")
+        if opcode == OP_CHUNK_INDEX:
+            start_ns, end_ns, offset, chunk_len, map_len = _CHUNK_INDEX_HEAD.unpack_from(
+                section, body)
+            n = map_len // 10
+            ids: frozenset[int] | None = None
+            if n:
+                fmt = id_formats.get(n)
+                if fmt is None:  # the channel ids of n (u16 id, u64 offset) entries
+                    fmt = id_formats[n] = struct.Struct("<" + "H8x" * n)
+                found = frozenset(fmt.unpack_from(section, body + _CHUNK_INDEX_HEAD.size))
+                ids = channel_sets.setdefault(found, found)
+            idx.chunks.append(ChunkRef(offset, chunk_len, start_ns, end_ns, ids))
+            continue
+        content = ReadDataStream(io.BytesIO(section[body:pos].tobytes()))
+        if opcode == OP_SCHEMA:
+            schema = Schema.read(content)
+            idx.schemas[schema.id] = schema
+        elif opcode == OP_CHANNEL:
+            channel = Channel.read(content)
+            idx.channels[channel.id] = channel
+        elif opcode == OP_STATISTICS:
+            stats = Statistics.read(content)
+            idx.has_statistics = True
+            idx.channel_message_counts = dict(stats.channel_message_counts)
+            idx.message_start_ns = stats.message_start_time
+            idx.message_end_ns = stats.message_end_time
+        elif opcode == OP_METADATA_INDEX:
+            idx.metadata_indexes.append(MetadataIndex.read(content))
+    idx.chunks.sort(key=lambda c: c.offset)
+    return idx
+
+
+def _read_metadata(stream: IO[bytes], index: MetadataIndex) -> Metadata:
+    stream.seek(index.offset)
+    raw = stream.read(index.length)
+    try:
+        opcode, length = _RECORD_HEAD.unpack_from(raw)
+        if opcode != OP_METADATA or len(raw) < _RECORD_HEAD.size + length:
+            raise ValueError(f"no metadata record at byte {index.offset}")
+        record: Metadata = Metadata.read(ReadDataStream(io.BytesIO(raw[_RECORD_HEAD.size :])))
+        return record
+    except (McapError, struct.error, EOFError, ValueError, UnicodeDecodeError) as exc:
+        raise _MetadataError(str(exc)) from exc
 
 
 def _records(stream: IO[bytes], start: int) -> Iterator[tuple[int, int, int, bytes]]:

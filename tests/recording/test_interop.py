@@ -108,3 +108,63 @@ def test_rosbag2_metadata_record_and_directory(sample: tuple[Path, Sample]) -> N
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())
     assert meta["rosbag2_bagfile_information"]["relative_file_paths"] == ["bag2_0.mcap"]
     assert (bag / "bag2_0.mcap").read_bytes() == path.read_bytes()
+
+
+def test_our_summary_parse_equals_the_mcap_readers(sample: tuple[Path, Sample]) -> None:
+    # The reader parses the summary itself (no object per chunk index); it must see what
+    # the mcap package's reader sees.
+    from mcap.reader import make_reader
+
+    from evpr_dataset.recording.mcap_io import load_index
+
+    path, _sample = sample
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+        metadata = list(make_reader(fh).iter_metadata())
+        assert summary is not None and summary.statistics is not None
+        idx = load_index(fh, str(path))
+    assert idx.complete and len(idx.chunks) == len(summary.chunk_indexes) > 5
+    for ref, ci in zip(idx.chunks, sorted(summary.chunk_indexes,
+                                          key=lambda c: c.chunk_start_offset), strict=True):
+        assert (ref.offset, ref.length, ref.start_ns, ref.end_ns) == (
+            ci.chunk_start_offset, ci.chunk_length, ci.message_start_time, ci.message_end_time)
+        assert ref.channel_ids == frozenset(ci.message_index_offsets)
+    assert idx.schemas == summary.schemas and idx.channels == summary.channels
+    assert idx.channel_message_counts == summary.statistics.channel_message_counts
+    assert (idx.message_start_ns, idx.message_end_ns) == (
+        summary.statistics.message_start_time, summary.statistics.message_end_time)
+    assert [(m.name, m.metadata) for m in idx.metadata] == [
+        (m.name, m.metadata) for m in metadata]
+
+
+def test_a_damaged_summary_falls_back_to_a_scan(sample: tuple[Path, Sample],
+                                                tmp_path: Path) -> None:
+    from evpr_dataset.recording.mcap_io import load_index
+
+    path, _sample = sample
+    data = bytearray(path.read_bytes())
+    summary_start = int.from_bytes(data[-37 + 9 : -37 + 17], "little")
+    data[summary_start + 20] ^= 0xFF  # inside the summary: its CRC no longer matches
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    with open(damaged, "rb") as fh:
+        idx = load_index(fh, str(damaged))
+    assert not idx.complete and idx.stop_reason == "finished file"
+    with RecordingReader(path) as good, RecordingReader(damaged) as bad:
+        np.testing.assert_array_equal(bad.read_events(), good.read_events())
+
+
+def test_a_damaged_metadata_record_is_named(sample: tuple[Path, Sample],
+                                            tmp_path: Path) -> None:
+    from evpr_dataset.errors import RecordingError
+    from evpr_dataset.recording.mcap_io import load_index
+
+    path, _sample = sample
+    with open(path, "rb") as fh:
+        offset = load_index(fh, str(path)).metadata_indexes[0].offset
+    data = bytearray(path.read_bytes())
+    data[offset] = 0x7F  # no longer a metadata record
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(RecordingError, match="metadata records are corrupt"):
+        RecordingReader(damaged)

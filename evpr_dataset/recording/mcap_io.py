@@ -170,13 +170,9 @@ def _parse_summary(section: memoryview) -> McapIndex:
             idx.chunks.append(ChunkRef(offset, chunk_len, start_ns, end_ns, ids))
             continue
         content = ReadDataStream(io.BytesIO(section[body:pos].tobytes()))
-        if opcode == OP_SCHEMA:
-            schema = Schema.read(content)
-            idx.schemas[schema.id] = schema
-        elif opcode == OP_CHANNEL:
-            channel = Channel.read(content)
-            idx.channels[channel.id] = channel
-        elif opcode == OP_STATISTICS:
+        if _read_definition(idx, opcode, content):
+            continue
+        if opcode == OP_STATISTICS:
             stats = Statistics.read(content)
             idx.has_statistics = True
             idx.channel_message_counts = dict(stats.channel_message_counts)
@@ -186,6 +182,19 @@ def _parse_summary(section: memoryview) -> McapIndex:
             idx.metadata_indexes.append(MetadataIndex.read(content))
     idx.chunks.sort(key=lambda c: c.offset)
     return idx
+
+
+def _read_definition(idx: McapIndex, opcode: int, content: ReadDataStream) -> bool:
+    """Add a Schema or Channel record to ``idx``; False for any other record."""
+    if opcode == OP_SCHEMA:
+        schema = Schema.read(content)
+        idx.schemas[schema.id] = schema
+    elif opcode == OP_CHANNEL:
+        channel = Channel.read(content)
+        idx.channels[channel.id] = channel
+    else:
+        return False
+    return True
 
 
 def _read_metadata(stream: IO[bytes], index: MetadataIndex) -> Metadata:
@@ -225,12 +234,8 @@ def scan(stream: IO[bytes], what: str) -> McapIndex:
     for offset, opcode, length, content in _records(stream, len(MAGIC)):
         rds = ReadDataStream(io.BytesIO(content))
         try:
-            if opcode == OP_SCHEMA:
-                s = Schema.read(rds)
-                idx.schemas[s.id] = s
-            elif opcode == OP_CHANNEL:
-                c = Channel.read(rds)
-                idx.channels[c.id] = c
+            if _read_definition(idx, opcode, rds):
+                pass
             elif opcode == OP_METADATA:
                 idx.metadata.append(Metadata.read(rds))
             elif opcode == OP_CHUNK:

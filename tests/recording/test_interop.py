@@ -168,3 +168,39 @@ def test_a_damaged_metadata_record_is_named(sample: tuple[Path, Sample],
     damaged.write_bytes(bytes(data))
     with pytest.raises(RecordingError, match="metadata records are corrupt"):
         RecordingReader(damaged)
+
+
+@pytest.mark.parametrize("options", [
+    {}, {"use_summary_offsets": False}, {"enable_crcs": False},
+    {"use_statistics": False}, {"use_chunking": False},
+], ids=["default", "no-summary-offsets", "no-crcs", "no-statistics", "unchunked"])
+def test_summaries_of_the_mcap_writer_read_as_the_mcap_reader_reads_them(
+    tmp_path: Path, options: dict[str, bool],
+) -> None:
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    from evpr_dataset.recording.mcap_io import load_index
+
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as fh:
+        writer = Writer(fh, chunk_size=2048, **options)  # type: ignore[arg-type]
+        writer.start(profile="ros2", library="test")
+        schema = writer.register_schema("pkg/Msg", "ros2msg", b"int32 a")
+        channels = [writer.register_channel(f"/t{i}", "cdr", schema) for i in range(3)]
+        for k in range(300):
+            writer.add_message(channels[k % 3], log_time=10**9 + k * 1000, data=bytes(40),
+                               publish_time=10**9 + k * 1000, sequence=k)
+        writer.add_metadata("note", {"a": "1"})
+        writer.finish()
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+        idx = load_index(fh, str(path))
+    assert summary is not None
+    assert idx.schemas == summary.schemas and idx.channels == summary.channels
+    assert [(c.offset, c.start_ns, c.end_ns) for c in idx.chunks] == sorted(
+        (c.chunk_start_offset, c.message_start_time, c.message_end_time)
+        for c in summary.chunk_indexes)
+    if summary.statistics is not None:
+        assert idx.channel_message_counts == summary.statistics.channel_message_counts
+    assert [m.name for m in idx.metadata] == ["note"]

@@ -11,8 +11,8 @@ Two settings, both about CPU time that does no work:
 The streaming commands allocate and free a few buffers of about a megabyte per chunk
 (decompressed chunks, event columns, packed packets), on several threads.  With glibc's
 defaults each freed buffer above a sliding threshold goes back to the kernel, and the next
-one is faulted in again page by page: in cleaning that kernel work was a fifth of the
-CPU time (page faults of about 4 GB per 100 M events).  :func:`tune_for_streaming` asks
+one is faulted in again page by page: in cleaning that kernel work was 15–20 % of the
+CPU time (about 2 GB of pages faulted in per 100 M events).  :func:`tune_for_streaming` asks
 glibc to serve blocks up to :data:`MMAP_THRESHOLD` from its heaps and to return memory
 only beyond :data:`TRIM_THRESHOLD` of free space at a heap's top.  Memory then stays at
 its peak instead of breathing, which for a streaming command is a few tens of

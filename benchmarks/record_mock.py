@@ -42,6 +42,7 @@ import psutil
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.davis import DeviceConfig, capture, open_device
 from evpr_dataset.recording import RecordingReader, RecordingWriter
+from evpr_dataset.runtime import tune_for_streaming
 
 
 def _camera_process(proc: psutil.Process) -> psutil.Process | None:
@@ -133,9 +134,15 @@ def main() -> None:
                     help="seconds of stream the loop mode renders once and replays")
     ap.add_argument("--modes", nargs="+", choices=("live", "loop"), default=["live", "loop"])
     ap.add_argument("--keep", type=Path, default=None, help="keep the last recording here")
+    ap.add_argument("--default-allocator", action="store_true",
+                    help="leave glibc's allocator settings as they are (the command tunes them)")
     args = ap.parse_args()
     base = f"mock://?scene=bars&seed=1&rate={args.rate:g}&speed={args.speed:g}"
-    figures: dict[str, Any] = {"benchmark": "record_mock"}
+    # As the `evpr-dataset` command does at start (see evpr_dataset.runtime).
+    figures: dict[str, Any] = {
+        "benchmark": "record_mock",
+        "allocator_tuned": False if args.default_allocator else tune_for_streaming(),
+    }
     for mode in args.modes:
         url = base if mode == "live" else f"{base}&loop_s={args.loop_s:g}"
         f = run_once(url, args.duration, args.keep)

@@ -41,6 +41,7 @@ from evpr_dataset.cleaning._common import (
     sum_squares,
 )
 from evpr_dataset.events import EventArray, SensorSize, validate_events
+from evpr_dataset.recording.messages import pixel_maxima
 
 DEFAULT_HOT_K = 5.0
 """Standard deviations above the mean (DESIGN §6, dvs_tools' ``--n_std`` default)."""
@@ -185,9 +186,7 @@ class PixelCounter:
 def check_words_inside(data: npt.NDArray[np.uint32], sensor_size: SensorSize) -> None:
     """Raise :class:`CleaningError` when a ``libcaer`` data word's pixel is off the sensor."""
     if data.size:
-        # x is the word's top field, so the largest word holds the largest x.
-        _check_pixels(int(data.max()) >> 17,
-                      int(np.bitwise_and(data, 0x7FFF << 2).max()) >> 2, sensor_size)
+        _check_pixels(*pixel_maxima(data), sensor_size)
 
 
 def _check_pixels(x_max: int, y_max: int, sensor_size: SensorSize) -> None:

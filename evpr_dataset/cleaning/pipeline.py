@@ -638,19 +638,21 @@ def _scan_recording(
                     hot_pixels=hot_pixels)
     counter = PixelCounter(size)
     bin_us = opts.burst_bin_us
-    # Bins start at the first event; knowing it up front lets the workers count them.
-    firsts = reader.map_event_chunks(lambda t, _data: int(t[0]))
-    try:
-        origin = next(firsts, None)
-    finally:
-        firsts.close()  # stop reading ahead
-    bursts = (BurstScanner(size, opts.burst_rule, origin_us=origin)
-              if opts.bursts and origin is not None else None)
+    origin: int | None = None
+    if opts.bursts:
+        # Bins start at the first event; knowing it up front lets the workers count them.
+        firsts = reader.map_event_chunks(lambda t, _data: int(t[0]))
+        try:
+            origin = next(firsts, None)
+        finally:
+            firsts.close()  # stop reading ahead
+    bursts = (None if origin is None
+              else BurstScanner(size, opts.burst_rule, origin_us=origin))
 
     def count(
         t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
     ) -> tuple[int, int, int, npt.NDArray[np.int64], tuple[int, npt.NDArray[np.int64]] | None]:
-        bins = None if bursts is None or origin is None else bin_counts(t, origin, bin_us)
+        bins = None if origin is None else bin_counts(t, origin, bin_us)
         return int(t[0]), int(t[-1]), int(t.size), plane_counts_of_words(data, size), bins
 
     n = 0

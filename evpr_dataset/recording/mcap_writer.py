@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 from typing import IO
 
 import numpy as np
-import numpy.typing as npt
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.records import (
@@ -60,8 +59,6 @@ MAGIC = b"\x89MCAP0\r\n"
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
 _OP_FOOTER, _OP_STATISTICS, _OP_CHUNK_INDEX, _OP_METADATA_INDEX = 0x02, 0x0B, 0x08, 0x0D
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
-_MESSAGE_DTYPE = np.dtype([("opcode", "<u1"), ("length", "<u8"), ("channel", "<u2"),
-                           ("sequence", "<u4"), ("log", "<u8"), ("publish", "<u8")])
 _CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, length, start, end, size, crc
 
 
@@ -423,65 +420,6 @@ class McapFileWriter:
         entries += (log_time, offset)
         if chunk.size >= self._chunk_bytes:
             self._finalize_chunk()
-
-    def add_messages(
-        self,
-        channel_id: int,
-        log_times: npt.NDArray[np.int64],
-        heads: npt.NDArray[np.uint8],
-        body: memoryview,
-        body_bounds: list[int],
-        first_sequence: int,
-    ) -> None:
-        """Append many messages of one channel: what :meth:`add_message` does for each.
-
-        Message ``i`` is ``heads[i]`` (all heads equally long) followed by
-        ``body[body_bounds[i]:body_bounds[i + 1]]``, logged and published at
-        ``log_times[i]`` with sequence number ``first_sequence + i``.  The record headers
-        are built as one array, so a message costs two list items, not a call.  The
-        caller must not modify ``body``'s memory after handing it over.
-        """
-        n = int(log_times.size)
-        if n == 0:
-            return
-        row = _MESSAGE.size + heads.shape[1]
-        sizes = row + np.diff(np.asarray(body_bounds, dtype=np.int64))
-        fields = np.empty(n, dtype=_MESSAGE_DTYPE)
-        fields["opcode"] = _OP_MESSAGE
-        fields["length"] = sizes - 9
-        fields["channel"] = channel_id
-        fields["sequence"] = (first_sequence + np.arange(n, dtype=np.int64)) & 0xFFFFFFFF
-        fields["log"] = log_times
-        fields["publish"] = log_times
-        records = np.empty((n, row), dtype=np.uint8)
-        records[:, : _MESSAGE.size] = fields.view(np.uint8).reshape(n, _MESSAGE.size)
-        records[:, _MESSAGE.size :] = heads
-        head_view = records.reshape(-1).data
-        times = log_times.tolist()
-        lengths = sizes.tolist()
-        i = 0
-        while i < n:
-            chunk = self._chunk
-            entries = chunk.index.get(channel_id)
-            if entries is None:
-                entries = chunk.index[channel_id] = []
-            offset, parts, room = chunk.size, chunk.parts, self._chunk_bytes - chunk.size
-            k = i
-            while k < n:  # the messages up to the one that fills the chunk
-                parts += (head_view[k * row : (k + 1) * row],
-                          body[body_bounds[k] : body_bounds[k + 1]])
-                entries += (times[k], offset)
-                offset += lengths[k]
-                k += 1
-                if offset - chunk.size >= room:
-                    break
-            chunk.size = offset
-            chunk.count += k - i
-            chunk.start_ns = min(chunk.start_ns, times[i])  # log times ascend in a call
-            chunk.end_ns = max(chunk.end_ns, times[k - 1])
-            i = k
-            if chunk.size >= self._chunk_bytes:
-                self._finalize_chunk()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Add a metadata record (written after the chunks queued before it)."""

@@ -197,6 +197,15 @@ def libcaer_data(events: EventArray) -> npt.NDArray[np.uint32]:
     return data
 
 
+def pixel_maxima(data: npt.NDArray[np.uint32]) -> tuple[int, int]:
+    """Return the largest x and the largest y of non-empty ``libcaer`` data words.
+
+    x is the word's top field, so the largest word holds the largest x: one ``max`` for
+    x and one masked ``max`` for y, instead of unpacking both fields.
+    """
+    return int(data.max()) >> 17, int(np.bitwise_and(data, 0x7FFF << 2).max()) >> 2
+
+
 def libcaer_words(
     t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
 ) -> npt.NDArray[np.void]:
@@ -328,46 +337,6 @@ def event_packet_head(
             _U32.pack(n_bytes),
         )
     )
-
-
-def event_packet_heads(
-    n_bytes: npt.NDArray[np.int64],
-    first_t_us: npt.NDArray[np.int64],
-    first_seq: int,
-    *,
-    sensor_size: tuple[int, int],
-    frame_id: str,
-) -> npt.NDArray[np.uint8]:
-    """:func:`event_packet_head` of many packets at once: an ``(n, head length)`` array.
-
-    Row ``i`` equals ``event_packet_head(n_bytes[i], first_t_us[i], seq=first_seq + i,
-    ...)`` (stamped at its first event): a few array operations for all packets instead
-    of a call per packet.
-    """
-    template = np.frombuffer(
-        event_packet_head(0, 0, seq=0, sensor_size=sensor_size, frame_id=frame_id),
-        dtype=np.uint8,
-    )
-    n = int(n_bytes.size)
-    heads = np.tile(template, (n, 1))
-    # Where event_packet_head puts the fields (CDR alignment counts from byte 4, after
-    # the encapsulation header): stamp at 4, seq and time base after the padded size.
-    pos = 12 + len(frame_id.encode("utf-8")) + 1
-    pos += _pad(pos, 4) + 8
-    seq_at = 4 + pos + _pad(pos, 8)
-    t = np.asarray(first_t_us, dtype=np.int64)
-    sec, rem_us = np.divmod(t, 1_000_000)
-    fields: tuple[tuple[int, npt.NDArray[Any], str], ...] = (
-        (4, sec, "<i4"),
-        (8, rem_us * 1000, "<u4"),
-        (seq_at, first_seq + np.arange(n, dtype=np.int64), "<u8"),
-        (seq_at + 8, (t & ~TS_MASK) * 1000, "<u8"),
-        (template.size - 4, n_bytes, "<u4"),
-    )
-    for offset, values, dtype in fields:
-        size = np.dtype(dtype).itemsize
-        heads[:, offset : offset + size] = values.astype(dtype).view(np.uint8).reshape(n, size)
-    return heads
 
 
 def parse_event_packet(

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import itertools
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -257,8 +258,7 @@ class RecordingWriter:
                 f"predecessor's t={int(t[i - 1])} µs"
             )
         width, height = self.sensor_size
-        x_max = int(data.max()) >> 17  # x is the top field, so the largest word has it
-        y_max = int(np.bitwise_and(data, 0x7FFF << 2).max()) >> 2
+        x_max, y_max = msgs.pixel_maxima(data)
         if x_max >= width or y_max >= height:
             raise EventError(
                 f"an event at x={x_max} or y={y_max} lies outside the {width}x{height} sensor; "
@@ -325,33 +325,25 @@ class RecordingWriter:
     def _emit(
         self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], cuts: npt.NDArray[np.intp]
     ) -> None:
-        """Write complete packets; ``cuts`` are the packet starts after the first.
-
-        A cell longer than ``max_packet_events`` is split into several packets.  The
-        packets' heads are built as one array (:func:`messages.event_packet_heads`), and
-        the words go into the chunk as views of this call's own array.
-        """
+        """Write complete packets; ``cuts`` are the packet starts after the first."""
         words = msgs.libcaer_words(t, data).view(np.uint8)  # one pass per batch
-        bounds = np.concatenate(([0], cuts, [t.size])).astype(np.int64)
-        per_cell = -(-np.diff(bounds) // self.max_packet_events)  # packets per cell
-        if bool((per_cell == 1).all()):
-            starts = bounds[:-1]
-        else:
-            within = np.arange(int(per_cell.sum()), dtype=np.int64) - np.repeat(
-                np.cumsum(per_cell) - per_cell, per_cell)
-            starts = np.repeat(bounds[:-1], per_cell) + within * self.max_packet_events
-        ends = np.append(starts[1:], t.size)
-        first_t = t[starts]  # not before the epoch: _append checked the batch's first
-        heads = msgs.event_packet_heads((ends - starts) * 8, first_t, self._seq,
-                                        sensor_size=self.sensor_size, frame_id=self.frame_id)
-        log_ns = first_t * 1000
-        self._mcap.add_messages(self._channel_ids["events"], log_ns, heads, words.data,
-                                (np.append(starts, t.size) * 8).tolist(), self._seq)
-        self._seq += int(starts.size)
-        self._counts["events"] += int(starts.size)
-        lo, hi = int(log_ns[0]), int(log_ns[-1])
-        self._first_ns = lo if self._first_ns is None else min(self._first_ns, lo)
-        self._last_ns = hi if self._last_ns is None else max(self._last_ns, hi)
+        view = words.data
+        bounds = np.concatenate(([0], cuts, [t.size])).tolist()
+        cap = self.max_packet_events
+        for lo, hi in itertools.pairwise(bounds):
+            for start in range(lo, hi, cap):
+                end = min(hi, start + cap)
+                t0 = int(t[start])
+                head = msgs.event_packet_head(
+                    (end - start) * 8,
+                    t0,
+                    seq=self._seq,
+                    sensor_size=self.sensor_size,
+                    frame_id=self.frame_id,
+                )
+                # The words go into the chunk as a view: ``words`` is this call's own array.
+                self._add("events", t0, (head, view[start * 8 : end * 8]), self._seq)
+                self._seq += 1
 
     def _flush_events(self) -> None:
         pt, pd = self._pending

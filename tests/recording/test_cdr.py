@@ -209,16 +209,3 @@ def test_batch_packing_of_imu_and_temperature_equals_the_generic_codec(
         (int(s["t"]), float(s["temperature_c"])) for s in samples]
     assert msgs.pack_imu_batch(samples[:0], frame_id) == []
 
-
-@pytest.mark.parametrize("frame_id", ["davis346", "", "a-longer_frame/id"])
-def test_event_packet_heads_equal_one_head_per_packet(frame_id: str) -> None:
-    rng = np.random.default_rng(len(frame_id))
-    first_t = np.sort(rng.integers(0, 4 << 31, 50)).astype(np.int64)  # across 2^31 wraps
-    first_t[0] = (1 << 31) - 1
-    n_bytes = rng.integers(0, 10_000, 50).astype(np.int64) * 8
-    heads = msgs.event_packet_heads(n_bytes, first_t, 7, sensor_size=(346, 260),
-                                    frame_id=frame_id)
-    for i in range(50):
-        one = msgs.event_packet_head(int(n_bytes[i]), int(first_t[i]), seq=7 + i,
-                                     sensor_size=(346, 260), frame_id=frame_id)
-        assert heads[i].tobytes() == one

@@ -204,3 +204,20 @@ def test_may_flag_is_false_only_where_no_bin_is_a_burst(seed: int) -> None:
     unknown = BurstStats(stats.rule, stats.origin_us, stats.n_bins, stats.events, stats.mean,
                          stats.std, stats.count_threshold, stats.max_bin_events)
     assert unknown.may_flag(0, 0)  # without maxima, every range may hold a burst
+
+
+def test_bin_counts_made_elsewhere_equal_scanning_times_and_check_order() -> None:
+    from evpr_dataset.cleaning.bursts import BurstScanner, bin_counts
+
+    data = planted(hot=(), seed=4)
+    t = np.ascontiguousarray(data.events["t"])
+    whole = BurstScanner(SENSOR)
+    whole.add_times(t)
+    parts = BurstScanner(SENSOR, origin_us=int(t[0]))
+    for part in np.array_split(t, 17):
+        parts.add_bin_counts(*bin_counts(part, int(t[0]), BIN_US))
+    assert parts.finish().to_dict() == whole.finish().to_dict()
+    late = BurstScanner(SENSOR, origin_us=int(t[0]))
+    late.add_bin_counts(*bin_counts(t[5000:], int(t[0]), BIN_US))
+    with pytest.raises(CleaningError, match="bin counts are out of time order"):
+        late.add_bin_counts(*bin_counts(t[:100], int(t[0]), BIN_US))

@@ -66,8 +66,9 @@ def panning_scene(seconds: float, *, speed_px_s: float = 80.0, step_us: int = 50
     rng = np.random.default_rng(seed)
     width, height = SENSOR
     span = width + int(speed_px_s * seconds) + 4
-    tex = sum(ndimage.gaussian_filter(rng.standard_normal((height, span)), s) * s
-              for s in (1.5, 4.0, 12.0))
+    tex: np.ndarray[Any, np.dtype[np.float64]] = sum(
+        (ndimage.gaussian_filter(rng.standard_normal((height, span)), s) * s
+         for s in (1.5, 4.0, 12.0)), start=np.zeros((height, span)))
     tex = (tex - tex.min()) / (tex.max() - tex.min())
     log_tex = np.log(0.05 + 0.95 * tex)
 

@@ -129,10 +129,12 @@ def format_event_lines(events: EventArray, *, time_origin_us: int = 0) -> bytes:
     starts = np.concatenate(([0], np.flatnonzero(sec[1:] != sec[:-1]) + 1))
     if starts.size * 16 <= n:
         sec_table, sec_mask = _digits(sec[starts])
-        sec_index = np.repeat(np.arange(starts.size), np.diff(np.append(starts, n)))
+        sec_index: npt.NDArray[np.intp] = np.repeat(np.arange(starts.size),
+                                                    np.diff(np.append(starts, n)))
     else:
-        sec_table, sec_mask = _digits(np.unique(sec))
-        sec_index = np.searchsorted(np.unique(sec), sec)
+        unique_sec = np.unique(sec)
+        sec_table, sec_mask = _digits(unique_sec)
+        sec_index = np.searchsorted(unique_sec, np.asarray(sec))
     x, y = events["x"], events["y"]
     x_table, x_mask = _table(int(x.max()))
     y_table, y_mask = _table(int(y.max()))

@@ -253,7 +253,7 @@ class SyntheticScene:
         rng = np.random.default_rng([self.seed, 0xF4A3E, int(t_us)])
         vals = np.rint(img).astype(np.int16) + rng.integers(-6, 7, (height, width), dtype=np.int16)
         np.clip(vals, 0, 1023, out=vals)
-        out = vals.astype(np.uint16)
+        out: npt.NDArray[np.uint16] = vals.astype(np.uint16)
         out <<= 6
         return out
 

@@ -24,6 +24,7 @@ Device options (everything else goes to the scene):
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -87,8 +88,8 @@ def _camera_and_mode(url: DeviceUrl, *, realtime: bool | None,
         is_master=opts.get_bool("master", True),
     )
     if identity.firmware < 0:
-        identity = MockIdentity(**{**identity.__dict__,
-                                   "firmware": k.REQUIRED_FIRMWARE[identity.product_id]})
+        identity = dataclasses.replace(identity,
+                                       firmware=k.REQUIRED_FIRMWARE[identity.product_id])
     faults = Faults(
         access_denied=opts.get_bool("access_denied", False),
         busy=opts.get_bool("busy", False),
@@ -102,7 +103,7 @@ def _camera_and_mode(url: DeviceUrl, *, realtime: bool | None,
         reset_storm_per_s=opts.get_float("reset_storm", 0.0, unit="resets/s", minimum=0),
     )
     if faults.disconnect_after_reads is not None and faults.disconnect_after_reads < 0:
-        faults = Faults(**{**faults.__dict__, "disconnect_after_reads": None})
+        faults = dataclasses.replace(faults, disconnect_after_reads=None)
     scene_options = {key: url.options[key] for key in url.options
                      if key not in set(opts._known)}
     scene: Scene = make_scene(scene_name, scene_options, seed=seed)

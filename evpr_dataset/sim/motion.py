@@ -201,7 +201,8 @@ class Trajectory:
         # τ solving s_i + v0 τ + a τ²/2 = s, in the form that is stable for a → 0.
         den = v0 + np.sqrt(np.maximum(v0 * v0 + 2.0 * a * ds, 0.0))
         tau = np.where(ds > 0, 2.0 * ds / np.maximum(den, 1e-300), 0.0)
-        return (self._seg_t0[i] + tau) * 1e6
+        t_us: npt.NDArray[np.float64] = (self._seg_t0[i] + tau) * 1e6
+        return t_us
 
     # -- sampled quantities ----------------------------------------------------------------
 

@@ -205,7 +205,7 @@ class Renderer:
         nrow = self.g_rows[level]
         ncol = self.g_cols[level]
         si = np.minimum(np.maximum((s_row / cell).astype(np.int64), 0), nrow - 1)
-        base = self.g_off[level] + si * ncol
+        base: npt.NDArray[np.int64] = self.g_off[level] + si.astype(np.int64) * ncol
         scale = (d / cell).astype(np.float32)
         off = ((x_centre + GROUND_HALF_M) / cell).astype(np.float32)
         li = np.multiply.outer(scale, -self.xc)
@@ -225,7 +225,8 @@ class Renderer:
     def _headlight(self, z: npt.NDArray[np.floating]) -> npt.NDArray[np.floating]:
         if self.hl_gain == 0.0:
             return np.zeros_like(z)
-        return self.hl_gain / (1.0 + (z / self.cond.headlight_m) ** 2)
+        gain: npt.NDArray[np.floating] = self.hl_gain / (1.0 + (z / self.cond.headlight_m) ** 2)
+        return gain
 
     def _objects(self, x: float, y: float, heading: float, cy_eff: float,
                  s_cam: float) -> F32 | None:

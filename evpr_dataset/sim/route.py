@@ -588,7 +588,8 @@ class _Scenery:
 
     def hedge(self, s0: float, s1: float, side: int, lat: float) -> None:
         h = float(self.rng.uniform(0.8, 1.6))
-        tex = np.clip(0.14 * (1.0 + 0.3 * _smooth2d(self.rng, BANDS, TEX_U, 2)), 0.03, 0.5)
+        tex = np.clip(0.14 * (1.0 + 0.3 * _smooth2d(self.rng, BANDS, TEX_U, 2)), 0.03, 0.5,
+                      dtype=np.float32)
         self._along("hedge", s0, s1, side * lat, np.linspace(0, h, BANDS + 1).astype(np.float32),
                     tex, max(1.0, abs(s1 - s0) / 3.0), side)
 

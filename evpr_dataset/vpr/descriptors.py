@@ -111,7 +111,8 @@ def resample_matrix(n_in: int, n_out: int) -> npt.NDArray[np.float64]:
     support = max(scale, 1.0)
     centres = (np.arange(n_out) + 0.5) * scale
     x = np.arange(n_in) + 0.5
-    w = np.maximum(0.0, 1.0 - np.abs(x[None, :] - centres[:, None]) / support)
+    w: npt.NDArray[np.float64] = np.maximum(
+        0.0, 1.0 - np.abs(x[None, :] - centres[:, None]) / support)
     w /= w.sum(axis=1, keepdims=True)
     return w
 

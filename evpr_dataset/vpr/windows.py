@@ -196,7 +196,8 @@ def _lead(t: Int64Array, i: Int64Array, run_t: int, run_len: int) -> Int64Array:
     j = np.searchsorted(t, t[i], side="left")
     lead = i - j
     # Equal times may straddle two batches: add the run left over from the previous one.
-    return lead + np.where((j == 0) & (t[i] == run_t), run_len, 0)
+    carried: Int64Array = lead + np.where((j == 0) & (t[i] == run_t), run_len, 0)
+    return carried
 
 
 class _CountIndexer:

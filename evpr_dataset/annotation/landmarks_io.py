@@ -2,7 +2,9 @@
 
 The file format, its validation, the recording identity check, the query→reference
 time map and stationary-period detection all belong to :mod:`evpr_dataset.groundtruth`;
-this module only converts between its objects and the JSON rows the page edits.
+this module only converts between its objects and the JSON rows the page edits, and
+runs on the pair the same checks as ``evpr-dataset gt check`` (:func:`pair_check`), so
+the page shows the messages that command gives.
 """
 
 from __future__ import annotations
@@ -16,9 +18,11 @@ from evpr_dataset.groundtruth import (
     Landmark,
     LandmarkFile,
     LandmarkFileError,
+    LandmarkProblem,
     RecordingIdentity,
     StationaryPeriod,
     landmark_template,
+    pair_problems,
     read_landmarks,
     recording_identity,
     validate_landmarks,
@@ -34,7 +38,9 @@ __all__ = [
     "StationaryPeriod",
     "detect_stationary",
     "load_or_create",
+    "pair_check",
     "parse_rows",
+    "problem_rows",
     "recording_identity",
     "rows_of",
     "save",
@@ -139,7 +145,42 @@ def save(lf: LandmarkFile, landmarks: tuple[Landmark, ...], path: Path,
     new = lf.replace(landmarks=landmarks, source=str(path))
     validate_landmarks(new, recording=recording)
     write_landmarks(new, path)
-    return new
+    # What was written, read back: its landmarks carry their CSV lines, so the checks name
+    # the line `gt check` names for this file.
+    try:
+        return read_landmarks(path, validate=False)
+    except AnnotationError:
+        return new
+
+
+def pair_check(query: LandmarkFile, reference: LandmarkFile) -> list[LandmarkProblem]:
+    """Return what ``evpr-dataset gt check Q R`` finds in a valid pair still being annotated.
+
+    The same function that command runs on a pair
+    (:func:`~evpr_dataset.groundtruth.workflow.pair_problems`), with the two allowances
+    of work in progress: a landmark marked in one traverse only is a warning (as with
+    ``--allow-unmatched``), and fewer than two paired landmarks is no error yet.  Errors
+    left, such as matched landmarks in a different order in the two files, make
+    ``gt check`` and ``gt interpolate`` refuse the files.
+    """
+    try:
+        return pair_problems(query, reference, allow_unmatched=True, require_matched=False)[0]
+    except LandmarkFileError as exc:
+        return list(exc.problems)
+
+
+def problem_rows(problems: Sequence[LandmarkProblem],
+                 roles: Mapping[str, str]) -> list[dict[str, Any]]:
+    """Return ``problems`` as the page's JSON; ``roles`` maps each file's source to its role.
+
+    ``text`` is the line ``gt check`` prints after the severity; ``traverse`` is the file
+    the problem was found in (None for a problem of the pair as a whole), and
+    ``landmark_id`` with ``related_ids`` are the rows it concerns.
+    """
+    return [{"severity": p.severity, "message": p.message, "text": str(p),
+             "traverse": roles.get(p.source), "landmark_id": p.landmark_id,
+             "related_ids": list(p.related_ids), "line": p.line, "index": p.index}
+            for p in problems]
 
 
 def detect_stationary(recording: Path) -> tuple[tuple[StationaryPeriod, ...], str]:

@@ -6,6 +6,18 @@ current one (another tab saved in between) is refused with :class:`ConflictError
 instead of overwriting that tab's work, and so is a change to a file that another
 program rewrote on disk.  Accepted changes are validated and written at once with an
 atomic rename, so the files on disk always hold the last accepted state, whole.
+
+Each file on its own must stay valid: a change that breaks a rule of the landmark format
+(two landmarks at one time, a duplicated id) is refused and nothing is saved.  The pair
+is checked too, by the checks ``evpr-dataset gt check`` runs on two files, and every
+snapshot carries what they find (``problems``), so the page shows the same messages on
+the rows concerned.  A pair in a different order in the two traverses is *saved and
+flagged*, not refused: the crossing says only that one of two pairs is wrong, not which
+one — the new mark may be right and an older pair wrong — so refusing would throw away a
+mark that may be the good one, or force the older pair to be undone first; and files
+that already cross (edited by hand) must still open and be mended here.  It is never
+silent: the rows and the save badge show the error until it is fixed, and ``gt check``
+and ``gt interpolate`` refuse the files with the same message.
 """
 
 from __future__ import annotations
@@ -89,6 +101,7 @@ class Workbench:
             digest = _digest(path)
             lf, identity, existed = lio.load_or_create(path, traverse.path, role)
             self._sides[role] = _Side(traverse, path, identity, lf, existed, digest)
+        self._problems = self._check()
         self._detected = {role: lio.detect_stationary(side.traverse.path)
                           for role, side in self._sides.items()}
 
@@ -127,12 +140,23 @@ class Workbench:
             raise AnnotationError(f"unknown traverse {role!r}; use query or reference")
         return side
 
+    def _check(self) -> list[dict[str, Any]]:
+        problems = lio.pair_check(self._sides["query"].file, self._sides["reference"].file)
+        return lio.problem_rows(problems, {side.file.source: role
+                                           for role, side in self._sides.items()})
+
+    def problems(self) -> list[dict[str, Any]]:
+        """Return what ``gt check`` finds in the pair as saved (:func:`landmarks_io.pair_check`)."""
+        with self._lock:
+            return list(self._problems)
+
     def _snapshot(self) -> dict[str, Any]:
         out: dict[str, Any] = {"revision": self.revision}
         for role, side in self._sides.items():
             out[role] = lio.rows_of(side.file)
             out[f"{role}_file"] = side.path.name
             out[f"{role}_saved"] = side.disk_digest is not None
+        out["problems"] = self._problems
         return out
 
     def snapshot(self) -> dict[str, Any]:
@@ -151,7 +175,9 @@ class Workbench:
                 ``{"id", "t_us", "label", "note"}``.
 
         Returns:
-            the new snapshot (revision incremented when anything changed).
+            the new snapshot (revision incremented when anything changed); its
+            ``problems`` list what ``gt check`` finds in the pair, errors included — a
+            pair in a different order in the two traverses is saved and listed there.
 
         Raises:
             ConflictError: ``base_revision`` is not the current one, or a file was changed
@@ -196,4 +222,7 @@ class Workbench:
                 side.file = lio.save(side.file, new[role], side.path, side.identity)
                 side.disk_digest = _digest(side.path)
             self.revision += 1
+            # Saved even when the pair now has errors (see the module notes): the snapshot
+            # carries them, and the page shows them on the rows at once.
+            self._problems = self._check()
             return self._snapshot()

@@ -70,6 +70,7 @@ from evpr_dataset.groundtruth.workflow import (
     check_files,
     landmark_ground_truth,
     load_traverse,
+    pair_problems,
 )
 
 __all__ = [
@@ -108,6 +109,7 @@ __all__ = [
     "load_traverse",
     "match_problems",
     "merge_periods",
+    "pair_problems",
     "parse_landmarks_csv",
     "parse_landmarks_json",
     "parse_nmea",

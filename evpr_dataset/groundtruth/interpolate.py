@@ -19,6 +19,7 @@ Conventions at the edges, all exact in integer µs:
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -137,11 +138,15 @@ def _stationary_of(
 
 def match_problems(
     query: LandmarkFile, reference: LandmarkFile, *, allow_unmatched: bool = False,
+    require_matched: bool = True,
 ) -> list[LandmarkProblem]:
     """Problems of a query/reference pair: unmatched ids, crossing order, too few matches.
 
     Landmarks present in only one file are errors unless ``allow_unmatched`` (then
-    warnings).  Matched landmarks must come in the same order in both files.
+    warnings).  Matched landmarks must come in the same order in both files; a crossing
+    is reported on the reference row of the later one, with the landmark it crosses in
+    ``related_ids``.  Fewer than two matched landmarks is an error unless
+    ``require_matched`` is False (a pair still being annotated).
     """
     out: list[LandmarkProblem] = []
     qids, rids = set(query.ids), set(reference.ids)
@@ -161,13 +166,14 @@ def match_problems(
     for lm in matched:
         ri = r_index[lm.id]
         if ri < last_r:
-            out.append(reference.problem("error", (
+            out.append(dataclasses.replace(reference.problem("error", (
                 f"landmark {lm.id!r} comes before {last_id!r} here but after it in the query "
                 f"file {query.source or 'query'}; matched landmarks must be in the same order in "
-                "both traverses — one of the two ids is probably wrong"), index=ri))
+                "both traverses — one of the two ids is probably wrong"), index=ri),
+                related_ids=(last_id,)))
         else:
             last_r, last_id = ri, lm.id
-    if len(matched) < 2:
+    if require_matched and len(matched) < 2:
         out.append(LandmarkProblem("error", (
             f"only {len(matched)} landmark id(s) are in both files "
             f"({', '.join(repr(m.id) for m in matched) or 'none'}); interpolation needs at least "

@@ -116,6 +116,8 @@ class LandmarkProblem:
         landmark_id: the landmark concerned, if any.
         field: the field or header key concerned (``t_s``, ``recording_start_us``...).
         source: the file (or ``query``/``reference`` when not read from a file).
+        related_ids: other landmarks the problem involves, such as the one a pair
+            crosses, so that an editor can show it on their rows too.
 
     """
 
@@ -126,6 +128,7 @@ class LandmarkProblem:
     landmark_id: str | None = None
     field: str | None = None
     source: str = ""
+    related_ids: tuple[str, ...] = ()
 
     @property
     def where(self) -> str:

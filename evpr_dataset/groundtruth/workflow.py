@@ -182,12 +182,42 @@ def check_files(
                                   "landmarks": [len(f.landmarks) for f in files]}
     kind = "landmarks" if len(ps) == 1 else "landmark pair"
     if len(files) == 2 and not any(p.severity == "error" for p in problems):
-        pair = match_problems(files[0], files[1], allow_unmatched=allow_unmatched)
+        pair, lmap = pair_problems(files[0], files[1], allow_unmatched=allow_unmatched,
+                                   max_speed_ratio=max_speed_ratio)
         problems.extend(pair)
-        if not any(p.severity == "error" for p in pair):
-            lmap = LandmarkMap.build(files[0], files[1], allow_unmatched=True)
-            problems.extend(lmap.problems(max_speed_ratio=max_speed_ratio))
+        if lmap is not None:
             ratios = [iv.speed_ratio for iv in lmap.intervals]
             summary.update({"matched": len(lmap.matched), "intervals": len(ratios),
                             "speed_ratio_min": min(ratios), "speed_ratio_max": max(ratios)})
     return CheckResult(kind, tuple(problems), summary)
+
+
+def pair_problems(
+    query: LandmarkFile, reference: LandmarkFile, *, allow_unmatched: bool = False,
+    max_speed_ratio: float = MAX_SPEED_RATIO, require_matched: bool = True,
+) -> tuple[list[LandmarkProblem], LandmarkMap | None]:
+    """Run the checks ``gt check`` runs on a query/reference pair of valid landmark files.
+
+    First matching and the order of matched landmarks across the files
+    (:func:`~evpr_dataset.groundtruth.interpolate.match_problems`); when those find no
+    error, the implied speed ratio of every interval (:meth:`LandmarkMap.problems`).
+    ``require_matched=False`` is for a pair still being annotated (the workbench): fewer
+    than two matched landmarks is then no error, just no map yet.
+
+    Returns:
+        the problems, and the map when it could be built (None otherwise).
+
+    Raises:
+        LandmarkFileError: the map cannot be built although the pair passed, e.g. the
+            query does not move between its first and last matched landmark.
+
+    """
+    problems = match_problems(query, reference, allow_unmatched=allow_unmatched,
+                              require_matched=require_matched)
+    if any(p.severity == "error" for p in problems):
+        return problems, None
+    if len(set(query.ids) & set(reference.ids)) < 2:
+        return problems, None
+    lmap = LandmarkMap.build(query, reference, allow_unmatched=True)
+    problems.extend(lmap.problems(max_speed_ratio=max_speed_ratio))
+    return problems, lmap

@@ -11,7 +11,9 @@ from evpr_dataset.annotation import ConflictError, Traverse, Workbench
 from evpr_dataset.annotation.match import preview, stationary_periods
 from evpr_dataset.errors import AnnotationError
 from evpr_dataset.groundtruth import (
+    Landmark,
     StationaryPeriod,
+    check_files,
     landmark_template,
     read_landmarks,
     recording_identity,
@@ -208,3 +210,76 @@ def test_preview_follows_the_paired_landmarks(
     assert R0 + 500_000 < mid < R0 + 4_500_000
     outside = preview(s, Q0 + 3_200_000)  # past L002: L003 is marked in the query only
     assert outside["reference_t_us"] is None and "not extrapolated" in outside["reason"]
+
+
+def gt_check_lines(pair: Pair) -> list[str]:
+    """What `evpr-dataset gt check Q R` prints for each problem of the saved pair."""
+    result = check_files([pair.query_landmarks, pair.reference_landmarks],
+                         allow_unmatched=True)
+    return [f"{p.severity}: {p}" for p in result.problems]
+
+
+def test_a_crossing_pair_is_saved_and_flagged_as_gt_check_words_it(
+    traverses: tuple[Traverse, Traverse], pair: Pair
+) -> None:
+    s = bench_of(traverses, pair)
+    query = [row("L001", Q0 + 500_000), row("L002", Q0 + 1_500_000), row("L003", Q0 + 2_500_000)]
+    snap = s.update(0, {"query": query, "reference": [row("L001", R0 + 400_000),
+                                                      row("L003", R0 + 2_000_000)]})
+    assert [p for p in snap["problems"] if p["severity"] == "error"] == []
+    # L002 marked in the reference before L001: the pair crosses.  It is saved...
+    snap = s.update(1, {"query": query, "reference": [
+        row("L002", R0 + 200_000), row("L001", R0 + 400_000), row("L003", R0 + 2_000_000)]})
+    assert snap["revision"] == 2
+    assert read_landmarks(pair.reference_landmarks).ids == ("L002", "L001", "L003")
+    # ...and flagged on both rows it concerns, with the text `gt check` prints.
+    [err] = [p for p in snap["problems"] if p["severity"] == "error"]
+    assert (err["traverse"], err["landmark_id"], err["related_ids"]) == (
+        "reference", "L002", ["L001"])
+    assert f"error: {err['text']}" in gt_check_lines(pair)
+    assert err["text"].startswith(f"{pair.reference_landmarks} line ")
+    assert "'L002' comes before 'L001' here but after it in the query file" in err["message"]
+    assert s.problems() == snap["problems"] == s.snapshot()["problems"]
+    # Giving the mark its right id mends it.
+    snap = s.update(2, {"query": query, "reference": [
+        row("L001", R0 + 400_000), row("L002", R0 + 900_000), row("L003", R0 + 2_000_000)]})
+    assert [p for p in snap["problems"] if p["severity"] == "error"] == []
+
+
+def test_crossing_files_on_disk_are_flagged_when_loaded(
+    traverses: tuple[Traverse, Traverse], pair: Pair
+) -> None:
+    for path, rec, marks in (
+        (pair.query_landmarks, pair.query, [("A", Q0 + 500_000), ("B", Q0 + 900_000)]),
+        (pair.reference_landmarks, pair.reference, [("B", R0 + 300_000), ("A", R0 + 800_000)]),
+    ):
+        lf = landmark_template(recording_identity(rec))
+        write_landmarks(lf.replace(landmarks=tuple(Landmark(i, t) for i, t in marks)), path)
+    s = bench_of(traverses, pair)
+    [err] = s.snapshot()["problems"]
+    assert err["severity"] == "error" and (err["landmark_id"], err["related_ids"]) == ("B", ["A"])
+    assert [f"error: {err['text']}"] == gt_check_lines(pair)
+
+
+def test_work_in_progress_is_no_error(traverses: tuple[Traverse, Traverse], pair: Pair) -> None:
+    s = bench_of(traverses, pair)
+    assert s.snapshot()["problems"] == []
+    # One pair and a landmark marked in the query only: a warning, as --allow-unmatched.
+    snap = s.update(0, {"query": [row("L001", Q0 + 500_000), row("L002", Q0 + 900_000)],
+                        "reference": [row("L001", R0 + 400_000)]})
+    assert [(p["severity"], p["landmark_id"], p["traverse"]) for p in snap["problems"]] == [
+        ("warning", "L002", "query")]
+    assert "not in the reference file" in snap["problems"][0]["message"]
+
+
+def test_implausible_speed_ratios_are_shown_as_gt_check_shows_them(
+    traverses: tuple[Traverse, Traverse], pair: Pair
+) -> None:
+    s = bench_of(traverses, pair)
+    snap = s.update(0, {
+        "query": [row("A", Q0 + 100_000), row("B", Q0 + 200_000), row("C", Q0 + 3_000_000)],
+        "reference": [row("A", R0 + 100_000), row("B", R0 + 4_000_000), row("C", R0 + 4_500_000)],
+    })
+    warned = [p for p in snap["problems"] if "implied speed ratio" in p["message"]]
+    assert [p["landmark_id"] for p in warned] == ["B", "C"]
+    assert {f"warning: {p['text']}" for p in warned} <= set(gt_check_lines(pair))

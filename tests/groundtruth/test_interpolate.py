@@ -17,6 +17,7 @@ from evpr_dataset.groundtruth import (
     RecordingIdentity,
     StationaryPeriod,
     interpolate_landmarks,
+    match_problems,
     preview_reference_time,
 )
 from tests.groundtruth.helpers import T0_US, drive, landmark_file
@@ -258,6 +259,24 @@ def test_crossing_order_names_the_reference_row() -> None:
         LandmarkMap.build(q, r)
     assert info.value.problem.source == "r.csv" and info.value.landmark_id == "C"
     assert "same order" in str(info.value)
+
+
+def test_crossing_names_the_landmark_it_crosses() -> None:
+    q = make_file(T0_US, [T0_US + 1, T0_US + 2, T0_US + 3], ["A", "B", "C"], name="q.csv")
+    r = make_file(R0_US, [R0_US + 1, R0_US + 2, R0_US + 3], ["A", "C", "B"], name="r.csv")
+    [crossing] = [p for p in match_problems(q, r) if p.severity == "error"]
+    # Reported on C's reference row; B, the landmark it crosses, is named for editors.
+    assert crossing.landmark_id == "C" and crossing.related_ids == ("B",)
+    assert "'C' comes before 'B'" in crossing.message
+
+
+def test_a_pair_in_progress_may_have_fewer_than_two_matches() -> None:
+    q = make_file(T0_US, [T0_US + 1, T0_US + 2], ["A", "B"], name="q.csv")
+    r = make_file(R0_US, [R0_US + 1], ["A"], name="r.csv")
+    assert any("only 1 landmark id" in p.message
+               for p in match_problems(q, r, allow_unmatched=True))
+    found = match_problems(q, r, allow_unmatched=True, require_matched=False)
+    assert [(p.severity, p.landmark_id) for p in found] == [("warning", "B")]
 
 
 def test_bad_file_in_pair_is_named() -> None:

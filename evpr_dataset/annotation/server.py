@@ -41,6 +41,7 @@ MAX_BODY_BYTES = 4 << 20
 
 _STATIC = {
     "app.js": "text/javascript; charset=utf-8",
+    "pairing.js": "text/javascript; charset=utf-8",
     "app.css": "text/css; charset=utf-8",
 }
 _SECURITY_HEADERS = {

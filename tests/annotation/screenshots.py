@@ -2,12 +2,13 @@
 
 Builds two synthetic traverses (the query with APS frames, the reference with events
 only and a stop), marks a few landmarks, and photographs the page in Debian's headless
-Chromium: the workbench with the interpolated match, and a tab that lost a race with
-another one.
+Chromium: the workbench with the interpolated match and the pairing line, a tab that
+lost a race with another one, and a pair marked out of order.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import tempfile
@@ -24,8 +25,10 @@ REFERENCE_OFFSET_US = 86_400_000_000  # the next day
 
 
 def main(out: Path) -> None:
-    """Write ``annotate.png`` and ``annotate-conflict.png`` into ``out``."""
+    """Write ``annotate.png``, ``annotate-conflict.png`` and ``annotate-order.png`` into ``out``."""
+    out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
+    cwd = Path.cwd()
     work = Path(tempfile.mkdtemp(prefix="evpr-shots-"))
     profile = tempfile.mkdtemp(prefix="evpr-chromium-")
     try:
@@ -35,9 +38,12 @@ def main(out: Path) -> None:
                                    stop=(3.5, 6.0), rate_hz=250_000, sign_s=2.6, seed=1,
                                    start_offset_us=REFERENCE_OFFSET_US)
         r0 = T0_US + REFERENCE_OFFSET_US
+        # Relative landmark paths, as `annotate` run in the recordings' folder has them:
+        # the messages name the files as `gt check sunset1.landmarks.csv ...` would.
+        os.chdir(work)
         with Traverse(query, role="query") as q, Traverse(reference, role="reference") as r:
-            bench = Workbench(q, r, work / "sunset1.landmarks.csv",
-                                        work / "sunset2.landmarks.csv")
+            bench = Workbench(q, r, Path("sunset1.landmarks.csv"),
+                              Path("sunset2.landmarks.csv"))
             bench.update(0, {
                 "query": [
                     {"id": "L001", "t_us": T0_US + 1_000_000, "label": "bus stop sign"},
@@ -45,10 +51,10 @@ def main(out: Path) -> None:
                     {"id": "L003", "t_us": T0_US + 6_500_000, "label": "intersection"},
                     {"id": "L004", "t_us": T0_US + 7_600_000, "label": "give way sign"},
                 ],
-                "reference": [
+                "reference": [  # L003 is not marked here yet
                     {"id": "L001", "t_us": r0 + 900_000, "label": "bus stop sign"},
                     {"id": "L002", "t_us": r0 + 2_600_000, "label": "street light"},
-                    {"id": "L003", "t_us": r0 + 8_700_000, "label": "intersection"},
+                    {"id": "L004", "t_us": r0 + 9_400_000, "label": "give way sign"},
                 ],
             })
             with AnnotationServer(bench) as server, sync_playwright() as pw:
@@ -65,7 +71,8 @@ def main(out: Path) -> None:
                 page.locator("#preview-text", has_text="query 4.000 s").wait_for()
                 page.keyboard.press("g")
                 page.keyboard.press("Tab")
-                page.locator("#viewer-reference .status .time", has_text="6.1").wait_for()
+                page.locator("#viewer-reference .status .time", has_text="6.0").wait_for()
+                page.locator("#pairing", has_text="pair with L003").wait_for()
                 page.wait_for_timeout(400)
                 page.screenshot(path=str(out / "annotate.png"))
 
@@ -82,8 +89,27 @@ def main(out: Path) -> None:
                 other.wait_for_timeout(300)
                 other.screenshot(path=str(out / "annotate-conflict.png"),
                                  clip={"x": 0, "y": 0, "width": 1400, "height": 470})
+
+                third = ctx.new_page()
+                third.set_viewport_size({"width": 1400, "height": 1200})
+                third.goto(server.url)
+                third.wait_for_selector("body[data-ready='1']")
+                third.locator("#viewer-reference h2").click()  # the active traverse
+                third.keyboard.press("End")
+                third.locator("#landmark-rows tr[data-id='L003'] td.id").click()
+                third.locator("#pairing", has_text="out of order").wait_for()
+                third.keyboard.press("m")
+                third.wait_for_selector("#save-status[data-state='invalid']")
+                third.wait_for_timeout(300)
+                box = third.locator("#landmarks").bounding_box()
+                table = third.locator("#landmarks .table-wrap").bounding_box()
+                assert box is not None and table is not None
+                third.screenshot(path=str(out / "annotate-order.png"), clip={
+                    "x": box["x"] - 8, "y": box["y"] - 8, "width": box["width"] + 16,
+                    "height": table["y"] + table["height"] - box["y"] + 20})
                 ctx.close()
     finally:
+        os.chdir(cwd)
         shutil.rmtree(work, ignore_errors=True)
         shutil.rmtree(profile, ignore_errors=True)
 

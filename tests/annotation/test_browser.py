@@ -17,7 +17,7 @@ pytest.importorskip("playwright.sync_api",
 from playwright.sync_api import BrowserContext, Page, expect
 
 from evpr_dataset.annotation.match import preview
-from evpr_dataset.groundtruth import read_landmarks
+from evpr_dataset.groundtruth import check_files, read_landmarks
 from tests.annotation.conftest import REFERENCE_OFFSET_US, Running
 from tests.conftest import T0_US
 
@@ -49,7 +49,17 @@ def frame_at(running: Running, t_us: int) -> int:
 
 
 def rows(page: Page) -> Any:
-    return page.locator("#landmark-rows tr")
+    """The landmark rows (an error shown under a row is a row of its own, without an id)."""
+    return page.locator("#landmark-rows tr[data-id]")
+
+
+def row_of(page: Page, lid: str) -> Any:
+    return page.locator(f"#landmark-rows tr[data-id='{lid}']")
+
+
+def reload(page: Page) -> None:
+    page.reload()
+    page.wait_for_selector("body[data-ready='1']")
 
 
 def test_open_step_mark_both_reload_and_find_them_saved(
@@ -218,3 +228,151 @@ def test_timeline_preview_go_and_sync(browser: BrowserContext, running: Running)
     later = frame_at(running, shown + 1_000_000)
     shows(page, "query", later)
     shows(page, "reference", int(preview(running.bench, later)["reference_t_us"]))
+
+
+def test_typing_a_label_after_a_reload_runs_no_command(
+    browser: BrowserContext, running: Running
+) -> None:
+    r0 = T0_US + REFERENCE_OFFSET_US
+    running.bench.update(0, {
+        "query": [{"id": "L001", "t_us": T0_US + 500_000},
+                  {"id": "L002", "t_us": T0_US + 2_500_000}],
+        "reference": [{"id": "L001", "t_us": r0 + 300_000},
+                      {"id": "L002", "t_us": r0 + 4_000_000}],
+    })
+    page = open_page(browser, running)
+    reload(page)
+    saved(page, 1)
+    # Nothing is selected after a reload: L opens the label of the landmark nearest the
+    # cursor, and what is typed goes there — p, s, m, z and spaces included.
+    page.keyboard.press("l")
+    label = page.locator("input[data-label-for='L001']")
+    expect(label).to_be_focused()
+    page.keyboard.type("stop sign p s m z")
+    page.keyboard.press("Enter")
+    saved(page, 2)
+    expect(label).to_have_value("stop sign p s m z")
+    expect(page.locator("#sync")).not_to_be_checked()
+    expect(rows(page)).to_have_count(2)
+    for path in (running.pair.query_landmarks, running.pair.reference_landmarks):
+        assert [(lm.id, lm.label) for lm in read_landmarks(path).landmarks] == [
+            ("L001", "stop sign p s m z"), ("L002", "")]
+
+    # A selected landmark stays selected over a reload, and L labels it.
+    row_of(page, "L002").locator("td.id").click()
+    expect(row_of(page, "L002")).to_contain_class("selected")
+    reload(page)
+    expect(row_of(page, "L002")).to_contain_class("selected")
+    page.keyboard.press("l")
+    expect(page.locator("input[data-label-for='L002']")).to_be_focused()
+    page.keyboard.type("lamp p")
+    page.keyboard.press("Enter")
+    saved(page, 3)
+    assert read_landmarks(running.pair.query_landmarks).landmarks[1].label == "lamp p"
+
+    # Nor does anything editable run commands.
+    page.evaluate("""() => {
+        const d = document.createElement("div");
+        d.contentEditable = "true"; d.id = "scratch"; document.body.append(d); d.focus();
+    }""")
+    page.keyboard.type("mpsz ")
+    expect(page.locator("#scratch")).to_have_text("mpsz")
+    page.wait_for_timeout(300)
+    saved(page, 3)
+    expect(rows(page)).to_have_count(2)
+    expect(page.locator("#sync")).not_to_be_checked()
+
+
+def test_a_pair_in_the_wrong_order_shows_the_gt_check_error_on_its_rows(
+    browser: BrowserContext, running: Running
+) -> None:
+    r0 = T0_US + REFERENCE_OFFSET_US
+    running.bench.update(0, {
+        "query": [{"id": "L001", "t_us": T0_US + 500_000},
+                  {"id": "L002", "t_us": T0_US + 1_500_000}],
+        "reference": [{"id": "L001", "t_us": r0 + 800_000}],
+    })
+    page = open_page(browser, running)
+    saved(page, 1)
+    page.keyboard.press("Tab")
+    page.keyboard.press("ArrowRight")  # the reference before its L001
+    pairing = page.locator("#pairing")
+    expect(pairing).to_contain_text("M in the reference starts a new landmark L003 (new id)")
+    # Choosing L002 anyway says, before the mark, that gt check will refuse it...
+    row_of(page, "L002").locator("td.id").click()
+    expect(pairing).to_contain_text("will pair with L002 (selected) — out of order")
+    expect(pairing).to_contain_text("gt check will refuse the pair")
+    page.keyboard.press("m")
+    # ...and once saved, the rows concerned show the error gt check gives, in red.
+    expect(page.locator("#save-status")).to_have_text(
+        "saved · revision 2 · 1 error: gt check refuses these files")
+    expect(page.locator("#save-status")).to_have_attribute("data-state", "invalid")
+    result = check_files([running.pair.query_landmarks, running.pair.reference_landmarks])
+    [err] = result.errors
+    assert "same order in both traverses" in err.message
+    for lid in ("L001", "L002"):
+        expect(row_of(page, lid)).to_contain_class("error")
+        expect(page.locator(f"tr.problem[data-problem-for='{lid}']")).to_have_text(
+            f"error: {err}")
+    color = page.locator("tr.problem[data-problem-for='L002'] td").evaluate(
+        "(td) => getComputedStyle(td).color")
+    assert color == "rgb(255, 107, 107)"
+    assert read_landmarks(running.pair.reference_landmarks).ids == ("L002", "L001")
+
+    page.keyboard.press("z")
+    saved(page, 3)
+    expect(page.locator("tr.problem")).to_have_count(0)
+    expect(row_of(page, "L002")).not_to_contain_class("error")
+
+
+def test_leaving_a_landmark_out_pairs_the_next_mark_with_the_chosen_id(
+    browser: BrowserContext, running: Running
+) -> None:
+    r0 = T0_US + REFERENCE_OFFSET_US
+    running.bench.update(0, {
+        "query": [{"id": f"L00{i + 1}", "t_us": T0_US + 500_000 + i * 1_000_000}
+                  for i in range(4)],
+        "reference": [{"id": "L001", "t_us": r0 + 300_000}],
+    })
+    page = open_page(browser, running)
+    saved(page, 1)
+    page.keyboard.press("Tab")
+    page.keyboard.press("Shift+ArrowRight")
+    page.keyboard.press("Shift+ArrowRight")
+    for _ in range(6):
+        page.keyboard.press("ArrowRight")
+    start = running.bench.traverse("reference").start_us
+    shows(page, "reference", start + 2_300_000)
+    # L002 cannot be seen in the reference; at L003's place the mark pairs with L003.
+    pairing = page.locator("#pairing")
+    expect(pairing).to_contain_text("M in the reference will pair with L003 (nearest in order)")
+    expect(row_of(page, "L003")).to_contain_class("next-pair")
+    page.keyboard.press("m")
+    saved(page, 2)
+    ref = read_landmarks(running.pair.reference_landmarks)
+    assert [(lm.id, lm.t_us) for lm in ref.landmarks] == [
+        ("L001", r0 + 300_000), ("L003", start + 2_300_000)]
+
+    # Further on, the choice can be changed before marking: N cycles, Escape goes back.
+    for _ in range(10):
+        page.keyboard.press("ArrowRight")
+    shows(page, "reference", start + 2_800_000)
+    expect(pairing).to_contain_text("will pair with L004 (nearest in order)")
+    page.keyboard.press("n")
+    expect(pairing).to_contain_text("starts a new landmark L005 (chosen: new id)")
+    page.keyboard.press("n")
+    expect(pairing).to_contain_text("will pair with L002 (selected) — out of order")
+    page.keyboard.press("Escape")
+    expect(pairing).to_contain_text("will pair with L004 (nearest in order)")
+    page.keyboard.press("Shift+n")  # back round: the one before L004
+    expect(pairing).to_contain_text("will pair with L002 (selected)")
+    page.keyboard.press("n")
+    expect(pairing).to_contain_text("will pair with L004 (selected)")
+    page.keyboard.press("n")
+    expect(pairing).to_contain_text("starts a new landmark L005 (chosen: new id)")
+    page.keyboard.press("m")
+    saved(page, 3)
+    assert read_landmarks(running.pair.reference_landmarks).ids == ("L001", "L003", "L005")
+    expect(pairing).to_contain_text("will pair with L004 (nearest in order)")
+    assert check_files([running.pair.query_landmarks, running.pair.reference_landmarks],
+                       allow_unmatched=True).errors == []

@@ -120,6 +120,9 @@ def test_assets_are_served_from_the_package(running: Running) -> None:
     assert status == 200 and headers["content-type"].startswith("text/javascript")
     assert b"X-Evpr-Token" in body
     assert call(running, "GET", "/static/app.css", token=False)[0] == 200
+    status, headers, body = call(running, "GET", "/static/pairing.js", token=False)
+    assert status == 200 and headers["content-type"].startswith("text/javascript")
+    assert b"EvprPairing" in body
 
 
 def test_bad_image_requests(running: Running) -> None:
@@ -183,6 +186,22 @@ def test_two_writers_on_one_revision_conflict(running: Running) -> None:
     assert body["current"]["revision"] == 1 and body["current"]["query"][0]["id"] == "L001"
     assert read_landmarks(running.pair.query_landmarks).ids == ("L001",)
     assert put(running, 1, [a, b], [])[0] == 200
+
+
+def test_the_landmarks_carry_what_gt_check_finds(running: Running) -> None:
+    r0 = T0_US + REFERENCE_OFFSET_US
+    query = [{"id": "A", "t_us": T0_US + 500_000}, {"id": "B", "t_us": T0_US + 1_500_000}]
+    status, body = put(running, 0, query, [{"id": "A", "t_us": r0 + 400_000}])
+    assert status == 200 and [p["severity"] for p in body["problems"]] == ["warning"]
+    # B before A in the reference: saved (200), and the error comes back with it.
+    status, body = put(running, 1, query, [{"id": "B", "t_us": r0 + 100_000},
+                                           {"id": "A", "t_us": r0 + 400_000}])
+    assert status == 200 and body["revision"] == 2
+    [err] = body["problems"]
+    assert (err["severity"], err["traverse"], err["landmark_id"], err["related_ids"]) == (
+        "error", "reference", "B", ["A"])
+    assert "must be in the same order in both traverses" in err["text"]
+    assert json.loads(call(running, "GET", "/api/landmarks")[2])["problems"] == [err]
 
 
 def test_match_preview_endpoint(running: Running) -> None:

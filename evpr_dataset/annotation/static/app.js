@@ -23,12 +23,14 @@
     desired: null,      // local rows not yet acknowledged, or null
     undo: [],
     selected: null,
+    pick: undefined,    // the annotator's pairing choice: undefined none, null a new id, or an id
     saving: false,
     match: null,
     labelTimer: null,
   };
 
   const $ = (sel, root) => (root || document).querySelector(sel);
+  const Pairing = window.EvprPairing;
   const viewer = (role) => $(`#viewer-${role}`);
 
   // --- server ---------------------------------------------------------------------
@@ -77,16 +79,7 @@
   const usesFrames = (role) =>
     st.frames[role].length > 0 && st.source[role] !== "events";
 
-  function nextId(rows) {
-    let top = 0;
-    for (const role of ROLES) {
-      for (const r of rows[role]) {
-        const m = /^L(\d+)$/.exec(r.id);
-        if (m) top = Math.max(top, parseInt(m[1], 10));
-      }
-    }
-    return "L" + String(top + 1).padStart(3, "0");
-  }
+  const nextId = (rows) => Pairing.nextId(rows);
 
   function setStatus(state, text) {
     const el = $("#save-status");
@@ -119,6 +112,7 @@
   function undo() {
     if (!st.undo.length) { banner("info", "nothing to undo"); return; }
     st.desired = st.undo.pop();
+    st.pick = undefined;
     renderAll();
     flush();
   }
@@ -176,6 +170,13 @@
         `${conflict ? "conflict" : "refused"} · showing revision ${st.saved.revision}`);
       return;
     }
+    const errors = pairProblems().filter((p) => p.severity === "error").length;
+    if (errors) {
+      // Saved, but not usable yet: never the green badge while `gt check` would refuse.
+      setStatus("invalid", `saved · revision ${st.saved.revision} · ${errors} ` +
+        `error${errors > 1 ? "s" : ""}: gt check refuses these files`);
+      return;
+    }
     setStatus("saved", `saved · revision ${st.saved.revision}`);
   }
 
@@ -194,27 +195,44 @@
 
   // --- marking --------------------------------------------------------------------
 
-  function markIn(rows, role, t) {
-    const other = OTHER[role];
-    const mine = new Set(rows[role].map((r) => r.id));
-    const pending = rows[other].filter((r) => !mine.has(r.id)).sort(byTime);
-    let row;
-    if (pending.length) {
-      row = { id: pending[0].id, t_us: t, label: pending[0].label || "", note: "" };
-    } else {
-      row = { id: nextId(rows), t_us: t, label: "", note: "" };
-    }
-    rows[role].push(row);
-    return row.id;
+  // What M would do now: the choice the pairing line shows, computed on the rows the mark
+  // is added to, so what is shown is what is saved.
+  function pairingNow() {
+    const role = st.active;
+    return Pairing.choose(current(), role, shownTime(role), st.pick);
   }
 
   function mark() {
-    const role = st.active;
-    const t = shownTime(role);
-    let id = null;
-    change((rows) => { id = markIn(rows, role, t); });
-    st.selected = id;
+    const choice = pairingNow();
+    const other = current()[choice.other].find((r) => r.id === choice.id);
+    change((rows) => {
+      rows[choice.role].push({
+        id: choice.id, t_us: choice.t_us, label: other ? other.label || "" : "", note: "",
+      });
+    });
+    st.pick = undefined;
+    select(choice.id);
     renderAll();
+  }
+
+  // N: the next pairing choice (Shift+N the previous one).
+  function cyclePick(step) {
+    const choice = pairingNow();
+    if (!choice.candidates.length) {
+      banner("info", `The ${OTHER[choice.role]} has no landmark that the ${choice.role} lacks: ` +
+        "M starts a new one.");
+      return;
+    }
+    st.pick = Pairing.cycle(choice, step);
+    if (st.pick !== null) select(st.pick);
+    renderRows();
+    renderPairing();
+    for (const r of ROLES) drawTimeline(r);
+  }
+
+  function select(id) {
+    st.selected = id;
+    remember();
   }
 
   function pair() {
@@ -225,7 +243,8 @@
         rows[role].push({ id, t_us: shownTime(role), label: "", note: "" });
       }
     });
-    st.selected = id;
+    st.pick = undefined;
+    select(id);
     renderAll();
   }
 
@@ -233,7 +252,7 @@
     change((rows) => {
       for (const r of role ? [role] : ROLES) rows[r] = rows[r].filter((x) => x.id !== id);
     });
-    if (!role && st.selected === id) st.selected = null;
+    if (!role && st.selected === id) select(null);
   }
 
   function setLabel(id, label) {
@@ -266,6 +285,7 @@
     requestImage(role);
     drawTimeline(role);
     renderTimes(role);
+    if (role === st.active) renderPairing();
     remember();
     if (role === "query") {
       requestMatch().then((m) => {
@@ -302,12 +322,13 @@
     const rows = current()[role];
     const t = shownTime(role);
     const cand = dir > 0 ? rows.find((r) => r.t_us > t) : rows.slice().reverse().find((r) => r.t_us < t);
-    if (cand) { st.selected = cand.id; moveTo(role, cand.t_us); renderRows(); }
+    if (cand) { select(cand.id); moveTo(role, cand.t_us); renderRows(); }
   }
 
   function setActive(role) {
     st.active = role;
     for (const r of ROLES) viewer(r).classList.toggle("active", r === role);
+    renderPairing();
   }
 
   function storageKey() {
@@ -316,7 +337,8 @@
 
   function remember() {
     try {
-      localStorage.setItem(storageKey(), JSON.stringify({ t: st.t, active: st.active }));
+      localStorage.setItem(storageKey(),
+        JSON.stringify({ t: st.t, active: st.active, selected: st.selected }));
     } catch (err) { /* storage disabled: positions are not kept */ }
   }
 
@@ -478,9 +500,11 @@
     // landmarks
     const rows = current();
     const otherIds = new Set(rows[OTHER[role]].map((r) => r.id));
+    const found = problemsByRow();
     for (const r of rows[role]) {
       const x = xOf(role, r.t_us, w);
-      g.strokeStyle = otherIds.has(r.id) ? "#42c77a" : "#f0a030";
+      const bad = (found.get(r.id) || []).some((p) => p.severity === "error");
+      g.strokeStyle = bad ? "#ff6b6b" : otherIds.has(r.id) ? "#42c77a" : "#f0a030";
       g.lineWidth = r.id === st.selected ? 3 : 1.5;
       g.beginPath(); g.moveTo(x, top - 2); g.lineTo(x, h); g.stroke();
     }
@@ -518,13 +542,13 @@
     go.className = "go";
     go.textContent = fmt(role, row.t_us);
     go.title = `show the ${role} at this landmark`;
-    go.addEventListener("click", () => { st.selected = id; setActive(role); moveTo(role, row.t_us, { noSync: true }); renderRows(); });
+    go.addEventListener("click", () => { select(id); setActive(role); moveTo(role, row.t_us, { noSync: true }); renderRows(); });
     const un = document.createElement("button");
     un.type = "button";
     un.className = "unmark";
     un.textContent = "×";
     un.title = `remove this landmark from the ${role} only`;
-    un.addEventListener("click", () => removeLandmark(id, role));
+    un.addEventListener("click", (e) => { e.stopPropagation(); removeLandmark(id, role); });
     td.append(go, un);
     return td;
   }
@@ -546,6 +570,7 @@
     const tbody = $("#landmark-rows");
     const focused = document.activeElement && document.activeElement.dataset
       ? document.activeElement.dataset.labelFor : undefined;
+    const found = problemsByRow();
     tbody.textContent = "";
     let paired = 0;
     for (const item of list) {
@@ -553,10 +578,31 @@
       tr.dataset.id = item.id;
       const isPaired = item.query && item.reference;
       if (isPaired) paired++;
-      tr.className = (isPaired ? "paired" : "pending") + (item.id === st.selected ? " selected" : "");
+      const mine = found.get(item.id) || [];
+      const errors = mine.filter((p) => p.severity === "error");
+      const warnings = mine.filter((p) => p.severity !== "error");
+      tr.className = (isPaired ? "paired" : "pending") + (item.id === st.selected ? " selected" : "") +
+        (errors.length ? " error" : "");
+      // A click on the row chooses it for the next mark (its buttons and label do their own).
+      tr.addEventListener("click", (e) => {
+        if (e.target.closest("input, td.del, .unmark")) return;
+        st.pick = item.id;
+        select(item.id);
+        renderRows();
+        for (const r of ROLES) drawTimeline(r);
+      });
       const tdId = document.createElement("td");
       tdId.className = "id";
       tdId.textContent = item.id;
+      // On a row marked in one traverse only the one warning is that it is unpaired,
+      // which "not marked" says already; paired rows get the others (speed ratio).
+      if (warnings.length && isPaired) {
+        const w = document.createElement("span");
+        w.className = "warn";
+        w.textContent = " !";
+        w.title = warnings.map((p) => `${p.severity}: ${p.text}`).join("\n");
+        tdId.append(w);
+      }
       tr.append(tdId, cellFor(item.id, "query", item.query), cellFor(item.id, "reference", item.reference));
       const tdLabel = document.createElement("td");
       tdLabel.className = "label";
@@ -575,13 +621,72 @@
       del.type = "button";
       del.textContent = "delete";
       del.title = "remove this landmark from both traverses";
-      del.addEventListener("click", () => removeLandmark(item.id, null));
+      del.addEventListener("click", (e) => { e.stopPropagation(); removeLandmark(item.id, null); });
       tdDel.append(del);
       tr.append(tdLabel, tdDel);
       tbody.append(tr);
+      // The error under each row it concerns, worded as `gt check` words it.
+      for (const p of errors) {
+        const ptr = document.createElement("tr");
+        ptr.className = "problem error";
+        ptr.dataset.problemFor = item.id;
+        const td = document.createElement("td");
+        td.colSpan = 5;
+        td.textContent = `${p.severity}: ${p.text}`;
+        ptr.append(td);
+        tbody.append(ptr);
+      }
       if (focused === item.id) { input.focus(); input.setSelectionRange(input.value.length, input.value.length); }
     }
     $("#counts").textContent = `${list.length} · ${paired} paired`;
+    // Problems of the pair as a whole (no row to show them on).
+    const loose = $("#pair-problems");
+    loose.textContent = "";
+    for (const p of pairProblems()) {
+      if (p.landmark_id !== null || p.severity !== "error") continue;
+      const li = document.createElement("li");
+      li.textContent = `${p.severity}: ${p.text}`;
+      loose.append(li);
+    }
+    renderPairing();
+  }
+
+  // What `gt check` finds in the saved pair: the server runs its checks on every save and
+  // sends them with the landmarks.
+  const pairProblems = () => (st.saved && st.saved.problems) || [];
+
+  function problemsByRow() {
+    const out = new Map();
+    for (const p of pairProblems()) {
+      for (const id of [p.landmark_id, ...(p.related_ids || [])]) {
+        if (id === null || id === undefined) continue;
+        if (!out.has(id)) out.set(id, []);
+        out.get(id).push(p);
+      }
+    }
+    return out;
+  }
+
+  // The pairing line: before M is pressed, which id the mark will take.
+  function renderPairing() {
+    if (!st.saved) return;
+    const choice = pairingNow();
+    const names = { query: "query", reference: "reference" };
+    const { text, warning, hint } = Pairing.describe(choice, names);
+    const el = $("#pairing");
+    el.dataset.id = choice.id;
+    el.dataset.how = choice.how;
+    el.dataset.state = warning ? "error" : "ok";
+    el.textContent = text;
+    if (warning) {
+      const w = document.createElement("strong");
+      w.textContent = ` — ${warning}`;
+      el.append(w);
+    }
+    el.append(hint);
+    for (const tr of document.querySelectorAll("#landmark-rows tr[data-id]")) {
+      tr.classList.toggle("next-pair", !choice.isNew && tr.dataset.id === choice.id);
+    }
   }
 
   function renderAll() {
@@ -594,9 +699,39 @@
 
   // --- input ----------------------------------------------------------------------
 
+  const NOT_TEXT = new Set(["checkbox", "radio", "button", "submit", "reset", "range", "color", "file"]);
+
+  // Whether keys typed into `el` are text: a text input, a textarea, a select or anything
+  // editable.  Those keys are never commands.
+  function isTextField(el) {
+    if (!el || el.nodeType !== 1) return false;
+    if (el.isContentEditable || el.closest("textarea, select")) return true;
+    return el.tagName === "INPUT" && !NOT_TEXT.has((el.type || "text").toLowerCase());
+  }
+
+  // L: the label of the selected landmark, else of the one nearest the cursor, so that
+  // what is typed next goes into a text field even when nothing was selected (a reload).
+  function editLabel() {
+    const rows = current();
+    const role = st.active;
+    const all = ROLES.flatMap((r) => rows[r]);
+    let id = st.selected && all.some((r) => r.id === st.selected) ? st.selected : null;
+    if (id === null) {
+      const pool = rows[role].length ? rows[role] : rows[OTHER[role]];
+      const t = st.t[pool === rows[role] ? role : OTHER[role]];
+      let best = null;
+      for (const r of pool) if (best === null || Math.abs(r.t_us - t) < Math.abs(best.t_us - t)) best = r;
+      if (best) { id = best.id; select(id); renderRows(); }
+    }
+    const input = id && $(`input[data-label-for="${CSS.escape(id)}"]`);
+    if (input) { input.focus(); return; }
+    banner("info", "No landmark to label yet: mark one first (M).");
+  }
+
   function onKey(e) {
     const target = e.target;
-    if (target && target.closest && target.closest("input, textarea, select")) {
+    if (e.isComposing) return;
+    if (isTextField(target)) {
       if (e.key === "Enter" || e.key === "Escape") { target.blur(); e.preventDefault(); }
       return;
     }
@@ -613,17 +748,18 @@
       case "End": moveTo(role, info(role).end_us); break;
       case "Tab": setActive(OTHER[role]); remember(); break;
       case "m": case "M": mark(); break;
+      case "n": case "N": cyclePick(e.shiftKey ? -1 : 1); break;
+      case "Escape":
+        if (st.pick === undefined) { handled = false; break; }
+        st.pick = undefined; renderRows(); for (const r of ROLES) drawTimeline(r);
+        break;
       case "p": case "P": pair(); break;
       case "z": case "Z": undo(); break;
       case "s": case "S": st.sync = !st.sync; $("#sync").checked = st.sync; break;
       case "g": case "G":
         if (st.match && st.match.reference_t_us !== null) moveTo("reference", st.match.reference_t_us);
         break;
-      case "l": case "L": {
-        const input = st.selected && $(`input[data-label-for="${CSS.escape(st.selected)}"]`);
-        if (input) input.focus();
-        break;
-      }
+      case "l": case "L": editLabel(); break;
       case "Delete": case "Backspace": if (st.selected) removeLandmark(st.selected, null); break;
       case "[": jumpToLandmark(-1); break;
       case "]": jumpToLandmark(+1); break;
@@ -685,6 +821,7 @@
       if (kept && kept.t) {
         for (const role of ROLES) if (typeof kept.t[role] === "number") st.t[role] = clampT(role, kept.t[role]);
         if (kept.active === "reference") st.active = "reference";
+        if (typeof kept.selected === "string") st.selected = kept.selected;
       }
     } catch (err) { /* ignore a damaged stored position */ }
     pipeline("query", $("img", viewer("query")), (m) => showMeta("query", m));

@@ -17,7 +17,13 @@ def _format_summary(s: RecordingSummary) -> str:
         f"size        {s.file_bytes / 1e6:.2f} MB"
         + (f" ({s.bytes_per_event:.2f} bytes/event)" if s.events else ""),
         f"sensor      {s.sensor_size[0]} x {s.sensor_size[1]}",
-        f"duration    {s.duration_s:.3f} s",
+        f"duration    {s.duration_s:.3f} s"
+        + (f" ({s.start_us} .. {s.end_us} µs)" if s.end_us is not None else ""),
+        *(
+            [f"last event  {s.last_event_us} µs; last message logged at {s.last_message_us} µs"]
+            if s.last_event_us is not None
+            else []
+        ),
         f"events      {s.events:,} ({s.event_rate_hz / 1e6:.3f} Mev/s mean)",
         f"frames      {s.frames:,}",
         f"imu         {s.imu_samples:,} samples",
@@ -42,7 +48,9 @@ def info(path: Path, as_json: bool) -> None:
     """Show what recording PATH holds: duration, counts per channel, metadata.
 
     With --json, prints one object with at least events, frames, imu_samples,
-    duration_s, sensor_size and channels.
+    duration_s, sensor_size and channels.  end_us is the last time the recording
+    covers (its last event, or a later message); last_event_us and last_message_us
+    (the last MCAP log time) say which is which.
     """
     with RecordingReader(path) as reader:
         summary = reader.summary()

@@ -16,6 +16,11 @@ Chunks are assembled without copying payloads twice: messages are kept as the li
 buffers they arrived in (a payload may be a view of the caller's array) and joined once,
 on the worker that compresses them.
 
+Messages are written in log-time order: within each chunk, and chunk after chunk.  Callers
+hand them over in roughly that order only (a camera's events, frames and IMU samples come
+from different streams, a frame some tens of ms after the events of its exposure), so they
+pass through a reorder window first; see :class:`McapFileWriter`.
+
 Records reach the file in submission order, so offsets in the indexes (counted on the
 calling thread) are exact.  The writing itself is done by one I/O thread: a ``write``
 into the page cache can block for milliseconds when the kernel is flushing, and the
@@ -27,6 +32,8 @@ for it; a failed write (a full disk) is raised on the next call, and by ``flush`
 from __future__ import annotations
 
 import contextlib
+import heapq
+import io
 import os
 import struct
 import sys
@@ -39,7 +46,7 @@ from typing import IO
 
 import numpy as np
 import zstandard
-from mcap.data_stream import RecordBuilder
+from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.records import (
     Channel,
     ChunkIndex,
@@ -147,6 +154,23 @@ def _lower_priority() -> None:
 IO_QUEUE_BYTES = 64 * 1024 * 1024
 """Bytes that may wait for the I/O thread before the calling thread waits for it."""
 
+REORDER_WINDOW_NS = 500_000_000
+"""How far (log time) a message may trail the newest one handed over and still be written
+in order.
+
+The bound this relies on: within one recorder, no stream lags another by more than this.
+Recordings of the mocked DAVIS346 (events, 25 fps APS, 1 kHz IMU, per-second stats) lag
+by up to about 0.2 s: a frame is delivered after its exposure and readout, and a device
+batch (at most 64 USB transfers) is written stream by stream, events first, so IMU
+samples, frames and special events trail the batch's last events by up to the batch's
+span.  500 ms leaves room for long exposures and a host that falls behind.  Writers that
+write whole channels one after another (events, then all frames) exceed it by design;
+their messages are written late (see :class:`McapFileWriter`), never lost."""
+
+REORDER_BYTES = 64 * 1024 * 1024
+"""Most message bytes the reorder window holds; past it the oldest messages are written
+early (at the camera's full rate the window then spans about 0.4 s instead of 0.5 s)."""
+
 
 class _FileWriterThread:
     """Write byte strings to a stream in order, on a thread of its own."""
@@ -204,7 +228,21 @@ class _FileWriterThread:
 
 
 class McapFileWriter:
-    """Write one MCAP file: schemas, channels, chunked messages, metadata, full summary."""
+    """Write one MCAP file: schemas, channels, chunked messages, metadata, full summary.
+
+    Messages are held in a reorder window (a heap by log time) and go into chunks in
+    log-time order once they trail the newest message handed over by more than
+    ``reorder_window_ns``, or when more than ``reorder_bytes`` are held, or on
+    :meth:`flush` and :meth:`finish`.  Equal log times keep their arrival order, so the
+    output depends on the messages and their order only, never on timing.
+
+    A message older than one already put into a chunk ("late": it trailed by more than
+    the window, or came after a flush) is not dropped and not reordered into data
+    already chunked: it starts a new chunk (so every chunk stays sorted; the new chunk's
+    time range overlaps earlier ones, which MCAP allows and indexed readers handle).
+    :attr:`late_messages` and :attr:`max_lateness_ns` count them.  Messages of one
+    channel handed over in time order stay in that order in the file, late or not.
+    """
 
     def __init__(
         self,
@@ -216,9 +254,24 @@ class McapFileWriter:
         compression: str = "zstd",
         workers: int = 2,
         max_pending: int = 4,
+        reorder_window_ns: int = REORDER_WINDOW_NS,
+        reorder_bytes: int = REORDER_BYTES,
     ) -> None:
         self._stream = stream
         self._chunk_bytes = chunk_bytes
+        self._window_ns = int(reorder_window_ns)
+        self._max_held = int(reorder_bytes)
+        # The reorder window: (log time, arrival number, channel, record parts, size).
+        # The arrival number breaks ties, so entries never compare beyond it.
+        self._held: list[tuple[int, int, int, tuple[bytes | memoryview, ...], int]] = []
+        self._held_bytes = 0
+        self._arrivals = 0
+        self._newest_ns = -1  # newest log time handed over
+        self._released_ns = -1  # newest log time put into a chunk
+        self.late_messages = 0
+        """Messages handed over after a newer one had already been put into a chunk."""
+        self.max_lateness_ns = 0
+        """How far the latest-arriving late message trailed, at most (ns)."""
         self._compression = compression
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mcap-zstd",
                                         initializer=_lower_priority)
@@ -386,29 +439,66 @@ class McapFileWriter:
         publish_time: int,
         sequence: int = 0,
     ) -> None:
-        """Append a message to the open chunk (compressed once the chunk is full).
+        """Hand over a message; it is put into a chunk in log-time order (see the class).
 
         ``data`` is the serialised message, or ``(head, body)`` whose concatenation is:
         the body (a view of a large payload) is then copied only once, into the chunk.
         The caller must not modify a body's memory after handing it over.
         """
-        chunk = self._chunk
-        offset = chunk.size
         if isinstance(data, tuple):
             head, body = data
             n = len(head) + body.nbytes
-            chunk.parts += (
+            parts: tuple[bytes | memoryview, ...] = (
                 _MESSAGE.pack(_OP_MESSAGE, 22 + n, channel_id, sequence, log_time, publish_time),
                 head,
                 body,
             )
         else:
             n = len(data)
-            chunk.parts += (
+            parts = (
                 _MESSAGE.pack(_OP_MESSAGE, 22 + n, channel_id, sequence, log_time, publish_time),
                 data,
             )
-        chunk.size += 31 + n
+        if log_time < self._released_ns:
+            self.late_messages += 1
+            self.max_lateness_ns = max(self.max_lateness_ns, self._released_ns - log_time)
+        size = 31 + n
+        heapq.heappush(self._held, (log_time, self._arrivals, channel_id, parts, size))
+        self._arrivals += 1
+        self._held_bytes += size
+        if log_time > self._newest_ns:
+            self._newest_ns = log_time
+        self._release(self._newest_ns - self._window_ns)
+
+    def _release(self, before_ns: int) -> None:
+        """Move held messages older than ``before_ns`` (or over the byte cap) into chunks."""
+        held = self._held
+        while held and (held[0][0] < before_ns or self._held_bytes > self._max_held):
+            log_time, _n, channel_id, parts, size = heapq.heappop(held)
+            self._held_bytes -= size
+            self._chunk_message(channel_id, log_time, parts, size)
+
+    def _release_all(self) -> None:
+        held = self._held
+        while held:
+            log_time, _n, channel_id, parts, size = heapq.heappop(held)
+            self._chunk_message(channel_id, log_time, parts, size)
+        self._held_bytes = 0
+
+    def _chunk_message(
+        self, channel_id: int, log_time: int, parts: tuple[bytes | memoryview, ...], size: int
+    ) -> None:
+        """Append a message to the open chunk (compressed once the chunk is full)."""
+        chunk = self._chunk
+        if chunk.count and log_time < chunk.end_ns:
+            # A late message: a chunk of its own keeps every chunk sorted.
+            self._finalize_chunk()
+            chunk = self._chunk
+        if log_time > self._released_ns:
+            self._released_ns = log_time
+        offset = chunk.size
+        chunk.parts += parts
+        chunk.size += size
         if log_time < chunk.start_ns:
             chunk.start_ns = log_time
         if log_time > chunk.end_ns:
@@ -427,8 +517,21 @@ class McapFileWriter:
         self._queue.append((_record(Metadata(name=name, metadata=dict(data))), name))
         self._drain(block=False)
 
+    def release(self) -> None:
+        """Put every held message into chunks, so that records added next follow them.
+
+        The chunks are compressed and written in the background, as usual.
+        """
+        self._release_all()
+        self._finalize_chunk()
+
     def flush(self) -> None:
-        """Finish the open chunk, write everything queued and flush the stream."""
+        """Write every message handed over (the reorder window too) and flush the stream.
+
+        Messages handed over afterwards that are older than the newest one written are
+        late (see the class).
+        """
+        self._release_all()
         self._finalize_chunk()
         self._drain(block=True)
         self._io.wait_written()
@@ -456,6 +559,7 @@ class McapFileWriter:
 
     def _finish(self) -> None:
         try:
+            self._release_all()
             self._finalize_chunk()
             self._drain(block=True)
         finally:
@@ -514,8 +618,112 @@ class McapFileWriter:
         self._write(MAGIC)
 
 
+_OP_DATA_END, _OP_SUMMARY_OFFSET = 0x0F, 0x0E
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offsets start, crc
+_DATA_END = struct.Struct("<BQI")  # opcode, length, data section crc
+
+
+def copy_with_metadata(
+    source: IO[bytes], target: IO[bytes], name: str, data: dict[str, str], what: str
+) -> None:
+    """Copy a finished MCAP file, replacing its metadata record ``name`` by ``data``.
+
+    Chunks are copied byte for byte: only the end of the data section and the summary are
+    rewritten.  When the last record of the data section is the last ``name`` record (as
+    our writer leaves the ``rosbag2`` record), it is replaced; otherwise the new record is
+    appended after the others, where it supersedes them for readers that take the last.
+    Raises :class:`RecordingError` for a file without a readable summary.
+    """
+    size = source.seek(0, os.SEEK_END)
+    footer_at = size - len(MAGIC) - _FOOTER.size
+    source.seek(max(footer_at, 0))
+    tail = source.read(_FOOTER.size + len(MAGIC))
+    unreadable = RecordingError(
+        f"{what} has no readable summary; run `evpr-dataset recover {what} FIXED.mcap` first"
+    )
+    if footer_at < len(MAGIC) or tail[_FOOTER.size :] != MAGIC:
+        raise unreadable
+    opcode, _len, summary_start, offsets_start, _crc = _FOOTER.unpack_from(tail)
+    data_end_at = summary_start - _DATA_END.size
+    if opcode != _OP_FOOTER or not len(MAGIC) < data_end_at < summary_start <= footer_at:
+        raise unreadable
+    source.seek(data_end_at)
+    end_op, end_len, _ = _DATA_END.unpack(source.read(_DATA_END.size))
+    if end_op != _OP_DATA_END or end_len != 4:
+        raise unreadable
+    summary = source.read((offsets_start or footer_at) - summary_start)
+    # The summary's records by group, in their order; summary offsets are recomputed.
+    groups: dict[int, list[bytes]] = {}
+    pos = 0
+    while pos + 9 <= len(summary):
+        op, length = struct.unpack_from("<BQ", summary, pos)
+        record = summary[pos : pos + 9 + length]
+        if len(record) < 9 + length:
+            raise unreadable
+        pos += 9 + length
+        if op != _OP_SUMMARY_OFFSET:
+            groups.setdefault(op, []).append(record)
+    indexes = [
+        MetadataIndex.read(ReadDataStream(io.BytesIO(r[9:])))
+        for r in groups.get(_OP_METADATA_INDEX, [])
+    ]
+    cut = data_end_at
+    same = [i for i, m in enumerate(indexes) if m.name == name]
+    if same and indexes[same[-1]].offset + indexes[same[-1]].length == data_end_at:
+        cut = indexes[same[-1]].offset
+        del indexes[same[-1]]
+    new_record = _record(Metadata(name=name, metadata=dict(data)))
+    indexes.append(MetadataIndex(offset=cut, length=len(new_record), name=name))
+    if len(indexes) != len(groups.get(_OP_METADATA_INDEX, [])) and _OP_STATISTICS in groups:
+        stats = Statistics.read(ReadDataStream(io.BytesIO(groups[_OP_STATISTICS][0][9:])))
+        stats.metadata_count += 1
+        groups[_OP_STATISTICS] = [_record(stats)]
+    groups[_OP_METADATA_INDEX] = [_record(m) for m in indexes]
+
+    source.seek(0)
+    left = cut
+    while left:
+        block = source.read(min(left, 8 << 20))
+        if not block:
+            raise unreadable
+        target.write(block)
+        left -= len(block)
+    target.write(new_record)
+    target.write(_record(DataEnd(data_section_crc=0)))
+    new_start = cut + len(new_record) + _DATA_END.size
+    builder = bytearray()
+    offsets: list[SummaryOffset] = []
+    for op, records in groups.items():
+        start = len(builder)
+        for record in records:
+            builder += record
+        offsets.append(SummaryOffset(op, new_start + start, len(builder) - start))
+    new_offsets_start = new_start + len(builder)
+    for off in offsets:
+        builder += _record(off)
+    crc = zlib.crc32(
+        struct.pack("<BQQQ", _OP_FOOTER, 20, new_start, new_offsets_start), zlib.crc32(builder)
+    )
+    target.write(builder)
+    target.write(
+        _record(
+            Footer(summary_start=new_start, summary_offset_start=new_offsets_start, summary_crc=crc)
+        )
+    )
+    target.write(MAGIC)
+
+
 def _record(
-    rec: Header | Schema | Channel | Metadata | DataEnd | Footer | ChunkIndex,
+    rec: Header
+    | Schema
+    | Channel
+    | Metadata
+    | DataEnd
+    | Footer
+    | ChunkIndex
+    | MetadataIndex
+    | Statistics
+    | SummaryOffset,
 ) -> bytes:
     builder = RecordBuilder()
     rec.write(builder)

@@ -66,7 +66,14 @@ def _fields(schema_text: str) -> list[tuple[str, str]]:
 
 @dataclass(frozen=True)
 class RecordingSummary:
-    """What ``evpr-dataset info`` shows of a recording."""
+    """What ``evpr-dataset info`` shows of a recording.
+
+    ``start_us`` is the first message's log time; ``end_us`` the last time the recording
+    covers: its last event's time (``last_event_us``), or a later message's log time.
+    ``last_message_us`` is the last message's log time, what MCAP's statistics and
+    rosbag2 call the end: an event packet is logged at its first event, so with events
+    it falls up to a packet's length (1 ms) before ``end_us``.
+    """
 
     path: str
     complete: bool
@@ -82,10 +89,12 @@ class RecordingSummary:
     stats_records: int
     channels: dict[str, dict[str, Any]]
     metadata: dict[str, dict[str, Any]] = field(default_factory=dict)
+    last_event_us: int | None = None
+    last_message_us: int | None = None
 
     @property
     def duration_s(self) -> float:
-        """Seconds from the first to the last message (0 for an empty recording)."""
+        """Seconds from ``start_us`` to ``end_us`` (0 for an empty recording)."""
         if self.start_us is None or self.end_us is None:
             return 0.0
         return (self.end_us - self.start_us) / 1e6
@@ -109,6 +118,8 @@ class RecordingSummary:
             "sensor_size": list(self.sensor_size),
             "start_us": self.start_us,
             "end_us": self.end_us,
+            "last_event_us": self.last_event_us,
+            "last_message_us": self.last_message_us,
             "duration_s": self.duration_s,
             "events": self.events,
             "event_rate_hz": self.event_rate_hz,
@@ -207,7 +218,10 @@ class RecordingReader:
                 and chan.topic.startswith(ch.SIGNAL_PREFIX)
             ):
                 found[f"signal:{chan.topic.removeprefix(ch.SIGNAL_PREFIX)}"] = chan.id
-        if "events" not in found and "image" not in found and "imu" not in found:
+        ours = self._metadata.get(ch.RECORDING_METADATA, {}).get("format") == ch.FORMAT_NAME
+        if not ours and "events" not in found and "image" not in found and "imu" not in found:
+            # (Our writer declares channels with their first message, so a recording of
+            # ours may have none of them.)
             topics = sorted(c.topic for c in self._index.channels.values())
             raise RecordingError(
                 f"{self._what} is an MCAP file but has none of our channels "
@@ -716,11 +730,16 @@ class RecordingReader:
         if stored is not None:
             events = int(stored["events"])
             special = int(stored["special_events"])
+            last_event = stored.get("last_event_us")
         else:
-            events = self.count_events()
+            events, last_event = self._count_events_and_last()
             special = sum(int(b.size) for b in self.iter_special())
         start = self._index.message_start_ns
         end = self._index.message_end_ns
+        last_message = None if end is None or not counts else end // 1000
+        end_us = last_message
+        if last_event is not None:
+            end_us = int(last_event) if end_us is None else max(end_us, int(last_event))
         meta = {
             k: v
             for k, v in self._metadata.items()
@@ -732,7 +751,7 @@ class RecordingReader:
             file_bytes=self.path.stat().st_size,
             sensor_size=self.sensor_size,
             start_us=None if start is None or not counts else start // 1000,
-            end_us=None if end is None or not counts else end // 1000,
+            end_us=end_us,
             events=events,
             frames=self._channel_count("image"),
             imu_samples=self._channel_count("imu"),
@@ -741,7 +760,24 @@ class RecordingReader:
             stats_records=self._channel_count("stats"),
             channels=channels,
             metadata=meta,
+            last_event_us=None if last_event is None else int(last_event),
+            last_message_us=last_message,
         )
+
+    def _count_events_and_last(self) -> tuple[int, int | None]:
+        """Count events without decoding them, and find the last one's time (µs)."""
+        n = 0
+        last: tuple[memoryview, int, int] | None = None  # words, time base, log time
+        for _key, log_ns, payload in self._payloads(["events"], None, None):
+            blob, base = self._event_blob(payload)
+            if blob.nbytes:
+                n += blob.nbytes // 8
+                if last is None or log_ns >= last[2]:
+                    last = blob, base, log_ns
+        if last is None:
+            return n, None
+        t, _data = _columns([last[0]], [last[1]], [last[0].nbytes // 8])
+        return n, int(t[-1]) if t.size else last[2] // 1000
 
 
 def _columns(

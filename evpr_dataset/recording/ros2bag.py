@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
-import yaml
-
 from evpr_dataset.errors import RecordingError
+from evpr_dataset.recording import channels as ch
+from evpr_dataset.recording.mcap_writer import copy_with_metadata
 from evpr_dataset.recording.reader import RecordingReader
-from evpr_dataset.recording.writer import rosbag2_info
+from evpr_dataset.recording.writer import (
+    rosbag2_info,
+    rosbag2_metadata_record,
+    rosbag2_metadata_yaml,
+)
 
 
 def export_ros2_bag(
@@ -21,8 +24,10 @@ def export_ros2_bag(
 ) -> Path:
     """Write ``recording`` as a rosbag2 bag directory that ``ros2 bag play`` opens.
 
-    The MCAP file is copied unchanged (it already is a rosbag2 MCAP file) and
-    ``metadata.yaml`` is written from its summary.  Returns the directory.
+    The MCAP file is copied with its chunks unchanged (it already is a rosbag2 MCAP
+    file); its ``rosbag2`` metadata record is rewritten to name the copy
+    (``<name>_0.mcap``), as rosbag2 itself would, and ``metadata.yaml`` is written from
+    the same information.  Returns the directory.
     """
     src = Path(recording)
     out = Path(directory)
@@ -38,13 +43,11 @@ def export_ros2_bag(
             topic: (str(info["type"]), int(info["messages"]))
             for topic, info in summary.channels.items()
         }
+        # rosbag2's times are the messages' log times (its Statistics record's range).
         start_ns = (summary.start_us or 0) * 1000
-        end_ns = (summary.end_us or 0) * 1000
+        end_ns = (summary.last_message_us or 0) * 1000
     out.mkdir(parents=True, exist_ok=True)
     name = f"{out.name}_0.mcap"
-    tmp = out / (name + ".part")
-    shutil.copyfile(src, tmp)
-    os.replace(tmp, out / name)
     info = rosbag2_info(
         file_name=name,
         starting_ns=start_ns,
@@ -52,5 +55,18 @@ def export_ros2_bag(
         counts=counts,
         message_count=sum(n for _t, n in counts.values()),
     )
-    (out / "metadata.yaml").write_text(yaml.safe_dump(info, sort_keys=False), encoding="utf-8")
+    tmp = out / (name + ".part")
+    try:
+        with open(src, "rb") as fin, open(tmp, "wb") as fout:
+            copy_with_metadata(
+                fin, fout, ch.ROSBAG2_METADATA, rosbag2_metadata_record(info), str(src)
+            )
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise RecordingError(f"cannot write {out / name}: {exc.strerror or exc}") from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, out / name)
+    (out / "metadata.yaml").write_text(rosbag2_metadata_yaml(info), encoding="utf-8")
     return out

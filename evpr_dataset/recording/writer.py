@@ -4,6 +4,11 @@ The file is written in place, chunk by chunk, so a writer that is killed leaves 
 that :func:`evpr_dataset.recording.recover` can finish: everything up to the last complete
 chunk survives.  ``close()`` writes the summary (statistics, chunk and message indexes)
 that lets readers seek by time, and the ``rosbag2`` metadata record ROS 2 tools look for.
+
+Messages are written in log-time order whatever order the channels are written in, within
+a reorder window (:data:`~evpr_dataset.recording.mcap_writer.REORDER_WINDOW_NS`); a
+channel is declared (schema and channel records) when its first message comes, so a file
+lists only the channels it has data on.
 """
 
 from __future__ import annotations
@@ -78,10 +83,14 @@ class RecordingWriter:
         sensor_size: ``(width, height)``; events outside it are refused.
         packet_us: packet length on the time grid, µs.
         max_packet_events: size cap of one packet.
-        chunk_bytes: uncompressed MCAP chunk size; also bounds what a crash can lose.
+        chunk_bytes: uncompressed MCAP chunk size; a crash loses at most the open chunk
+            and the reorder window (the last 0.5 s of log time; :meth:`flush` writes both).
         compression: ``"zstd"`` (default), ``"lz4"`` or ``"none"``.
         frame_id: ``header.frame_id`` of every message.
         overwrite: replace an existing file instead of refusing.
+        created_utc: the ``created_utc`` of the ``evpr.recording`` metadata record;
+            default the ``SOURCE_DATE_EPOCH`` environment variable (seconds) if set, else
+            now.  The file's bytes depend only on what is written and this time.
 
     """
 
@@ -96,6 +105,7 @@ class RecordingWriter:
         compression: str = "zstd",
         frame_id: str = "davis346",
         overwrite: bool = False,
+        created_utc: _dt.datetime | None = None,
     ) -> None:
         self.path = Path(path)
         width, height = (int(v) for v in sensor_size)
@@ -115,6 +125,7 @@ class RecordingWriter:
                 f"{self.path} already exists; choose another name or pass overwrite=True "
                 "(--overwrite on the command line)"
             )
+        created = _created(created_utc)  # before the file exists: it may raise
         self.sensor_size: SensorSize = (width, height)
         self.packet_us = int(packet_us)
         self.max_packet_events = int(max_packet_events)
@@ -143,17 +154,9 @@ class RecordingWriter:
             chunk_bytes=chunk_bytes,
             compression=compression,
         )
+        # Channels are declared on their first message (see _channel_id): one declared
+        # but never written shows up in every tool as a topic without messages.
         self._channel_ids: dict[str, int] = {}
-        for cdef in ch.ALL_CHANNELS:
-            schema_id = self._mcap.register_schema(
-                cdef.msgtype, ch.SCHEMA_ENCODING, ch.schema_text(cdef.msgtype).encode()
-            )
-            meta = {"offered_qos_profiles": ch.OFFERED_QOS_PROFILES}
-            if cdef is ch.EVENTS:
-                meta["evpr.packet_us"] = str(self.packet_us)
-            self._channel_ids[cdef.key] = self._mcap.register_channel(
-                cdef.topic, ch.MESSAGE_ENCODING, schema_id, meta
-            )
         # Written first, so that a recovered file still knows its sensor and layout.
         self._mcap.add_metadata(
             ch.RECORDING_METADATA,
@@ -167,7 +170,7 @@ class RecordingWriter:
                     "packet_us": self.packet_us,
                     "events_encoding": ch.EVENTS_ENCODING,
                     "writer": f"evpr-dataset {__version__}",
-                    "created_utc": _dt.datetime.now(_dt.UTC).isoformat(),
+                    "created_utc": created.isoformat(),
                 },
             ),
         )
@@ -191,6 +194,22 @@ class RecordingWriter:
         if self._closed:
             raise RecordingError(f"{self.path} is closed; open a new RecordingWriter to write")
 
+    def _channel_id(self, key: str) -> int:
+        """The channel id of one of our channels, declaring it on first use."""
+        channel_id = self._channel_ids.get(key)
+        if channel_id is None:
+            cdef = ch.CHANNELS_BY_KEY[key]
+            schema_id = self._mcap.register_schema(
+                cdef.msgtype, ch.SCHEMA_ENCODING, ch.schema_text(cdef.msgtype).encode()
+            )
+            meta = {"offered_qos_profiles": ch.OFFERED_QOS_PROFILES}
+            if cdef is ch.EVENTS:
+                meta["evpr.packet_us"] = str(self.packet_us)
+            channel_id = self._channel_ids[key] = self._mcap.register_channel(
+                cdef.topic, ch.MESSAGE_ENCODING, schema_id, meta
+            )
+        return channel_id
+
     def _add(
         self, key: str, t_us: int, data: bytes | tuple[bytes, memoryview], sequence: int = 0
     ) -> None:
@@ -200,7 +219,10 @@ class RecordingWriter:
                 f"timestamp {t_us} µs is before the Unix epoch; timestamps are µs since "
                 "1970-01-01 UTC (add the recording's start time to relative times)"
             )
-        self._mcap.add_message(self._channel_ids[key], t_ns, data, t_ns, sequence)
+        channel_id = self._channel_ids.get(key)
+        if channel_id is None:
+            channel_id = self._channel_id(key)
+        self._mcap.add_message(channel_id, t_ns, data, t_ns, sequence)
         self._counts[key] += 1
         self._first_ns = t_ns if self._first_ns is None else min(self._first_ns, t_ns)
         self._last_ns = t_ns if self._last_ns is None else max(self._last_ns, t_ns)
@@ -458,7 +480,8 @@ class RecordingWriter:
         """Write samples of the vehicle signal ``name`` (e.g. ``vehicle_speed``, km/h).
 
         Each signal gets its own channel ``/vehicle/<name>`` (``evpr_msgs/VehicleSignal``),
-        created on first use; names are lower case letters, digits and underscores.
+        created with its first sample; names are lower case letters, digits and
+        underscores.
         """
         self._check_open()
         if not ch.SIGNAL_NAME.match(name):
@@ -473,6 +496,8 @@ class RecordingWriter:
                 f"signal {name!r}: t_us and values must be 1-D and equally long, got shapes "
                 f"{t.shape} and {v.shape}"
             )
+        if t.size == 0:
+            return
         key = f"signal:{name}"
         if key not in self._channel_ids:
             schema_id = self._mcap.register_schema(
@@ -501,10 +526,12 @@ class RecordingWriter:
         self._mcap.add_metadata(name, encode_metadata(name, data))
 
     def flush(self) -> None:
-        """Finish the current chunk and hand it to the operating system.
+        """Write every message so far (the reorder window too) and hand it to the OS.
 
         Events of the still-open packet cell stay buffered.  Call it periodically in
-        long recordings to bound what a power cut can lose.
+        long recordings to bound what a power cut can lose; messages written afterwards
+        with times before the last one flushed are stored out of order (counted in
+        :attr:`late_messages`).
         """
         self._check_open()
         self._mcap.flush()
@@ -513,6 +540,17 @@ class RecordingWriter:
     def counts(self) -> dict[str, int]:
         """Messages written so far per channel key."""
         return dict(self._counts)
+
+    @property
+    def late_messages(self) -> int:
+        """Messages that came too late to be stored in log-time order.
+
+        A message trailing the newest one by more than the reorder window (or written
+        after a :meth:`flush` with an earlier time) cannot go before what is already in
+        chunks; it is kept, in a chunk of its own, and counted here and in the
+        ``evpr.summary`` record (``late_messages``, ``max_lateness_us``).
+        """
+        return self._mcap.late_messages
 
     # --- closing ------------------------------------------------------------------------
 
@@ -525,7 +563,11 @@ class RecordingWriter:
             starting_ns=first,
             duration_ns=duration,
             counts={
-                **{c.topic: (c.msgtype, self._counts[c.key]) for c in ch.ALL_CHANNELS},
+                **{
+                    c.topic: (c.msgtype, self._counts[c.key])
+                    for c in ch.ALL_CHANNELS
+                    if c.key in self._channel_ids
+                },
                 **{
                     ch.SIGNAL_PREFIX + name: (ch.SIGNAL_TYPE, self._counts[f"signal:{name}"])
                     for name in self._signal_names
@@ -533,7 +575,7 @@ class RecordingWriter:
             },
             message_count=total,
         )
-        return {"serialized_metadata": yaml.safe_dump(info, sort_keys=False)}
+        return rosbag2_metadata_record(info)
 
     def close(self) -> None:
         """Flush buffered events and write the summary; calling it again does nothing."""
@@ -542,6 +584,10 @@ class RecordingWriter:
         self._closed = True
         try:
             self._flush_events()
+            # Every message goes before the closing records: the rosbag2 record is then
+            # the data section's last, and a recovered copy of a file cut anywhere in
+            # them has every message.
+            self._mcap.release()
             self._mcap.add_metadata(
                 ch.SUMMARY_METADATA,
                 encode_metadata(
@@ -551,6 +597,8 @@ class RecordingWriter:
                         "special_events": self._n_special,
                         "first_event_us": self._first_event_t,
                         "last_event_us": self._last_t,
+                        "late_messages": self._mcap.late_messages,
+                        "max_lateness_us": self._mcap.max_lateness_ns // 1000,
                     },
                 ),
             )
@@ -574,7 +622,12 @@ def rosbag2_info(
     counts: Mapping[str, tuple[str, int]],
     message_count: int,
 ) -> dict[str, Any]:
-    """Build rosbag2's ``rosbag2_bagfile_information`` (metadata version 5)."""
+    """Build rosbag2's ``BagMetadata`` mapping (metadata version 5).
+
+    This bare mapping is what rosbag2's MCAP storage plugin stores in the ``rosbag2``
+    metadata record (:func:`rosbag2_metadata_record`); a bag folder's ``metadata.yaml``
+    holds it under the key ``rosbag2_bagfile_information`` (:func:`rosbag2_metadata_yaml`).
+    """
     topics = [
         {
             "topic_metadata": {
@@ -588,23 +641,52 @@ def rosbag2_info(
         for topic, (msgtype, n) in counts.items()
     ]
     return {
-        "rosbag2_bagfile_information": {
-            "version": 5,
-            "storage_identifier": "mcap",
-            "duration": {"nanoseconds": duration_ns},
-            "starting_time": {"nanoseconds_since_epoch": starting_ns},
-            "message_count": message_count,
-            "topics_with_message_count": topics,
-            "compression_format": "",
-            "compression_mode": "",
-            "relative_file_paths": [file_name],
-            "files": [
-                {
-                    "path": file_name,
-                    "starting_time": {"nanoseconds_since_epoch": starting_ns},
-                    "duration": {"nanoseconds": duration_ns},
-                    "message_count": message_count,
-                }
-            ],
-        }
+        "version": 5,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": duration_ns},
+        "starting_time": {"nanoseconds_since_epoch": starting_ns},
+        "message_count": message_count,
+        "topics_with_message_count": topics,
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [file_name],
+        "files": [
+            {
+                "path": file_name,
+                "starting_time": {"nanoseconds_since_epoch": starting_ns},
+                "duration": {"nanoseconds": duration_ns},
+                "message_count": message_count,
+            }
+        ],
     }
+
+
+def rosbag2_metadata_record(info: Mapping[str, Any]) -> dict[str, str]:
+    """The ``rosbag2`` MCAP metadata record's map: the bare mapping as YAML.
+
+    rosbag2's MCAP plugin writes ``{"serialized_metadata": YAML of BagMetadata}`` and
+    decodes that YAML as a ``BagMetadata`` node directly (a wrapping key fails with
+    ``invalid node; first invalid key: "version"``).
+    """
+    return {"serialized_metadata": yaml.safe_dump(dict(info), sort_keys=False)}
+
+
+def rosbag2_metadata_yaml(info: Mapping[str, Any]) -> str:
+    """A bag folder's ``metadata.yaml`` text: the mapping under ``rosbag2_bagfile_information``."""
+    return yaml.safe_dump({"rosbag2_bagfile_information": dict(info)}, sort_keys=False)
+
+
+def _created(when: _dt.datetime | None) -> _dt.datetime:
+    """The creation time to record: ``when``, else ``SOURCE_DATE_EPOCH``, else now (UTC)."""
+    if when is not None:
+        return when.astimezone(_dt.UTC) if when.tzinfo else when.replace(tzinfo=_dt.UTC)
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if epoch:
+        try:
+            return _dt.datetime.fromtimestamp(int(epoch), _dt.UTC)
+        except (ValueError, OverflowError, OSError) as exc:
+            raise RecordingError(
+                f"SOURCE_DATE_EPOCH={epoch!r} is not a whole number of seconds since the "
+                "Unix epoch; set it to one (e.g. 1700000000) or unset it"
+            ) from exc
+    return _dt.datetime.now(_dt.UTC)

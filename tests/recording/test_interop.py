@@ -95,19 +95,126 @@ def test_mcap_ros2_decoder_reads_our_messages(sample: tuple[Path, Sample]) -> No
     assert stats == [s.events for s in written.stats]
 
 
-def test_rosbag2_metadata_record_and_directory(sample: tuple[Path, Sample]) -> None:
+# What rosbag2 itself writes into an MCAP file's "rosbag2" metadata record, read from its
+# source (github ros2/rosbag2 @25304dd): rosbag2_storage_mcap/src/mcap_storage.cpp,
+# MCAPStorage::update_metadata, stores {"serialized_metadata": YAML::Dump(node)} with
+# node = YAML::convert<rosbag2_storage::BagMetadata>::encode(metadata): the bare BagMetadata
+# mapping. Its keys, in the order encode() writes them, are in
+# rosbag2_storage/include/rosbag2_storage/yaml.hpp (convert<BagMetadata>::encode); decode()
+# reads them straight off that node, those up to "files" for a version-5 record
+# ("custom_data" from 6, "ros_distro" from 8). Only a bag folder's metadata.yaml
+# (rosbag2_storage/src/rosbag2_storage/metadata_io.cpp, write_metadata/read_metadata) nests
+# it under "rosbag2_bagfile_information".
+ROSBAG2_RECORD_KEYS_V5 = [
+    "version", "storage_identifier", "duration", "starting_time", "message_count",
+    "topics_with_message_count", "compression_format", "compression_mode",
+    "relative_file_paths", "files",
+]
+# yaml.hpp: convert<TopicInformation>, convert<TopicMetadata> (version < 7 has no
+# type_description_hash), convert<FileInformation>, and the duration / time point nodes.
+TOPIC_KEYS = ["topic_metadata", "message_count"]
+TOPIC_METADATA_KEYS_V5 = ["name", "type", "serialization_format", "offered_qos_profiles"]
+FILE_KEYS = ["path", "starting_time", "duration", "message_count"]
+
+
+def _decode_bag_metadata(node: dict[str, Any]) -> dict[str, Any]:
+    """Read a BagMetadata node the way rosbag2's convert<BagMetadata>::decode does."""
+    version = node["version"]  # a wrapped node fails here, as in rosbag2
+    out = {key: node[key] for key in ROSBAG2_RECORD_KEYS_V5[:6] + ["relative_file_paths"]}
+    if version >= 3:
+        out["compression_format"] = node["compression_format"]
+        out["compression_mode"] = node["compression_mode"]
+    if version >= 5:
+        out["files"] = [{key: f[key] for key in FILE_KEYS} for f in node["files"]]
+    return out
+
+
+def _rosbag2_record(path: Path) -> dict[str, Any]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        records = [m for m in make_reader(fh).iter_metadata() if m.name == "rosbag2"]
+    assert len(records) == 1 and list(records[0].metadata) == ["serialized_metadata"]
+    node: dict[str, Any] = yaml.safe_load(records[0].metadata["serialized_metadata"])
+    return node
+
+
+def test_rosbag2_metadata_record_has_rosbag2s_layout(sample: tuple[Path, Sample]) -> None:
     path, _written = sample
-    with RecordingReader(path) as rec:
-        bag_meta = yaml.safe_load(rec.metadata["rosbag2"]["serialized_metadata"])
-    info = bag_meta["rosbag2_bagfile_information"]
+    node = _rosbag2_record(path)
+    assert list(node) == ROSBAG2_RECORD_KEYS_V5 and node["version"] == 5
+    info = _decode_bag_metadata(node)
+    assert info["storage_identifier"] == "mcap"
+    assert info["relative_file_paths"] == ["sample.mcap"]
+    assert list(node["duration"]) == ["nanoseconds"]
+    assert list(node["starting_time"]) == ["nanoseconds_since_epoch"]
+    for topic in node["topics_with_message_count"]:
+        assert list(topic) == TOPIC_KEYS
+        assert list(topic["topic_metadata"]) == TOPIC_METADATA_KEYS_V5
+        assert isinstance(topic["topic_metadata"]["offered_qos_profiles"], str)  # v < 9
+    assert [list(f) for f in node["files"]] == [FILE_KEYS]
     counts = {
         t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]
     }
-    assert info["storage_identifier"] == "mcap" and counts["/dvs/imu"] == 50
+    assert counts["/dvs/imu"] == 50 and info["message_count"] == sum(counts.values())
+    with RecordingReader(path) as rec:
+        assert yaml.safe_load(rec.metadata["rosbag2"]["serialized_metadata"]) == node
+
+
+def test_rosbags_writes_the_same_bare_layout(tmp_path: Path) -> None:
+    # A second writer of rosbag2 MCAP files: its record is a bare BagMetadata as well.
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with Writer(tmp_path / "ref", version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        msg = store.types["std_msgs/msg/String"](data="hi")
+        writer.write(conn, 1, store.serialize_cdr(msg, "std_msgs/msg/String"))
+    node = _rosbag2_record(next((tmp_path / "ref").glob("*.mcap")))
+    assert "rosbag2_bagfile_information" not in node
+    assert set(ROSBAG2_RECORD_KEYS_V5) <= set(node)  # (it sorts the keys)
+    assert _decode_bag_metadata(node)["storage_identifier"] == "mcap"
+
+
+def test_exported_folder_names_its_own_file(sample: tuple[Path, Sample]) -> None:
+    from mcap.reader import make_reader
+
+    from evpr_dataset.recording.mcap_io import load_index
+
+    path, _written = sample
     bag = export_ros2_bag(path, path.parent / "bag2")
+    copy = bag / "bag2_0.mcap"
+    node = _rosbag2_record(copy)
+    assert list(node) == ROSBAG2_RECORD_KEYS_V5
+    info = _decode_bag_metadata(node)
+    assert info["relative_file_paths"] == ["bag2_0.mcap"]
+    assert [f["path"] for f in info["files"]] == ["bag2_0.mcap"]
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())
-    assert meta["rosbag2_bagfile_information"]["relative_file_paths"] == ["bag2_0.mcap"]
-    assert (bag / "bag2_0.mcap").read_bytes() == path.read_bytes()
+    assert list(meta) == ["rosbag2_bagfile_information"]
+    assert meta["rosbag2_bagfile_information"] == node  # the folder and its file agree
+    with open(path, "rb") as fh:
+        source = load_index(fh, str(path))
+    with open(copy, "rb") as fh:
+        copied = load_index(fh, str(copy))  # a valid summary (its CRC checks), not a scan
+        fh.seek(0)
+        summary = make_reader(fh).get_summary()
+    assert copied.complete and copied.stop_reason == ""
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.metadata_count == len(copied.metadata) == len(source.metadata)
+    # Everything before the rosbag2 record is copied byte for byte.
+    cut = source.metadata_indexes[-1].offset
+    assert source.metadata_indexes[-1].name == "rosbag2"
+    assert copy.read_bytes()[:cut] == path.read_bytes()[:cut]
+    assert [(c.offset, c.length) for c in copied.chunks] == [
+        (c.offset, c.length) for c in source.chunks]
+    assert [m.name for m in copied.metadata] == [m.name for m in source.metadata]
+    with RecordingReader(path) as a, RecordingReader(copy) as b:
+        assert a.read_events().tobytes() == b.read_events().tobytes()
+        assert a.summary().channels == b.summary().channels
+    with open(copy, "rb") as fh:
+        n = sum(1 for _ in make_reader(fh).iter_messages(log_time_order=False))
+    assert n == summary.statistics.message_count
 
 
 def test_our_summary_parse_equals_the_mcap_readers(sample: tuple[Path, Sample]) -> None:

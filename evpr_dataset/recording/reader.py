@@ -218,8 +218,8 @@ class RecordingReader:
                 and chan.topic.startswith(ch.SIGNAL_PREFIX)
             ):
                 found[f"signal:{chan.topic.removeprefix(ch.SIGNAL_PREFIX)}"] = chan.id
-        ours = self._metadata.get(ch.RECORDING_METADATA, {}).get("format") == ch.FORMAT_NAME
-        if not ours and "events" not in found and "image" not in found and "imu" not in found:
+        own = self._metadata.get(ch.RECORDING_METADATA, {}).get("format") == ch.FORMAT_NAME
+        if not own and "events" not in found and "image" not in found and "imu" not in found:
             # (Our writer declares channels with their first message, so a recording of
             # ours may have none of them.)
             topics = sorted(c.topic for c in self._index.channels.values())

@@ -195,7 +195,7 @@ class RecordingWriter:
             raise RecordingError(f"{self.path} is closed; open a new RecordingWriter to write")
 
     def _channel_id(self, key: str) -> int:
-        """The channel id of one of our channels, declaring it on first use."""
+        """Return the channel id of one of our channels, declaring it on first use."""
         channel_id = self._channel_ids.get(key)
         if channel_id is None:
             cdef = ch.CHANNELS_BY_KEY[key]
@@ -219,10 +219,7 @@ class RecordingWriter:
                 f"timestamp {t_us} µs is before the Unix epoch; timestamps are µs since "
                 "1970-01-01 UTC (add the recording's start time to relative times)"
             )
-        channel_id = self._channel_ids.get(key)
-        if channel_id is None:
-            channel_id = self._channel_id(key)
-        self._mcap.add_message(channel_id, t_ns, data, t_ns, sequence)
+        self._mcap.add_message(self._channel_id(key), t_ns, data, t_ns, sequence)
         self._counts[key] += 1
         self._first_ns = t_ns if self._first_ns is None else min(self._first_ns, t_ns)
         self._last_ns = t_ns if self._last_ns is None else max(self._last_ns, t_ns)
@@ -662,7 +659,7 @@ def rosbag2_info(
 
 
 def rosbag2_metadata_record(info: Mapping[str, Any]) -> dict[str, str]:
-    """The ``rosbag2`` MCAP metadata record's map: the bare mapping as YAML.
+    """Return the ``rosbag2`` MCAP metadata record's map: the bare mapping as YAML.
 
     rosbag2's MCAP plugin writes ``{"serialized_metadata": YAML of BagMetadata}`` and
     decodes that YAML as a ``BagMetadata`` node directly (a wrapping key fails with
@@ -672,12 +669,12 @@ def rosbag2_metadata_record(info: Mapping[str, Any]) -> dict[str, str]:
 
 
 def rosbag2_metadata_yaml(info: Mapping[str, Any]) -> str:
-    """A bag folder's ``metadata.yaml`` text: the mapping under ``rosbag2_bagfile_information``."""
+    """Return a bag folder's ``metadata.yaml``: ``info`` under ``rosbag2_bagfile_information``."""
     return yaml.safe_dump({"rosbag2_bagfile_information": dict(info)}, sort_keys=False)
 
 
 def _created(when: _dt.datetime | None) -> _dt.datetime:
-    """The creation time to record: ``when``, else ``SOURCE_DATE_EPOCH``, else now (UTC)."""
+    """Return the creation time to record: ``when``, else ``SOURCE_DATE_EPOCH``, else now."""
     if when is not None:
         return when.astimezone(_dt.UTC) if when.tzinfo else when.replace(tzinfo=_dt.UTC)
     epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()

@@ -2,11 +2,13 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 from click.testing import CliRunner
 
 from evpr_dataset import __version__
 from evpr_dataset.cli import cli
+from evpr_dataset.recording import RecordingReader
 from tests.recording.helpers import write_sample
 
 
@@ -56,3 +58,59 @@ def test_recover_command(tmp_path: Path) -> None:
     assert "was unfinished" in result.output and out.exists()
     again = CliRunner().invoke(cli, ["recover", str(cut), str(out)])
     assert again.exit_code == 1 and "already exists" in again.output
+
+
+def _mcap_end_us(path: Path) -> int:
+    """The last message's log time as the mcap package reports it (Statistics), µs."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and summary.statistics is not None
+    return int(summary.statistics.message_end_time // 1000)
+
+
+def test_end_us_is_the_last_event_not_the_last_packets_log_time(tmp_path: Path) -> None:
+    from evpr_dataset.recording import RecordingWriter
+    from tests.conftest import T0_US, random_events
+
+    events = random_events(5000, span_us=100_000)
+    # The last 1 ms packet holds two events; it is logged at its first.
+    events["t"][-2:] = [T0_US + 100_100, T0_US + 100_900]
+    path = tmp_path / "e.mcap"
+    with RecordingWriter(path) as rec:
+        rec.write_events(events)
+    result = CliRunner().invoke(cli, ["info", str(path), "--json"])
+    data = json.loads(result.output)
+    assert data["last_event_us"] == data["end_us"] == T0_US + 100_900
+    assert data["last_message_us"] == _mcap_end_us(path) == T0_US + 100_100
+    assert data["duration_s"] == (data["end_us"] - data["start_us"]) / 1e6
+    text = CliRunner().invoke(cli, ["info", str(path)]).output
+    assert f"last event  {T0_US + 100_900} µs" in text
+    # A file without a summary (its writer killed) reports the same, found by a scan.
+    cut = tmp_path / "cut.mcap"
+    with RecordingReader(path) as reader:
+        cut.write_bytes(path.read_bytes()[: reader._index.metadata_indexes[-1].offset])
+    scanned = json.loads(CliRunner().invoke(cli, ["info", str(cut), "--json"]).output)
+    assert not scanned["complete"] and scanned["end_us"] == T0_US + 100_900
+
+
+def test_end_us_of_the_shared_real_bag_is_its_last_event(shared_dir: Path,
+                                                         tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from evpr_dataset.importers import import_bag
+
+    bag = shared_dir / "event_data/derived/davis346_emlb_demo-01_first200ms_dvs_msgs.bag"
+    last_event = 0
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            if conn.topic == "/dvs/events":
+                msg: Any = reader.deserialize(raw, conn.msgtype)
+                last_event = max([last_event] + [e.ts.sec * 1_000_000 + e.ts.nanosec // 1000
+                                                 for e in msg.events])
+    out = tmp_path / "real.mcap"
+    import_bag(bag, out)
+    data = json.loads(CliRunner().invoke(cli, ["info", str(out), "--json"]).output)
+    assert data["end_us"] == data["last_event_us"] == last_event
+    assert data["last_message_us"] == _mcap_end_us(out) < last_event

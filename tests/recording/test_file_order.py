@@ -9,6 +9,7 @@ has already seen.
 from __future__ import annotations
 
 import datetime as dt
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -118,7 +119,7 @@ def test_a_camera_recording_is_in_log_time_order_in_the_file(mock_recording: Pat
         assert rec.metadata["evpr.summary"]["late_messages"] == 0
         starts = [(c.start_ns, c.end_ns) for c in rec._index.chunks]
     # Chunks in order: each one starts at or after the end of the one before.
-    assert all(a[1] <= b[0] for a, b in zip(starts, starts[1:], strict=False))
+    assert all(a[1] <= b[0] for a, b in itertools.pairwise(starts))
 
 
 def test_channels_without_messages_are_not_declared(mock_recording: Path) -> None:

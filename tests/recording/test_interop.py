@@ -120,7 +120,7 @@ FILE_KEYS = ["path", "starting_time", "duration", "message_count"]
 def _decode_bag_metadata(node: dict[str, Any]) -> dict[str, Any]:
     """Read a BagMetadata node the way rosbag2's convert<BagMetadata>::decode does."""
     version = node["version"]  # a wrapped node fails here, as in rosbag2
-    out = {key: node[key] for key in ROSBAG2_RECORD_KEYS_V5[:6] + ["relative_file_paths"]}
+    out = {key: node[key] for key in [*ROSBAG2_RECORD_KEYS_V5[:6], "relative_file_paths"]}
     if version >= 3:
         out["compression_format"] = node["compression_format"]
         out["compression_mode"] = node["compression_mode"]

@@ -711,8 +711,8 @@ def clean_recording(
     with RecordingReader(src) as reader:
         if not reader.has("events"):
             raise CleaningError(
-                f"{src} has no event channel ({ch.EVENTS.topic}); cleaning removes events, "
-                "so there is nothing to clean"
+                f"{src} holds no events: it has no event channel ({ch.EVENTS.topic}); "
+                "cleaning removes events, so there is nothing to clean"
             )
         total = reader.count_events()
         if total == 0:

@@ -26,7 +26,7 @@ RECORDING_METADATA = "evpr.recording"
 SUMMARY_METADATA = "evpr.summary"
 """Metadata record the writer adds on close: event count and time range."""
 ROSBAG2_METADATA = "rosbag2"
-"""Metadata record rosbag2 writes (key ``serialized_metadata``)."""
+"""Metadata record rosbag2 writes (key ``serialized_metadata``: the bare ``BagMetadata`` YAML)."""
 
 EVENTS_ENCODING = "libcaer"
 

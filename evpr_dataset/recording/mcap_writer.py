@@ -271,7 +271,7 @@ class McapFileWriter:
         self.late_messages = 0
         """Messages handed over after a newer one had already been put into a chunk."""
         self.max_lateness_ns = 0
-        """How far the latest-arriving late message trailed, at most (ns)."""
+        """The most a late message trailed the newest one already in a chunk (ns)."""
         self._compression = compression
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mcap-zstd",
                                         initializer=_lower_priority)

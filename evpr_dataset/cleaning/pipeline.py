@@ -722,6 +722,13 @@ def clean_recording(
         size = reader.sensor_size
         det = _scan_recording(reader, opts, _hot_from_file(opts, size), total, progress,
                               batch_us)
+        span_us = det.last_event_us - det.first_event_us
+        if opts.drop_first_us > span_us:
+            raise CleaningError(
+                f"dropping the first {opts.drop_first_us / 1e6:g} s (--drop-first-s) would "
+                f"remove every event: those of {src} span {span_us / 1e6:.6f} s; give a "
+                "shorter time (nothing was written)"
+            )
         cleaner = Cleaner(det, opts)
         meta = reader.metadata
         staging = dst.parent / f".{dst.name}.partial"
@@ -746,6 +753,14 @@ def clean_recording(
                         writer.write_event_words(kept_t, kept_data, words_checked=True)
                 for kept_t, kept_data in cleaner.finish_words():
                     writer.write_event_words(kept_t, kept_data, words_checked=True)
+                if cleaner.events_out == 0:
+                    # A recording without events is of no use to any later step.
+                    stages = ", ".join(f"{stage.replace('_', ' ')} {n:,}"
+                                       for stage, n in cleaner.removed.items() if n)
+                    raise CleaningError(
+                        f"the options remove every one of the {cleaner.events_in:,} events of "
+                        f"{src} ({stages}); loosen them (nothing was written)"
+                    )
                 copied = _copy_channels(reader, writer)
                 result = cleaner.result(copied=copied, source=str(src), target=str(dst))
                 record = result.summary()

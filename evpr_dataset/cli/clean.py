@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from evpr_dataset.cleaning import CleaningError, CleanOptions, CleanResult, clean_recording
+from evpr_dataset.cli.unfinished import warn_if_unfinished
 
 
 def _options(
@@ -127,6 +128,7 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
     )
     result = clean_recording(source, target, options, report_dir=report_dir,
                              overwrite=overwrite)
+    warn_if_unfinished([source])
     if as_json:
         summary = result.summary()
         if report_dir is not None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from evpr_dataset.cli.unfinished import warn_if_unfinished
 from evpr_dataset.vpr.evaluate import evaluate, load_config
 from evpr_dataset.vpr.report import pair_table, summary_table, text_table, write_report
 
@@ -46,6 +47,7 @@ def eval_cmd(
         config = dataclasses.replace(config, cache_dir=cache_dir)
     result = evaluate(config, progress=not quiet and not as_json)
     files = write_report(result, out, plots=not no_plots)
+    warn_if_unfinished(path for p in config.pairs for path in (p.reference, p.query))
     if as_json:
         click.echo(files.json.read_text(encoding="utf-8"), nl=False)
         return

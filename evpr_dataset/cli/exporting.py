@@ -8,6 +8,8 @@ from typing import Any
 
 import click
 
+from evpr_dataset.cli.unfinished import warn_if_unfinished
+
 _ORIGIN = click.option(
     "--time-origin", type=click.Choice(["unix", "first"]), default="unix", show_default=True,
     help="Times as seconds since the Unix epoch, or since the first event.",
@@ -18,6 +20,7 @@ _SOURCE = click.argument("source", type=click.Path(exists=True, dir_okay=False, 
 
 
 def _print(report: Any, as_json: bool) -> None:
+    warn_if_unfinished([Path(report.source)])
     if as_json:
         click.echo(json.dumps(report.to_dict(), indent=2, sort_keys=True))
         return

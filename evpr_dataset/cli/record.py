@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 import click
 
 import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
+from evpr_dataset.cli.unfinished import recover_command
 from evpr_dataset.davis import (
     CaptureStatus,
     DeviceConfig,
@@ -19,7 +22,112 @@ from evpr_dataset.davis import (
     load_preset,
     open_device,
 )
-from evpr_dataset.recording import RecordingWriter
+from evpr_dataset.recording import RecordingWriter, recording_is_finished
+
+_STOP_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+"""Each asks the recording to stop: Ctrl-C, `kill`/`timeout`/a system shutdown, a hang-up."""
+
+
+class _InterruptedAgain(BaseException):
+    """A second stop signal: quit at once, leaving the file unfinished.
+
+    Not a ``KeyboardInterrupt``, which :func:`capture` takes as a request to finish.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _StopSignals:
+    """The record command's own handlers for :data:`_STOP_SIGNALS`.
+
+    A process started in the background (``nohup ... &``) inherits SIGINT ignored, and
+    the default SIGTERM and SIGHUP end it without finishing the file, so the command
+    installs handlers of its own and puts the earlier ones back when done.  The first
+    signal sets a flag that :func:`capture` polls, so the file is finished; a second one,
+    while that is still going on, quits at once.  A SIGHUP that is ignored when the
+    command starts stays ignored: ``nohup`` asked the recording to outlive the terminal.
+    """
+
+    def __init__(self, out: Path, *, status_line: bool) -> None:
+        self.out = out
+        self.received: int | None = None
+        self.finished = False  # the file is complete: later signals change nothing
+        self._status_line = status_line
+        self.announced = False  # the stop has been announced on stderr
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> None:
+        """Take over the signals (ValueError outside the main thread)."""
+        for sig in _STOP_SIGNALS:
+            current = signal.getsignal(sig)
+            if sig == getattr(signal, "SIGHUP", None) and current is signal.SIG_IGN:
+                continue
+            signal.signal(sig, self._handle)
+            self._previous[sig] = current
+
+    def restore(self) -> None:
+        """Put back the handlers found at :meth:`install`."""
+        for sig, previous in self._previous.items():
+            # None: a handler set outside Python, which cannot be put back; the default is.
+            signal.signal(sig, signal.SIG_DFL if previous is None else previous)
+        self._previous.clear()
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.received is None:
+            self.received = signum
+            return
+        if self.finished:
+            return
+        # A third signal ends the process at once, whatever the cleanup is doing.
+        for sig in self._previous:
+            signal.signal(sig, signal.SIG_DFL)
+        raise _InterruptedAgain(signum)
+
+    def requested(self) -> bool:
+        """Whether a stop signal came (polled by :func:`capture`; says so the first time)."""
+        if self.received is None:
+            return False
+        if not self.announced:
+            self.announced = True
+            end_status_line = "\n" if self._status_line else ""
+            click.echo(f"{end_status_line}{_name(self.received)}: stopping and finishing "
+                       f"{self.out} (interrupt again to quit at once, leaving it unfinished)",
+                       err=True)
+        return True
+
+
+def _name(signum: int) -> str:
+    return signal.Signals(signum).name
+
+
+def _quit_message(out: Path, signum: int) -> str:
+    """Say what a second signal left behind, with the command that finishes the file."""
+    again = f"{_name(signum)} again: quit at once"
+    if not out.exists():
+        return f"{again}, before {out} was created"
+    if recording_is_finished(out):  # it came as the last bytes were being written
+        return f"{again}; {out} was already finished"
+    return (f"{again}, so {out} is unfinished; `{recover_command(out)}` writes what it holds "
+            "as a finished recording")
+
+
+def _frame_interval(ctx: click.Context, param: click.Parameter, value: int) -> int:
+    hint = ("give the µs from one frame's start to the next (40000 = 25 fps), or --no-aps "
+            "for no frames")
+    if value < 0:
+        raise click.BadParameter(f"{value} µs is negative; {hint}", ctx=ctx, param=param)
+    if value == 0:
+        # The register is a minimum start-to-start interval (reference §3.3), so 0 would
+        # not turn frames off: the camera would take them back to back, as fast as it can.
+        raise click.BadParameter(
+            "0 is no interval: the camera would take frames back to back, as fast as "
+            f"exposure and readout allow (a rate that depends on the exposure); {hint}",
+            ctx=ctx, param=param)
+    return value
 
 
 def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
@@ -50,7 +158,9 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
 @click.option("--exposure-us", type=int, default=4000, show_default=True,
               help="APS exposure, µs.")
 @click.option("--frame-interval-us", type=int, default=40_000, show_default=True,
-              help="APS frame interval, µs (40000 = 25 fps).")
+              callback=_frame_interval,
+              help="APS frame interval, µs from one frame's start to the next (40000 = 25 "
+                   "fps; at least exposure plus readout).")
 @click.option("--realtime/--no-realtime", default=True, show_default=True,
               help="mock:// only: stream in real time, or as fast as the file is written.")
 @click.option("--overwrite", is_flag=True, help="Replace OUT if it exists.")
@@ -63,38 +173,44 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
            realtime: bool, overwrite: bool, progress: bool | None, as_json: bool) -> None:
     """Record a camera into OUT.mcap: events, frames, IMU, health, configuration.
 
-    Ctrl-C stops and finishes the file (exit 0); an unplugged camera also finishes it,
-    then exits 1 with the reason.  A mocked camera streaming a scene of finite length
-    (``duration_s=``, ``scene=route``) stops by itself when the scene is over (exit 0).
+    Ctrl-C, SIGTERM (`kill`, `timeout`, a shutdown) and SIGHUP stop and finish the file
+    (exit 0); a second one while it is being finished quits at once and prints the
+    `evpr-dataset recover` command that finishes it.  An unplugged camera also finishes
+    the file, then exits 1 with the reason.  A mocked camera streaming a scene of finite
+    length (``duration_s=``, ``scene=route``) stops by itself when the scene is over
+    (exit 0).
     """
     if out.exists() and not overwrite:
         raise click.UsageError(f"{out} already exists; choose another name or pass --overwrite")
     config = DeviceConfig(biases=load_preset(biases), aps=not no_aps, imu=not no_imu,
                           exposure_us=exposure_us, frame_interval_us=frame_interval_us)
     show = progress if progress is not None else sys.stderr.isatty()
-    stop = {"requested": False}
-
-    def on_sigint(signum: int, frame: FrameType | None) -> None:
-        if stop["requested"]:
-            raise KeyboardInterrupt  # a second Ctrl-C does not wait
-        stop["requested"] = True
-
-    with open_device(url, realtime=realtime) as cam:
-        cam.configure(config)
-        with RecordingWriter(out, sensor_size=cam.info.sensor_size, overwrite=overwrite) as rec:
-            try:
-                previous = signal.signal(signal.SIGINT, on_sigint)
-            except ValueError:  # not the main thread: Ctrl-C arrives as KeyboardInterrupt
-                previous = None
+    stops = _StopSignals(out, status_line=show)
+    try:
+        with open_device(url, realtime=realtime) as cam:
+            cam.configure(config)
+            # Outside the main thread (ValueError) Ctrl-C arrives as KeyboardInterrupt.
+            with contextlib.suppress(ValueError):
+                stops.install()
+            rec = RecordingWriter(out, sensor_size=cam.info.sensor_size, overwrite=overwrite)
             try:
                 result = capture(cam, rec, duration_s=duration,
                                  on_status=_status_line(out) if show else None,
-                                 stop_requested=lambda: stop["requested"])
-            finally:
-                if previous is not None:
-                    signal.signal(signal.SIGINT, previous)
-    if show:
-        click.echo("", err=True)
+                                 stop_requested=stops.requested)
+            except _InterruptedAgain:
+                raise  # quit at once: the file stays as it is
+            except BaseException:
+                rec.close()  # keep what was recorded, whatever went wrong
+                raise
+            rec.close()
+            stops.finished = True
+    except _InterruptedAgain as again:
+        click.echo(_quit_message(out, again.signum), err=True)
+        ctx.exit(128 + again.signum)
+    finally:
+        stops.restore()
+    if show and not stops.announced:
+        click.echo("", err=True)  # end the status line
     size_mb = out.stat().st_size / 1e6
     if as_json:
         click.echo(json.dumps({**result.to_dict(), "path": str(out), "file_mb": size_mb}))
@@ -104,6 +220,9 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
             f"frames, {result.imu_samples:,} IMU samples, {size_mb:.1f} MB; dropped "
             f"{result.dropped_transfers} transfers, {result.decoder.garbled_words} garbled "
             f"words ({result.stop_reason})")
+    if result.stop_reason == "interrupted" and stops.received is not None:
+        click.echo(f"stopped by {_name(stops.received)} after {result.duration_s:.2f} s; "
+                   f"{out} is complete", err=True)
     if result.stop_reason == "ended":
         click.echo(f"the camera's stream ended after {result.duration_s:.2f} s (the scene "
                    f"is over); {out} is complete", err=True)

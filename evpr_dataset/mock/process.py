@@ -14,7 +14,8 @@ reads into it, the pipe only says how many, and the parent copies them into pyus
 buffer.
 
 The child is forked, so it starts with the camera object as built (scenes registered at
-run time included).  It ignores Ctrl-C, which is the recorder's to handle, and ends when
+run time included).  It ignores Ctrl-C, SIGTERM and SIGHUP, which are the recorder's to
+handle, and ends when
 :meth:`ProcessCamera.shutdown` closes its pipes or the parent exits.
 """
 
@@ -40,6 +41,11 @@ _CHANNELS = ("control", "bulk", "debug")
 """One pipe each: control transfers and the rest, bulk reads, debug (interrupt) reads."""
 
 _SHUTDOWN_S = 2.0
+
+_STOP_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+"""Signals that ask a recording to stop; the child leaves them to the recorder."""
 
 _SWITCH_INTERVAL_S = 0.0005
 
@@ -113,11 +119,13 @@ def _child_main(camera: MockCamera, conns: list[Connection],
     # end-of-file when the parent closes its own or exits.
     for conn in parent_ends:
         conn.close()
-    # Ctrl-C reaches the whole process group; stopping is the recorder's decision, and it
-    # stops the camera through its registers.  (The parent forked with SIGINT blocked, so
-    # none can arrive before this.)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    # Ctrl-C reaches the whole process group, as do `timeout`'s SIGTERM, a shutdown's and
+    # a hang-up; a camera's FPGA gets none of them.  Stopping is the recorder's decision,
+    # and it stops the camera through its registers.  (The parent forked with these
+    # signals blocked, so none can arrive before this.)
+    for sig in _STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, set(_STOP_SIGNALS))
     # The producer thread holds the interpreter for whole steps; a bulk read that waits
     # the default 5 ms for its turn each time caps what the host can take.
     sys.setswitchinterval(_SWITCH_INTERVAL_S)
@@ -172,9 +180,10 @@ class ProcessCamera:
         self._process = ctx.Process(target=_child_main, name="mock-davis346", daemon=True,
                                     args=(camera, [pair[1] for pair in pipes.values()],
                                           list(self._conns.values()), self._slot))
-        # Blocked across the fork, so that a Ctrl-C cannot reach the child before it has
-        # set itself to ignore them; the parent gets any that came meanwhile afterwards.
-        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        # Blocked across the fork, so that a Ctrl-C or SIGTERM cannot reach the child before
+        # it has set itself to ignore them; the parent gets any that came meanwhile
+        # afterwards.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, set(_STOP_SIGNALS))
         try:
             self._process.start()
         finally:

@@ -15,7 +15,11 @@ topic                  type                              content
 =====================  ================================  ==================================
 """
 
-from evpr_dataset.recording.reader import RecordingReader, RecordingSummary
+from evpr_dataset.recording.reader import (
+    RecordingReader,
+    RecordingSummary,
+    recording_is_finished,
+)
 from evpr_dataset.recording.recover import RecoveryResult, recover
 from evpr_dataset.recording.ros2bag import export_ros2_bag
 from evpr_dataset.recording.writer import RecordingWriter
@@ -26,5 +30,6 @@ __all__ = [
     "RecordingWriter",
     "RecoveryResult",
     "export_ros2_bag",
+    "recording_is_finished",
     "recover",
 ]

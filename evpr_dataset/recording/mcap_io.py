@@ -78,11 +78,32 @@ class McapIndex:
     stop_reason: str = ""  # why a scan of an incomplete file stopped
 
 
+NOTHING_TO_RECOVER = (
+    "`evpr-dataset recover` keeps only complete chunks and this file has none, so it cannot "
+    "restore anything; copy the file again if a whole original exists"
+)
+"""What a message about a file with no readable content says of ``recover``."""
+
+
+def truncated_error(what: str, size: int, where: str) -> RecordingError:
+    """Return the error for a recording cut short before anything in it could be read.
+
+    ``where`` says where the file ends, e.g. ``"inside the MCAP magic"``.
+    """
+    return RecordingError(
+        f"{what} is truncated: it ends after {size:,} bytes, {where}, so nothing in it can "
+        f"be read (a recording cut short: its writer killed, a full disk or an interrupted "
+        f"copy); {NOTHING_TO_RECOVER}"
+    )
+
+
 def check_magic(stream: IO[bytes], what: str) -> None:
     """Raise :class:`RecordingError` unless ``stream`` starts with the MCAP magic."""
     stream.seek(0)
     head = stream.read(len(MAGIC))
     if head != MAGIC:
+        if head and MAGIC.startswith(head):  # cut inside the magic: not another format
+            raise truncated_error(what, len(head), "inside the MCAP magic")
         hint = " (it is empty)" if not head else ""
         raise RecordingError(
             f"{what} is not an MCAP file{hint}: it does not start with the MCAP magic bytes; "
@@ -104,6 +125,18 @@ def load_index(stream: IO[bytes], what: str) -> McapIndex:
         scanned.channel_message_counts = idx.channel_message_counts
         return scanned
     return idx
+
+
+def is_finished(stream: IO[bytes], what: str) -> bool:
+    """Whether ``stream`` is an MCAP file with a valid summary (reads only its end)."""
+    try:
+        stream.seek(0)
+        if stream.read(len(MAGIC)) != MAGIC:
+            return False
+        idx = _read_summary(stream, what)
+    except (RecordingError, OSError):
+        return False
+    return idx is not None and bool(idx.chunks or idx.has_statistics)
 
 
 def _read_summary(stream: IO[bytes], what: str) -> McapIndex | None:

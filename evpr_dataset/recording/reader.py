@@ -28,12 +28,15 @@ from evpr_dataset.events import EventArray, SensorSize, join_events
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording import messages as msgs
 from evpr_dataset.recording.mcap_io import (
+    NOTHING_TO_RECOVER,
     ChunkRef,
     McapIndex,
     decompress_chunk,
+    is_finished,
     iter_loose_messages,
     iter_messages_in,
     load_index,
+    truncated_error,
 )
 from evpr_dataset.recording.metadata import decode_metadata
 from evpr_dataset.samples import (
@@ -147,6 +150,10 @@ class RecordingReader:
             self._index: McapIndex = load_index(self._stream, self._what)
             self._metadata = self._read_metadata()
             self._topic_ids = self._resolve_channels()
+            if not self._index.complete and not any(
+                (self._index.channel_message_counts or {}).values()
+            ):
+                raise self._nothing_readable()
             self.sensor_size: SensorSize = self._find_sensor_size()
         except BaseException:
             self._stream.close()
@@ -207,6 +214,9 @@ class RecordingReader:
                 and chan.topic.startswith(ch.SIGNAL_PREFIX)
             ):
                 found[f"signal:{chan.topic.removeprefix(ch.SIGNAL_PREFIX)}"] = chan.id
+        if not self._index.complete and not self._index.channels:
+            # Cut before any channel was declared: a truncated recording, not a foreign file.
+            raise self._nothing_readable()
         if "events" not in found and "image" not in found and "imu" not in found:
             topics = sorted(c.topic for c in self._index.channels.values())
             raise RecordingError(
@@ -215,6 +225,22 @@ class RecordingReader:
                 f"{topics or 'no channels'}; convert it with `evpr-dataset import`"
             )
         return found
+
+    def _nothing_readable(self) -> RecordingError:
+        """Return the error for an unfinished file in which no message survived."""
+        size = self.path.stat().st_size
+        reason = self._index.stop_reason
+        if reason.startswith("corrupt"):
+            return RecordingError(
+                f"{self._what} is damaged before its first complete chunk ({reason}), so "
+                f"nothing in it can be read; {NOTHING_TO_RECOVER}"
+            )
+        if reason == "finished file":  # a data section that ends, but no usable summary
+            return RecordingError(
+                f"{self._what} holds no messages and its summary is damaged; there is "
+                "nothing in it to read or recover"
+            )
+        return truncated_error(self._what, size, "before its first complete chunk")
 
     def _find_sensor_size(self) -> SensorSize:
         meta = self._metadata.get(ch.RECORDING_METADATA)
@@ -742,6 +768,20 @@ class RecordingReader:
             channels=channels,
             metadata=meta,
         )
+
+
+def recording_is_finished(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a finished recording: an MCAP file ending with a valid summary.
+
+    Reads only the file's end, so it is cheap whatever the size (opening an unfinished
+    file with :class:`RecordingReader` scans all of it).  False for anything else,
+    unreadable or missing files included.
+    """
+    try:
+        with open(path, "rb") as stream:
+            return is_finished(stream, str(path))
+    except OSError:
+        return False
 
 
 def _columns(

@@ -158,3 +158,49 @@ def test_bad_hot_pixel_file(tmp_path: Path, data: Planted) -> None:
     bad.write_text("1, 2\n999, 3\n")
     code, _out, err = _run("clean", src, tmp_path / "out.mcap", "--hot-pixels-file", bad)
     assert "hot.txt:2: pixel (999, 3) lies outside the 64x48 sensor" in _error_line(code, err)
+
+
+def test_removing_every_event_is_refused(tmp_path: Path, data: Planted) -> None:
+    """An empty output would be of no use: an error, and nothing is written."""
+    src = _recording(tmp_path / "in.mcap", data.events)
+    t = data.events["t"]
+    span_us = int(t[-1] - t[0])
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"old")
+    for seconds in ("1000", f"{(span_us + 1) / 1e6:.6f}"):
+        code, _out, err = _run("clean", src, out, "--overwrite", "--drop-first-s", seconds)
+        line = _error_line(code, err)
+        assert "--drop-first-s" in line and "would remove every event" in line, line
+        assert f"span {span_us / 1e6:.6f} s" in line and "nothing was written" in line
+        assert out.read_bytes() == b"old"
+    fired = np.unique(data.events["y"].astype(np.int64) * SENSOR[0] + data.events["x"]).size
+    code, _out, err = _run("clean", src, out, "--overwrite", "--no-bursts", "--hot-top-n",
+                           str(fired))
+    line = _error_line(code, err)
+    assert f"remove every one of the {data.events.size:,} events of {src}" in line, line
+    assert "hot pixels" in line and "nothing was written" in line
+    assert out.read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap", "out.mcap"]
+    # Dropping exactly the span keeps the events of its last µs: a valid result.
+    code, _out, err = _run("clean", src, out, "--overwrite", "--no-hot-pixels", "--no-bursts",
+                           "--drop-first-s", f"{span_us / 1e6:.6f}", "--json")
+    assert code == 0, err
+    with RecordingReader(out) as rec:
+        assert rec.count_events() == int(np.count_nonzero(t == t[-1]))
+
+
+def test_an_unfinished_input_is_cleaned_with_a_warning(tmp_path: Path, data: Planted) -> None:
+    src = _recording(tmp_path / "in.mcap", data.events)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[:-100])  # the summary is cut off, every chunk is there
+    code, out, err = _run("clean", cut, tmp_path / "a.mcap", "--json")
+    assert code == 0, err
+    assert json.loads(out)["events_in"] == data.events.size
+    warnings = [line for line in err.splitlines() if line.startswith("warning: ")]
+    assert warnings == [
+        f"warning: {cut} is unfinished (no summary: its writer did not finish), so it was "
+        f"read up to its last complete chunk; `evpr-dataset recover {cut} "
+        f"{tmp_path / 'cut.recovered.mcap'}` finishes it"
+    ]
+    code, _out, err = _run("clean", src, tmp_path / "b.mcap")
+    assert code == 0 and "warning" not in err

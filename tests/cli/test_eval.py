@@ -120,3 +120,32 @@ def test_eval_usage_errors(pair: TraversePairFiles, tmp_path: Path) -> None:
                                    str(pair.query), "--gt", str(tmp_path / "none.csv"),
                                    "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "does not exist" in res.output
+
+
+def test_eval_names_a_truncated_recording(pair: TraversePairFiles, tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(pair.reference.read_bytes()[:1000])
+    res = CliRunner().invoke(cli, ["eval", "--reference", str(cut), "--query", str(pair.query),
+                                   "--gt", str(pair.gt), "--out", str(tmp_path / "o"),
+                                   "--quiet"])
+    assert res.exit_code == 1 and res.stderr.count("\n") == 1, res.output
+    assert f"{cut} is truncated: it ends after 1,000 bytes" in res.stderr
+    assert "none of our channels" not in res.stderr and "Traceback" not in res.stderr
+
+
+def test_eval_warns_of_an_unfinished_recording(pair: TraversePairFiles, tmp_path: Path) -> None:
+    unfinished = tmp_path / "unfinished.mcap"
+    unfinished.write_bytes(pair.query.read_bytes()[:-100])  # the summary is cut off
+    cfg = _config(tmp_path, pair)
+    res = CliRunner().invoke(cli, [
+        "eval", "--reference", str(pair.reference), "--query", str(unfinished),
+        "--gt", str(pair.gt), "--config", str(cfg), "--out", str(tmp_path / "o"), "--quiet",
+        "--no-plots",
+    ])
+    assert res.exit_code == 0, res.output
+    warnings = [line for line in res.stderr.splitlines() if line.startswith("warning: ")]
+    assert warnings == [
+        f"warning: {unfinished} is unfinished (no summary: its writer did not finish), so it "
+        "was read up to its last complete chunk; `evpr-dataset recover "
+        f"{unfinished} {tmp_path / 'unfinished.recovered.mcap'}` finishes it"
+    ]

@@ -50,3 +50,22 @@ def test_export_errors_are_one_line(tmp_path: Path) -> None:
     assert (tmp_path / "x.txt").read_text() == "keep"
     missing = runner.invoke(cli, ["export", "h5", str(tmp_path / "none.mcap"), "o.h5"])
     assert missing.exit_code == 2
+
+
+def test_an_unfinished_input_is_exported_with_a_warning(tmp_path: Path) -> None:
+    src = tmp_path / "r.mcap"
+    _recording(src, n=800)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[:-100])  # the summary is cut off, every chunk is there
+    warning = (f"warning: {cut} is unfinished (no summary: its writer did not finish), so it "
+               f"was read up to its last complete chunk; `evpr-dataset recover {cut} "
+               f"{tmp_path / 'cut.recovered.mcap'}` finishes it")
+    runner = CliRunner()
+    # (ros2 refuses an unfinished input: it copies the file into the bag unchanged.)
+    for fmt, target in (("frames", "fr"), ("e2vid", "ev.txt"), ("h5", "r.h5")):
+        result = runner.invoke(cli, ["export", fmt, str(cut), str(tmp_path / target)])
+        assert result.exit_code == 0, result.output
+        assert result.stderr.splitlines() == [warning], fmt
+        finished = runner.invoke(cli, ["export", fmt, str(src), str(tmp_path / f"ok-{target}")])
+        assert finished.exit_code == 0 and finished.stderr == "", finished.output
+    assert len(list((tmp_path / "fr").glob("frame_*.png"))) == 4

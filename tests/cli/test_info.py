@@ -3,6 +3,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 from evpr_dataset import __version__
@@ -56,3 +57,34 @@ def test_recover_command(tmp_path: Path) -> None:
     assert "was unfinished" in result.output and out.exists()
     again = CliRunner().invoke(cli, ["recover", str(cut), str(out)])
     assert again.exit_code == 1 and "already exists" in again.output
+
+
+@pytest.mark.parametrize("size", [8, 1000, "first chunk"])
+def test_every_command_calls_a_cut_recording_truncated(tmp_path: Path, size: object) -> None:
+    """Commands share the reader: each says the file is truncated and what recover can do."""
+    from evpr_dataset.recording.mcap_io import load_index
+
+    full = tmp_path / "r.mcap"
+    write_sample(full, chunk_bytes=64 * 1024)
+    if size == "first chunk":  # cut inside it: the definitions are there, no message is
+        with open(full, "rb") as fh:
+            first = load_index(fh, str(full)).chunks[0]
+        size = first.offset + first.length // 2
+    assert isinstance(size, int)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full.read_bytes()[:size])
+    out = tmp_path / "out"
+    src, dst = str(cut), str(out)
+    for command in (["info", src], ["info", src, "--json"], ["recover", src, dst],
+                    ["clean", src, dst], ["export", "e2vid", src, dst],
+                    ["export", "h5", src, dst], ["export", "frames", src, dst],
+                    ["export", "ros2", src, dst]):
+        result = CliRunner().invoke(cli, command)
+        assert result.exit_code == 1, (command, result.output)
+        assert result.stdout == "", command
+        assert result.stderr.count("\n") == 1, (command, result.stderr)
+        assert result.stderr.startswith(
+            f"error: {cut} is truncated: it ends after {size:,} bytes"), result.stderr
+        assert "none of our channels" not in result.stderr
+        assert "`evpr-dataset recover` keeps only complete chunks" in result.stderr
+        assert not out.exists(), command

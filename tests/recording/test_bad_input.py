@@ -12,6 +12,7 @@ from evpr_dataset.errors import RecordingError
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
 from tests.conftest import random_events
+from tests.recording.helpers import write_sample
 
 
 def test_not_an_mcap(tmp_path: Path) -> None:
@@ -124,3 +125,54 @@ def test_disk_full_is_a_recording_error(tmp_path: Path) -> None:
         rec = RecordingWriter(full, overwrite=True)
         rec.write_events(random_events(200_000))
         rec.close()
+
+
+def _cut_sizes(path: Path) -> list[int]:
+    """Sizes a recording cut short before its first complete chunk may have."""
+    from evpr_dataset.recording.mcap_io import load_index
+
+    with open(path, "rb") as fh:
+        first = load_index(fh, str(path)).chunks[0]
+    # Inside the magic, right after it, inside the first definitions, with every
+    # definition but no chunk, and inside the first chunk.
+    return [5, 8, 1000, first.offset, first.offset + first.length // 2]
+
+
+def test_a_file_cut_before_its_first_chunk_is_called_truncated(tmp_path: Path) -> None:
+    full = tmp_path / "full.mcap"
+    write_sample(full, chunk_bytes=64 * 1024)
+    data = full.read_bytes()
+    for size in _cut_sizes(full):
+        cut = tmp_path / f"cut{size}.mcap"
+        cut.write_bytes(data[:size])
+        with pytest.raises(RecordingError) as caught:
+            RecordingReader(cut)
+        message = str(caught.value)
+        assert message.startswith(f"{cut} is truncated: it ends after {size:,} bytes"), message
+        assert "none of our channels" not in message and "import" not in message
+        assert "`evpr-dataset recover` keeps only complete chunks" in message
+        assert "cannot restore anything" in message
+
+
+def test_a_foreign_file_without_a_footer_is_not_called_truncated(tmp_path: Path) -> None:
+    """Another tool's file cut short still says whose channels it lacks."""
+    path = tmp_path / "other.mcap"
+    _foreign(path, "/chatter", "std_msgs/msg/String", "string data\n")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-30])  # no footer: read by a scan
+    with pytest.raises(RecordingError, match=r"none of our channels.*\/chatter"):
+        RecordingReader(cut)
+
+
+def test_recording_is_finished_reads_only_the_end(tmp_path: Path) -> None:
+    from evpr_dataset.recording import recording_is_finished
+
+    full = tmp_path / "full.mcap"
+    write_sample(full, chunk_bytes=64 * 1024)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full.read_bytes()[:-100])
+    (tmp_path / "text.mcap").write_text("t x y p\n")
+    assert recording_is_finished(full)
+    assert not recording_is_finished(cut)
+    assert not recording_is_finished(tmp_path / "text.mcap")
+    assert not recording_is_finished(tmp_path / "missing.mcap")

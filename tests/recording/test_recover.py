@@ -73,3 +73,20 @@ def test_recover_refuses_to_overwrite_its_input(killed: Path) -> None:
         recover(killed, killed)
     with RecordingReader(killed) as rec:
         assert not rec.complete
+
+
+def test_recover_writes_nothing_from_a_file_without_a_complete_chunk(tmp_path: Path) -> None:
+    """A file cut inside its first chunk holds nothing: no empty recording is made of it."""
+    from evpr_dataset.recording.mcap_io import load_index
+    from tests.recording.helpers import write_sample
+
+    full = tmp_path / "full.mcap"
+    write_sample(full, chunk_bytes=64 * 1024)
+    with open(full, "rb") as fh:
+        first = load_index(fh, str(full)).chunks[0]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full.read_bytes()[: first.offset + first.length - 1])
+    out = tmp_path / "out.mcap"
+    with pytest.raises(RecordingError, match="is truncated.*cannot restore anything"):
+        recover(cut, out)
+    assert not out.exists()

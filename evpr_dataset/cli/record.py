@@ -159,8 +159,8 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
               help="APS exposure, µs.")
 @click.option("--frame-interval-us", type=int, default=40_000, show_default=True,
               callback=_frame_interval,
-              help="APS frame interval, µs from one frame's start to the next (40000 = 25 "
-                   "fps; at least exposure plus readout).")
+              help="APS frame interval: µs from one frame's start to the next (40000 = 25 "
+                   "fps); frames come no faster than exposure and readout allow.")
 @click.option("--realtime/--no-realtime", default=True, show_default=True,
               help="mock:// only: stream in real time, or as fast as the file is written.")
 @click.option("--overwrite", is_flag=True, help="Replace OUT if it exists.")

@@ -15,8 +15,7 @@ buffer.
 
 The child is forked, so it starts with the camera object as built (scenes registered at
 run time included).  It ignores Ctrl-C, SIGTERM and SIGHUP, which are the recorder's to
-handle, and ends when
-:meth:`ProcessCamera.shutdown` closes its pipes or the parent exits.
+handle, and ends when :meth:`ProcessCamera.shutdown` closes its pipes or the parent exits.
 """
 
 from __future__ import annotations

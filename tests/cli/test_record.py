@@ -143,7 +143,7 @@ def test_ctrl_c_finishes_the_file_and_exits_0(tmp_path: Path, inherited: object)
                                    "--no-realtime")
         after = {sig: signal.getsignal(sig) for sig in before}
     finally:
-        signal.signal(signal.SIGINT, before[signal.SIGINT])  # type: ignore[arg-type]
+        signal.signal(signal.SIGINT, before[signal.SIGINT])
     assert code == 0, stderr
     assert "(interrupted)" in stdout
     assert "SIGINT: stopping and finishing" in stderr

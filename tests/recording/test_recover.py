@@ -87,6 +87,6 @@ def test_recover_writes_nothing_from_a_file_without_a_complete_chunk(tmp_path: P
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(full.read_bytes()[: first.offset + first.length - 1])
     out = tmp_path / "out.mcap"
-    with pytest.raises(RecordingError, match="is truncated.*cannot restore anything"):
+    with pytest.raises(RecordingError, match=r"is truncated.*cannot restore anything"):
         recover(cut, out)
     assert not out.exists()

@@ -502,15 +502,12 @@ class Decoder:
             ev["p"] = pol
             parts.events.append(ev)
 
-        # ADC samples (most of an APS frame) need no time: only their order matters.
+        # ADC samples (most of an APS frame) need no time: only their order matters.  They
+        # keep all 12 data bits here: only bits 9..0 carry the sample, and a wider one is
+        # masked and counted where it is stored (one that is dropped is counted as dropped
+        # only, so that no word is counted twice).
         is_adc = nc_c == 4
         adc_at = np.flatnonzero(is_adc)
-        adc_raw = nc_w[adc_at]
-        if adc_at.size:
-            self._seen = True
-            wide = np.count_nonzero(adc_raw & 0xC00)  # only bits 9..0 carry the sample
-            if wide:
-                self._c.add("adc_out_of_range", int(wide))
         # The rare control words: specials, misc 8/10-bit (APS markers, ROI, IMU, inputs).
         ctrl_at = np.flatnonzero((_CTRL_CODES >> nc_c) & 1)
         if ctrl_at.size or adc_at.size:
@@ -518,7 +515,7 @@ class Decoder:
             ctrl_t = (t_ext[t_cnt[ctrl_at + 1]] if t_cnt is not None
                       else np.full(ctrl_at.size, t_ext[0], dtype=np.int64))
             adc_before = np.searchsorted(adc_at, ctrl_at)
-            adc = (adc_raw & 0x3FF).astype(np.uint16, copy=False)
+            adc = nc_w[adc_at] & 0xFFF
             self._others(adc, nc_w[ctrl_at], ctrl_t + base, adc_before, parts)
 
     # -- sparse words ----------------------------------------------------------------------
@@ -592,8 +589,8 @@ class Decoder:
         if length != f.exp_y or cx + m > f.exp_x:
             return False
         lo = before[i]
-        (f.reset if rt == 0 else f.signal)[cx: cx + m] = adc[lo: lo + m * length].reshape(
-            m, length)
+        self._store(adc[lo: lo + m * length].reshape(m, length),
+                    (f.reset if rt == 0 else f.signal)[cx: cx + m])
         f.count_x[rt] = cx + m
         f.count_y[rt] = length
         return True
@@ -745,13 +742,22 @@ class Decoder:
         cx = f.count_x[rt]
         cy = f.count_y[rt]
         n = samples.size
-        take = min(n, f.exp_y - cy) if cx < f.exp_x else 0
+        # ``cy`` counts every sample of the column, kept or not (the column end compares it
+        # with the ROI height), so an earlier run may already have passed the end: clamp at
+        # 0 so that those surplus samples are not counted again.
+        take = max(0, min(n, f.exp_y - cy)) if cx < f.exp_x else 0
         if take < n:
             self._c.add("aps_anomalies", n - take)
         if take > 0:
             # Pixels are computed once per frame, at its end, from both readouts.
-            (f.reset if rt == 0 else f.signal)[cx, cy: cy + take] = samples[:take]
+            self._store(samples[:take], (f.reset if rt == 0 else f.signal)[cx, cy: cy + take])
         f.count_y[rt] = cy + n
+
+    def _store(self, samples: U16, out: U16) -> None:
+        """Copy ADC samples (12 data bits) into a readout, masked to their 10 sample bits."""
+        if int(samples.max()) > k.APS_ADC_MAX:
+            self._c.add("adc_out_of_range", int(np.count_nonzero(samples > k.APS_ADC_MAX)))
+        np.bitwise_and(samples, k.APS_ADC_MAX, out=out)
 
     def _exposure_marker(self, start: bool, t: int, parts: _Parts) -> None:
         if self._aps_word_outside_frame():

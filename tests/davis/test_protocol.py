@@ -491,3 +491,124 @@ def test_vectorised_event_words_follow_the_word_by_word_rule(
         enc.encode(ev[half:], groups=[(gt, np.array(w, dtype=np.uint16))
                                       for gt, w in groups[len(cut):]])]).tolist()
     assert words == _word_by_word(ev, groups)
+
+
+# --- APS columns with more samples than the ROI ---------------------------------------------
+
+
+def _small_roi_frame_start(width: int = 2, height: int = 2) -> list[int]:
+    """Frame start, exposure and a ``width`` x ``height`` ROI at the origin."""
+    w = [0x8001, 8, 0x6000, 0x6000, 0x6000]
+    for v in (0, 0, width - 1, height - 1):
+        w += [0x5100 | (v >> 8), 0x5200 | (v & 0xFF)]
+    return w
+
+
+def test_surplus_samples_split_over_two_runs_are_counted_once() -> None:
+    # A 2x2 ROI column of 5 samples: 3 are surplus, whether the samples come in one run,
+    # are split by an unrelated control word, or arrive in two transfers.
+    head = [*_small_roi_frame_start(), 11]
+    samples = [0x4000 | 800] * 5
+    one_run = Decoder()
+    one_run.decode(words(*head, *samples, 13))
+    split_by_word = Decoder()
+    split_by_word.decode(words(*head, *samples[:3], 0x0002, *samples[3:], 13))
+    split_by_call = Decoder()
+    split_by_call.decode(words(*head, *samples[:3]))
+    split_by_call.decode(words(*samples[3:], 13))
+    for dec in (one_run, split_by_word, split_by_call):
+        assert dec.stats.aps_anomalies == 3
+        assert dec.stats.garbled_words == 3
+
+
+def test_wide_samples_outside_a_column_are_one_anomaly_each() -> None:
+    # A sample that is dropped is not also repaired: one word, one count.
+    dec = Decoder()
+    dec.decode(words(*_small_roi_frame_start(), 0x4C00, 0x4C00, 0x4C00))
+    assert dec.stats.aps_anomalies == 3
+    assert dec.stats.adc_out_of_range == 0
+    assert dec.stats.garbled_words == 3
+
+
+def _roi_frame(sx: int, sy: int, ex: int, ey: int, gs: bool) -> list[int]:
+    w = [8 if gs else 9, 0x6000, 0x6000, 0x6000]
+    for v in (sx, sy, ex, ey):
+        w += [0x5100 | (v >> 8), 0x5200 | (v & 0xFF)]
+    return w
+
+
+# Pieces of APS-heavy streams: frames with small (or nonsensical) ROIs, columns with too
+# few, enough or too many samples (some wider than 10 bits), and stray words between.
+_APS_PIECE = st.one_of(
+    st.builds(_roi_frame, st.integers(0, 3), st.integers(0, 3), st.integers(0, 4),
+              st.integers(0, 4), st.booleans()),
+    st.builds(lambda start, n, v: [start] + [0x4000 | v] * n + [13],
+              st.sampled_from([11, 12]), st.integers(0, 7),
+              st.sampled_from([0, 5, 400, 800, 1023, 0xC00 | 800])),
+    st.lists(st.sampled_from([0x4000 | 700, 0x4C00]), min_size=1, max_size=6),
+    st.lists(st.sampled_from([8, 9, 10, 11, 12, 13, 14, 15, 0x0002, 0x0001, 0x6000, 0x5100,
+                              0x5201, 0x0005, 0x53E5, 0x5000, 0x0007, 0x1005, 0x3005,
+                              0x7001]), min_size=1, max_size=3),
+    st.integers(0x8000, 0xFFFF).map(lambda t: [t]),
+)
+
+
+def _aps_stream(pieces: list[list[int]]) -> bytes:
+    return np.array([w for p in pieces for w in p], dtype=np.uint16).tobytes()
+
+
+def _outputs(parts: list[Decoded]) -> tuple[object, ...]:
+    frames = [f for p in parts for f in p.frames]
+    return (join_events([p.events for p in parts]).tobytes(),
+            np.concatenate([p.imu for p in parts]).tobytes(),
+            np.concatenate([p.special for p in parts]).tobytes(),
+            [(f.image.tobytes(), f.image.shape, f.position_x, f.position_y,
+              f.start_of_frame_us, f.end_of_frame_us, f.exposure_start_us, f.exposure_end_us,
+              f.exposure_cycles, f.global_shutter) for f in frames],
+            [r for p in parts for r in p.resets])
+
+
+def _stream_stats(dec: Decoder) -> dict[str, int]:
+    # Only how many transfers ended on an odd byte depends on where the stream is cut.
+    s = dec.stats.to_dict()
+    del s["odd_byte_transfers"]
+    return s
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(_APS_PIECE, max_size=60) | st.lists(_WORD.map(lambda w: [w]), max_size=300),
+       st.data())
+def test_anomaly_counts_are_bounded_by_words_and_independent_of_cuts(
+        pieces: list[list[int]], data: st.DataObject) -> None:
+    raw = _aps_stream(pieces)
+    whole_dec = Decoder()
+    whole = whole_dec.decode(raw)
+    s = whole_dec.stats
+    # Each word is refused, repaired or skipped at most once.
+    assert s.garbled_words + s.skipped_words <= s.words == len(raw) // 2
+    assert s.aps_anomalies + s.adc_out_of_range <= s.words
+    # Cut anywhere (even mid-word), in one place or several: the same output and counts.
+    cuts = data.draw(st.lists(st.integers(0, len(raw)), max_size=4))
+    points = sorted(set(cuts))
+    dec = Decoder()
+    parts = [dec.decode(raw[a:b]) for a, b in zip([0, *points], [*points, len(raw)],
+                                                   strict=True)]
+    assert _outputs(parts) == _outputs([whole])
+    assert _stream_stats(dec) == _stream_stats(whole_dec)
+
+
+def test_every_single_cut_of_an_aps_stream_gives_the_same_result() -> None:
+    # A complete 2x2 frame, then a column with surplus samples, wide samples and markers
+    # out of place: decoding in two pieces, cut at every byte, equals decoding at once.
+    w = _frame_words(800, [[1, 2], [3, 4]], roi=(0, 0, 1, 1))
+    w += [*_small_roi_frame_start(), 11, *[0x4000 | 700] * 5, 0x0002, 0x4C00, 0x4000, 13,
+          13, 0x4000, 12, 0x4000, 0x8030, 10, 10, 0x0005, 0x53E5, 0x0007]
+    raw = words(*w).tobytes()
+    whole_dec = Decoder()
+    whole = _outputs([whole_dec.decode(raw)])
+    assert len(whole[3]) == 1
+    for cut in range(len(raw) + 1):
+        dec = Decoder()
+        parts = [dec.decode(raw[:cut]), dec.decode(raw[cut:])]
+        assert _outputs(parts) == whole, cut
+        assert _stream_stats(dec) == _stream_stats(whole_dec), cut

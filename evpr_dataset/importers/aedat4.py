@@ -6,16 +6,23 @@ LZ4/ZSTD packet compression in C++, and hands events to numpy without a per-even
 in Python.  The alternative decoder ``aedat`` (used by tonic) reads the same streams but
 is not installed here; one decoder is enough.
 
-What is taken: the event stream (µs since the Unix epoch, as DV stores them), frames
-(``timestamp`` = exposure start, plus the exposure length), IMU samples (DV stores g and
-°/s; converted to m/s² and rad/s) and triggers (as special events with libcaer's
-numbering).  Streams of other types (poses, bounding boxes, ...) are listed as skipped.
+What is taken: the event stream (µs since the Unix epoch, as DV stores them), the
+camera's APS frames (``timestamp`` = exposure start, plus the exposure length), IMU
+samples (DV stores g and °/s; converted to m/s² and rad/s) and triggers (as special
+events with libcaer's numbering).  Streams of other types (poses, bounding boxes, ...)
+are listed as skipped.  A frame's ``source`` says who made it: ``SENSOR`` frames are the
+camera's, and so are ``UNDEFINED`` ones (what DV writes for a DAVIS346's own frames in
+real recordings); frames that DV made from events or for display (``ACCUMULATION``,
+``RECONSTRUCTION``, ``VISUALIZATION``, ...) are not APS images and are left out, counted
+by source in a note.  An accelerometer that reads 0 in every sample (the IMU was off or
+not calibrated) is imported as it is, with a warning on stderr.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +60,8 @@ TRIGGER_KINDS = {
     9: SpecialKind.APS_EXPOSURE_END,
 }
 _IMU_BATCH = 4096
+CAMERA_FRAME_SOURCES = frozenset({"SENSOR", "UNDEFINED"})
+"""dv::FrameSource names of frames the camera itself took (its APS images)."""
 
 
 def _dv() -> Any:
@@ -153,7 +162,10 @@ def import_aedat4(
     last: int | None = None
     counts = {"frames": 0, "imu": 0, "special": 0}
     frame_sources: dict[str, int] = {}
+    skipped_frames: dict[str, int] = {}
     offset_frames = 0
+    accel_nonzero = False
+    warnings: list[str] = []
     with staged_output(Path(target), overwrite=overwrite) as path, RecordingWriter(
         path, sensor_size=size, overwrite=True, compression=compression
     ) as writer:
@@ -185,6 +197,11 @@ def import_aedat4(
                 write(orderer.flush())
             if chosen["frames"]:
                 while (frame := rec.getNextFrame(chosen["frames"])) is not None:
+                    source_name = str(frame.source).split(".")[-1]
+                    frame_sources[source_name] = frame_sources.get(source_name, 0) + 1
+                    if source_name not in CAMERA_FRAME_SOURCES:
+                        skipped_frames[source_name] = skipped_frames.get(source_name, 0) + 1
+                        continue
                     img = np.asarray(frame.image)
                     enc = _encoding(src, img)
                     start = int(frame.timestamp)
@@ -193,8 +210,6 @@ def import_aedat4(
                                        exposure_end_us=start + _microseconds(frame.exposure),
                                        encoding=enc)
                     counts["frames"] += 1
-                    source_name = str(frame.source).split(".")[-1]
-                    frame_sources[source_name] = frame_sources.get(source_name, 0) + 1
                     if int(frame.positionX) or int(frame.positionY):
                         offset_frames += 1
             if chosen["imu"]:
@@ -203,6 +218,9 @@ def import_aedat4(
                         samples = _imu(imu[lo : lo + _IMU_BATCH])
                         writer.write_imu(samples)
                         counts["imu"] += samples.size
+                        accel_nonzero = accel_nonzero or bool(
+                            np.any(samples["ax"] != 0) or np.any(samples["ay"] != 0)
+                            or np.any(samples["az"] != 0))
             if chosen["triggers"]:
                 while (triggers := rec.getNextTriggerBatch(chosen["triggers"])) is not None:
                     specials = np.zeros(len(triggers), dtype=SPECIAL_DTYPE)
@@ -219,8 +237,16 @@ def import_aedat4(
         if offset_frames:
             notes.append(f"{offset_frames} frames are a region of interest (position not "
                          "0,0); stored without their offset")
-        if set(frame_sources) - {"SENSOR"}:
-            notes.append(f"frames by source: {frame_sources} (only SENSOR frames are APS images)")
+        if skipped_frames:
+            by_source = ", ".join(f"{n} {name}" for name, n in sorted(skipped_frames.items()))
+            notes.append(f"{sum(skipped_frames.values())} frames not imported: made by DV, not "
+                         f"the camera's APS images (source {by_source})")
+        if counts["imu"] and not accel_nonzero:
+            # A real accelerometer always feels gravity: all zeros means it sent nothing.
+            warnings.append(
+                f"{src}: the IMU accelerometer reads 0 on every axis in all {counts['imu']:,} "
+                "samples, so the IMU was probably off or not calibrated; imported as it is "
+                "(do not use its acceleration)")
         if orderer.reordered:
             notes.append(f"{orderer.reordered} events were out of time order (up to "
                          f"{orderer.max_backstep_us} µs back) and were sorted")
@@ -238,11 +264,14 @@ def import_aedat4(
                         "sort_window_us": sort_window_us},
             "time_source": "AEDAT4 timestamps (µs since the Unix epoch); frame time = "
             "exposure start; IMU converted from g and °/s to m/s² and rad/s",
-            "frame_sources": frame_sources, "events": report.events,
+            "frame_sources": frame_sources, "skipped_frames": skipped_frames,
+            "warnings": warnings, "events": report.events,
             "frames": report.frames, "imu_samples": report.imu_samples,
             "special_events": report.special_events,
             "reordered_events": report.reordered_events, "notes": list(report.notes),
         })
+    for warning in warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     return report
 
 

@@ -293,10 +293,12 @@ def write_aedat4(path: Path, events: EventArray | Sequence[EventArray], *,
                  frames: Sequence[tuple[int, int, Any]] = (),
                  imu: np.ndarray[Any, Any] | None = None,
                  triggers: Sequence[tuple[int, int]] = (), size: tuple[int, int] = (346, 260),
-                 camera: str = "DAVIS346_00000499") -> None:
+                 camera: str = "DAVIS346_00000499",
+                 frame_sources: Sequence[str] | None = None) -> None:
     """Write an AEDAT4 file with dv-processing (imu: t, acc g x3, gyro °/s x3, temp).
 
-    ``events`` may be a list of arrays: each becomes its own packet.
+    ``events`` may be a list of arrays: each becomes its own packet.  ``frame_sources``
+    names each frame's ``dv.FrameSource`` (default ``SENSOR``).
     """
     import dv_processing as dv
 
@@ -306,8 +308,9 @@ def write_aedat4(path: Path, events: EventArray | Sequence[EventArray], *,
         for e in part:
             store.push_back(int(e["t"]), int(e["x"]), int(e["y"]), bool(e["p"]))
         writer.writeEvents(store)
-    for t, exposure, img in frames:
-        writer.writeFrame(dv.Frame(t, exposure, 0, 0, img, dv.FrameSource.SENSOR))
+    sources = frame_sources if frame_sources is not None else ["SENSOR"] * len(frames)
+    for (t, exposure, img), source in zip(frames, sources, strict=True):
+        writer.writeFrame(dv.Frame(t, exposure, 0, 0, img, getattr(dv.FrameSource, source)))
     for row in (imu if imu is not None else []):
         writer.writeImu(dv.IMU(int(row[0]), float(row[7]), *(float(v) for v in row[1:7]),
                                0.0, 0.0, 0.0))

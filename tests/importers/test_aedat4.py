@@ -120,3 +120,56 @@ def test_times_that_go_back_are_rejected_or_sorted(tmp_path: Path) -> None:
         got = rec.read_events()
     assert np.all(np.diff(got["t"]) >= 0)
     assert np.array_equal(got["t"], np.sort(np.concatenate((first["t"], second["t"]))))
+
+
+def test_camera_frames_of_undefined_source_are_imported_without_a_note(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # A genuine DAVIS346 recording made with DV marks its own APS frames UNDEFINED.
+    events, frames, imu = _inputs()
+    src = tmp_path / "davis.aedat4"
+    write_aedat4(src, events, frames=frames, imu=imu, frame_sources=["UNDEFINED", "SENSOR"])
+    report = import_aedat4(src, tmp_path / "davis.mcap")
+    assert report.frames == 2
+    assert not [n for n in report.notes if "frame" in n]
+    assert capsys.readouterr().err == ""
+    with RecordingReader(tmp_path / "davis.mcap") as rec:
+        assert len(list(rec.iter_frames())) == 2
+        assert rec.metadata["import"]["frame_sources"] == {"UNDEFINED": 1, "SENSOR": 1}
+
+
+def test_frames_that_dv_made_are_skipped_and_named(tmp_path: Path) -> None:
+    events, frames, _ = _inputs()
+    more = [*frames, (frames[1][0] + 20_000, 3000, frames[0][2]),
+            (frames[1][0] + 40_000, 3000, frames[1][2])]
+    src = tmp_path / "mixed.aedat4"
+    write_aedat4(src, events, frames=more,
+                 frame_sources=["SENSOR", "ACCUMULATION", "SENSOR", "ACCUMULATION"])
+    report = import_aedat4(src, tmp_path / "mixed.mcap")
+    assert report.frames == 2
+    (note,) = [n for n in report.notes if "frame" in n]
+    assert note.startswith("2 frames not imported") and "2 ACCUMULATION" in note
+    with RecordingReader(tmp_path / "mixed.mcap") as rec:
+        got = list(rec.iter_frames())
+        assert [f.t_us for f in got] == [more[0][0], more[2][0]]
+        assert rec.metadata["import"]["skipped_frames"] == {"ACCUMULATION": 2}
+
+
+def test_an_all_zero_accelerometer_is_imported_with_a_warning(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    events, _, imu = _inputs()
+    imu[:, 1:4] = 0.0  # as in real files recorded with the IMU off: gyro and temperature only
+    src = tmp_path / "imu_off.aedat4"
+    write_aedat4(src, events, imu=imu)
+    report = import_aedat4(src, tmp_path / "imu_off.mcap")
+    assert report.imu_samples == 4
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("warning: ")
+    assert str(src) in err and "accelerometer" in err
+    with RecordingReader(tmp_path / "imu_off.mcap") as rec:
+        assert rec.read_imu().size == 4
+        assert len(rec.metadata["import"]["warnings"]) == 1
+    # One axis that moves is enough: no warning.
+    imu[0, 3] = 1.0
+    write_aedat4(tmp_path / "imu_on.aedat4", events, imu=imu)
+    import_aedat4(tmp_path / "imu_on.aedat4", tmp_path / "imu_on.mcap")
+    assert capsys.readouterr().err == ""

@@ -515,7 +515,7 @@ class Decoder:
             ctrl_t = (t_ext[t_cnt[ctrl_at + 1]] if t_cnt is not None
                       else np.full(ctrl_at.size, t_ext[0], dtype=np.int64))
             adc_before = np.searchsorted(adc_at, ctrl_at)
-            adc = nc_w[adc_at] & 0xFFF
+            adc = nc_w[adc_at] & np.uint16(0xFFF)
             self._others(adc, nc_w[ctrl_at], ctrl_t + base, adc_before, parts)
 
     # -- sparse words ----------------------------------------------------------------------

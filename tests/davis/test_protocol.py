@@ -557,7 +557,8 @@ def _aps_stream(pieces: list[list[int]]) -> bytes:
     return np.array([w for p in pieces for w in p], dtype=np.uint16).tobytes()
 
 
-def _outputs(parts: list[Decoded]) -> tuple[object, ...]:
+def _outputs(parts: list[Decoded]) -> tuple[bytes, bytes, bytes, list[tuple[object, ...]],
+                                             list[int]]:
     frames = [f for p in parts for f in p.frames]
     return (join_events([p.events for p in parts]).tobytes(),
             np.concatenate([p.imu for p in parts]).tobytes(),

@@ -175,14 +175,19 @@ class DvsState:
                 ref = self.ref[cand]
                 slope = change[cand]
                 slope = np.where(slope == 0, thr * np.float32(1e-6), slope)
-                # When (µs) the first level is crossed, and how far apart the next ones are.
-                first = t0 + np.minimum(np.maximum((ref + thr - self.level[cand]) / slope, 0.0),
-                                        1.0) * dur
-                gap = np.maximum(thr / slope * dur, 1e-3)
+                # When (µs after t0) the first level is crossed, and how far apart the next
+                # ones are.  Times stay relative to the step until they are integers: float32
+                # holds whole µs only up to 2**24 (16.8 s), so an absolute time in it would
+                # be rounded by up to a few µs, even to before the step began (out of order
+                # with the previous step's events).  The gap is float64 so that a tiny slope
+                # gives a huge gap, not an infinite one (0 * inf would be NaN).
+                first = np.minimum(np.maximum((ref + thr - self.level[cand]) / slope, 0.0),
+                                   1.0) * dur
+                gap = np.maximum(thr.astype(np.float64) / slope * dur, 1e-3)
                 self.ref[cand] = ref + k * thr
                 rf = self.cfg.refractory_us
                 # Refractory period: the first crossing it allows, and every m-th after it.
-                ready = (self.last_us[cand] + rf) - first
+                ready = (self.last_us[cand] + (rf - t0)) - first
                 j0 = np.minimum(np.ceil(np.maximum(ready, 0.0) / gap), k).astype(np.int64)
                 m = np.maximum(np.ceil(rf / gap), 1.0).astype(np.int64) if rf else 1
                 n_emit = np.where(j0 < k, 1 + (k - 1 - j0) // m, 0)
@@ -192,7 +197,7 @@ class DvsState:
                     te = (first + j0 * gap).astype(np.int64)
                     fired = cand
                     pol = on
-                    self.last_us[cand] = te
+                    self.last_us[cand] = te + t0
                 elif total:
                     owner = np.repeat(np.arange(cand.size), n_emit)
                     ends = np.cumsum(n_emit)
@@ -202,10 +207,10 @@ class DvsState:
                     fired = cand[owner]
                     pol = on[owner]
                     emitted = n_emit > 0
-                    self.last_us[cand[emitted]] = te[ends[emitted] - 1]
+                    self.last_us[cand[emitted]] = te[ends[emitted] - 1] + t0
                 if total:
-                    np.minimum(te, t1_us - 1, out=te)
-                    keys.append(self._key(te - t0, fired, pol))
+                    np.minimum(te, dur - 1, out=te)
+                    keys.append(self._key(te, fired, pol))
         self.level += change
         self._noise(t0, dur, keys)
         for start, pix in bursts or ():

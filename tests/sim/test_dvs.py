@@ -38,6 +38,37 @@ def test_a_ramp_gives_one_event_per_threshold_at_the_crossing_times() -> None:
     assert t2.size == 0
 
 
+@pytest.mark.parametrize("start_us", [2**25 + 2, 40_000_002, 3_600_000_001])
+def test_crossing_times_stay_exact_late_in_a_long_traverse(start_us: int) -> None:
+    # The same ramp as above, tens of seconds (or an hour) into a traverse: times keep
+    # their µs, and stay inside the step.
+    flaws = make_flaws(QUIET, N, camera_seed=0)
+    st = DvsState(QUIET, flaws, np.zeros(N, np.float32), np.random.default_rng(0),
+                  ba_rate_hz=0.0, photoreceptor_hz=1e9, start_us=start_us)
+    st.ref[:] = 0.0
+    t, pix, _ = st.step(np.full(N, 0.25 * 3.5, np.float32), start_us + 10_000)
+    assert t.size == 3 * N
+    per_pixel = np.sort(t[np.argsort(pix, kind="stable")].reshape(N, 3), axis=1)
+    expected = start_us + np.floor(np.arange(1, 4) / 3.5 * 10_000)
+    assert np.all(np.abs(per_pixel - expected) <= 1)
+    assert t.min() >= start_us and t.max() < start_us + 10_000
+
+
+def test_a_crossing_at_the_start_of_a_step_comes_after_the_previous_step() -> None:
+    # Pixel 0 crosses at the very end of one step, pixel 1 (just below its threshold)
+    # right at the start of the next, which begins at 2**25 + 2 µs: there, float32 has
+    # only every 4th µs, and an absolute time in it would fall 2 µs before the step.
+    s0, s1 = 2**25 + 2 - 10_000, 2**25 + 2
+    flaws = make_flaws(QUIET, 2, camera_seed=0)
+    st = DvsState(QUIET, flaws, np.zeros(2, np.float32), np.random.default_rng(0),
+                  ba_rate_hz=0.0, photoreceptor_hz=1e9, start_us=s0)
+    st.ref[:] = 0.0
+    ta, pa, _ = st.step(np.array([0.25 * 1.00001, 0.249999], np.float32), s1)
+    tb, pb, _ = st.step(np.array([0.25 * 1.00001, 0.3], np.float32), s1 + 10_000)
+    assert pa.tolist() == [0] and pb.tolist() == [1]
+    assert ta.tolist() == [s1 - 1] and tb.tolist() == [s1]
+
+
 def test_falling_intensity_gives_off_events() -> None:
     st = _state(start=1.0)
     t, _, p = st.step(np.full(N, 1.0 - 0.6, np.float32), 5000)

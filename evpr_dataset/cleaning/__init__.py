@@ -19,7 +19,7 @@ per-rule functions.
 import os
 from pathlib import Path
 
-from evpr_dataset.cleaning._common import CleaningError
+from evpr_dataset.cleaning._common import CleaningError, CleaningOutputExistsError
 from evpr_dataset.cleaning.bursts import (
     Burst,
     BurstRemover,
@@ -73,6 +73,7 @@ __all__ = [
     "CleanResult",
     "Cleaner",
     "CleaningError",
+    "CleaningOutputExistsError",
     "Detection",
     "HotPixels",
     "PixelCounter",

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from evpr_dataset.errors import EvprError
+from evpr_dataset.errors import EvprError, OutputExistsError
 from evpr_dataset.events import EVENT_DTYPE, EventArray, SensorSize
 
 NEVER_US = np.iinfo(np.int64).min // 4
@@ -17,6 +17,10 @@ NEVER_US = np.iinfo(np.int64).min // 4
 
 class CleaningError(EvprError, ValueError):
     """Cleaning cannot run: an option is out of range, or the input holds nothing to clean."""
+
+
+class CleaningOutputExistsError(OutputExistsError, CleaningError):
+    """The cleaned recording to write exists; pass ``overwrite=True`` to replace it."""
 
 
 def check_sensor_size(sensor_size: Any) -> SensorSize:

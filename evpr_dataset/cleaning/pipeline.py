@@ -36,6 +36,7 @@ from tqdm import tqdm
 from evpr_dataset._version import __version__
 from evpr_dataset.cleaning._common import (
     CleaningError,
+    CleaningOutputExistsError,
     check_number,
     check_sensor_size,
 )
@@ -705,7 +706,7 @@ def clean_recording(
             f"{dst} is the input; clean into a new file (the input is never changed)"
         )
     if dst.exists() and not overwrite:
-        raise CleaningError(f"{dst} already exists; choose another name or pass --overwrite")
+        raise CleaningOutputExistsError(dst)
     if not dst.parent.is_dir():
         raise CleaningError(f"cannot write {dst}: folder {dst.parent} does not exist")
     with RecordingReader(src) as reader:

@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from evpr_dataset.errors import AnnotationError
+from evpr_dataset.errors import AnnotationError, AnnotationExistsError
 from evpr_dataset.groundtruth import (
     STATIONARY_MODES,
     GpsMatchParams,
@@ -53,7 +53,7 @@ def _gps(path: Path | None, offset_s: float, first_fix_us: int | None,
 
 def _check_output(path: Path, overwrite: bool) -> None:
     if path.exists() and not overwrite:
-        raise AnnotationError(f"{path} already exists; choose another name or pass --overwrite")
+        raise AnnotationExistsError(path)
 
 
 @click.group("gt")

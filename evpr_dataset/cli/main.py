@@ -10,7 +10,7 @@ from typing import Any
 import click
 
 from evpr_dataset._version import __version__
-from evpr_dataset.errors import EvprError
+from evpr_dataset.errors import EvprError, OutputExistsError
 from evpr_dataset.runtime import PROCESS_ENV, tune_for_streaming
 
 # Before any command imports numpy (nothing above does): libraries read these on loading.
@@ -83,9 +83,16 @@ class EvprGroup(click.Group):
             formatter.write_dl(sorted(rows))
 
     def invoke(self, ctx: click.Context) -> Any:
-        """Run the command, mapping :class:`EvprError` to ``error: ...`` and exit code 1."""
+        """Run the command, mapping :class:`EvprError` to ``error: ...`` and exit code 1.
+
+        An output that exists is bad input too (exit 1, not a usage error): the command
+        line is well formed and would run were the file not there.
+        """
         try:
             return super().invoke(ctx)
+        except OutputExistsError as exc:
+            click.echo(f"error: {exc.cli_message}", err=True)
+            ctx.exit(1)
         except EvprError as exc:
             click.echo(f"error: {exc}", err=True)
             ctx.exit(1)

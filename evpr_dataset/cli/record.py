@@ -19,6 +19,7 @@ from evpr_dataset.davis import (
     load_preset,
     open_device,
 )
+from evpr_dataset.errors import RecordingExistsError
 from evpr_dataset.recording import RecordingWriter
 
 
@@ -68,7 +69,7 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     (``duration_s=``, ``scene=route``) stops by itself when the scene is over (exit 0).
     """
     if out.exists() and not overwrite:
-        raise click.UsageError(f"{out} already exists; choose another name or pass --overwrite")
+        raise RecordingExistsError(out)  # bad input like any other: exit 1, one line
     config = DeviceConfig(biases=load_preset(biases), aps=not no_aps, imu=not no_imu,
                           exposure_us=exposure_us, frame_interval_us=frame_interval_us)
     show = progress if progress is not None else sys.stderr.isatty()

@@ -40,7 +40,7 @@ from evpr_dataset.demo.truth import (
     simulation_record,
     truth_table,
 )
-from evpr_dataset.errors import EvprError
+from evpr_dataset.errors import EvprError, OutputExistsError
 from evpr_dataset.groundtruth import (
     GroundTruth,
     Landmark,
@@ -85,6 +85,10 @@ Log = Callable[[str], None]
 
 class DemoError(EvprError):
     """The demo cannot run with these options, or a stage did not do what it must."""
+
+
+class DemoOutputExistsError(OutputExistsError, DemoError):
+    """The output folder holds an earlier demo's files; pass ``overwrite=True`` to replace."""
 
 
 def _check_route_m(route_m: float) -> None:
@@ -422,8 +426,9 @@ def _prepare(options: DemoOptions) -> Path:
         raise DemoError(f"--out {out} is a file; give a folder")
     existing = [p for p in _outputs(options) if p.exists()]
     if existing and not options.overwrite:
-        raise DemoError(f"{out} already holds demo output ({existing[0].name}); pass "
-                        "--overwrite to replace it or choose another --out")
+        raise DemoOutputExistsError(out, state=f"already holds demo output ({existing[0].name})",
+                                    instead="choose another out_dir",
+                                    cli_instead="choose another --out")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

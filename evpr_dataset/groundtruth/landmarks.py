@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from evpr_dataset.errors import AnnotationError
+from evpr_dataset.errors import AnnotationError, AnnotationExistsError
 from evpr_dataset.groundtruth._files import (
     LANDMARKS_SCHEMA,
     atomic_write_text,
@@ -680,7 +680,7 @@ def write_landmarks(
     p = Path(path)
     kind = _kind(p)
     if p.exists() and not overwrite:
-        raise AnnotationError(f"{p} already exists; choose another name or pass --overwrite")
+        raise AnnotationExistsError(p)
     named = lf.replace(source=str(p)) if not lf.source else lf
     if validate:
         validate_landmarks(named)

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from evpr_dataset.errors import AnnotationError
+from evpr_dataset.errors import AnnotationError, AnnotationExistsError
 from evpr_dataset.groundtruth._files import (
     GROUND_TRUTH_SCHEMA,
     atomic_write_text,
@@ -236,7 +236,7 @@ def write_ground_truth(
     """Write ``gt`` atomically: CSV for ``.csv`` (and any other suffix), JSON for ``.json``."""
     p = Path(path)
     if p.exists() and not overwrite:
-        raise AnnotationError(f"{p} already exists; choose another name or pass --overwrite")
+        raise AnnotationExistsError(p)
     if p.suffix.lower() == ".json":
         text = json.dumps(gt.to_document(), indent=1) + "\n"
     else:

@@ -23,6 +23,7 @@ from evpr_dataset.importers.common import (
     EventOrderer,
     ExportReport,
     ImporterError,
+    ImportOutputExistsError,
     ImportReport,
     parse_sensor_size,
 )
@@ -34,6 +35,7 @@ from evpr_dataset.importers.text import import_text
 __all__ = [
     "EventOrderer",
     "ExportReport",
+    "ImportOutputExistsError",
     "ImportReport",
     "ImporterError",
     "export_e2vid",

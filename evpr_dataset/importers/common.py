@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from evpr_dataset._version import __version__
-from evpr_dataset.errors import EvprError
+from evpr_dataset.errors import EvprError, OutputExistsError
 from evpr_dataset.events import (
     EventArray,
     SensorSize,
@@ -45,6 +45,10 @@ UNIX_2000_US = 946_684_800_000_000
 
 class ImporterError(EvprError, ValueError):
     """A source file cannot be imported, or a recording cannot be exported."""
+
+
+class ImportOutputExistsError(OutputExistsError, ImporterError):
+    """The recording or export to write exists; pass ``overwrite=True`` to replace it."""
 
 
 @dataclass(frozen=True)
@@ -256,10 +260,7 @@ def staged_output(target: Path, *, overwrite: bool, is_dir: bool = False) -> Ite
     """
     target = Path(target)
     if target.exists() and not overwrite:
-        raise ImporterError(
-            f"{target} already exists; choose another name or pass overwrite=True "
-            "(--overwrite on the command line)"
-        )
+        raise ImportOutputExistsError(target)
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise ImporterError(f"folder {parent} does not exist; create it first")

@@ -60,6 +60,7 @@ from evpr_dataset.importers.common import (
     IMPORTER,
     EventOrderer,
     ImporterError,
+    ImportOutputExistsError,
     ImportReport,
     check_policy,
     progress,
@@ -495,10 +496,8 @@ def import_ddd17(
             csv_path = (default_signals_path(dst) if signals_csv is True
                         else Path(signals_csv))
             if csv_path.exists() and not overwrite:
-                raise ImporterError(
-                    f"{csv_path} already exists; choose another --signals-csv or pass "
-                    "--overwrite"
-                )
+                raise ImportOutputExistsError(csv_path, instead="choose another signals_csv",
+                                              cli_instead="choose another --signals-csv")
         run = _DddImport(f, src, dst, sensor_size=sensor_size, rotate180=rotate180,
                          policy=policy, sort_window_us=sort_window_us)
         with ExitStack() as stack:

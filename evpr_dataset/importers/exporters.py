@@ -37,10 +37,11 @@ import h5py
 import numpy as np
 import numpy.typing as npt
 
-from evpr_dataset.errors import EvprError
+from evpr_dataset.errors import EvprError, OutputExistsError
 from evpr_dataset.importers.common import (
     ExportReport,
     ImporterError,
+    ImportOutputExistsError,
     progress,
     staged_output,
 )
@@ -329,6 +330,9 @@ def export_ros2(
         export_ros2_bag(src, dst, overwrite=overwrite)
     except ImporterError:
         raise
+    except OutputExistsError as exc:  # keep the command line's wording of the fix
+        raise ImportOutputExistsError(exc.path, state=exc.state, instead=exc.instead,
+                                      cli_instead=exc.cli_instead) from None
     except EvprError as exc:
         raise ImporterError(str(exc)) from None
     return ExportReport(str(src), str(dst), "ros2", events=summary.events,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-from evpr_dataset.errors import RecordingError
+from evpr_dataset.errors import RecordingError, RecordingExistsError
 from evpr_dataset.recording.reader import RecordingReader
 from evpr_dataset.recording.writer import rosbag2_info
 
@@ -27,7 +27,8 @@ def export_ros2_bag(
     src = Path(recording)
     out = Path(directory)
     if out.exists() and any(out.iterdir()) and not overwrite:
-        raise RecordingError(f"{out} exists and is not empty; choose another directory")
+        raise RecordingExistsError(out, state="exists and is not empty",
+                                   instead="choose another folder")
     with RecordingReader(src) as reader:
         if not reader.complete:
             raise RecordingError(

@@ -22,7 +22,7 @@ import numpy.typing as npt
 import yaml
 
 from evpr_dataset._version import __version__
-from evpr_dataset.errors import EventError, RecordingError
+from evpr_dataset.errors import EventError, RecordingError, RecordingExistsError
 from evpr_dataset.events import (
     DAVIS346_SENSOR_SIZE,
     EVENT_DTYPE,
@@ -111,10 +111,7 @@ class RecordingWriter:
                 f"compression {compression!r} is unknown; use one of {sorted(_COMPRESSION)}"
             )
         if self.path.exists() and not overwrite:
-            raise RecordingError(
-                f"{self.path} already exists; choose another name or pass overwrite=True "
-                "(--overwrite on the command line)"
-            )
+            raise RecordingExistsError(self.path)
         self.sensor_size: SensorSize = (width, height)
         self.packet_us = int(packet_us)
         self.max_packet_events = int(max_packet_events)

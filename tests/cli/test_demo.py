@@ -127,8 +127,8 @@ def test_a_second_run_needs_overwrite(quick: tuple[Result, Path]) -> None:
     result = CliRunner().invoke(cli, ["demo", "--quick", "--out", str(out)])
     assert result.exit_code == 1
     assert result.stderr.strip().splitlines() == [
-        f"error: {out} already holds demo output (gt.csv); pass --overwrite to replace it or "
-        "choose another --out"]
+        f"error: {out} already holds demo output (gt.csv); choose another --out or pass "
+        "--overwrite"]
     assert (out / "demo.json").read_bytes() == before
 
 

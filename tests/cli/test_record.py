@@ -97,7 +97,7 @@ def test_errors_are_one_line(tmp_path: Path) -> None:
     assert all("Traceback" not in e for e in (err,))
     out.write_bytes(b"")
     code, _, err = run(str(out), "--device", MOCK, "--no-realtime")
-    assert code == 2 and "already exists" in err
+    assert code == 1 and "already exists" in err
 
 
 def test_ctrl_c_finishes_the_file_and_exits_0(tmp_path: Path) -> None:

@@ -66,6 +66,13 @@ def _dv() -> Any:
     return dv_processing
 
 
+def _check_not_empty(path: Path) -> None:
+    """Refuse an empty file here: dv-processing's message for one is a C++ signature."""
+    if path.stat().st_size == 0:
+        raise ImporterError(f"{path} is not a readable AEDAT 4.0 file (it is empty); pass a "
+                            ".aedat4 file recorded by iniVation DV")
+
+
 def _dv_message(exc: BaseException) -> str:
     """Return the useful line of a dv-processing error (they carry a C++ stack trace)."""
     text = str(exc)
@@ -112,6 +119,7 @@ def import_aedat4(
     policy = check_policy(unsorted)
     if not src.is_file():
         raise ImporterError(f"{src} does not exist or is not a file")
+    _check_not_empty(src)
     try:
         rec = dv.io.MonoCameraRecording(str(src))
     except RuntimeError as exc:

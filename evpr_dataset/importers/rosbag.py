@@ -572,6 +572,24 @@ def _is_ros1_bag(path: Path) -> bool:
         return fh.read(len(ROS1_MAGIC)) == ROS1_MAGIC
 
 
+def _check_ros1_header(path: Path) -> None:
+    """Refuse a ``.bag`` file that does not start as a ROS 1 bag, before rosbags reads it.
+
+    rosbags' own message for such a file quotes the bytes it could not decode; a file of
+    random bytes would print hundreds of escaped characters.
+    """
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(ROS1_MAGIC))
+    except OSError as exc:
+        raise ImporterError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if head == ROS1_MAGIC:
+        return
+    why = "it is empty" if not head else "no '#ROSBAG V2.0' header"
+    raise ImporterError(f"{path} is not a ROS 1 bag ({why}); pass a ROS 1 .bag file or a "
+                        "rosbag2 folder")
+
+
 def _open_error(source: Path, exc: BaseException) -> ImporterError:
     text = " ".join(str(a) for a in exc.args) or type(exc).__name__
     if source.is_file() and source.suffix == ".bag":
@@ -645,6 +663,8 @@ def import_bag(
         raise ImporterError(f"imu_axes={imu_axes!r} is unknown; use 'as-is' or 'rpg'")
     if not src.exists():
         raise ImporterError(f"{src} does not exist")
+    if src.is_file() and src.suffix == ".bag":  # what rosbags reads as ROS 1
+        _check_ros1_header(src)
     reader: AnyReader | Ros1BagReader
     try:
         # The fast path also streams ROS 1 bags chunk by chunk (see ros1bag.py).

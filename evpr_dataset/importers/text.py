@@ -192,7 +192,12 @@ def locate(source: Path) -> TextSource:
                           extra("calib"), kind="rpg-folder")
     if not source.is_file():
         raise ImporterError(f"{source} does not exist")
-    if zipfile.is_zipfile(source):
+    is_zip = zipfile.is_zipfile(source)
+    if not is_zip and source.suffix.lower() == ".zip":
+        why = "it is empty" if source.stat().st_size == 0 else "no zip directory"
+        raise ImporterError(f"{source} is not a zip archive ({why}); pass an E2VID text "
+                            "file or a zip holding one")
+    if is_zip:
         with zipfile.ZipFile(source) as zf:
             members = [m.filename for m in zf.infolist() if not m.is_dir()]
         texts = [m for m in members if m.endswith(".txt")] or members
@@ -212,6 +217,10 @@ def _open(src: TextSource, stack: ExitStack) -> IO[bytes]:
     return stack.enter_context(zf.open(src.member))
 
 
+_SHOWN_CHARS = 60
+"""Longest piece of a bad line quoted in an error message."""
+
+
 def _read_header(fh: IO[bytes], name: str) -> tuple[SensorSize | None, int, bytes]:
     """Return ``(W, H) or None``, the count of lines before the data, the first data line."""
     skipped = 0
@@ -228,8 +237,13 @@ def _read_header(fh: IO[bytes], name: str) -> tuple[SensorSize | None, int, byte
             return (int(tokens[0]), int(tokens[1])), skipped + 1, b""
         if len(tokens) == 4:
             return None, skipped, raw
+        text = line.decode("utf-8", errors="replace")
+        if "\ufffd" in text or not text.isprintable():  # never echo binary data
+            raise ImporterError(f"{name} is not a text file (it holds non-text bytes); pass "
+                                "E2VID text, 't x y p' per line")
+        shown = text if len(text) <= _SHOWN_CHARS else text[: _SHOWN_CHARS - 3] + "..."
         raise ImporterError(
-            f"{name}, line {skipped + 1}: {line.decode(errors='replace')!r} is neither a "
+            f"{name}, line {skipped + 1}: {shown!r} is neither a "
             "'width height' header nor an event 't x y p'; this is not an E2VID text file"
         )
 
@@ -266,6 +280,8 @@ def iter_text_events(
         )
         row = 0
         for frame in reader:
+            if frame.empty:  # an empty stream gives one empty frame of text columns
+                continue
             yield _convert(frame, name=name, first_row=row, t0_us=t0_us,
                            sensor_size=sensor_size)
             row += len(frame)
@@ -463,6 +479,9 @@ def import_text(
     with ExitStack() as stack:
         fh = _open(src, stack)
         header, n_lines, first_line = _read_header(fh, name)
+        if header is None and not first_line:
+            raise ImporterError(f"{name} holds no events (no 't x y p' lines); there is "
+                                "nothing to import")
         if sensor_size is not None:
             size: SensorSize = (int(sensor_size[0]), int(sensor_size[1]))
         elif header is not None:
@@ -502,6 +521,9 @@ def import_text(
                     write(orderer.push(batch))
                     bar.update(batch.size)
                 write(orderer.flush())
+            if orderer.count == 0:  # refused, not written as an empty recording
+                raise ImporterError(f"{name} holds no events (no 't x y p' lines); there is "
+                                    "nothing to import")
             if src.images is not None:
                 for t, enc, img in _frames(src.images, t0_us):
                     writer.write_frame(img, t_us=t, encoding=enc)

@@ -144,3 +144,35 @@ def test_help_lists_the_import_commands() -> None:
     assert result.exit_code == 0
     for name in ("bag", "ddd17", "aedat4", "text"):
         assert name in result.output
+
+
+RANDOM_BYTES = np.random.default_rng(7).bytes(4096)
+
+
+@pytest.mark.parametrize(("kind", "name", "content", "needle"), [
+    ("bag", "x.bag", RANDOM_BYTES, "x.bag is not a ROS 1 bag (no '#ROSBAG V2.0' header)"),
+    ("bag", "x.bag", b"", "x.bag is not a ROS 1 bag (it is empty)"),
+    ("ddd17", "x.hdf5", RANDOM_BYTES, "x.hdf5 is not a readable HDF5 file"),
+    ("ddd17", "x.hdf5", b"", "x.hdf5 is not a readable HDF5 file"),
+    ("aedat4", "x.aedat4", RANDOM_BYTES, "x.aedat4 is not a readable AEDAT 4.0 file"),
+    ("aedat4", "x.aedat4", b"", "x.aedat4 is not a readable AEDAT 4.0 file (it is empty)"),
+    ("text", "x.txt", RANDOM_BYTES, "x.txt is not a text file (it holds non-text bytes)"),
+    ("text", "x.txt", b"", "x.txt holds no events"),
+    ("text", "x.txt", b"346 260\n# nothing else\n", "x.txt holds no events"),
+    ("text", "x.txt", b"word " * 100 + b"\n", "x.txt, line 1: 'word word"),
+    ("text", "x.zip", RANDOM_BYTES, "x.zip is not a zip archive (no zip directory)"),
+    ("text", "x.zip", b"", "x.zip is not a zip archive (it is empty)"),
+])
+def test_junk_inputs_get_one_short_line(tmp_path: Path, kind: str, name: str, content: bytes,
+                                        needle: str) -> None:
+    if kind == "aedat4":
+        pytest.importorskip("dv_processing")
+    src = tmp_path / name
+    src.write_bytes(content)
+    out = tmp_path / "o.mcap"
+    result = CliRunner().invoke(cli, ["import", kind, str(src), str(out)])
+    line = _one_error_line(result).strip()
+    assert str(src) in line and needle in line, line
+    # The file's bytes are never echoed: short, printable, no escapes.
+    assert len(line) < 200 + len(str(src)) and line.isprintable() and "\\x" not in line, line
+    assert not out.exists()

@@ -31,6 +31,7 @@ from typing import Any
 import yaml
 
 from evpr_dataset.davis.errors import BiasError
+from evpr_dataset.errors import yaml_problem
 
 VDD_V = 3.3
 COARSE_MAX_CURRENT_A = (11e-12, 94e-12, 756e-12, 6.054e-9, 48.437e-9, 387.5e-9, 3.1e-6, 24.8e-6)
@@ -433,10 +434,22 @@ def available_presets() -> dict[str, str]:
     return out
 
 
+def _yaml_kind(value: Any) -> str:
+    """What a YAML document holds, in YAML's words rather than Python's type names."""
+    if isinstance(value, list):
+        return "list"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, bool):
+        return "boolean"
+    return "number" if isinstance(value, int | float) else "scalar"
+
+
 def _parse_preset(doc: Any, origin: str) -> BiasSet:
     if not isinstance(doc, Mapping):
-        raise BiasError(f"{origin}: a bias preset must be a YAML mapping, got "
-                        f"{type(doc).__name__}")
+        got = "nothing (the file is empty)" if doc is None else f"a {_yaml_kind(doc)}"
+        raise BiasError(f"{origin}: a bias preset must be a YAML mapping of bias keys "
+                        f"('<bias>_<field>: value' lines), got {got}")
     if "biases" in doc:
         allowed = {"name", "description", "source", "chip", "notes", "biases"}
         extra = sorted(set(doc) - allowed)
@@ -470,7 +483,12 @@ def load_preset(name_or_path: str | Path) -> BiasSet:
         try:
             doc = yaml.safe_load(path.read_text(encoding="utf-8"))
         except yaml.YAMLError as exc:
-            raise BiasError(f"{path} is not valid YAML: {exc}") from None
+            raise BiasError(f"bias file {path} is not valid YAML: {yaml_problem(exc)}") from None
+        except UnicodeDecodeError as exc:
+            raise BiasError(f"bias file {path} is not UTF-8 text (byte {exc.start}); pass a "
+                            "YAML file of biases") from None
+        except OSError as exc:
+            raise BiasError(f"cannot read bias file {path}: {exc.strerror or exc}") from None
         return _parse_preset(doc, str(path))
     presets = available_presets()
     key = str(name_or_path).replace("-", "_").lower()

@@ -237,7 +237,13 @@ class UsbTransport:
                 i.serial == serial or i.serial.lstrip("0") == serial.lstrip("0"))]
             if not candidates:
                 readable = ", ".join(i.serial for _, i in found if i.serial) or "none"
-                unreadable = [i.problem for _, i in found if i.problem]
+                unreadable = [i.problem for _, i in found if i.problem and not i.serial]
+                if unreadable and "permission" in unreadable[0]:
+                    # The camera asked for may well be the one that could not be read: say
+                    # so and give the fix, rather than "not found".
+                    raise DevicePermissionError(
+                        f"serial {serial!r} may be on a camera that could not be read "
+                        f"(serials read: {readable}): {unreadable[0]}", errno=_errno.EACCES)
                 raise DeviceNotFoundError(
                     f"no DAVIS camera with serial {serial!r}; serials found: {readable}"
                     + (f"; {len(unreadable)} camera(s) could not be read: {unreadable[0]}"

@@ -111,19 +111,22 @@ def _camera_and_mode(url: DeviceUrl, *, realtime: bool | None,
     return camera, not in_child
 
 
-def open_mock(camera: MockCamera | ProcessCamera, *, url: str = "mock://", **options: Any
-              ) -> Davis346:
+def open_mock(camera: MockCamera | ProcessCamera, *, url: str = "mock://",
+              serial: str | None = None, **options: Any) -> Davis346:
     """Open a :class:`Davis346` on ``camera`` through :class:`MockUsbBackend`.
 
     A camera with ``speed = 0`` runs as fast as it is read: the start sequence's waits are
     skipped and a full queue makes the reader wait instead of dropping data.  A finite
     scene ends the stream when it is over (:attr:`Davis346.stream_ended`).  A
-    :class:`ProcessCamera`'s child process ends when the camera is closed.
+    :class:`ProcessCamera`'s child process ends when the camera is closed.  ``serial``
+    opens the camera the way ``usb://SERIAL`` does (by its serial number); by default it
+    is opened as the first camera, as ``usb://`` does, so errors speak of no serial the
+    caller never gave.
     """
     backend = MockUsbBackend(camera)
     on_close = camera.shutdown if isinstance(camera, ProcessCamera) else None
     try:
-        transport = UsbTransport.open(camera.identity.serial, backend=backend)
+        transport = UsbTransport.open(serial, backend=backend)
     except BaseException:
         if on_close is not None:
             on_close()
@@ -141,7 +144,8 @@ def _open(url: DeviceUrl, options: dict[str, Any]) -> Davis346:
     clock = options.pop("clock", None)
     options.pop("backend", None)
     camera = mock_device_from_url(url, realtime=realtime, clock=clock)
-    return open_mock(camera, url=url.text, **options)
+    asked = url.target or url.options.get("serial")  # only a serial the URL names
+    return open_mock(camera, url=url.text, serial=asked or None, **options)
 
 
 def register_mock_scheme() -> None:

@@ -55,6 +55,17 @@ def test_open_by_serial_and_not_found() -> None:
         UsbTransport.open(backend=backend())
 
 
+def test_a_serial_on_an_unreadable_camera_gets_the_permission_fix() -> None:
+    be = backend(camera(serial="00000391", faults=Faults(access_denied=True)),
+                 camera(serial="00000448"))
+    with pytest.raises(DevicePermissionError) as err:
+        UsbTransport.open("00000391", backend=be)
+    assert str(err.value).startswith(
+        "serial '00000391' may be on a camera that could not be read (serials read: "
+        "00000448): no permission")
+    assert "setup-udev" in str(err.value) and err.value.errno == errno.EACCES
+
+
 def test_busy_camera() -> None:
     with pytest.raises(DeviceBusyError, match="in use by another program") as err:
         UsbTransport.open(backend=backend(camera(faults=Faults(busy=True))))

@@ -435,7 +435,7 @@ def available_presets() -> dict[str, str]:
 
 
 def _yaml_kind(value: Any) -> str:
-    """What a YAML document holds, in YAML's words rather than Python's type names."""
+    """Name what a YAML document holds in YAML's words, not Python's type names."""
     if isinstance(value, list):
         return "list"
     if isinstance(value, str):
@@ -483,7 +483,7 @@ def load_preset(name_or_path: str | Path) -> BiasSet:
         try:
             doc = yaml.safe_load(path.read_text(encoding="utf-8"))
         except yaml.YAMLError as exc:
-            raise BiasError(f"bias file {path} is not valid YAML: {yaml_problem(exc)}") from None
+            raise BiasError(f"bias file {path} is not valid YAML at {yaml_problem(exc)}") from None
         except UnicodeDecodeError as exc:
             raise BiasError(f"bias file {path} is not UTF-8 text (byte {exc.start}); pass a "
                             "YAML file of biases") from None

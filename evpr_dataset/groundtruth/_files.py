@@ -18,6 +18,8 @@ from evpr_dataset.errors import AnnotationError
 
 LANDMARKS_SCHEMA = "landmarks.schema.json"
 GROUND_TRUTH_SCHEMA = "ground_truth.schema.json"
+LANDMARKS_FORMAT = "evpr-landmarks"
+GROUND_TRUTH_FORMAT = "evpr-ground-truth"
 
 # "# key: value" header lines of our CSV files; any other "#" line is a comment.
 _HEADER = re.compile(r"^#\s*([a-z][a-z0-9_]*)\s*:(.*)$")
@@ -128,4 +130,30 @@ def csv_header_line(raw: str) -> str | None:
         return stripped[1:end].replace('""', '"')
     if stripped.startswith("#"):
         return stripped.rstrip(",").rstrip()
+    return None
+
+
+def declared_format(text: str) -> str | None:
+    """Return the format name a file says it is in (``evpr-landmarks``, ...), or None.
+
+    CSV: the ``# format: NAME VERSION`` header line; JSON: the top-level ``"format"``.
+    Only for telling the user which kind of file they passed: the readers still check.
+    """
+    if text.lstrip().startswith("{"):
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError:
+            return None
+        value = doc.get("format") if isinstance(doc, dict) else None
+        return value if isinstance(value, str) else None
+    for raw in text.splitlines():
+        if not raw.strip():
+            continue
+        hline = csv_header_line(raw)
+        if hline is None:
+            return None  # the "#" header lines are over
+        kv = split_header(hline)
+        if kv is not None and kv[0] == "format":
+            words = kv[1].split()
+            return words[0] if words else None
     return None

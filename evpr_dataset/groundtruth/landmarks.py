@@ -42,9 +42,12 @@ import numpy.typing as npt
 
 from evpr_dataset.errors import AnnotationError, AnnotationExistsError
 from evpr_dataset.groundtruth._files import (
+    GROUND_TRUTH_FORMAT,
+    LANDMARKS_FORMAT,
     LANDMARKS_SCHEMA,
     atomic_write_text,
     csv_header_line,
+    declared_format,
     json_path,
     read_text,
     schema_errors,
@@ -52,7 +55,7 @@ from evpr_dataset.groundtruth._files import (
 )
 from evpr_dataset.groundtruth.identity import RecordingIdentity, format_utc, identity_mismatches
 
-FORMAT = "evpr-landmarks"
+FORMAT = LANDMARKS_FORMAT
 FORMAT_VERSION = 1
 CSV_COLUMNS = ("landmark_id", "t_s", "label", "note")
 """Columns of the CSV form, in the order written; ``label`` and ``note`` may be left out."""
@@ -661,6 +664,10 @@ def read_landmarks(
     p = Path(path)
     text = read_text(p, "landmark file")
     source = str(p)
+    if declared_format(text) == GROUND_TRUTH_FORMAT:
+        raise _err(source, (
+            "this is a ground-truth table, not a landmark file; make a landmark file with "
+            "`evpr-dataset gt template RECORDING.mcap -o FILE` (or `evpr-dataset annotate`)"))
     lf = (parse_landmarks_json(text, source=source) if _kind(p, text) == "json"
           else parse_landmarks_csv(text, source=source))
     if validate:

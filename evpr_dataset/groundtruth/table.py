@@ -31,9 +31,12 @@ import numpy.typing as npt
 
 from evpr_dataset.errors import AnnotationError, AnnotationExistsError
 from evpr_dataset.groundtruth._files import (
+    GROUND_TRUTH_FORMAT,
     GROUND_TRUTH_SCHEMA,
+    LANDMARKS_FORMAT,
     atomic_write_text,
     csv_header_line,
+    declared_format,
     json_path,
     read_text,
     schema_errors,
@@ -41,7 +44,7 @@ from evpr_dataset.groundtruth._files import (
 )
 from evpr_dataset.groundtruth.identity import RecordingIdentity
 
-FORMAT = "evpr-ground-truth"
+FORMAT = GROUND_TRUTH_FORMAT
 FORMAT_VERSION = 1
 COLUMNS = (
     "place", "query_t_us", "reference_t_us", "from_landmark", "to_landmark",
@@ -355,6 +358,10 @@ def read_ground_truth(path: str | os.PathLike[str]) -> GroundTruth:
     """
     p = Path(path)
     text = read_text(p, "ground-truth table")
+    if declared_format(text) == LANDMARKS_FORMAT:
+        raise AnnotationError(
+            f"{p} is a landmark file, not a ground-truth table; make one with `evpr-dataset "
+            "gt interpolate --query Q.landmarks.csv --reference R.landmarks.csv -o gt.csv`")
     suffix = p.suffix.lower()
     if suffix == ".json" or (suffix != ".csv" and text.lstrip().startswith("{")):
         try:

@@ -36,7 +36,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
-from evpr_dataset.errors import EvalError, EvprError
+from evpr_dataset.errors import EvalError, EvprError, yaml_problem
 from evpr_dataset.vpr import ensembles as ens
 from evpr_dataset.vpr.distances import FloatMatrix, distance_matrix, metric_for_descriptor
 from evpr_dataset.vpr.metrics import (
@@ -483,11 +483,15 @@ def load_config(
     if not p.is_file():
         raise EvalError(f"eval config {p} does not exist or is not a file")
     try:
-        document = yaml.safe_load(p.read_text(encoding="utf-8"))
+        text = p.read_text(encoding="utf-8")
+        # .json is read as JSON (YAML would accept some broken JSON, and name the wrong
+        # format in its errors); anything else as YAML.
+        document = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
+    except json.JSONDecodeError as exc:
+        raise EvalError(f"eval config {p}: not valid JSON at line {exc.lineno}, column "
+                        f"{exc.colno}: {exc.msg}") from exc
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise EvalError(f"eval config {p}: not valid YAML{where}") from exc
+        raise EvalError(f"eval config {p}: not valid YAML at {yaml_problem(exc)}") from exc
     except UnicodeDecodeError as exc:
         raise EvalError(f"eval config {p}: not UTF-8 text (byte {exc.start})") from exc
     if document is not None and not isinstance(document, dict):

@@ -120,3 +120,44 @@ def test_eval_usage_errors(pair: TraversePairFiles, tmp_path: Path) -> None:
                                    str(pair.query), "--gt", str(tmp_path / "none.csv"),
                                    "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "does not exist" in res.output
+
+
+@pytest.mark.parametrize(("name", "text", "message"), [
+    ("bad.json", '{"windows": ["N0.1",\n "T44ms"\n',
+     "not valid JSON at line 3, column 1: Expecting ',' delimiter"),
+    # Valid YAML, so a YAML reader would take it; a .json file must be JSON.
+    ("bad.json", "{windows: [N0.1]}",
+     "not valid JSON at line 1, column 2: Expecting property name enclosed in double quotes"),
+    ("bad.json", "", "not valid JSON at line 1, column 1: Expecting value"),
+    ("bad.yaml", "windows: [N0.1, T44ms\ntolerance_places: 1\n",
+     "not valid YAML at line 2, column 17: expected ',' or ']', but got ':' (while parsing a "
+     "flow sequence at line 1, column 10)"),
+    ("bad.yml", "windows: [N0.1]\n  tolerance_places: 1\n",
+     "not valid YAML at line 2, column 3: expected <block end>, but found '<block mapping "
+     "start>' (while parsing a block mapping at line 1, column 1)"),
+])
+def test_eval_unparsable_config_names_its_format(tmp_path: Path, name: str, text: str,
+                                                 message: str) -> None:
+    cfg = tmp_path / name
+    cfg.write_text(text)
+    res = CliRunner().invoke(cli, ["eval", "--config", str(cfg), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 1, res.output
+    assert res.output == f"error: eval config {cfg}: {message}\n"
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".json"])
+def test_eval_names_a_landmark_file_given_as_gt(pair: TraversePairFiles, tmp_path: Path,
+                                                suffix: str) -> None:
+    landmarks = tmp_path / f"query.landmarks{suffix}"
+    made = CliRunner().invoke(cli, ["gt", "template", str(pair.query), "-o", str(landmarks)])
+    assert made.exit_code == 0, made.output
+    res = CliRunner().invoke(cli, [
+        "eval", "--reference", str(pair.reference), "--query", str(pair.query),
+        "--gt", str(landmarks), "--out", str(tmp_path / "o"), "--quiet",
+    ])
+    assert res.exit_code == 1, res.output
+    assert res.output.count("\n") == 1 and "Traceback" not in res.output
+    assert res.output.endswith(
+        f": {landmarks} is a landmark file, not a ground-truth table; make one with "
+        "`evpr-dataset gt interpolate --query Q.landmarks.csv --reference R.landmarks.csv "
+        "-o gt.csv`\n"), res.output

@@ -181,7 +181,8 @@ def test_compare(work: Path, tmp_path: Path) -> None:
                                 "--json").output)
     assert with_track["worst_s"] == 0.0 and with_track["worst_m"] == 0.0
     assert_one_line_error(run("gt", "compare", str(lm), str(work / "q.landmarks.csv")),
-                          "unknown header key 'traverse'")
+                          f"{work / 'q.landmarks.csv'} is a landmark file, not a ground-truth "
+                          "table")
 
 
 def test_stationary(work: Path) -> None:
@@ -217,3 +218,26 @@ def test_the_guide_example_pair(tmp_path: Path) -> None:
     assert len(gt) == 162 and gt.from_landmark[0] == "L000" and gt.to_landmark[-1] == "L008"
     check = run("gt", "check", str(q), str(r), "--allow-unmatched")
     assert check.exit_code == 0 and "0 error(s)" in check.output
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".json"])
+def test_a_table_and_a_landmark_file_are_told_apart(work: Path, tmp_path: Path,
+                                                    suffix: str) -> None:
+    table = tmp_path / f"gt{suffix}"
+    made = run("gt", "interpolate", "--query", str(work / "q.landmarks.csv"),
+               "--reference", str(work / "r.landmarks.csv"), "-o", str(table))
+    assert made.exit_code == 0, made.output
+    landmarks = tmp_path / f"q.landmarks{suffix}"
+    write_landmarks(read_landmarks(work / "q.landmarks.csv"), landmarks)
+    # A table where landmarks are expected ...
+    assert_one_line_error(
+        run("gt", "interpolate", "--query", str(table), "--reference",
+            str(work / "r.landmarks.csv"), "-o", str(tmp_path / "out.csv")),
+        f"error: {table}: this is a ground-truth table, not a landmark file; make a landmark "
+        "file with `evpr-dataset gt template RECORDING.mcap -o FILE`")
+    # ... and a landmark file where a table is expected.
+    assert_one_line_error(
+        run("gt", "compare", str(landmarks), str(table)),
+        f"error: {landmarks} is a landmark file, not a ground-truth table; make one with "
+        "`evpr-dataset gt interpolate --query Q.landmarks.csv --reference R.landmarks.csv "
+        "-o gt.csv`")

@@ -26,11 +26,11 @@ def _record_error(tmp_path: Path, *args: str) -> str:
 
 @pytest.mark.parametrize(("content", "message"), [
     (b"biases:\n  PrBp: [2, 58\n  Foo: 1\n",
-     "is not valid YAML: line 3, column 6: expected ',' or ']', but got ':' (while parsing "
+     "is not valid YAML at line 3, column 6: expected ',' or ']', but got ':' (while parsing "
      "a flow sequence at line 2, column 9)"),
     (b"PrBp_coarse: 2\nPrBp_fine: 58: 3\n",
-     "is not valid YAML: line 2, column 14: mapping values are not allowed here"),
-    (b"PrBp_coarse: \x01\n", "is not valid YAML: character 14: #x0001 is not allowed in YAML"),
+     "is not valid YAML at line 2, column 14: mapping values are not allowed here"),
+    (b"PrBp_coarse: \x01\n", "is not valid YAML at character 14: #x0001 is not allowed in YAML"),
     (b"\xff\xfe\x00junk", "is not UTF-8 text (byte 0)"),
     (b"", "a bias preset must be a YAML mapping of bias keys ('<bias>_<field>: value' "
           "lines), got nothing (the file is empty)"),

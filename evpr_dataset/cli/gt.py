@@ -51,6 +51,18 @@ def _gps(path: Path | None, offset_s: float, first_fix_us: int | None,
     return track
 
 
+def _plot_path(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
+    """Refuse an image suffix matplotlib cannot write before any work (it would raise)."""
+    if value is None or not value.suffix:
+        return value
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    if value.suffix.lower().lstrip(".") not in FigureCanvasBase.get_supported_filetypes():
+        raise click.BadParameter(f"{value}: cannot write a '{value.suffix}' image; name the "
+                                 "file .png (or .pdf, .svg)")
+    return value
+
+
 def _check_output(path: Path, overwrite: bool) -> None:
     if path.exists() and not overwrite:
         raise AnnotationExistsError(path)
@@ -109,7 +121,7 @@ def _describe_traverse(name: str, tr: Traverse) -> str:
 @click.option("--reference-gps-offset-s", type=float, default=0.0, show_default=True,
               help="Reference recording time minus GPS time, s.")
 @click.option("--date", type=_DATE, help="UTC date for GPS logs without RMC sentences.")
-@click.option("--dt-s", type=float, default=1.0, show_default=True,
+@click.option("--dt-s", type=click.FloatRange(min=1e-6), default=1.0, show_default=True,
               help="Place spacing in moving query time, s.")
 @click.option("--stationary", type=click.Choice(STATIONARY_MODES), default="auto",
               show_default=True,
@@ -171,15 +183,20 @@ def interpolate_cmd(query_path: Path, reference_path: Path, query_recording: Pat
 @click.option("--query-recording", type=_FILE, help="Cut the query fixes to this recording.")
 @click.option("--reference-recording", type=_FILE,
               help="Cut the reference fixes to this recording.")
-@click.option("--window-fixes", type=int, default=GpsMatchParams.window_fixes, show_default=True,
+@click.option("--window-fixes", type=click.IntRange(min=1), default=GpsMatchParams.window_fixes,
+              show_default=True,
               help="Forward search window, reference fixes.")
-@click.option("--initial-fraction", type=float, default=GpsMatchParams.initial_fraction,
+@click.option("--initial-fraction", type=click.FloatRange(0, 1, min_open=True),
+              default=GpsMatchParams.initial_fraction,
               show_default=True, help="Share of the reference searched for the first fix.")
-@click.option("--max-dist-m", type=float, default=GpsMatchParams.max_dist_m, show_default=True,
+@click.option("--max-dist-m", type=click.FloatRange(min=0, min_open=True),
+              default=GpsMatchParams.max_dist_m, show_default=True,
               help="Drop matches farther than this, m.")
-@click.option("--min-spacing-m", type=float, default=GpsMatchParams.min_spacing_m,
+@click.option("--min-spacing-m", type=click.FloatRange(min=0),
+              default=GpsMatchParams.min_spacing_m,
               show_default=True, help="Thin query fixes to this spacing, m.")
-@click.option("--stationary-speed-mps", type=float, default=0.5, show_default=True,
+@click.option("--stationary-speed-mps", type=click.FloatRange(min=0), default=0.5,
+              show_default=True,
               help="Leave out query fixes slower than this, m/s.")
 @click.option("--keep-stationary", is_flag=True, help="Keep slow query fixes too.")
 @click.option("--refine", is_flag=True,
@@ -243,7 +260,7 @@ def from_gps_cmd(query_nmea: Path, reference_nmea: Path, query_offset_s: float,
 @click.argument("paths", nargs=-1, required=True, type=_FILE)
 @click.option("--recording", "recordings", multiple=True, type=_FILE,
               help="Recording of each landmark file, in the same order (repeat).")
-@click.option("--max-speed-ratio", type=float, default=3.0, show_default=True,
+@click.option("--max-speed-ratio", type=click.FloatRange(min=1), default=3.0, show_default=True,
               help="Flag intervals whose implied speed ratio exceeds this.")
 @click.option("--allow-unmatched", is_flag=True, help="Landmarks in one file only are warnings.")
 @click.option("--strict", is_flag=True, help="Fail on warnings too.")
@@ -282,9 +299,10 @@ def check_cmd(paths: tuple[Path, ...], recordings: tuple[Path, ...], max_speed_r
 @click.option("--reference-first-fix-us", type=int,
               help="Instead of the offset: recording time of the log's first epoch, µs.")
 @click.option("--date", type=_DATE, help="UTC date for logs without RMC sentences.")
-@click.option("--max-gap-s", type=float, default=5.0, show_default=True,
+@click.option("--max-gap-s", type=click.FloatRange(min=0), default=5.0, show_default=True,
               help="Skip A's places farther than this from any place of B, s.")
-@click.option("--plot", type=_OUT, help="Save a PNG of both mappings and the disagreement.")
+@click.option("--plot", type=_OUT, callback=_plot_path,
+              help="Save a PNG of both mappings and the disagreement.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def compare_cmd(a: Path, b: Path, reference_nmea: Path | None, reference_offset_s: float,
                 reference_first_fix_us: int | None, date: _dt.datetime | None,
@@ -327,8 +345,11 @@ def compare_cmd(a: Path, b: Path, reference_nmea: Path | None, reference_offset_
 @click.option("--date", type=_DATE, help="UTC date for logs without RMC sentences.")
 @click.option("--signals", default=",".join(SIGNALS), show_default=True,
               help="Comma-separated signals to use.")
-@click.option("--bin-s", type=float, default=StationaryParams.bin_s, show_default=True)
-@click.option("--min-duration-s", type=float, default=StationaryParams.min_duration_s,
+@click.option("--bin-s", type=click.FloatRange(min=0, min_open=True),
+              default=StationaryParams.bin_s, show_default=True,
+              help="Bin length of the signals, s.")
+@click.option("--min-duration-s", type=click.FloatRange(min=0),
+              default=StationaryParams.min_duration_s,
               show_default=True, help="Shortest stop reported, s.")
 @click.option("--json", "as_json", is_flag=True, help="Print periods and per-signal statistics.")
 def stationary_cmd(recording: Path, nmea: Path | None, gps_offset_s: float,

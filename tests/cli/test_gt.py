@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -241,3 +242,31 @@ def test_a_table_and_a_landmark_file_are_told_apart(work: Path, tmp_path: Path,
         f"error: {landmarks} is a landmark file, not a ground-truth table; make one with "
         "`evpr-dataset gt interpolate --query Q.landmarks.csv --reference R.landmarks.csv "
         "-o gt.csv`")
+
+
+@pytest.mark.parametrize(("args", "option"), [
+    (["interpolate", "--query", "{q}", "--reference", "{r}", "-o", "{out}", "--dt-s", "0"],
+     "--dt-s"),
+    (["from-gps", "--query", "{qn}", "--reference", "{rn}", "-o", "{out}", "--window-fixes",
+      "0"], "--window-fixes"),
+    (["from-gps", "--query", "{qn}", "--reference", "{rn}", "-o", "{out}",
+      "--initial-fraction", "3"], "--initial-fraction"),
+    (["from-gps", "--query", "{qn}", "--reference", "{rn}", "-o", "{out}", "--max-dist-m",
+      "-1"], "--max-dist-m"),
+    (["stationary", "{qm}", "--bin-s", "0"], "--bin-s"),
+    (["stationary", "{qm}", "--min-duration-s", "-1"], "--min-duration-s"),
+    (["check", "{q}", "{r}", "--max-speed-ratio", "0.5"], "--max-speed-ratio"),
+    (["compare", "{q}", "{r}", "--max-gap-s", "-1"], "--max-gap-s"),
+    (["compare", "{q}", "{r}", "--plot", "{out}.out"], "--plot"),
+])
+def test_out_of_range_options_are_named_as_options(work: Path, tmp_path: Path,
+                                                   args: list[str], option: str) -> None:
+    names = {"q": work / "q.landmarks.csv", "r": work / "r.landmarks.csv",
+             "qn": work / "q.nmea", "rn": work / "r.nmea", "qm": work / "q.mcap",
+             "out": tmp_path / "gt.csv"}
+    result = run("gt", *(a.format(**names) for a in args))
+    assert result.exit_code == 2, result.output  # a usage error, like other bad option values
+    assert f"Invalid value for '{option}'" in result.output
+    assert "Traceback" not in result.output
+    assert not re.search(r"\b[a-z]+_[a-z_]+ ?=", result.output), result.output  # no dt_s=
+    assert not (tmp_path / "gt.csv").exists()

@@ -377,9 +377,13 @@ def read_hot_pixels(
         except ValueError:
             values = []
         if len(values) != 2 or not all(v.is_integer() and v >= 0 for v in values):
+            got = raw.strip()
+            if "\ufffd" in got or not got.isprintable():  # never echo binary data
+                raise CleaningError(f"{src} is not a text file (line {lineno} holds non-text "
+                                    "bytes); a hot-pixel list holds 'x, y' per line")
             raise CleaningError(
                 f"{src}:{lineno}: expected 'x, y' (two non-negative whole pixel numbers), "
-                f"got {raw.strip()!r}"
+                f"got {got if len(got) <= 40 else got[:37] + '...'!r}"
             )
         x, y = int(values[0]), int(values[1])
         if size is not None and (x >= size[0] or y >= size[1]):

@@ -51,3 +51,22 @@ def test_access_denied_names_no_serial_nobody_gave(tmp_path: Path) -> None:
     line = _record_error(tmp_path, "--device", "mock://00000391?scene=bars&access_denied=1")
     assert line.startswith("error: serial '00000391' may be on a camera that could not be "
                            "read (serials read: none): no permission"), line
+
+
+def test_a_binary_hot_pixel_list_is_not_echoed(tmp_path: Path) -> None:
+    import numpy as np
+
+    from tests.importers.test_exporters import _recording
+
+    src = tmp_path / "in.mcap"
+    _recording(src, n=200, frames=False)
+    hot = tmp_path / "hot.txt"
+    hot.write_bytes(b"1, 2\n" + np.random.default_rng(3).bytes(2000))
+    result = CliRunner().invoke(cli, ["clean", str(src), str(tmp_path / "out.mcap"),
+                                      "--hot-pixels-file", str(hot)])
+    assert result.exit_code == 1, result.output
+    assert result.stderr.startswith(f"error: {hot} is not a text file (line ")
+    assert result.stderr.endswith("holds non-text bytes); a hot-pixel list holds 'x, y' per "
+                                  "line\n")
+    assert result.stderr[:-1].isprintable()  # one line, no bytes of the file
+    assert not (tmp_path / "out.mcap").exists()

@@ -23,6 +23,17 @@ def _sensor_size(ctx: click.Context, param: click.Parameter, value: str | None) 
         raise click.BadParameter(str(exc)) from None
 
 
+_MAX_T0_US = 2**62
+"""Largest --t0-us: far past any real date, yet the sum with the file's times fits int64."""
+
+
+def _t0_us(ctx: click.Context, param: click.Parameter, value: int | None) -> int | None:
+    if value is not None and abs(value) > _MAX_T0_US:
+        raise click.BadParameter(f"{value} µs is beyond any date; give µs since the Unix "
+                                 "epoch, e.g. 1700000000000000 (2023-11-14)")
+    return value
+
+
 def _common(func: F) -> F:
     """Options every import command takes."""
     for option in reversed([
@@ -203,7 +214,7 @@ def aedat4_cmd(source: Path, target: Path, sensor_size: Any, events_stream: str 
 @click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--sensor-size", callback=_sensor_size, metavar="WxH",
               help="Sensor size in pixels (needed when the file has no 'W H' header).")
-@click.option("--t0-us", type=int,
+@click.option("--t0-us", type=int, callback=_t0_us,
               help="Absolute start (µs since the Unix epoch) added to relative times; "
               "0 keeps them as they are.")
 @_common

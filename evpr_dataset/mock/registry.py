@@ -54,7 +54,10 @@ class SceneOptions:
         return self._left.pop(key, None)
 
     def _bad(self, key: str, raw: str, what: str) -> MockError:
-        return MockError(f"scene {self.scene!r}: option {key}={raw!r} is not {what}")
+        # The device options of a mock:// URL are read under the name "mock://".
+        where = (f"{self.scene} URL" if self.scene.endswith("://")
+                 else f"scene {self.scene!r}")
+        return MockError(f"{where}: option {key}={raw!r} is not {what}")
 
     def get_float(self, key: str, default: float, *, unit: str = "", minimum: float | None = None,
               maximum: float | None = None) -> float:

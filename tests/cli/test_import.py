@@ -176,3 +176,13 @@ def test_junk_inputs_get_one_short_line(tmp_path: Path, kind: str, name: str, co
     # The file's bytes are never echoed: short, printable, no escapes.
     assert len(line) < 200 + len(str(src)) and line.isprintable() and "\\x" not in line, line
     assert not out.exists()
+
+
+def test_a_t0_beyond_any_date_is_a_usage_error(tmp_path: Path) -> None:
+    src = tmp_path / "rel.txt"
+    src.write_text("346 260\n0.5 1 2 1\n")
+    result = CliRunner().invoke(cli, ["import", "text", str(src), str(tmp_path / "o.mcap"),
+                                      "--t0-us", "99999999999999999999"])
+    assert result.exit_code == 2, result.output  # was an OverflowError traceback
+    assert "Invalid value for '--t0-us'" in result.output and "beyond any date" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "o.mcap").exists()

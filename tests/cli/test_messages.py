@@ -70,3 +70,10 @@ def test_a_binary_hot_pixel_list_is_not_echoed(tmp_path: Path) -> None:
                                   "line\n")
     assert result.stderr[:-1].isprintable()  # one line, no bytes of the file
     assert not (tmp_path / "out.mcap").exists()
+
+
+def test_a_bad_device_option_names_the_url_not_a_scene(tmp_path: Path) -> None:
+    line = _record_error(tmp_path, "--device", "mock://?scene=bars&seed=x")
+    assert line == "error: mock:// URL: option seed='x' is not an integer"
+    line = _record_error(tmp_path, "--device", "mock://?scene=bars&rate=-1")
+    assert line.startswith("error: scene 'bars': option rate='-1' is not in [0, ")

@@ -107,8 +107,8 @@ def test_simulated_landmarks() -> None:
 
 def test_existing_output_is_not_touched(tmp_path: Path) -> None:
     (tmp_path / "gt.csv").write_text("mine\n")
-    with pytest.raises(DemoError, match=r"already holds demo output \(gt.csv\); pass "
-                                        "--overwrite"):
+    with pytest.raises(DemoError, match=r"already holds demo output \(gt.csv\); choose "
+                                        "another out_dir or pass overwrite=True"):
         run_demo(DemoOptions(out_dir=tmp_path))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gt.csv"]
     assert (tmp_path / "gt.csv").read_text() == "mine\n"

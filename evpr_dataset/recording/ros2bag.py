@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from evpr_dataset.errors import RecordingError
+from evpr_dataset.errors import RecordingError, RecordingExistsError
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording.mcap_writer import copy_with_metadata
 from evpr_dataset.recording.reader import RecordingReader
@@ -32,7 +32,8 @@ def export_ros2_bag(
     src = Path(recording)
     out = Path(directory)
     if out.exists() and any(out.iterdir()) and not overwrite:
-        raise RecordingError(f"{out} exists and is not empty; choose another directory")
+        raise RecordingExistsError(out, state="exists and is not empty",
+                                   instead="choose another folder")
     with RecordingReader(src) as reader:
         if not reader.complete:
             raise RecordingError(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -181,7 +182,8 @@ def test_compare(work: Path, tmp_path: Path) -> None:
                                 "--json").output)
     assert with_track["worst_s"] == 0.0 and with_track["worst_m"] == 0.0
     assert_one_line_error(run("gt", "compare", str(lm), str(work / "q.landmarks.csv")),
-                          "unknown header key 'traverse'")
+                          f"{work / 'q.landmarks.csv'} is a landmark file, not a ground-truth "
+                          "table")
 
 
 def test_stationary(work: Path) -> None:
@@ -217,3 +219,54 @@ def test_the_guide_example_pair(tmp_path: Path) -> None:
     assert len(gt) == 162 and gt.from_landmark[0] == "L000" and gt.to_landmark[-1] == "L008"
     check = run("gt", "check", str(q), str(r), "--allow-unmatched")
     assert check.exit_code == 0 and "0 error(s)" in check.output
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".json"])
+def test_a_table_and_a_landmark_file_are_told_apart(work: Path, tmp_path: Path,
+                                                    suffix: str) -> None:
+    table = tmp_path / f"gt{suffix}"
+    made = run("gt", "interpolate", "--query", str(work / "q.landmarks.csv"),
+               "--reference", str(work / "r.landmarks.csv"), "-o", str(table))
+    assert made.exit_code == 0, made.output
+    landmarks = tmp_path / f"q.landmarks{suffix}"
+    write_landmarks(read_landmarks(work / "q.landmarks.csv"), landmarks)
+    # A table where landmarks are expected ...
+    assert_one_line_error(
+        run("gt", "interpolate", "--query", str(table), "--reference",
+            str(work / "r.landmarks.csv"), "-o", str(tmp_path / "out.csv")),
+        f"error: {table}: this is a ground-truth table, not a landmark file; make a landmark "
+        "file with `evpr-dataset gt template RECORDING.mcap -o FILE`")
+    # ... and a landmark file where a table is expected.
+    assert_one_line_error(
+        run("gt", "compare", str(landmarks), str(table)),
+        f"error: {landmarks} is a landmark file, not a ground-truth table; make one with "
+        "`evpr-dataset gt interpolate --query Q.landmarks.csv --reference R.landmarks.csv "
+        "-o gt.csv`")
+
+
+@pytest.mark.parametrize(("args", "option"), [
+    (["interpolate", "--query", "{q}", "--reference", "{r}", "-o", "{out}", "--dt-s", "0"],
+     "--dt-s"),
+    (["from-gps", "--query", "{qn}", "--reference", "{rn}", "-o", "{out}", "--window-fixes",
+      "0"], "--window-fixes"),
+    (["from-gps", "--query", "{qn}", "--reference", "{rn}", "-o", "{out}",
+      "--initial-fraction", "3"], "--initial-fraction"),
+    (["from-gps", "--query", "{qn}", "--reference", "{rn}", "-o", "{out}", "--max-dist-m",
+      "-1"], "--max-dist-m"),
+    (["stationary", "{qm}", "--bin-s", "0"], "--bin-s"),
+    (["stationary", "{qm}", "--min-duration-s", "-1"], "--min-duration-s"),
+    (["check", "{q}", "{r}", "--max-speed-ratio", "0.5"], "--max-speed-ratio"),
+    (["compare", "{q}", "{r}", "--max-gap-s", "-1"], "--max-gap-s"),
+    (["compare", "{q}", "{r}", "--plot", "{out}.out"], "--plot"),
+])
+def test_out_of_range_options_are_named_as_options(work: Path, tmp_path: Path,
+                                                   args: list[str], option: str) -> None:
+    names = {"q": work / "q.landmarks.csv", "r": work / "r.landmarks.csv",
+             "qn": work / "q.nmea", "rn": work / "r.nmea", "qm": work / "q.mcap",
+             "out": tmp_path / "gt.csv"}
+    result = run("gt", *(a.format(**names) for a in args))
+    assert result.exit_code == 2, result.output  # a usage error, like other bad option values
+    assert f"Invalid value for '{option}'" in result.output
+    assert "Traceback" not in result.output
+    assert not re.search(r"\b[a-z]+_[a-z_]+ ?=", result.output), result.output  # no dt_s=
+    assert not (tmp_path / "gt.csv").exists()

@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "evpr_dataset"
 
 # Which package areas may import which (DESIGN §2); base modules are importable by all.
-BASE = {"events", "samples", "errors", "_version", "runtime"}
+BASE = {"events", "samples", "errors", "_version", "runtime", "atomic", "progress"}
 ALLOWED: dict[str, set[str]] = {
     "recording": set(),
     "davis": set(),

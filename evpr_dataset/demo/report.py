@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from evpr_dataset._version import __version__
+from evpr_dataset.atomic import atomic_write_text
 from evpr_dataset.vpr.evaluate import EvalResult, PairResult, finite_or_none
 from evpr_dataset.vpr.report import ReportFiles, pair_table, text_table
 
@@ -117,9 +118,7 @@ def _md_table(rows: Sequence[Sequence[str]]) -> str:
 
 
 def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
 
 
 def _rel(path: Path, base: Path) -> str:

@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import os
 import re
-import tempfile
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import jsonschema
 
+from evpr_dataset.atomic import atomic_write_text as _write_and_rename
 from evpr_dataset.errors import AnnotationError
 
 LANDMARKS_SCHEMA = "landmarks.schema.json"
@@ -27,32 +26,17 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` to ``path`` so that readers see the old file or the new one, never half.
 
     The text goes to a temporary file in the same folder, is flushed to disk and then
-    renamed over ``path`` (an atomic rename on POSIX and Windows).
+    renamed over ``path`` (an atomic rename on POSIX and Windows); the file gets the mode
+    any other new file gets (see :mod:`evpr_dataset.atomic`).
     """
     target = Path(path)
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise AnnotationError(f"cannot write {target}: folder {folder} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            # mkstemp creates 0600 files; give the result the mode any other new file gets.
-            umask = os.umask(0)
-            os.umask(umask)
-            os.fchmod(fh.fileno(), 0o666 & ~umask)
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
+        return _write_and_rename(target, text, newline="")
     except OSError as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
         raise AnnotationError(f"cannot write {target}: {exc.strerror or exc}") from exc
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return target
 
 
 def read_text(path: str | os.PathLike[str], what: str) -> str:

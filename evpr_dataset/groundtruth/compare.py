@@ -152,16 +152,14 @@ def compare_ground_truth(
     )
 
 
-def plot_comparison(cmp: Comparison, path: str | os.PathLike[str], *,
-                    labels: tuple[str, str] = ("A", "B")) -> Path:
-    """Save a PNG: both mappings over query time, and the disagreement (s, and m if known)."""
+def comparison_figure(cmp: Comparison, *, labels: tuple[str, str] = ("A", "B")) -> Any:
+    """Draw :func:`plot_comparison`'s figure (a matplotlib ``Figure`` on an Agg canvas)."""
     # The object-oriented API with an explicit Agg canvas leaves pyplot's global state alone.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     if len(cmp) == 0:
         raise AnnotationError("nothing to plot: the tables share no query time range")
-    p = Path(path)
     fig = Figure(figsize=(9, 6.5), layout="constrained")
     FigureCanvasAgg(fig)
     top, bottom = fig.subplots(2, 1, sharex=True)
@@ -172,17 +170,33 @@ def plot_comparison(cmp: Comparison, path: str | os.PathLike[str], *,
     top.set_ylabel("reference time (s)")
     top.legend(loc="upper left")
     top.set_title("ground-truth comparison")
-    bottom.plot(tq, np.abs(cmp.diff_s), color="C3", lw=1.0, label="|Δ| s")
+    abs_s = np.abs(cmp.diff_s)
+    bottom.plot(tq, abs_s, color="C3", lw=1.0, label="|Δ| s")
     bottom.set_ylabel("disagreement (s)")
     bottom.set_xlabel("query time since first compared place (s)")
-    worst = int(np.argmax(np.abs(cmp.diff_s)))
-    bottom.annotate(f"worst {abs(cmp.diff_s[worst]):.2f} s (place {int(cmp.place[worst])})",
-                    (tq[worst], abs(cmp.diff_s[worst])), textcoords="offset points",
-                    xytext=(5, 5), fontsize=8)
+    worst = int(np.argmax(abs_s))
+    bottom.plot(tq[worst], abs_s[worst], "o", color="C3", ms=4)
+    # The label goes above the point, towards the middle of the plot, and the axes leave
+    # room above the curve for it: placed to the right of a worst place at the end, it ran
+    # across the frame and off the figure.
+    left = bool(tq[worst] > (tq[0] + tq[-1]) / 2)
+    bottom.annotate(f"worst {abs_s[worst]:.2f} s (place {int(cmp.place[worst])})",
+                    (tq[worst], abs_s[worst]), textcoords="offset points",
+                    xytext=(-6 if left else 6, 6), ha="right" if left else "left",
+                    va="bottom", fontsize=8)
+    bottom.set_ylim(0, float(abs_s[worst]) * 1.35 or 1.0)  # headroom under the label
     if cmp.diff_m is not None and np.isfinite(cmp.diff_m).any():
         twin = bottom.twinx()
         twin.plot(tq, cmp.diff_m, color="C2", lw=0.8, alpha=0.7, label="m")
         twin.set_ylabel("disagreement (m)", color="C2")
+    return fig
+
+
+def plot_comparison(cmp: Comparison, path: str | os.PathLike[str], *,
+                    labels: tuple[str, str] = ("A", "B")) -> Path:
+    """Save a PNG: both mappings over query time, and the disagreement (s, and m if known)."""
+    fig = comparison_figure(cmp, labels=labels)
+    p = Path(path)
     try:
         fig.savefig(p, dpi=110)
     except OSError as exc:

@@ -19,6 +19,8 @@ from evpr_dataset.groundtruth import (
     parse_nmea,
     plot_comparison,
 )
+from evpr_dataset.groundtruth.compare import Comparison, comparison_figure
+from tests.figures import inside, outside_the_figure
 from tests.groundtruth.helpers import T0_US, drive, landmark_file, nmea_log
 
 R0_US = T0_US + 86_400_000_000
@@ -89,3 +91,32 @@ def test_plot(tmp_path: Path) -> None:
     path = plot_comparison(compare_ground_truth(landmarks, gps), tmp_path / "cmp.png",
                            labels=("landmarks", "gps"))
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+
+
+def _comparison(diff_s: list[float], *, metres: bool) -> Comparison:
+    n = len(diff_s)
+    q = T0_US + np.arange(n, dtype=np.int64) * 1_000_000
+    a = q + 5_000_000
+    d = np.asarray(diff_s)
+    return Comparison(
+        place=np.arange(n, dtype=np.int64), query_t_us=q, reference_a_us=a,
+        reference_b_us=a - np.round(d * 1e6).astype(np.int64), diff_s=d,
+        diff_m=np.abs(d) * 12.0 if metres else None,
+        from_landmark=np.array(["L000"] * n), to_landmark=np.array(["L001"] * n),
+        places_a=n, places_b=n)
+
+
+@pytest.mark.parametrize("worst", [0, 6, 12])
+@pytest.mark.parametrize("metres", [False, True])
+def test_plot_labels_lie_inside_the_figure(worst: int, metres: bool) -> None:
+    diff = [0.05, 0.03, 0.01, 0.04, 0.02, 0.05, 0.16, 0.1, 0.13, 0.1, 0.09, 0.08, 0.06]
+    diff[worst] = 0.4  # the worst place first, in the middle, last
+    fig = comparison_figure(_comparison(diff, metres=metres),
+                            labels=("landmarks", "simulator truth"))
+    assert outside_the_figure(fig) == []
+    renderer = fig.canvas.get_renderer()
+    bottom = fig.axes[1]
+    (label,) = bottom.texts
+    assert label.get_text() == f"worst 0.40 s (place {worst})"
+    # within its own axes: not across the frame into the plot above, nor off the side
+    assert inside(label.get_window_extent(renderer), bottom.get_window_extent(renderer))

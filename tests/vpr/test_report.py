@@ -2,6 +2,8 @@ from __future__ import annotations
 
 import copy
 import json
+import os
+import stat
 from pathlib import Path
 
 import jsonschema
@@ -18,14 +20,19 @@ from evpr_dataset.vpr.evaluate import (
 )
 from evpr_dataset.vpr.report import (
     CONVENTIONS,
+    bars_figure,
     build_report,
+    matrices_figure,
     pair_table,
+    pr_figure,
     report_schema,
     summary_table,
     text_table,
+    tolerance_figure,
     validate_report,
     write_report,
 )
+from tests.figures import outside_the_figure
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -130,6 +137,30 @@ def test_write_report_without_plots(tmp_path: Path) -> None:
     assert json.loads(files.json.read_text())["files"]["plots"] == []
 
 
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o077])
+def test_report_files_follow_the_umask(tmp_path: Path, umask: int) -> None:
+    old = os.umask(umask)
+    try:
+        files = write_report(_result(1), tmp_path / "out", plots=False)
+        plain = tmp_path / "plain.txt"
+        plain.write_text("x")
+    finally:
+        os.umask(old)
+    expected = 0o666 & ~umask
+    assert stat.S_IMODE(plain.stat().st_mode) == expected  # what any new file gets
+    for path in (files.json, files.markdown):
+        assert stat.S_IMODE(path.stat().st_mode) == expected, path.name
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["report.json", "report.md"]
+
+
+def test_a_report_that_cannot_be_written_is_one_error(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    (out / "report.json").mkdir(parents=True)  # a folder where the report goes
+    with pytest.raises(EvalError, match=r"cannot write .*report\.json"):
+        write_report(_result(1), out, plots=False)
+    assert sorted(p.name for p in out.iterdir()) == ["report.json"]  # no temporary left
+
+
 def test_tables() -> None:
     res = _result(1)
     rows = pair_table(res.pairs[0], (1, 5), 1)
@@ -140,3 +171,60 @@ def test_tables() -> None:
     s = summary_table(res.summary)
     assert s[0][2] == "P@100R 2020"
     assert "±" in s[1][2]
+
+
+@pytest.mark.parametrize("n_pairs", [1, 3])
+def test_plots_keep_legends_and_labels_inside_the_figure(n_pairs: int) -> None:
+    res = _result(n_pairs)
+    figures = {"bars": bars_figure(res.pairs)}
+    for p in res.pairs[:1]:
+        figures |= {"matrices": matrices_figure(p, metric="cosine"),
+                    "tolerance": tolerance_figure(p), "pr": pr_figure(p)}
+    for name, fig in figures.items():
+        assert outside_the_figure(fig) == [], name
+    (legend,) = figures["bars"].legends
+    assert [t.get_text() for t in legend.get_texts()] == [
+        "best individual", "ensemble (mean)", "APS frames", "ensemble + APS"]
+
+
+def _luminance(rgb: np.ndarray) -> np.ndarray:
+    c = np.asarray(rgb, dtype=np.float64)[..., :3]
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    out: np.ndarray = lin @ np.array([0.2126, 0.7152, 0.0722])
+    return out
+
+
+def _contrast(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    la, lb = _luminance(a), _luminance(b)
+    out: np.ndarray = (np.maximum(la, lb) + 0.05) / (np.minimum(la, lb) + 0.05)
+    return out
+
+
+def test_matrix_markers_stand_out_on_every_colour_and_each_panel_has_a_colour_bar() -> None:
+    from matplotlib import colormaps
+    from matplotlib.colors import to_rgba
+    from matplotlib.image import AxesImage
+
+    p = _result(1).pairs[0]
+    fig = matrices_figure(p, metric="cosine")
+    fig.canvas.draw()
+    cmap = colormaps["viridis"](np.linspace(0, 1, 256))
+    panels = [ax for ax in fig.axes if any(isinstance(a, AxesImage) for a in ax.images)
+              and ax.get_label() != "<colorbar>"]
+    bars = [ax for ax in fig.axes if ax.get_label() == "<colorbar>"]
+    assert len(panels) == 12 and len(bars) == len(panels)
+    labels = {ax.get_ylabel() for ax in bars}
+    assert "cosine distance" in labels and "mean of cosine distances" in labels
+    assert all("distance" in x or "votes" in x for x in labels)
+    for ax in panels:
+        marks = {c.get_label(): c for c in ax.collections}
+        for name in ("correct best match", "wrong best match"):
+            mark = marks[name]
+            colours = [mark.get_facecolor()[0]]
+            if mark.get_linewidths()[0] > 0:
+                colours.append(mark.get_edgecolor()[0])
+            colours += [to_rgba(e._gc["foreground"]) for e in mark.get_path_effects() or []
+                        if "foreground" in getattr(e, "_gc", {})]  # halos
+            # WCAG: 3:1 makes a graphic object distinguishable from what is behind it
+            seen = np.max([_contrast(np.asarray(c), cmap) for c in colours], axis=0)
+            assert seen.min() >= 3.0, (name, seen.min())

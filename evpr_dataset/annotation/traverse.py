@@ -19,10 +19,10 @@ from typing import Any
 import cv2
 import numpy as np
 import numpy.typing as npt
-from tqdm import tqdm
 
 from evpr_dataset.errors import AnnotationError, RecordingError
 from evpr_dataset.events import EventArray, SensorSize
+from evpr_dataset.progress import Progress
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.samples import Frame
 
@@ -166,7 +166,8 @@ class Traverse:
         path: the recording (``.mcap``).
         role: ``"query"`` or ``"reference"`` (used in messages).
         window_us: span of events drawn around the current time when there are no frames.
-        progress: progress bar while indexing (None: only on a terminal).
+        progress: progress while indexing (False: none; otherwise a bar on a terminal, a
+            line now and then elsewhere: :mod:`evpr_dataset.progress`).
 
     Raises:
         AnnotationError: the recording cannot be read, or has neither frames nor events.
@@ -205,9 +206,8 @@ class Traverse:
             self.start_us = int(summary.start_us)
             self.end_us = int(summary.end_us)
             self.event_count = int(summary.events)
-            disable = None if progress is None else not progress
-            self.frame_times = self._index_frames(summary.frames, disable)
-            self.timeline = self._index_events(disable)
+            self.frame_times = self._index_frames(summary.frames, progress)
+            self.timeline = self._index_events(progress)
             self.sensor_size: SensorSize = self._reader.sensor_size
             self.frame_shape = self._first_frame_shape()
         except RecordingError as exc:
@@ -219,12 +219,12 @@ class Traverse:
 
     # --- indexing -------------------------------------------------------------------
 
-    def _index_frames(self, count: int, disable: bool | None) -> npt.NDArray[np.int64]:
+    def _index_frames(self, count: int, progress: bool | None) -> npt.NDArray[np.int64]:
         if count == 0:
             return np.empty(0, dtype=np.int64)
         times: list[int] = []
-        with tqdm(total=count, desc=f"frames {self.path.name}", unit="frame",
-                  disable=disable, leave=False) as bar:
+        with Progress(f"indexing the {self.role}'s frames ({self.path.name})", total=count,
+                      unit="frames", enabled=progress) as bar:
             for frame in self._reader.iter_frames():
                 times.append(frame.t_us)
                 bar.update(1)
@@ -232,14 +232,15 @@ class Traverse:
         out.sort(kind="stable")
         return out
 
-    def _index_events(self, disable: bool | None) -> Timeline:
+    def _index_events(self, progress: bool | None) -> Timeline:
         span = self.end_us - self.start_us + 1
         bin_us = _bin_width_us(span)
         n_bins = -(-span // bin_us)
         counts = np.zeros(n_bins, dtype=np.int64)
         if self.event_count:
-            with tqdm(total=self.event_count, desc=f"events {self.path.name}", unit="ev",
-                      unit_scale=True, disable=disable, leave=False) as bar:
+            with Progress(f"indexing the {self.role}'s events ({self.path.name})",
+                          total=self.event_count, unit="ev", unit_scale=True,
+                          enabled=progress) as bar:
                 for batch in self._reader.iter_events(batch_us=max(bin_us, 1_000_000)):
                     idx = (batch["t"] - self.start_us) // bin_us
                     np.clip(idx, 0, n_bins - 1, out=idx)

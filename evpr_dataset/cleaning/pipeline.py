@@ -31,7 +31,6 @@ from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
-from tqdm import tqdm
 
 from evpr_dataset._version import __version__
 from evpr_dataset.cleaning._common import (
@@ -71,6 +70,7 @@ from evpr_dataset.events import (
     join_events,
     validate_events,
 )
+from evpr_dataset.progress import track
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording.messages import libcaer_data, libcaer_events
@@ -613,12 +613,9 @@ def _progress(
     items: Iterable[_T], total: int, desc: str, enabled: bool | None,
     size: Callable[[_T], int],
 ) -> Iterator[_T]:
-    """Yield the items, showing a progress bar of their ``size`` (events) on a terminal."""
-    with tqdm(total=total, desc=desc, unit="ev", unit_scale=True, leave=False,
-              disable=None if enabled is None else not enabled) as bar:
-        for item in items:
-            bar.update(size(item))
-            yield item
+    """Yield the items, counting their ``size`` (events) as progress."""
+    return track(items, desc, total=total, unit="ev", unit_scale=True, enabled=enabled,
+                 size=size)
 
 
 def _scan_recording(
@@ -632,9 +629,10 @@ def _scan_recording(
     active-pixel burst rule needs the events themselves and takes the general path.
     """
     size = reader.sensor_size
+    pass_1 = f"pass 1/2 over {reader.path.name} (statistics)"
     if opts.bursts and opts.burst_rule.active_fraction is not None:
         batches = reader.iter_events(batch_us=batch_us)
-        return scan(_progress(batches, total, "pass 1/2", progress, len), size, opts,
+        return scan(_progress(batches, total, pass_1, progress, len), size, opts,
                     hot_pixels=hot_pixels)
     counter = PixelCounter(size)
     bin_us = opts.burst_bin_us
@@ -659,7 +657,7 @@ def _scan_recording(
     first: int | None = None
     last: int | None = None
     chunks = reader.map_event_chunks(count)
-    for t_first, t_last, size_n, counts, bins in _progress(chunks, total, "pass 1/2",
+    for t_first, t_last, size_n, counts, bins in _progress(chunks, total, pass_1,
                                                            progress, lambda c: c[2]):
         counter.add_counts(counts)
         if bursts is not None and bins is not None:
@@ -694,7 +692,8 @@ def clean_recording(
         report_dir: also write the report there (see :func:`write_report`).
         overwrite: replace ``target`` if it exists.
         batch_us: length of the batches read, µs (bounds memory).
-        progress: show progress bars (None: on a terminal only).
+        progress: show progress (False: none; otherwise a bar on a terminal, a line now
+            and then elsewhere: :mod:`evpr_dataset.progress`).
 
     """
     opts = options if options is not None else CleanOptions()
@@ -747,8 +746,8 @@ def clean_recording(
                 # checked each chunk's order and words, and pass 2 only drops events,
                 # so the writer need not check them again.
                 chunks = reader.map_event_chunks(cleaner.prepare)
-                for chunk in _progress(chunks, total, "pass 2/2", progress,
-                                       lambda c: c.size):
+                for chunk in _progress(chunks, total, f"pass 2/2 over {src.name} (writing)",
+                                       progress, lambda c: c.size):
                     for kept_t, kept_data in cleaner.push_prepared(chunk):
                         writer.write_event_words(kept_t, kept_data, words_checked=True)
                 for kept_t, kept_data in cleaner.finish_words():

@@ -15,6 +15,7 @@ from evpr_dataset.demo import (
     DemoOptions,
     run_demo,
 )
+from evpr_dataset.progress import configure as configure_progress
 
 
 def _conditions(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str, str]:
@@ -74,6 +75,8 @@ def demo(out_dir: Path, route_m: float | None, seed: int, quick: bool,
     def log(line: str) -> None:
         click.echo(line, err=True)
 
+    if quiet:
+        configure_progress(enabled=False)
     result = run_demo(options, log=None if quiet else log, progress=False if quiet else None)
     if as_json:
         click.echo(result.report_json.read_text(encoding="utf-8"), nl=False)

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from evpr_dataset.cli.unfinished import warn_if_unfinished
+from evpr_dataset.progress import configure as configure_progress
 from evpr_dataset.vpr.evaluate import evaluate, load_config
 from evpr_dataset.vpr.report import pair_table, summary_table, text_table, write_report
 
@@ -25,7 +26,7 @@ _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
 @click.option("--cache-dir", type=click.Path(file_okay=False, path_type=Path),
               help="Cache descriptors here (overrides the configuration's cache_dir).")
 @click.option("--no-plots", is_flag=True, help="Skip the plots.")
-@click.option("--quiet", is_flag=True, help="No progress bars.")
+@click.option("--quiet", is_flag=True, help="No progress bars or progress lines.")
 @click.option("--json", "as_json", is_flag=True, help="Print report.json instead of tables.")
 def eval_cmd(
     reference: Path | None, query: Path | None, gt: Path | None, config_path: Path | None,
@@ -45,7 +46,10 @@ def eval_cmd(
     config = load_config(config_path, extra_pairs=extra)
     if cache_dir is not None:
         config = dataclasses.replace(config, cache_dir=cache_dir)
-    result = evaluate(config, progress=not quiet and not as_json)
+    shown = not quiet and not as_json
+    if not shown:
+        configure_progress(enabled=False)  # reading recordings too, not only describing
+    result = evaluate(config, progress=shown)
     files = write_report(result, out, plots=not no_plots)
     warn_if_unfinished(path for p in config.pairs for path in (p.reference, p.query))
     if as_json:

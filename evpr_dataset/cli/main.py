@@ -11,6 +11,8 @@ import click
 
 from evpr_dataset._version import __version__
 from evpr_dataset.errors import EvprError
+from evpr_dataset.progress import DEFAULT_INTERVAL_S
+from evpr_dataset.progress import settings as progress_settings
 from evpr_dataset.runtime import PROCESS_ENV, tune_for_streaming
 
 # Before any command imports numpy (nothing above does): libraries read these on loading.
@@ -96,7 +98,11 @@ class EvprGroup(click.Group):
 
 @click.group(cls=EvprGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="evpr-dataset")
-def cli() -> None:
+@click.option("--quiet", is_flag=True,
+              help="No progress on stderr (a bar on a terminal, elsewhere a line every "
+                   f"{DEFAULT_INTERVAL_S:g} s of long work).")
+@click.pass_context
+def cli(ctx: click.Context, quiet: bool) -> None:
     """Event-based visual place recognition with the iniVation DAVIS346.
 
     Record traverses into MCAP files, import existing datasets, clean them, build
@@ -104,6 +110,8 @@ def cli() -> None:
     """
     # Streaming commands churn megabyte buffers; keeping freed memory saves page faults.
     tune_for_streaming()
+    # Progress lines name the command; the settings are restored when the command ends.
+    ctx.with_resource(progress_settings(label=ctx.invoked_subcommand or "", enabled=not quiet))
 
 
 def main(argv: list[str] | None = None) -> None:

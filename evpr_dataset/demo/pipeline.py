@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -22,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from tqdm import tqdm
 
 import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
 from evpr_dataset.cleaning import CleanOptions, clean_recording
@@ -57,6 +55,7 @@ from evpr_dataset.groundtruth import (
     write_landmarks,
 )
 from evpr_dataset.mock.route_scene import register_route_scene
+from evpr_dataset.progress import Progress
 from evpr_dataset.recording import RecordingWriter
 from evpr_dataset.sim import CONDITIONS, Traverse, get_condition, make_route
 from evpr_dataset.sim import DEFAULT_ROUTE_M as SIM_DEFAULT_ROUTE_M
@@ -263,10 +262,6 @@ class DemoResult:
 # --- the stages ---------------------------------------------------------------------------
 
 
-def _show(progress: bool | None) -> bool:
-    return sys.stderr.isatty() if progress is None else progress
-
-
 def record_traverse(spec: TraverseSpec, path: Path, *, overwrite: bool = False,
                     progress: bool | None = None) -> Recorded:
     """Record ``spec`` from the mocked camera through the real driver, as ``record`` does.
@@ -280,12 +275,11 @@ def record_traverse(spec: TraverseSpec, path: Path, *, overwrite: bool = False,
     traverse = spec.traverse()
     config = DeviceConfig(exposure_us=get_condition(spec.condition).exposure_us)
     duration_s = traverse.duration_us / 1e6
-    with tqdm(total=round(duration_s, 1), desc=f"record {spec.name}", unit="s",
-              disable=not _show(progress), leave=False) as bar:
+    with Progress(f"recording {spec.name}", total=round(duration_s, 1), unit="s",
+                  enabled=progress) as bar:
 
         def on_status(s: CaptureStatus) -> None:
-            bar.n = round(min(s.elapsed_s, duration_s), 1)
-            bar.refresh()
+            bar.update_to(round(min(s.elapsed_s, duration_s), 1))
 
         with open_device(spec.url) as cam:
             cam.configure(config)
@@ -315,7 +309,7 @@ def clean_traverse(raw: Path, path: Path, report_dir: Path | None, *, overwrite:
                    progress: bool | None = None) -> dict[str, Any]:
     """Clean ``raw`` into ``path`` with the default rules (hot pixels, bursts); the summary."""
     result = clean_recording(raw, path, CleanOptions(), report_dir=report_dir,
-                             overwrite=overwrite, progress=_show(progress))
+                             overwrite=overwrite, progress=progress)
     return result.summary()
 
 
@@ -369,7 +363,7 @@ def build_ground_truth(
     recordings.  Returns the table and both traverses with the stops used.
     """
     loaded = [load_traverse(t.landmarks_path, recording=t.path, stationary="auto",
-                            progress=_show(progress)) for t in (query, reference)]
+                            progress=progress) for t in (query, reference)]
     gt, _ = landmark_ground_truth(loaded[0], loaded[1])
     write_ground_truth(gt, path)
     q, r = (dataclasses.replace(t, stationary=tuple(lt.stationary),
@@ -399,7 +393,7 @@ def run_benchmark(config_path: Path, out_dir: Path, *, plots: bool = True,
                   progress: bool | None = None) -> tuple[EvalResult, ReportFiles]:
     """Run ``eval`` on the configuration and write its report into ``out_dir``."""
     config = load_config(config_path)
-    result = evaluate(config, progress=_show(progress))
+    result = evaluate(config, progress=progress is not False)
     return result, write_report(result, out_dir, plots=plots)
 
 
@@ -440,7 +434,8 @@ def run_demo(options: DemoOptions | None = None, *, log: Log | None = None,
     """Run every stage (see the package docstring) and write the demo's report.
 
     ``log`` receives one line per stage and a summary line after it (None: silent);
-    ``progress`` shows progress bars (None: only when stderr is a terminal).
+    ``progress=False`` shows no progress; otherwise each stage shows a bar on a terminal
+    and a line now and then elsewhere (:mod:`evpr_dataset.progress`).
     """
     opts = options or DemoOptions()
     say: Log = log or (lambda _line: None)

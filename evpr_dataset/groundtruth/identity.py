@@ -16,9 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from evpr_dataset.errors import AnnotationError, RecordingError
+from evpr_dataset.progress import Progress
 from evpr_dataset.recording import RecordingReader
 
 _HASH_BLOCK = 8 << 20
@@ -88,16 +87,16 @@ class RecordingIdentity:
 
 
 def file_sha256(path: str | os.PathLike[str], *, progress: bool | None = None) -> str:
-    """SHA-256 hex digest of a file, read in 8 MiB blocks (a progress bar on a terminal).
+    """SHA-256 hex digest of a file, read in 8 MiB blocks.
 
-    ``progress=None`` shows the bar only when stderr is a terminal.
+    ``progress=False`` shows no progress; otherwise a bar on a terminal and a line now and
+    then elsewhere (:mod:`evpr_dataset.progress`).
     """
     p = Path(path)
     digest = hashlib.sha256()
     size = p.stat().st_size
-    disable = None if progress is None else not progress
-    with open(p, "rb") as fh, tqdm(total=size, unit="B", unit_scale=True, desc=f"sha256 {p.name}",
-                                   disable=disable, leave=False) as bar:
+    with open(p, "rb") as fh, Progress(f"sha256 {p.name}", total=size, unit="B",
+                                       unit_scale=True, enabled=progress) as bar:
         while block := fh.read(_HASH_BLOCK):
             digest.update(block)
             bar.update(len(block))
@@ -123,7 +122,7 @@ def recording_identity(
     Args:
         path: a recording (``.mcap``).
         with_hash: also compute the file's SHA-256 (reads the whole file once).
-        progress: progress bar while hashing (None: only on a terminal).
+        progress: progress while hashing (False: none; see :func:`file_sha256`).
 
     Raises:
         AnnotationError: the recording cannot be read or holds no messages.

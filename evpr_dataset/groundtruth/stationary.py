@@ -36,11 +36,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from tqdm import tqdm
 
 from evpr_dataset.errors import AnnotationError, RecordingError
 from evpr_dataset.groundtruth.landmarks import StationaryPeriod
 from evpr_dataset.groundtruth.nmea import GpsTrack
+from evpr_dataset.progress import Progress
 from evpr_dataset.recording import RecordingReader
 
 SIGNALS = ("events", "imu", "gps")
@@ -109,9 +109,8 @@ def _event_counts(reader: RecordingReader, start_us: int, n_bins: int, bin_us: i
                   progress: bool | None) -> npt.NDArray[np.int64]:
     counts = np.zeros(n_bins, dtype=np.int64)
     end_us = start_us + n_bins * bin_us
-    disable = None if progress is None else not progress
-    with tqdm(total=(end_us - start_us) / 1e6, unit="s", desc="event activity",
-              disable=disable, leave=False) as bar:
+    with Progress(f"event activity of {reader.path.name}", total=(end_us - start_us) / 1e6,
+                  unit="s", enabled=progress) as bar:
         done = start_us
         for batch in reader.iter_events(batch_us=1_000_000):
             idx = np.clip((batch["t"] - start_us) // bin_us, 0, n_bins - 1)
@@ -194,7 +193,8 @@ def detect_stationary(
         recording: a recording path or an open reader.
         gps: the traverse's GPS track on the recording clock, if any.
         params: thresholds; defaults to :class:`StationaryParams`.
-        progress: progress bar while streaming events (None: only on a terminal).
+        progress: progress while streaming events (False: none; otherwise a bar on a
+            terminal, a line now and then elsewhere: :mod:`evpr_dataset.progress`).
 
     Memory stays bounded: events are streamed in 1 s batches and only per-bin sums kept.
 

@@ -65,7 +65,8 @@ def load_traverse(
         gps: the traverse's GPS track (recording clock), used for stop detection.
         stationary: one of :data:`STATIONARY_MODES`.
         params: stop-detection thresholds.
-        progress: progress bars (None: only on a terminal).
+        progress: progress (False: none; otherwise a bar on a terminal, a line now and
+            then elsewhere: :mod:`evpr_dataset.progress`).
 
     """
     if stationary not in STATIONARY_MODES:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import sys
 import uuid
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -22,7 +21,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from tqdm import tqdm
 
 from evpr_dataset._version import __version__
 from evpr_dataset.errors import EvprError
@@ -33,6 +31,7 @@ from evpr_dataset.events import (
     first_step_back,
     join_events,
 )
+from evpr_dataset.progress import Progress
 
 UnsortedPolicy = Literal["error", "sort"]
 UNSORTED_POLICIES: tuple[str, ...] = ("error", "sort")
@@ -280,12 +279,12 @@ def staged_output(target: Path, *, overwrite: bool, is_dir: bool = False) -> Ite
         shutil.rmtree(stage, ignore_errors=True)
 
 
-def progress(total: int | None, desc: str, unit: str, *, enabled: bool) -> tqdm[Any]:
-    """Return a tqdm bar on stderr that shows only on a terminal (``enabled`` and a TTY)."""
-    return tqdm(
-        total=total, desc=desc, unit=unit, unit_scale=True, dynamic_ncols=True,
-        disable=None if enabled else True, file=sys.stderr, leave=False,
-    )
+def progress(total: int | None, desc: str, unit: str, *, enabled: bool) -> Progress:
+    """Return the progress of an import or export; shown only when ``enabled``.
+
+    Shown: a bar on a terminal, a line now and then elsewhere (:mod:`evpr_dataset.progress`).
+    """
+    return Progress(desc, total=total, unit=unit, unit_scale=True, enabled=enabled)
 
 
 def time_range(first: int | None, last: int | None, t: np.ndarray[Any, Any]) -> tuple[int, int]:

@@ -470,7 +470,7 @@ def import_ddd17(
         sort_window_us: with ``"sort"``, how late (µs) an event may arrive and be placed.
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` (and the CSV) if they exist.
-        show_progress: draw a progress bar on a terminal.
+        show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
 
     """
     src = Path(source)

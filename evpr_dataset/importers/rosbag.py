@@ -632,7 +632,7 @@ def import_bag(
             comparison only).
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` if it exists.
-        show_progress: draw a progress bar on a terminal.
+        show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
 
     Raises:
         ImporterError: unreadable or truncated bag, no event topic, mixed sensor sizes,

@@ -454,7 +454,7 @@ def import_text(
         sort_window_us: with ``"sort"``, how late (µs) an event may arrive and be placed.
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` if it exists.
-        show_progress: draw a progress bar on a terminal.
+        show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
 
     """
     src_path = Path(source)

@@ -25,6 +25,7 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Metadata, MetadataIndex, Schema, Statistics
 
 from evpr_dataset.errors import RecordingError
+from evpr_dataset.progress import Progress
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -261,10 +262,24 @@ def _records(stream: IO[bytes], start: int) -> Iterator[tuple[int, int, int, byt
 
 def scan(stream: IO[bytes], what: str) -> McapIndex:
     """Walk a file record by record (no summary needed), tolerating a truncated tail."""
+    with Progress(f"scanning {os.path.basename(what)} (no summary: every chunk is read)",
+                  total=_size(stream), unit="B", unit_scale=True) as bar:
+        return _scan(stream, what, bar)
+
+
+def _size(stream: IO[bytes]) -> int | None:
+    try:
+        return os.fstat(stream.fileno()).st_size
+    except (OSError, AttributeError, ValueError):  # not a file (a test's BytesIO)
+        return None
+
+
+def _scan(stream: IO[bytes], what: str, bar: Progress) -> McapIndex:
     idx = McapIndex(complete=False)
     counts: dict[int, int] = {}
     idx.stop_reason = "end of file without a footer (the writer did not finish)"
     for offset, opcode, length, content in _records(stream, len(MAGIC)):
+        bar.update_to(offset + length)
         rds = ReadDataStream(io.BytesIO(content))
         try:
             if _read_definition(idx, opcode, rds):

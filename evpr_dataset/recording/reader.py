@@ -25,6 +25,7 @@ import numpy.typing as npt
 
 from evpr_dataset.errors import RecordingError
 from evpr_dataset.events import EventArray, SensorSize, join_events
+from evpr_dataset.progress import Progress
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording import messages as msgs
 from evpr_dataset.recording.mcap_io import (
@@ -617,9 +618,20 @@ class RecordingReader:
         if summary is not None and self.complete:
             return int(summary["events"])
         n = 0
-        for _key, _t, payload in self._payloads(["events"], None, None):
+        for _key, _t, payload in self._reported(["events"], f"counting events in {self.path.name}"):
             n += self._event_blob(payload)[0].nbytes // 8
         return n
+
+    def _reported(self, keys: Iterable[str], desc: str) -> Iterator[tuple[str, int, memoryview]]:
+        """:meth:`_payloads` of the whole file, its progress counted in seconds of recording."""
+        start, end = self._index.message_start_ns, self._index.message_end_ns
+        span = None if start is None or end is None or end <= start else (end - start) / 1e9
+        origin = start or 0
+        with Progress(desc, total=span, unit="s") as bar:
+            for item in self._payloads(keys, None, None):
+                if span is not None:
+                    bar.update_to(min(span, max(0.0, (item[1] - origin) / 1e9)))
+                yield item
 
     # --- frames, IMU, special events, stats ---------------------------------------------
 
@@ -759,7 +771,8 @@ class RecordingReader:
             last_event = stored.get("last_event_us")
         else:
             events, last_event = self._count_events_and_last()
-            special = sum(int(b.size) for b in self.iter_special())
+            special = sum(msgs.unpack_special(p).size for _k, _t, p in self._reported(
+                ["special"], f"counting special events in {self.path.name}"))
         start = self._index.message_start_ns
         end = self._index.message_end_ns
         last_message = None if end is None or not counts else end // 1000
@@ -794,7 +807,8 @@ class RecordingReader:
         """Count events without decoding them, and find the last one's time (µs)."""
         n = 0
         last: tuple[memoryview, int, int] | None = None  # words, time base, log time
-        for _key, log_ns, payload in self._payloads(["events"], None, None):
+        for _key, log_ns, payload in self._reported(["events"],
+                                                     f"counting events in {self.path.name}"):
             blob, base = self._event_blob(payload)
             if blob.nbytes:
                 n += blob.nbytes // 8

@@ -1,4 +1,4 @@
-"""Helpers shared by the registries: typed configs, config hashes, progress bars, torch."""
+"""Helpers shared by the registries: typed configs, config hashes, torch."""
 
 from __future__ import annotations
 
@@ -6,10 +6,9 @@ import dataclasses
 import hashlib
 import json
 import os
-import sys
 import types
 import typing
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar, cast, get_args, get_origin
 
@@ -153,18 +152,6 @@ def require_torch(feature: str) -> Any:
             "with `pip install 'evpr-dataset[learned]'` (CPU build: pip install torch==2.13.0)"
         ) from exc
     return torch
-
-
-def progress_bar(
-    iterable: Iterable[T] | None = None, *, total: int | None = None, desc: str = "",
-    enabled: bool = True, unit: str = "it",
-) -> Any:
-    """Return a tqdm bar for a terminal, silent when disabled, in CI or without a TTY."""
-    from tqdm.auto import tqdm
-
-    quiet = not enabled or not sys.stderr.isatty() or bool(os.environ.get("CI"))
-    return tqdm(iterable, total=total, desc=desc, disable=quiet, unit=unit, leave=False,
-                dynamic_ncols=True)
 
 
 def chunks(items: list[T], size: int) -> Iterator[list[T]]:

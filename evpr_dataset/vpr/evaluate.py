@@ -37,6 +37,7 @@ import numpy.typing as npt
 import yaml
 
 from evpr_dataset.errors import EvalError, EvprError
+from evpr_dataset.progress import track
 from evpr_dataset.vpr import ensembles as ens
 from evpr_dataset.vpr.distances import FloatMatrix, distance_matrix, metric_for_descriptor
 from evpr_dataset.vpr.metrics import (
@@ -1002,7 +1003,9 @@ def evaluate(
     timer.add("describe", time.perf_counter() - t0)
 
     results: list[PairResult] = []
-    for p in config.pairs:
+    scoring = "scoring: " + ("APS frames, " if config.aps_frames else "") + \
+        "distances, ensembles, metrics"
+    for p in track(config.pairs, scoring, unit="pairs", enabled=progress, announce=True):
         q_t, r_t = gts[p.name]
         ref = {w: store.get(p.reference, r_t, w, config.model)
                for w in config.reference_windows}

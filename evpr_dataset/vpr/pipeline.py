@@ -22,8 +22,9 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.errors import EvalError
+from evpr_dataset.progress import Progress
 from evpr_dataset.recording import RecordingReader
-from evpr_dataset.vpr._common import progress_bar, stable_hash
+from evpr_dataset.vpr._common import stable_hash
 from evpr_dataset.vpr.cache import FeatureCache, places_hash
 from evpr_dataset.vpr.descriptors import (
     Descriptor,
@@ -34,6 +35,7 @@ from evpr_dataset.vpr.reconstruction import (
     FloatImage,
     Reconstruction,
     StreamReconstruction,
+    WindowReconstruction,
     make_reconstruction,
     reconstruct_windows,
     reconstruction_names,
@@ -91,7 +93,8 @@ def describe_traverse(
         descriptor: a name from :func:`descriptor_names`.
         descriptor_config: its options.
         cache_dir: folder of the HDF5 cache (one file per traverse); None keeps nothing.
-        progress: show progress bars (only on a terminal).
+        progress: show progress (False: none; otherwise a bar on a terminal, a line now
+            and then elsewhere: :mod:`evpr_dataset.progress`).
 
     Returns:
         ``WindowSpec.name -> (n_places, d)`` float32 descriptors, rows in the order of
@@ -115,12 +118,16 @@ def describe_traverse(
         if cache_dir is not None:
             stem = Path(recording).stem
             cache_path = Path(cache_dir) / f"{stem}-{stable_hash(fingerprint, 12)}.h5"
-        return describe_source(
-            reader, place_times_us, windows=windows, reconstruction=reconstruction,
-            reconstruction_config=reconstruction_config, descriptor=descriptor,
-            descriptor_config=descriptor_config, cache_path=cache_path,
-            fingerprint=fingerprint, progress=progress,
-        )
+        name = Path(recording).name
+        with Progress(f"describing {name}: {len(windows)} window sets at "
+                      f"{np.asarray(place_times_us).size} places", enabled=progress,
+                      announce=True):
+            return describe_source(
+                reader, place_times_us, windows=windows, reconstruction=reconstruction,
+                reconstruction_config=reconstruction_config, descriptor=descriptor,
+                descriptor_config=descriptor_config, cache_path=cache_path,
+                fingerprint=fingerprint, progress=progress, total_events=summary.events,
+            )
 
 
 def describe_source(
@@ -135,11 +142,13 @@ def describe_source(
     cache_path: str | os.PathLike[str] | None = None,
     fingerprint: dict[str, Any] | None = None,
     progress: bool = True,
+    total_events: int | None = None,
 ) -> dict[str, np.ndarray]:
     """:func:`describe_traverse` over any :class:`~evpr_dataset.vpr.windows.EventSource`.
 
     ``cache_path`` names the cache file itself (None: in memory); ``fingerprint``
-    identifies the stream in it.
+    identifies the stream in it; ``total_events`` (when known) lets the progress of
+    indexing the windows show a percentage.
     """
     specs = parse_windows(windows)
     places = _check_places(place_times_us)
@@ -149,7 +158,7 @@ def describe_source(
     method = make_reconstruction(reconstruction, reconstruction_config, sensor_size=sensor)
     desc = make_descriptor(descriptor, descriptor_config, image_size=sensor)
     with FeatureCache(cache_path, fingerprint or {"source": "memory"}) as cache:
-        tables = _tables(cache, source, specs, progress)
+        tables = _tables(cache, source, specs, progress, total_events)
         p_hash = places_hash(places)
         sets = [_PlaceSet(cache, tables[spec.name], places, p_hash, method, desc)
                 for spec in specs]
@@ -177,7 +186,8 @@ def _check_places(place_times_us: Any) -> npt.NDArray[np.int64]:
 
 
 def _tables(
-    cache: FeatureCache, source: EventSource, specs: Sequence[WindowSpec], progress: bool
+    cache: FeatureCache, source: EventSource, specs: Sequence[WindowSpec], progress: bool,
+    total_events: int | None,
 ) -> dict[str, WindowTable]:
     tables: dict[str, WindowTable] = {}
     missing = []
@@ -188,7 +198,8 @@ def _tables(
         else:
             tables[spec.name] = stored
     if missing:
-        with progress_bar(desc="indexing windows", enabled=progress, unit="ev") as bar:
+        with Progress("indexing windows", total=total_events or None, unit="ev",
+                      unit_scale=True, enabled=progress) as bar:
             built = build_window_tables(source, missing, progress=bar)
         for table in built.values():
             cache.store_table(table)
@@ -237,7 +248,9 @@ def _window_images(
     if not by_window:
         return
     name = place_set.table.spec.name
-    with progress_bar(desc=f"{method.name} {name}", enabled=progress, unit="win") as bar:
+    # A recurrent method also counts its warm-up windows: no total to reach then.
+    total = len(by_window) if isinstance(method, WindowReconstruction) else None
+    with Progress(f"{method.name} {name}", total=total, unit="win", enabled=progress) as bar:
         for w, image in reconstruct_windows(method, source, place_set.table, list(by_window),
                                             on_window=bar.update):
             place_set.store(by_window[w], image)
@@ -254,8 +267,8 @@ def _stream_images(
             targets.append((int(table.stop[w]), int(table.t_last_us[w]), (k, idx)))
     if not targets:
         return
-    with progress_bar(total=len(targets), desc=f"{method.name} (all window sets)",
-                      enabled=progress, unit="img") as bar:
+    with Progress(f"{method.name} (all window sets)", total=len(targets), unit="img",
+                  enabled=progress) as bar:
         for (k, idx), image in stream_images(method, source, targets):
             sets[k].store(idx, image)
             bar.update(1)
@@ -264,8 +277,8 @@ def _stream_images(
 def _describe(place_set: _PlaceSet, desc: Descriptor, progress: bool) -> None:
     rows = place_set.descriptors
     pending = np.flatnonzero(~rows.done)
-    with progress_bar(total=int(pending.size), desc=f"{desc.name} {place_set.table.spec.name}",
-                      enabled=progress, unit="img") as bar:
+    with Progress(f"{desc.name} {place_set.table.spec.name}", total=int(pending.size),
+                  unit="img", enabled=progress) as bar:
         for start in range(0, pending.size, _DESCRIBE_BATCH):
             idx = pending[start:start + _DESCRIBE_BATCH]
             rows.write(idx, desc.describe(place_set.images.read(idx)))

@@ -352,7 +352,8 @@ def build_window_tables(
         source: the event stream.
         specs: window sets.
         batch_us: read size, µs.
-        progress: an optional tqdm-like object; ``update(n_events)`` is called per batch.
+        progress: an optional :class:`~evpr_dataset.progress.Progress` (or any object with
+            ``update(n_events)``), updated per batch.
 
     Returns:
         ``spec.name -> WindowTable``.

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -8,6 +9,7 @@ from click.testing import CliRunner
 
 from benchmarks.synthetic_traverses import TraversePairFiles, write_traverse_pair
 from evpr_dataset.cli.main import cli
+from evpr_dataset.progress import settings as progress_for
 from evpr_dataset.vpr.report import validate_report
 
 
@@ -149,3 +151,26 @@ def test_eval_warns_of_an_unfinished_recording(pair: TraversePairFiles, tmp_path
         "was read up to its last complete chunk; `evpr-dataset recover "
         f"{unfinished} {tmp_path / 'unfinished.recovered.mcap'}` finishes it"
     ]
+
+
+def test_eval_reports_progress_lines_on_stderr(pair: TraversePairFiles, tmp_path: Path) -> None:
+    cfg = _config(tmp_path, pair)
+    args = ["eval", "--reference", str(pair.reference), "--query", str(pair.query),
+            "--gt", str(pair.gt), "--config", str(cfg), "--no-plots"]
+    ticks = itertools.count(0.0, 0.5)  # each reading of the clock: half a second later
+    with progress_for(clock=lambda: next(ticks), interval_s=5.0):
+        res = CliRunner().invoke(cli, [*args, "--out", str(tmp_path / "a")])
+        quiet = CliRunner().invoke(cli, [*args, "--out", str(tmp_path / "b"), "--quiet"])
+    assert res.exit_code == 0, res.output
+    lines = res.stderr.splitlines()
+    assert all(x.startswith("eval: ") for x in lines)
+    for name in ("reference.mcap", "query.mcap"):  # each recording: a start and an end
+        start = f"eval: describing {name}: 3 window sets at 12 places"
+        assert start in lines
+        assert any(x.startswith(f"{start} done (") for x in lines)
+    assert "eval: scoring: distances, ensembles, metrics (1 pairs)" in lines
+    ticked = [x for x in lines if " > " in x]  # the stage and its step, on one line
+    assert ticked and all(x.startswith("eval: describing ") for x in ticked)
+    assert "query_vs_reference: 12 places" in res.stdout
+    assert quiet.exit_code == 0 and quiet.stderr == ""
+    assert quiet.stdout.split("report:")[0] == res.stdout.split("report:")[0]

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 from typing import Any
@@ -9,6 +10,8 @@ from click.testing import CliRunner
 
 from evpr_dataset import __version__
 from evpr_dataset.cli import cli
+from evpr_dataset.progress import current as progress_settings
+from evpr_dataset.progress import settings as progress_for
 from evpr_dataset.recording import RecordingReader
 from tests.recording.helpers import write_sample
 
@@ -146,3 +149,26 @@ def test_every_command_calls_a_cut_recording_truncated(tmp_path: Path, size: obj
         assert "none of our channels" not in result.stderr
         assert "`evpr-dataset recover` keeps only complete chunks" in result.stderr
         assert not out.exists(), command
+
+
+def test_info_on_an_unfinished_file_reports_progress_lines(tmp_path: Path) -> None:
+    path = tmp_path / "r.mcap"
+    write_sample(path)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-200])  # no summary: info reads every chunk
+    ticks = itertools.count(0.0, 1.0)  # a clock that moves 1 s each time it is read
+    before = progress_settings()
+    with progress_for(clock=lambda: next(ticks), interval_s=2.5):
+        result = CliRunner().invoke(cli, ["info", str(cut)])
+        quiet = CliRunner().invoke(cli, ["--quiet", "info", str(cut)])
+    assert progress_settings() == before
+    assert result.exit_code == 0, result.output
+    assert "UNFINISHED" in result.stdout and "20,000" in result.stdout
+    lines = result.stderr.splitlines()
+    scanning = [x for x in lines if x.startswith("info: scanning cut.mcap ")]
+    assert len(scanning) >= 3 and " % (" in scanning[0] and " B, " in scanning[0]
+    assert scanning[-1].startswith("info: scanning cut.mcap (no summary: every chunk is "
+                                   "read) done (")
+    assert any(x.startswith("info: counting events in cut.mcap ") for x in lines)
+    assert all(x.startswith("info: ") for x in lines)  # nothing else on stderr
+    assert quiet.exit_code == 0 and quiet.stdout == result.stdout and quiet.stderr == ""

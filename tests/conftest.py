@@ -6,11 +6,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 
 from evpr_dataset.events import EVENT_DTYPE, EventArray
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 T0_US = 1_700_000_000_000_000
+
+# Property tests check what an example computes, never how fast: on a loaded machine
+# hypothesis' 200 ms deadline and its too_slow health check fail examples that do nothing
+# wrong.  Both are off for every test, over whichever profile is loaded (hypothesis loads
+# its "ci" profile, which also turns them off, when CI is set).
+settings.register_profile(
+    "evpr", settings.get_profile(settings.get_current_profile_name()), deadline=None,
+    suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("evpr")
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

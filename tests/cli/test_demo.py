@@ -14,19 +14,25 @@ from click.testing import CliRunner, Result
 import evpr_dataset.cli.demo as demo_cli
 from evpr_dataset.cli.main import cli
 from evpr_dataset.demo import QUICK_ROUTE_M, DemoOptions, ground_truth_accuracy, simulated_traverse
+from evpr_dataset.demo.report import FORMAT
 from evpr_dataset.groundtruth import read_ground_truth, read_landmarks, recording_identity
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.vpr.report import validate_report
 
+# The end-to-end checks share one quick demo (about a minute on two cores): they are marked
+# slow and run apart from the default suite (pytest -m slow).  The checks below them stand
+# in a fake for run_demo, or stop before it starts.
+
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[Result, Path]:
-    """One quick demo (about a minute), shared by the end-to-end checks."""
+    """One quick demo, shared by the end-to-end checks."""
     out = tmp_path_factory.mktemp("demo") / "out"
     result = CliRunner().invoke(cli, ["demo", "--quick", "--out", str(out)])
     return result, out
 
 
+@pytest.mark.slow
 def test_quick_demo_runs_every_stage(quick: tuple[Result, Path]) -> None:
     result, out = quick
     assert result.exit_code == 0, result.output
@@ -49,11 +55,13 @@ def test_quick_demo_runs_every_stage(quick: tuple[Result, Path]) -> None:
     assert not list(out.glob("*.raw.mcap"))  # deleted once cleaned (no --keep-raw)
 
 
+@pytest.mark.slow
 def test_quick_demo_reports_what_the_benchmark_measured(quick: tuple[Result, Path]) -> None:
     _, out = quick
     report = json.loads((out / "eval" / "report.json").read_text())
     validate_report(report)
     demo = json.loads((out / "demo.json").read_text())
+    assert demo["format"] == FORMAT
     assert demo["options"]["route_m"] == QUICK_ROUTE_M
     verdict = demo["ensemble_vs_best_window"]
     (pair,) = report["pairs"]
@@ -71,6 +79,7 @@ def test_quick_demo_reports_what_the_benchmark_measured(quick: tuple[Result, Pat
     assert demo["benchmark"]["methods"]["ensemble_mean"]["p100r_2020"] == scores["ensemble_mean"]
 
 
+@pytest.mark.slow
 def test_quick_demo_recordings(quick: tuple[Result, Path]) -> None:
     _, out = quick
     demo = json.loads((out / "demo.json").read_text())
@@ -101,6 +110,7 @@ def test_quick_demo_recordings(quick: tuple[Result, Path]) -> None:
         assert len(lf.landmarks) == t["landmarks"] >= 2
 
 
+@pytest.mark.slow
 def test_quick_demo_ground_truth_against_the_truth(quick: tuple[Result, Path]) -> None:
     # The whole chain (driver clock anchor, cleaning, landmark files, detected stops,
     # interpolation) against the simulator's exact truth, rebuilt from the recordings.
@@ -121,6 +131,7 @@ def test_quick_demo_ground_truth_against_the_truth(quick: tuple[Result, Path]) -
         acc.median_s, abs=0.05)
 
 
+@pytest.mark.slow
 def test_a_second_run_needs_overwrite(quick: tuple[Result, Path]) -> None:
     _, out = quick
     before = (out / "demo.json").read_bytes()
@@ -130,6 +141,19 @@ def test_a_second_run_needs_overwrite(quick: tuple[Result, Path]) -> None:
         f"error: {out} already holds demo output (gt.csv); pass --overwrite to replace it or "
         "choose another --out"]
     assert (out / "demo.json").read_bytes() == before
+
+
+def test_existing_output_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "gt.csv").write_text("mine\n")
+    result = CliRunner().invoke(cli, ["demo", "--quick", "--out", str(out)])
+    assert result.exit_code == 1
+    assert result.stderr.strip().splitlines() == [
+        f"error: {out} already holds demo output (gt.csv); pass --overwrite to replace it or "
+        "choose another --out"]
+    assert [p.name for p in out.iterdir()] == ["gt.csv"]
+    assert (out / "gt.csv").read_text() == "mine\n"
 
 
 @pytest.mark.parametrize(("args", "code", "message"), [
@@ -148,7 +172,7 @@ def test_bad_options(tmp_path: Path, args: list[str], code: int, message: str) -
 
 
 class _Fake:
-    """Stands in for run_demo: records the options, returns the quick run's files."""
+    """Stands in for run_demo: records the options, returns the report files in ``out``."""
 
     def __init__(self, out: Path) -> None:
         self.out = out
@@ -166,10 +190,8 @@ class _Fake:
             timings_s={"total": 12.0})
 
 
-def test_options_reach_the_library(quick: tuple[Result, Path],
-                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    _, out = quick
-    fake = _Fake(out)
+def test_options_reach_the_library(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    fake = _Fake(tmp_path)
     monkeypatch.setattr(demo_cli, "run_demo", fake)
     runner = CliRunner()
     assert runner.invoke(cli, ["demo"]).exit_code == 0
@@ -186,8 +208,10 @@ def test_options_reach_the_library(quick: tuple[Result, Path],
                                  stationary="file", keep_raw=True, plots=False, overwrite=True)
 
 
-def test_json_and_quiet(quick: tuple[Result, Path], monkeypatch: pytest.MonkeyPatch) -> None:
-    _, out = quick
+def test_json_and_quiet(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # --json prints demo.json as run_demo left it (its content is the slow checks' to test)
+    out = tmp_path
+    (out / "demo.json").write_text(json.dumps({"format": FORMAT, "places": 5}, indent=2) + "\n")
     fake = _Fake(out)
     monkeypatch.setattr(demo_cli, "run_demo", fake)
     runner = CliRunner()

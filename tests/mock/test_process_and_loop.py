@@ -4,17 +4,23 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 import usb.core
 
-from evpr_dataset.davis import DeviceConfig, capture, open_device
+from evpr_dataset.davis import CaptureResult, DeviceConfig, capture, open_device
 from evpr_dataset.davis import constants as k
+from evpr_dataset.davis.capture import CAPTURE_METADATA, DEVICE_METADATA
 from evpr_dataset.davis.errors import CameraError
 from evpr_dataset.davis.protocol import RESET_WORD, Decoder
+from evpr_dataset.events import EventArray
 from evpr_dataset.mock import (
     Faults,
     MockCamera,
@@ -27,6 +33,7 @@ from evpr_dataset.mock import (
 )
 from evpr_dataset.mock.stream_loop import LOOP_STEP_US, loop_length_us, render_loop
 from evpr_dataset.recording import RecordingReader, RecordingWriter
+from evpr_dataset.samples import Frame, RecordingStats
 
 from .test_camera import _start, opened, write_reg
 
@@ -40,8 +47,9 @@ def scene(rate: float = 3e5, **kw: object) -> SyntheticScene:
                           seed=3)
 
 
-def record(cam: object, path: Path, seconds: float) -> tuple[object, np.ndarray]:
-    with open_mock(cam) as dev:  # type: ignore[arg-type]
+def record(cam: MockCamera | ProcessCamera, path: Path, seconds: float
+           ) -> tuple[CaptureResult, EventArray]:
+    with open_mock(cam) as dev:
         dev.configure(DeviceConfig())
         with RecordingWriter(path, overwrite=True) as rec:
             dev.start()
@@ -50,24 +58,155 @@ def record(cam: object, path: Path, seconds: float) -> tuple[object, np.ndarray]
         return result, r.read_events()
 
 
+# -- real time without depending on the machine's speed -------------------------------------
+#
+# A real-time mock runs on the wall clock, so what a loaded host keeps up with varies; how
+# fast the pipeline is, is benchmarks/record_mock.py's to measure.  These tests make the
+# host fall behind on purpose, wait for the drop rather than for a time, and check that
+# whatever is lost is counted, and reported the same in the result and the recording.
+
+WAIT_S = 60.0
+"""How long a test waits for something that must happen (only a hang takes this long)."""
+
+
+def _wait_for(what: str, value: Callable[[], int]) -> int:
+    """Poll ``value()`` until it is non-zero and return it; fail after :data:`WAIT_S`."""
+    deadline = time.monotonic() + WAIT_S
+    while not (got := value()):
+        if time.monotonic() > deadline:
+            pytest.fail(f"waited {WAIT_S:.0f} s for {what}")
+        time.sleep(0.005)
+    return got
+
+
+class _Sink:
+    """A RecordingWriter whose first write of events calls ``hold()`` first (a host that
+    falls behind: the capture loop reads nothing meanwhile); notes its last event time."""
+
+    def __init__(self, rec: RecordingWriter, hold: Callable[[], None] = lambda: None) -> None:
+        self.rec = rec
+        self.hold: Callable[[], None] | None = hold
+        self.last_t = 0
+
+    def write_events(self, events: EventArray) -> None:
+        if self.hold is not None:
+            hold, self.hold = self.hold, None
+            hold()
+        self.rec.write_events(events)
+        self.last_t = int(events["t"][-1])
+
+    def write_frame(self, image: Frame) -> None:
+        self.rec.write_frame(image)
+
+    def write_imu(self, samples: npt.NDArray[np.void]) -> None:
+        self.rec.write_imu(samples)
+
+    def write_special(self, specials: npt.NDArray[np.void]) -> None:
+        self.rec.write_special(specials)
+
+    def write_stats(self, stats: RecordingStats) -> None:
+        self.rec.write_stats(stats)
+
+    def set_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        self.rec.set_metadata(name, data)
+
+
+def _reported(result: CaptureResult, path: Path) -> EventArray:
+    """Check the recording reports what the capture did, drops included; return its events."""
+    with RecordingReader(path) as r:
+        s = r.summary()
+        assert s.complete and s.events == result.events
+        assert s.frames == result.frames and s.imu_samples == result.imu_samples
+        capture_meta = r.metadata[CAPTURE_METADATA]
+        for name in ("stop_reason", "events", "dropped_transfers", "dropped_bytes",
+                     "dropped_events", "device_dropped_events"):
+            assert capture_meta[name] == getattr(result, name), name
+        device_meta = r.metadata[DEVICE_METADATA]
+        assert device_meta["device_statistics"]["dvs_dropped"] == result.device_dropped_events
+        # /evpr/stats: the words dropped on the host, second by second, add up to the total
+        assert 2 * sum(st.dropped_words for st in r.iter_stats()) == result.dropped_bytes
+        events = r.read_events()
+    assert np.all(np.diff(events["t"].astype(np.int64)) >= 0)
+    assert result.decoder.garbled_words == 0 and result.decoder.non_monotonic_timestamps == 0
+    return events
+
+
 # -- the child process ---------------------------------------------------------------------
 
 
 @needs_fork
 def test_a_real_time_mock_url_runs_its_chip_in_a_child_process(tmp_path: Path) -> None:
-    with open_device("mock://?scene=bars&seed=1&rate=2e5") as cam:
+    # A two-transfer queue and a capture loop that stops reading until it overflows: the
+    # transfers dropped on the host are counted, whatever else the machine is doing.
+    with open_device("mock://?scene=bars&seed=1&rate=2e5", queue_transfers=2) as cam:
         children = [c for c in cam.transport._dev._ctx.backend.cameras]
         assert isinstance(children[0], ProcessCamera)
         proc = children[0]._process
         assert proc.is_alive()
         cam.configure(DeviceConfig())
+
+        def fall_behind() -> None:
+            _wait_for("the driver's queue to overflow", lambda: cam._queue.dropped_transfers)
+
         with RecordingWriter(tmp_path / "p.mcap") as rec:
             cam.start()
-            result = capture(cam, rec, duration_s=0.5)
+            result = capture(cam, _Sink(rec, fall_behind), duration_s=0.5)
     assert not proc.is_alive()  # closing the camera ends its process
-    assert result.stop_reason == "duration" and result.events > 50_000
-    assert result.dropped_events == 0 and result.device_dropped_events == 0
-    assert result.decoder.garbled_words == 0 and result.frames >= 10
+    assert result.stop_reason == "duration" and result.duration_s == 0.5
+    assert result.dropped_transfers > 0 and result.dropped_bytes > 0
+    assert result.dropped_events > 0
+    events = _reported(result, tmp_path / "p.mcap")
+    assert events.size == result.events > 0 and result.frames > 0
+    # Every event of the 0.5 s was either recorded or counted as lost (~100,000 in all).
+    lost = result.dropped_events + result.device_dropped_events
+    assert result.events + lost > 50_000
+
+
+class _StallingCamera(ProcessCamera):
+    """A camera in a child process whose bulk reads wait while ``reads`` is clear."""
+
+    def __init__(self, camera: MockCamera) -> None:
+        super().__init__(camera)
+        self.reads = threading.Event()
+        self.reads.set()
+
+    def bulk_read_into(self, buffer: memoryview, timeout_ms: int) -> int:
+        self.reads.wait()
+        return super().bulk_read_into(buffer, timeout_ms)
+
+
+@needs_fork
+def test_events_the_childs_chip_drops_reach_the_recording(tmp_path: Path) -> None:
+    # The host stops reading until the chip, running on in its process, has dropped DVS
+    # events (its FIFO full); the driver reads the chip's count when it stops.
+    pc = _StallingCamera(MockCamera(scene(rate=4e6), speed=1.0))
+    seen = 0
+    resumed_us = 0
+
+    def stop_reading() -> None:
+        nonlocal seen, resumed_us
+        pc.reads.clear()
+        try:
+            seen = _wait_for("the camera to drop events", lambda: pc.dvs_dropped)
+        finally:
+            pc.reads.set()
+            resumed_us = time.time_ns() // 1000
+
+    out = tmp_path / "stalled.mcap"
+    with open_mock(pc) as dev:
+        dev.configure(DeviceConfig())
+        with RecordingWriter(out) as rec:
+            sink = _Sink(rec, stop_reading)
+            dev.start()
+            # Until events made after the host read again have come (event times are the
+            # host's clock, and the chip never runs ahead of it).
+            result = capture(dev, sink, duration_s=WAIT_S,
+                             stop_requested=lambda: 0 < resumed_us + 50_000 < sink.last_t)
+    assert result.stop_reason == "interrupted"  # not the time limit
+    assert seen > 0 and result.device_dropped_events >= seen
+    events = _reported(result, out)
+    # what was dropped is missing: at 4 Mev/s, a gap of at least one 10 ms step
+    assert int(np.diff(events["t"].astype(np.int64)).max()) >= 9_000
 
 
 @needs_fork
@@ -107,7 +246,7 @@ def test_errors_in_the_child_reach_the_driver_as_usb_errors() -> None:
 def test_a_disconnect_in_the_child_finishes_the_recording(tmp_path: Path) -> None:
     result, events = record(ProcessCamera(MockCamera(scene(), speed=1.0, faults=_faults(15))),
                             tmp_path / "pulled.mcap", 5.0)
-    assert result.stop_reason == "disconnected"  # type: ignore[attr-defined]
+    assert result.stop_reason == "disconnected"
     assert events.size > 0 and np.all(np.diff(events["t"].astype(np.int64)) >= 0)
 
 
@@ -136,9 +275,11 @@ def test_the_producer_thread_streams_on_the_clock(tmp_path: Path) -> None:
     assert cam.pumped
     t0 = time.monotonic()
     result, events = record(cam, tmp_path / "pump.mcap", 0.6)
-    assert time.monotonic() - t0 >= 0.55  # real time
-    assert result.device_dropped_events == 0  # type: ignore[attr-defined]
-    assert 0.6 * 2.5e5 < events.size < 0.6 * 4.5e5
+    assert time.monotonic() - t0 >= 0.55  # real time: never ahead of the clock
+    # A loaded host may fall behind; what it missed is counted, so the scene's ~3e5 ev/s
+    # are all there, recorded or dropped.
+    lost = result.dropped_events + result.device_dropped_events
+    assert events.size < 0.6 * 4.5e5 and events.size + lost > 0.6 * 2.5e5
     cam.stop_pump()
     assert not cam.pumped
     with pytest.raises(MockError, match="real-time camera"):
@@ -154,8 +295,9 @@ def test_the_producer_thread_drops_dvs_events_the_host_leaves_too_long() -> None
         _start(dev, (M.DVS, 3))
         dec = Decoder()
         dec.decode(bytes(dev.read(0x82, 1 << 16, 200)))
-        time.sleep(0.5)  # the host stops reading
-        assert cam.dvs_dropped > 0
+        # the host stops reading until the camera has dropped events (not for a set time:
+        # on a loaded machine the producer thread may take longer to fill the FIFO)
+        _wait_for("the camera to drop events", lambda: cam.dvs_dropped)
         for _ in range(20):
             dec.decode(bytes(dev.read(0x82, 1 << 20, 200)))
         assert dec.stats.garbled_words == 0 and dec.stats.non_monotonic_timestamps == 0
@@ -225,8 +367,8 @@ def test_a_loop_step_without_dvs_leaves_out_exactly_its_events() -> None:
 def test_a_looping_camera_repeats_its_stream_exactly(tmp_path: Path) -> None:
     cam = MockCamera(scene(rate=5e5), speed=0.0, loop_us=4 * WRAP)
     result, events = record(cam, tmp_path / "loop.mcap", 0.9)
-    assert result.decoder.non_monotonic_timestamps == 0  # type: ignore[attr-defined]
-    assert result.decoder.incomplete_frames == 0  # type: ignore[attr-defined]
+    assert result.decoder.non_monotonic_timestamps == 0
+    assert result.decoder.incomplete_frames == 0
     t = events["t"].astype(np.int64)
     length = 4 * WRAP
     # Passes start on a wrap of device time; find the first pass from the first event.
@@ -258,12 +400,24 @@ def test_a_configuration_change_renders_the_loop_again() -> None:
     assert dec.stats.non_monotonic_timestamps == 0 and dec.stats.garbled_words == 0
 
 
-@needs_fork
-def test_a_looping_url_keeps_up_in_real_time(tmp_path: Path) -> None:
-    with open_device("mock://?scene=bars&seed=1&rate=1e6&loop_s=0.2") as cam:
+def test_a_looping_url_repeats_its_loop_through_the_driver(tmp_path: Path) -> None:
+    # On virtual time (speed=0) the camera is read as fast as the host goes and never
+    # drops, so nothing here depends on the machine; whether a looping mock keeps up in
+    # real time is benchmarks/record_mock.py's to measure.
+    with open_device("mock://?scene=bars&seed=1&rate=3e5&loop_s=0.2&speed=0") as cam:
+        mc = cam.transport._dev._ctx.backend.cameras[0]
+        assert isinstance(mc, MockCamera) and mc.loop_us == loop_length_us(0.2) == 7 * WRAP
         cam.configure(DeviceConfig())
         with RecordingWriter(tmp_path / "l.mcap") as rec:
             cam.start()
-            result = capture(cam, rec, duration_s=1.5)
-    assert result.device_dropped_events == 0 and result.dropped_events == 0
-    assert result.events > 0.5e6 and result.decoder.non_monotonic_timestamps == 0
+            result = capture(cam, rec, duration_s=0.6)
+    assert result.stop_reason == "duration"
+    assert result.dropped_events == result.device_dropped_events == 0
+    events = _reported(result, tmp_path / "l.mcap")
+    t = events["t"].astype(np.int64)
+    length = 7 * WRAP
+    one = events[(t >= t[0]) & (t < t[0] + length)]
+    two = events[(t >= t[0] + length) & (t < t[0] + 2 * length)]
+    assert one.size > 50_000 and one.size == two.size
+    assert np.array_equal(two["t"].astype(np.int64), one["t"].astype(np.int64) + length)
+    assert np.array_equal(two[["x", "y", "p"]], one[["x", "y", "p"]])

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import ctypes
+import importlib
+import platform
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pytest
@@ -21,6 +26,46 @@ settings.register_profile(
     "evpr", settings.get_profile(settings.get_current_profile_name()), deadline=None,
     suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile("evpr")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _keep_the_allocators_defaults() -> Iterator[None]:
+    """Commands run in this process leave glibc's allocator as it was.
+
+    The command keeps freed memory for reuse (``tune_for_streaming``: blocks up to 32 MB
+    from the heaps, 256 MB of free space kept), right for one streaming command and wrong
+    for a test process that runs hundreds of them: every test's peak stays resident, and
+    the suite's memory climbs past a gigabyte.  tests/test_runtime.py checks the tuning.
+    """
+    # (by import_module: the package's ``main`` names the entry point, not the module)
+    main_module = importlib.import_module("evpr_dataset.cli.main")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(main_module, "tune_for_streaming", lambda: False)
+        yield
+
+
+def _glibc_malloc_trim() -> Callable[[int], int] | None:
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return None
+    trim = ctypes.CDLL(None).malloc_trim
+    trim.argtypes, trim.restype = (ctypes.c_size_t,), ctypes.c_int
+    return cast(Callable[[int], int], trim)
+
+
+_MALLOC_TRIM = _glibc_malloc_trim()
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item: pytest.Item) -> None:
+    """Give what the test freed back to the system (glibc).
+
+    The whole suite runs in one process.  glibc keeps freed memory inside the process:
+    in the arenas of the many threads the driver, the writer and the pipelines start,
+    and below the top of each heap.  Left there, every test's peak stays resident and
+    the suite's RSS climbs towards its total; trimmed, it stays near what is live.
+    """
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

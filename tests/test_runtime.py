@@ -10,13 +10,15 @@ import pytest
 from evpr_dataset import runtime
 
 
-def test_tuning_applies_on_glibc_once(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(runtime, "_tuned", False)
-    for name in runtime._ENV:
-        monkeypatch.delenv(name, raising=False)
+def test_tuning_applies_on_glibc_once() -> None:
+    # In a process of its own: tuned, the test process would keep every later test's peak.
+    code = ("from evpr_dataset import runtime; "
+            "print(runtime.tune_for_streaming(), runtime.tune_for_streaming())")
+    env = {k: v for k, v in os.environ.items() if k not in runtime._ENV}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env=env).stdout.split()
     expected = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
-    assert runtime.tune_for_streaming() is expected
-    assert runtime.tune_for_streaming() is expected  # a second call changes nothing
+    assert out == [str(expected)] * 2  # a second call changes nothing
 
 
 def test_the_users_environment_wins(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -22,17 +22,17 @@ class Simulated:
     chunk: SensorChunk
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def route() -> Route:
     return make_route(ROUTE_M, ROUTE_SEED)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def day(route: Route) -> Traverse:
     return Traverse(route, "day", seed=1, style=STYLE)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def day_sim(day: Traverse) -> Simulated:
     """The first 6 s of the day traverse: 3 s standing still, then driving off."""
     scene = TraverseScene(day)

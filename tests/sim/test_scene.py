@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from collections import deque
 from dataclasses import replace
 
 import numpy as np
@@ -227,13 +228,15 @@ def test_bad_scene_requests(day: Traverse) -> None:
     with pytest.raises(SimError, match="chunk_us"):
         next(scene.iter_chunks(0))
     # Past the end there is nothing.  Reaching the end simulates the whole traverse, so
-    # this is asked of a short, quick drive rendered coarsely (the 57 s day traverse took
-    # 1.4 GB and most of a minute).
+    # this is asked of a short, quick drive rendered coarsely, walked a piece at a time
+    # (one chunk from 0 to the end of the 57 s day traverse took 1.4 GB and most of a
+    # minute).
     short = Traverse(make_route(100.0, 0), "day", seed=1, style=DrivingStyle(
         cruise_mps=(15.0, 15.0), accel_mps2=(3.0, 3.0), start_still_s=0.0, end_still_s=0.0,
         stop_at_lights=0.0))
     coarse = TraverseScene(short, SensorConfig(step_m=1.0, step_px=20.0, min_step_us=20_000))
-    last = coarse.chunk(short.duration_us - 200_000, short.duration_us)
+    (last,) = deque(coarse.iter_chunks(500_000), maxlen=1)
+    assert last.end_us == short.duration_us
     assert last.events.size > 0 and last.frames and last.imu.size > 0
     tail = coarse.chunk(short.duration_us, short.duration_us + 100_000)
     assert tail.events.size == 0 and tail.frames == () and tail.imu.size == 0

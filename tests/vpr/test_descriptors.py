@@ -200,13 +200,11 @@ def test_netvlad_nanne_and_patchnetvlad_layouts(
     v = vlad_params()
     torch.save({"state_dict": nanne_state(vgg, v, wpca=False), "epoch": 1}, tmp_path / "n.pth.tar")
     torch.save({"state_dict": nanne_state(vgg, v, wpca=True)}, tmp_path / "p.pth.tar")
+    # One descriptor at a time: each holds its own copies of VGG16's weights (~120 MB).
     nanne = make_descriptor("netvlad", {"weights": str(tmp_path / "n.pth.tar")},
                             image_size=(48, 40))
-    patch = make_descriptor("netvlad", {"weights": str(tmp_path / "p.pth.tar")},
-                            image_size=(48, 40))
-    assert isinstance(nanne, NetVladDescriptor) and isinstance(patch, NetVladDescriptor)
+    assert isinstance(nanne, NetVladDescriptor)
     assert nanne.params.format == "nanne" and nanne.dim == K * 512
-    assert patch.params.format == "patchnetvlad" and patch.dim == 6
     a = images(3, (48, 40))
     feats = nanne.features(a)
     assert feats.shape == (3, 512, 2, 3)
@@ -214,9 +212,15 @@ def test_netvlad_nanne_and_patchnetvlad_layouts(
     assert d.shape == (3, K * 512)
     for i in range(3):
         np.testing.assert_allclose(d[i], reference_vlad(feats[i], v, "kd"), atol=1e-5)
+    del nanne
+    patch = make_descriptor("netvlad", {"weights": str(tmp_path / "p.pth.tar")},
+                            image_size=(48, 40))
+    assert isinstance(patch, NetVladDescriptor)
+    assert patch.params.format == "patchnetvlad" and patch.dim == 6
     white = v["white"].astype(np.float64) @ d.T.astype(np.float64) + v["white_b"][:, None]
     white /= np.linalg.norm(white, axis=0)
     np.testing.assert_allclose(patch.describe(a), white.T, atol=1e-5)
+    del patch
     no_white = make_descriptor("netvlad", {"weights": str(tmp_path / "p.pth.tar"),
                                            "whiten": False}, image_size=(48, 40))
     np.testing.assert_allclose(no_white.describe(a), d, atol=1e-6)
@@ -260,12 +264,17 @@ def test_netvlad_matlab_layout_matches_nanne_up_to_flatten_order(
         cells[i] = layer
     savemat(tmp_path / "m.mat", {"net": {"layers": cells, "meta": {
         "normalization": {"averageImage": average.reshape(1, 1, 3)}}}})
+    del layers, cells
+    # One descriptor at a time: each holds its own copies of VGG16's weights (~120 MB).
+    a = images(2, (48, 40), seed=3)
     mat = make_descriptor("netvlad", {"weights": str(tmp_path / "m.mat"), "whiten": False},
                           image_size=(48, 40))
-    nanne = make_descriptor("netvlad", {"weights": str(tmp_path / "n.pth")}, image_size=(48, 40))
     assert isinstance(mat, NetVladDescriptor) and mat.params.format == "matlab"
-    a = images(2, (48, 40), seed=3)
-    dm, dn = mat.describe(a), nanne.describe(a)
+    dm = mat.describe(a)
+    del mat
+    nanne = make_descriptor("netvlad", {"weights": str(tmp_path / "n.pth")}, image_size=(48, 40))
+    dn = nanne.describe(a)
+    del nanne
     # d·K + k (MATLAB) vs k·D + d (Nanne)
     np.testing.assert_allclose(dm, dn.reshape(2, K, 512).transpose(0, 2, 1).reshape(2, -1),
                                atol=2e-5)

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,12 @@ def _cdr_store() -> Any:
     return store
 
 
+# The property tests share one store of each kind: building a store compiles its types,
+# which took most of their time and memory; an example only reads the store.
+_shared_ros1_store = functools.cache(ros1_store)
+_shared_cdr_store = functools.cache(_cdr_store)
+
+
 def _expected(msg: Any) -> list[tuple[int, int, int, int]]:
     return [(e.ts.sec * 1_000_000 + e.ts.nanosec // 1000, e.x, e.y, int(e.polarity))
             for e in msg.events]
@@ -69,8 +76,8 @@ def test_numpy_views_decode_what_rosbags_serialises(
     items: list[tuple[int, int, int, int, bool]], frame_id: str
 ) -> None:
     for store, parse, serialize in (
-        (ros1_store(), parse_ros1_event_array, "serialize_ros1"),
-        (_cdr_store(), parse_cdr_event_array, "serialize_cdr"),
+        (_shared_ros1_store(), parse_ros1_event_array, "serialize_ros1"),
+        (_shared_cdr_store(), parse_cdr_event_array, "serialize_cdr"),
     ):
         t = store.types
         events = [t["dvs_msgs/msg/Event"](
@@ -101,7 +108,7 @@ wide_event_lists = st.lists(
 def test_ros1_words_are_the_libcaer_words_of_the_decoded_events(
     items: list[tuple[int, int, int, int, bool]],
 ) -> None:
-    store = ros1_store()
+    store = _shared_ros1_store()
     t = store.types
     msg = t["dvs_msgs/msg/EventArray"](
         header=t["std_msgs/msg/Header"](seq=1, stamp=t["builtin_interfaces/msg/Time"](

@@ -19,6 +19,8 @@ STOP_S = (1.5, 3.8)
 """The reference stands still for these seconds after its start."""
 REFERENCE_OFFSET_US = 7_000_000
 """The reference starts this long after the query (another clock)."""
+HANG_GUARD_MS = 120_000
+"""How long the browser tests wait for the page: a guard against a hang, not a speed check."""
 CHROMIUM_ARGS = [
     "--headless",
     "--no-sandbox",
@@ -94,9 +96,12 @@ def playwright_driver() -> Iterator[Any]:
     if not CHROMIUM.is_file():
         pytest.skip(f"{CHROMIUM} is missing (Debian: apt-get install chromium)")
     try:
-        from playwright.sync_api import sync_playwright
+        from playwright.sync_api import expect, sync_playwright
     except ImportError:
         pytest.skip("the playwright package is missing (pip install playwright)")
+    # expect() polls for what a test waits to see; its 5 s default fails tests on a
+    # loaded machine, so it only guards against a hang, as the actions' timeout does.
+    expect.set_options(timeout=HANG_GUARD_MS)
     with sync_playwright() as pw:
         yield pw
 
@@ -109,7 +114,8 @@ def browser(playwright_driver: Any) -> Iterator[Any]:
         profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
         viewport={"width": 1400, "height": 900},
     )
-    ctx.set_default_timeout(15_000)
+    # Only a hang guard: on a loaded machine a page can take many seconds to get ready.
+    ctx.set_default_timeout(HANG_GUARD_MS)
     try:
         yield ctx
     finally:

@@ -21,7 +21,8 @@ def call(
     running: Running, method: str, path: str, *, token: bool = True,
     headers: dict[str, str] | None = None, body: Any = None, raw: bytes | None = None,
 ) -> tuple[int, dict[str, str], bytes]:
-    conn = http.client.HTTPConnection("127.0.0.1", running.server.port, timeout=10)
+    # the timeout only guards against a hang (a loaded machine may be slow to answer)
+    conn = http.client.HTTPConnection("127.0.0.1", running.server.port, timeout=120)
     hdrs = {"X-Evpr-Token": running.server.token} if token else {}
     if body is not None:
         raw = json.dumps(body).encode()

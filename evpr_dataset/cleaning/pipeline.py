@@ -74,6 +74,7 @@ from evpr_dataset.events import (
 from evpr_dataset.progress import track
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
+from evpr_dataset.recording.merge import ChannelCopy
 from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 
 METADATA_NAME = "evpr.cleaning"
@@ -679,8 +680,10 @@ def clean_recording(
 ) -> CleanResult:
     """Clean a recording into a new one, in two streaming passes.
 
-    Events are filtered as described in the module docstring; frames, IMU samples,
-    special events, stats and metadata records are copied unchanged.  The output
+    Events are filtered as described in the module docstring; every other channel
+    (frames, IMU samples, special events, stats, GNSS fixes, calibrations, vehicle
+    signals) and the metadata records are copied unchanged, merged with the events by
+    log time (:class:`~evpr_dataset.recording.merge.ChannelCopy`).  The output
     carries a :data:`METADATA_NAME` record with the summary (options, counts per
     stage, hot pixels with counts, bursts with times; the record of an earlier cleaning
     is kept inside it as ``previous``).  The output appears only when complete: it is
@@ -745,14 +748,16 @@ def clean_recording(
                 # The reader's workers prepare each chunk (most are cleaned whole there);
                 # this thread finishes them in order and packs what is kept.  The reader
                 # checked each chunk's order and words, and pass 2 only drops events,
-                # so the writer need not check them again.
+                # so the writer need not check them again.  The other channels are
+                # copied between the pieces, so the output is in log-time order.
+                copy = ChannelCopy(reader, writer)
                 chunks = reader.map_event_chunks(cleaner.prepare)
                 for chunk in _progress(chunks, total, f"pass 2/2 over {src.name} (writing)",
                                        progress, lambda c: c.size):
                     for kept_t, kept_data in cleaner.push_prepared(chunk):
-                        writer.write_event_words(kept_t, kept_data, words_checked=True)
+                        copy.write_events(kept_t, kept_data, words_checked=True)
                 for kept_t, kept_data in cleaner.finish_words():
-                    writer.write_event_words(kept_t, kept_data, words_checked=True)
+                    copy.write_events(kept_t, kept_data, words_checked=True)
                 if cleaner.events_out == 0:
                     # A recording without events is of no use to any later step.
                     stages = ", ".join(f"{stage.replace('_', ' ')} {n:,}"
@@ -761,7 +766,7 @@ def clean_recording(
                         f"the options remove every one of the {cleaner.events_in:,} events of "
                         f"{src} ({stages}); loosen them (nothing was written)"
                     )
-                copied = _copy_channels(reader, writer)
+                copied = copy.finish()
                 result = cleaner.result(copied=copied, source=str(src), target=str(dst))
                 record = result.summary()
                 if METADATA_NAME in meta:
@@ -775,21 +780,3 @@ def clean_recording(
 
         write_report(result, report_dir)
     return result
-
-
-def _copy_channels(reader: RecordingReader, writer: RecordingWriter) -> dict[str, int]:
-    """Copy frames, IMU samples, special events and stats; return what was copied."""
-    n = {"frames": 0, "imu_samples": 0, "special_events": 0, "stats_records": 0}
-    for frame in reader.iter_frames():
-        writer.write_frame(frame)
-        n["frames"] += 1
-    for imu in reader.iter_imu():
-        writer.write_imu(imu)
-        n["imu_samples"] += int(imu.size)
-    for special in reader.iter_special():
-        writer.write_special(special)
-        n["special_events"] += int(special.size)
-    for stats in reader.iter_stats():
-        writer.write_stats(stats)
-        n["stats_records"] += 1
-    return n

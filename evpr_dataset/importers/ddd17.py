@@ -43,7 +43,7 @@ import math
 import os
 import re
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,6 +69,7 @@ from evpr_dataset.importers.common import (
 )
 from evpr_dataset.recording import RecordingWriter
 from evpr_dataset.recording.channels import SIGNAL_NAME, SIGNAL_PREFIX
+from evpr_dataset.recording.merge import TimeMerge, time_pieces
 from evpr_dataset.samples import IMU_DTYPE, SPECIAL_DTYPE, SpecialKind, empty_gps
 
 PACKET_HEADER = struct.Struct("<hhiiiiii")
@@ -380,51 +381,133 @@ def pair_gps(
     return fixes, int(at.size - ia.size), int(bt.size - ia.size)
 
 
-def _write_signal_channels(
-    f: h5py.File, signals: list[str], writer: RecordingWriter, src: Path,
-) -> tuple[dict[str, Any], list[str], list[str]]:
-    """Write each signal group to its ``/vehicle/<name>`` channel.
+class _Vehicle:
+    """A drive's vehicle signals and GNSS fixes, written merged by time with its camera data.
 
-    Returns ``(per-signal metadata, groups left out, notes)``.
+    Signals are read in blocks and cut into pieces spanning at most
+    :data:`~evpr_dataset.recording.merge.MERGE_SPAN_US`; the caller calls
+    :meth:`write_before` before writing camera data, so the recording is in log-time order
+    whatever the drive's length, and :meth:`finish` at the end.
     """
-    meta: dict[str, Any] = {}
-    left_out: list[str] = []
-    notes: list[str] = []
-    taken: dict[str, str] = {}
-    for group in signals:
-        name = signal_channel_name(group)
-        if name is None or name in taken:
-            left_out.append(group)
-            why = (f"its channel name would be {name!r}, as for group {taken[name]!r}"
-                   if name is not None else "no channel name can be made of it")
-            notes.append(f"vehicle signal group {group!r} was not imported: {why}")
-            continue
-        taken[name] = group
-        unit = SIGNAL_UNITS.get(group, "unknown")
-        count, nans = 0, 0
-        first: int | None = None
-        last: int | None = None
+
+    def __init__(self, f: h5py.File, groups: list[str], src: Path, writer: RecordingWriter,
+                 *, signals: bool, gps: bool, gps_pair_us: int) -> None:
+        self.src = src
+        self.writer = writer
+        self.signal_groups = groups if signals else []
+        self.left_out: list[str] = [] if signals else list(groups)
+        """Signal groups not written (all of them without ``signals``)."""
+        self.notes: list[str] = []
+        """What :meth:`finish` found worth saying (groups left out, NaN values, GPS)."""
+        # group -> channel name, and [rows, NaN values, first µs, last µs] written;
+        # group -> why it was left out.
+        self._names: dict[str, str] = {}
+        self._rows: dict[str, list[Any]] = {}
+        self._why: dict[str, str] = {}
+        self._gps_note = ""
+        streams: list[Iterator[tuple[int, tuple[str, Any, Any]]]] = []
+        for group in self.signal_groups:
+            name = signal_channel_name(group)
+            if name is None or name in self._names.values():
+                self.left_out.append(group)
+                same = [g for g, n in self._names.items() if n == name]
+                self._why[group] = (f"its channel name would be {name!r}, as for group "
+                                    f"{same[0]!r}" if same
+                                    else "no channel name can be made of it")
+                continue
+            self._names[group] = name
+            self._rows[group] = [0, 0, None, None]
+            streams.append(self._signal_pieces(f, group))
+        self.gps: dict[str, Any] | None = None
+        """The ``gps`` entry of the ``vehicle_signals`` record (None: no fixes made)."""
+        if gps and "latitude" in groups and "longitude" in groups:
+            lat_t, lat = _signal_series(f, "latitude")
+            lon_t, lon = _signal_series(f, "longitude")
+            fixes, lone_lat, lone_lon = pair_gps(lat_t, lat, lon_t, lon, max_gap_us=gps_pair_us)
+            self.gps = {
+                "channel": "/gps/fix", "fixes": int(fixes.size),
+                "unpaired_latitude": lone_lat, "unpaired_longitude": lone_lon,
+                "max_gap_us": gps_pair_us,
+                "rule": "a latitude and a longitude sample that are each other's "
+                "nearest in time and at most max_gap_us apart form one fix, stamped "
+                "with the later of the two; altitude unknown (NaN)",
+            }
+            if lone_lat or lone_lon:
+                self._gps_note = (
+                    f"GPS: {lone_lat} latitude and {lone_lon} longitude samples had no "
+                    f"partner within {gps_pair_us} µs and made no fix"
+                    + (" (they stay on the /vehicle/ channels)" if signals else ""))
+            streams.append((int(fixes["t"][lo]), ("", fixes[lo:hi], None))
+                           for lo, hi in time_pieces(fixes["t"]))
+        self._merge = TimeMerge(streams)
+
+    @staticmethod
+    def _signal_pieces(f: h5py.File, group: str) -> Iterator[tuple[int, tuple[str, Any, Any]]]:
         for ts, values in _signal_blocks(f, group):
+            for lo, hi in time_pieces(ts):
+                yield int(ts[lo]), (group, ts[lo:hi], values[lo:hi])
+
+    @property
+    def gps_fixes(self) -> int:
+        """GNSS fixes made of latitude and longitude."""
+        return 0 if self.gps is None else int(self.gps["fixes"])
+
+    @property
+    def signal_samples(self) -> int:
+        """Signal samples written so far."""
+        return sum(int(rows[0]) for rows in self._rows.values())
+
+    def write_before(self, t_us: int | None) -> None:
+        """Write the signal samples and fixes timed before ``t_us`` (``None``: all)."""
+        for group, t, values in self._merge.before(t_us):
+            if not group:
+                self.writer.write_gps(t)
+                continue
             try:
-                writer.write_signal(name, ts, values, unit=unit)
+                self.writer.write_signal(self._names[group], t, values,
+                                         unit=SIGNAL_UNITS.get(group, "unknown"))
             except EvprError as exc:
-                raise ImporterError(f"{src}, signal {group!r}: {exc}") from None
-            first, last = time_range(first, last, ts)
-            count += int(ts.size)
-            nans += int(np.count_nonzero(np.isnan(values)))
-        entry: dict[str, Any] = {"channel": SIGNAL_PREFIX + name, "rows": count,
-                                 "first_us": first, "last_us": last, "unit": unit}
-        if group in STATE_CODES:
-            entry["codes"] = STATE_CODES[group]
-        if nans:
-            entry["nan_values"] = nans
-            if unit == "state code":
-                notes.append(f"signal {group}: {nans} values are NaN (states the recorder "
-                             "had no code for; their text was not stored)")
-            else:
-                notes.append(f"signal {group}: {nans} values are NaN in the source")
-        meta[group] = entry
-    return meta, left_out, notes
+                raise ImporterError(f"{self.src}, signal {group!r}: {exc}") from None
+            rows = self._rows[group]
+            rows[0] += int(t.size)
+            rows[1] += int(np.count_nonzero(np.isnan(values)))
+            rows[2], rows[3] = time_range(rows[2], rows[3], t)
+
+    def finish(self) -> dict[str, Any]:
+        """Write what is left; return the ``signals`` and ``gps`` entries of the record.
+
+        Also adds to :attr:`notes` a line per signal group left out or with NaN values, and
+        one on unpaired GPS halves.
+        """
+        self.write_before(None)
+        record: dict[str, Any] = {}
+        if self.signal_groups:
+            meta: dict[str, Any] = {}
+            for group in self.signal_groups:
+                if group in self._why:
+                    self.notes.append(f"vehicle signal group {group!r} was not imported: "
+                                      f"{self._why[group]}")
+                    continue
+                count, nans, first, last = self._rows[group]
+                unit = SIGNAL_UNITS.get(group, "unknown")
+                entry: dict[str, Any] = {"channel": SIGNAL_PREFIX + self._names[group],
+                                         "rows": count, "first_us": first, "last_us": last,
+                                         "unit": unit}
+                if group in STATE_CODES:
+                    entry["codes"] = STATE_CODES[group]
+                if nans:
+                    entry["nan_values"] = nans
+                    self.notes.append(
+                        f"signal {group}: {nans} values are NaN (states the recorder had no "
+                        "code for; their text was not stored)" if unit == "state code" else
+                        f"signal {group}: {nans} values are NaN in the source")
+                meta[group] = entry
+            record["signals"] = meta
+        if self.gps is not None:
+            record["gps"] = self.gps
+            if self._gps_note:
+                self.notes.append(self._gps_note)
+        return record
 
 
 def _write_csv(f: h5py.File, signals: list[str], path: Path) -> None:
@@ -513,40 +596,19 @@ def import_ddd17(
                 "signals": {s: _signal_rows(f, s) for s in groups},
                 "skipped_groups": list(skip_groups),
             })
-            run.events(writer, show_progress)
-            skipped_signals = list(groups)
+            # Signals and fixes are written between the camera's packets, by time.
+            vehicle = _Vehicle(f, groups, src, writer, signals=signals, gps=gps,
+                               gps_pair_us=gps_pair_us)
+            run.events(writer, show_progress, vehicle.write_before)
             record: dict[str, Any] = {
                 "time": "host Unix time when the value arrived, µs",
                 "channel_prefix": SIGNAL_PREFIX,
+                **vehicle.finish(),
             }
-            if signals and groups:
-                meta, skipped_signals, notes = _write_signal_channels(f, groups, writer, src)
-                run.notes.extend(notes)
-                run.signal_samples = sum(int(m["rows"]) for m in meta.values())
-                record["signals"] = meta
-            if gps and "latitude" in groups and "longitude" in groups:
-                lat_t, lat = _signal_series(f, "latitude")
-                lon_t, lon = _signal_series(f, "longitude")
-                fixes, lone_lat, lone_lon = pair_gps(lat_t, lat, lon_t, lon,
-                                                     max_gap_us=gps_pair_us)
-                if fixes.size:
-                    writer.write_gps(fixes)
-                run.gps_fixes = int(fixes.size)
-                record["gps"] = {
-                    "channel": "/gps/fix", "fixes": int(fixes.size),
-                    "unpaired_latitude": lone_lat, "unpaired_longitude": lone_lon,
-                    "max_gap_us": gps_pair_us,
-                    "rule": "a latitude and a longitude sample that are each other's "
-                    "nearest in time and at most max_gap_us apart form one fix, stamped "
-                    "with the later of the two; altitude unknown (NaN)",
-                }
-                if lone_lat or lone_lon:
-                    run.notes.append(
-                        f"GPS: {lone_lat} latitude and {lone_lon} longitude samples had no "
-                        f"partner within {gps_pair_us} µs and made no fix (they stay on "
-                        "the /vehicle/ channels)" if signals else
-                        f"GPS: {lone_lat} latitude and {lone_lon} longitude samples had no "
-                        f"partner within {gps_pair_us} µs and made no fix")
+            run.notes.extend(vehicle.notes)
+            run.signal_samples = vehicle.signal_samples
+            run.gps_fixes = vehicle.gps_fixes
+            skipped_signals = vehicle.left_out
             if csv_path is not None and csv_tmp is not None:
                 _write_csv(f, groups, csv_tmp)
                 record["csv"] = {"file": csv_path.name, "columns": ["t_us", "signal", "value"]}
@@ -623,7 +685,9 @@ class _DddImport:
                         yield packet
                 bar.update(rows.shape[0])
 
-    def events(self, writer: RecordingWriter, show_progress: bool) -> None:
+    def events(self, writer: RecordingWriter, show_progress: bool,
+               before: Callable[[int], None]) -> None:
+        """Write the camera's packets; ``before(t)`` runs before data timed ``t`` is written."""
         width, height = self.size
         for packet in self._packets(show_progress):
             kind = PACKET_TYPES.get(packet.type, f"type {packet.type}")
@@ -640,7 +704,7 @@ class _DddImport:
                     events["x"] = width - 1 - events["x"].astype(np.int64)
                     events["y"] = height - 1 - events["y"].astype(np.int64)
                 self._write(writer, self.orderer.push(events, f"dvs/data row {packet.row}"),
-                            packet.row)
+                            packet.row, before)
             elif packet.type == FRAME:
                 for fr in frame_events(packet):
                     device = np.array([fr.start_exposure], dtype=np.int64)
@@ -648,6 +712,7 @@ class _DddImport:
                     img = np.rot90(fr.image, 2) if self.rotate else fr.image
                     if fr.color_filter:
                         self.color_frames += 1
+                    before(fr.start_exposure + off)
                     writer.write_frame(np.ascontiguousarray(img), t_us=fr.start_exposure + off,
                                        exposure_start_us=fr.start_exposure + off,
                                        exposure_end_us=fr.end_exposure + off,
@@ -660,6 +725,7 @@ class _DddImport:
                     if self.rotate:  # a half turn about the optical (z) axis
                         for name in ("ax", "ay", "gx", "gy"):
                             samples[name] = -samples[name]
+                    before(int(samples["t"].min()))
                     writer.write_imu(samples)
                     self.imu += samples.size
             elif packet.type == SPECIAL:
@@ -668,24 +734,29 @@ class _DddImport:
                     continue
                 specials["t"] = device + self._anchor(packet, device)
                 order = np.argsort(specials["t"], kind="stable")
+                before(int(specials["t"][order[0]]))
                 writer.write_special(specials[order])
                 self.special += specials.size
                 if np.any(specials["kind"] == SpecialKind.TIMESTAMP_RESET):
                     # Device time restarts at 0: anchor again on the next packet.
                     self.offset_us = None
-        self._write(writer, self.orderer.flush(), -1)
+        self._write(writer, self.orderer.flush(), -1, before)
 
-    def _write(self, writer: RecordingWriter, events: EventArray, row: int) -> None:
+    def _write(self, writer: RecordingWriter, events: EventArray, row: int,
+               before: Callable[[int], None]) -> None:
         if events.size == 0:
             return
-        try:
-            writer.write_events(events)
-        except EvprError as exc:
-            where = "the end of dvs/data" if row < 0 else f"dvs/data row {row}"
-            raise ImporterError(
-                f"{self.src}, {where}: {exc} (DDD-17 used a DAVIS346B, 346x260; pass "
-                "--sensor-size WxH for another camera)"
-            ) from None
+        t = np.ascontiguousarray(events["t"])
+        for lo, hi in time_pieces(t):
+            before(int(t[lo]))
+            try:
+                writer.write_events(events[lo:hi])
+            except EvprError as exc:
+                where = "the end of dvs/data" if row < 0 else f"dvs/data row {row}"
+                raise ImporterError(
+                    f"{self.src}, {where}: {exc} (DDD-17 used a DAVIS346B, 346x260; pass "
+                    "--sensor-size WxH for another camera)"
+                ) from None
         self.first, self.last = time_range(self.first, self.last, events["t"][[0, -1]])
 
     def report(self, skipped_signals: list[str], csv_path: Path | None) -> ImportReport:

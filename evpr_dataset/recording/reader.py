@@ -332,14 +332,17 @@ class RecordingReader:
                     continue
                 yield key, log_ns, view[lo:hi]
         if self._index.loose_messages:
-            for ch_id, _seq, log_ns, _pub, lo, hi, buf in iter_loose_messages(self._stream):
-                key = ids.get(ch_id)
-                if (
-                    key is not None
-                    and (start_ns is None or log_ns >= start_ns)
-                    and (end_ns is None or log_ns < end_ns)
-                ):
-                    yield key, log_ns, memoryview(buf)[lo:hi]
+            # A file position of its own: iterations over several channels may take turns
+            # (tools merge them by time), and a shared one would skip records.
+            with open(self.path, "rb") as stream:
+                for ch_id, _seq, log_ns, _pub, lo, hi, buf in iter_loose_messages(stream):
+                    key = ids.get(ch_id)
+                    if (
+                        key is not None
+                        and (start_ns is None or log_ns >= start_ns)
+                        and (end_ns is None or log_ns < end_ns)
+                    ):
+                        yield key, log_ns, memoryview(buf)[lo:hi]
 
     def _decompressed(self, refs: list[ChunkRef]) -> Iterator[bytes]:
         """Decompress chunks in order, a few ahead on worker threads (zstd drops the GIL)."""

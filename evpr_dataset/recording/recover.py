@@ -6,8 +6,12 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+import numpy.typing as npt
+
 from evpr_dataset.errors import RecordingError
 from evpr_dataset.recording import channels as ch
+from evpr_dataset.recording.merge import ChannelCopy
 from evpr_dataset.recording.reader import RecordingReader
 from evpr_dataset.recording.writer import RecordingWriter
 
@@ -23,6 +27,9 @@ class RecoveryResult:
     stats_records: int
     was_complete: bool
     stop_reason: str
+    gps_fixes: int = 0
+    camera_infos: int = 0
+    signal_samples: int = 0
 
 
 def recover(
@@ -31,7 +38,8 @@ def recover(
     """Rewrite ``source`` (possibly unfinished) as a finished recording at ``target``.
 
     Everything up to the last complete chunk is kept: events, frames, IMU samples,
-    special events, stats and metadata.  The source is only read, never changed.
+    special events, stats, GNSS fixes, calibrations, vehicle signals and metadata, written
+    in log-time order.  The source is only read, never changed.
     """
     src, dst = Path(source), Path(target)
     if src.resolve() == dst.resolve():
@@ -40,7 +48,6 @@ def recover(
         meta = reader.metadata
         rec = meta.get(ch.RECORDING_METADATA, {})
         packet_us = int(rec.get("packet_us", 1000)) or 1000
-        n = {"events": 0, "frames": 0, "imu": 0, "special": 0, "stats": 0}
         with RecordingWriter(
             dst, sensor_size=reader.sensor_size, packet_us=packet_us, overwrite=overwrite
         ) as writer:
@@ -55,33 +62,28 @@ def recover(
                     "stop_reason": reader.stop_reason,
                 },
             )
-            for batch in reader.iter_events():
-                writer.write_events(batch)
-                n["events"] += batch.size
-            for frame in reader.iter_frames():
-                writer.write_frame(frame)
-                n["frames"] += 1
-            for imu in reader.iter_imu():
-                writer.write_imu(imu)
-                n["imu"] += imu.size
-            for special in reader.iter_special():
-                writer.write_special(special)
-                n["special"] += special.size
-            for stats in reader.iter_stats():
-                writer.write_stats(stats)
-                n["stats"] += 1
-            writer.write_gps(reader.read_gps())
-            for t_us, info in reader.read_camera_info():
-                writer.write_camera_info(info, t_us=t_us)
-            for name in reader.signal_names():
-                signal = reader.read_signal(name)
-                writer.write_signal(name, signal.t_us, signal.values, unit=signal.unit)
+            # Channel by channel, each later channel would trail the events by up to the
+            # whole recording: merged by time, the copy is in log-time order in the file.
+            copy = ChannelCopy(reader, writer)
+            for t, data in reader.map_event_chunks(_words):
+                copy.write_events(t, data)
+            n = copy.finish()
         return RecoveryResult(
-            n["events"],
-            n["frames"],
-            n["imu"],
-            n["special"],
-            n["stats"],
-            reader.complete,
-            reader.stop_reason,
+            events=copy.events,
+            frames=n["frames"],
+            imu_samples=n["imu_samples"],
+            special_events=n["special_events"],
+            stats_records=n["stats_records"],
+            was_complete=reader.complete,
+            stop_reason=reader.stop_reason,
+            gps_fixes=n["gps_fixes"],
+            camera_infos=n["camera_infos"],
+            signal_samples=n["signal_samples"],
         )
+
+
+def _words(
+    t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]]:
+    """The events of one chunk as stored: times and ``libcaer`` data words."""
+    return t, data

@@ -24,6 +24,11 @@ from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 from evpr_dataset.samples import IMU_DTYPE, SPECIAL_DTYPE, Frame, RecordingStats
 from tests.cleaning.planted import BIN_US, SENSOR, background, planted
 from tests.conftest import T0_US
+from tests.recording.helpers import (
+    assert_in_log_time_order,
+    messages_by_topic,
+    write_every_channel,
+)
 
 
 def test_planted_hot_pixels_and_bursts_are_removed_exactly() -> None:
@@ -164,9 +169,28 @@ def test_recording_to_recording_matches_the_in_memory_result(tmp_path: Path) -> 
         (b.start_us, b.end_us) for b in mem.bursts]
     assert record["options"]["refractory_refresh"] == "kept"
     assert result.copied == {"frames": 3, "imu_samples": 5, "special_events": 2,
-                             "stats_records": 1}
+                             "stats_records": 1, "gps_fixes": 0, "camera_infos": 0,
+                             "signal_samples": 0}
     np.testing.assert_array_equal(result.counts_after, mem.counts_after)
     assert not any(p.name.startswith(".") for p in tmp_path.iterdir())  # staging removed
+
+
+def test_every_other_channel_is_copied_merged_by_time(tmp_path: Path) -> None:
+    src, dst = tmp_path / "in.mcap", tmp_path / "out.mcap"
+    events = write_every_channel(src)
+    opts = CleanOptions(refractory_us=20_000)  # so that events are removed
+    result = clean_recording(src, dst, opts)
+    expected, _mem = clean_events(events, (346, 260), opts)
+    assert 0 < expected.size < events.size
+    assert_in_log_time_order(dst)
+    before, after = messages_by_topic(src), messages_by_topic(dst)
+    assert before.pop(ch.EVENTS.topic) and after.pop(ch.EVENTS.topic)
+    assert after == before  # GNSS, calibration and vehicle signals too, byte for byte
+    with RecordingReader(dst) as rec:
+        np.testing.assert_array_equal(rec.read_events(), expected)
+    assert result.copied == {"frames": 50, "imu_samples": 2000, "special_events": 40,
+                             "stats_records": 1, "gps_fixes": 2, "camera_infos": 1,
+                             "signal_samples": 60}
 
 
 def test_cleaning_a_cleaned_recording_keeps_the_earlier_record(tmp_path: Path) -> None:

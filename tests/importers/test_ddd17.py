@@ -27,6 +27,7 @@ from tests.importers.helpers import (
     special_packet,
     write_ddd17,
 )
+from tests.recording.helpers import assert_in_log_time_order
 
 HOST0 = 1_487_000_000_000_000  # host Unix µs of the first packet (a 2017 drive)
 
@@ -163,6 +164,43 @@ def test_vehicle_signals_get_a_channel_each_and_gps_becomes_fixes(tmp_path: Path
     assert record["signals"]["ignition_status"]["codes"]["run"] == 2
     assert record["gps"]["fixes"] == 1 and record["gps"]["max_gap_us"] == 250_000
     assert meta["import"]["gps_fixes"] == 1
+
+
+def test_signals_and_fixes_are_merged_with_the_camera_data_by_time(tmp_path: Path) -> None:
+    rng = np.random.default_rng(11)
+    rows: list[tuple[int, tuple[bytes, bytes]]] = []
+    n_events = 0
+    for k in range(200):  # 2 s: a polarity packet every 10 ms, IMU samples every 100 ms
+        dev = 1000 + k * 10_000 + np.sort(rng.integers(0, 10_000, 50))
+        xy = rng.integers(0, 260, (3, 50))
+        rows.append((HOST0 + int(dev[-1]), polarity_packet(dev, xy[0], xy[1], xy[2] % 2)))
+        n_events += 50
+        if k % 10 == 5:
+            imu_dev = dev[-1] + np.arange(5) * 1000
+            rows.append((HOST0 + int(imu_dev[-1]), imu_packet(
+                imu_dev, rng.normal(size=(5, 7)).astype(np.float32))))
+    speed_t = HOST0 + np.arange(0, 2_000_000, 50_000)
+    signals = {
+        "vehicle_speed": np.column_stack([speed_t, np.arange(speed_t.size, dtype=float)]),
+        "steering_wheel_angle": np.column_stack([speed_t + 7_000, -np.ones(speed_t.size)]),
+        "latitude": np.array([[HOST0 + s * 1_000_000, 47.0 + s] for s in range(2)]),
+        "longitude": np.array([[HOST0 + s * 1_000_000 + 3_000, 8.0 + s] for s in range(2)]),
+    }
+    src = tmp_path / "long.hdf5"
+    write_ddd17(src, rows, signals=signals)
+    out = tmp_path / "long.mcap"
+    report = import_ddd17(src, out)
+    assert report.events == n_events and report.imu_samples == 100
+    assert report.signal_samples == 2 * 40 + 2 * 2 and report.gps_fixes == 2
+    assert_in_log_time_order(out)
+    with RecordingReader(out) as rec:
+        assert rec.read_signal("vehicle_speed").t_us.tolist() == speed_t.tolist()
+        assert rec.read_signal("steering_wheel_angle").values.tolist() == [-1.0] * 40
+        assert rec.read_gps()["latitude_deg"].tolist() == [47.0, 48.0]
+        assert rec.read_events().size == n_events
+        meta = rec.metadata["vehicle_signals"]["signals"]["vehicle_speed"]
+    assert (meta["rows"], meta["first_us"], meta["last_us"]) == (
+        40, int(speed_t[0]), int(speed_t[-1]))
 
 
 def test_signal_names_are_made_channel_names() -> None:

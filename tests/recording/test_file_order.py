@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from mcap.records import Channel, Chunk, Message, Statistics
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Chunk
+from mcap.stream_reader import StreamReader
 
 from evpr_dataset.cli.main import cli
 from evpr_dataset.recording import RecordingReader, RecordingWriter, recover
@@ -25,76 +25,19 @@ from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording.mcap_writer import McapFileWriter
 from evpr_dataset.samples import CameraInfo, Frame, empty_gps
 from tests.conftest import T0_US, random_events
-from tests.recording.helpers import sample_imu, sample_special
+from tests.recording.helpers import (
+    CAMERA_INFO,
+    assert_in_log_time_order,
+    doctor,
+    file_order_log_times,
+    messages_by_topic,
+    sample_imu,
+    sample_special,
+    write_every_channel,
+)
 
 MOCK = "mock://?scene=bars&seed=1&rate=3e5"
 CREATED = dt.datetime(2024, 5, 1, 12, 0, tzinfo=dt.UTC)
-
-
-def doctor(path: Path) -> list[str]:
-    """The order and declaration checks of ``mcap doctor``, done with the mcap package.
-
-    The mcap CLI is a Go/Rust binary not installable here; this follows its checks in
-    foxglove/mcap ``rust/cli/src/commands/doctor.rs`` (@95d0673): a message's log time
-    must not be less than the latest log time before it in the file (the CLI warns, and
-    fails with ``--strict-message-order``); a message's channel must have been declared
-    by a Channel record earlier in the data section; a chunk's message_start_time and
-    message_end_time must be its messages' earliest and latest; and the Statistics record
-    must count what the file holds.  Returns one line per problem.
-    """
-    problems: list[str] = []
-    declared: set[int] = set()
-    latest: int | None = None
-    count = 0
-    counts: dict[int, int] = {}
-    times: list[int] = []
-
-    def message(msg: Message) -> None:
-        nonlocal latest, count
-        if msg.channel_id not in declared:
-            problems.append(f"message on channel {msg.channel_id} before its channel record")
-        if latest is not None and msg.log_time < latest:
-            problems.append(f"Message.log_time {msg.log_time} is less than the latest {latest}")
-        latest = msg.log_time if latest is None else max(latest, msg.log_time)
-        count += 1
-        counts[msg.channel_id] = counts.get(msg.channel_id, 0) + 1
-        times.append(msg.log_time)
-
-    with open(path, "rb") as fh:
-        for record in StreamReader(fh, emit_chunks=True).records:
-            if isinstance(record, Channel):
-                declared.add(record.id)
-            elif isinstance(record, Message):
-                message(record)
-            elif isinstance(record, Chunk):
-                inner = breakup_chunk(record, validate_crc=True)
-                in_chunk = []
-                for rec in inner:
-                    if isinstance(rec, Channel):
-                        declared.add(rec.id)
-                    elif isinstance(rec, Message):
-                        message(rec)
-                        in_chunk.append(rec.log_time)
-                if in_chunk and (min(in_chunk), max(in_chunk)) != (
-                    record.message_start_time, record.message_end_time):
-                    problems.append(f"chunk time range {record.message_start_time}.."
-                                    f"{record.message_end_time} is not its messages'")
-            elif isinstance(record, Statistics):
-                if record.message_count != count or record.channel_message_counts != counts:
-                    problems.append("Statistics counts differ from the messages")
-                if times and (record.message_start_time, record.message_end_time) != (
-                        min(times), max(times)):
-                    problems.append("Statistics time range differs from the messages")
-    return problems
-
-
-def file_order_log_times(path: Path) -> list[tuple[str, int]]:
-    """``(topic, log time)`` of every message as the mcap package reads them in file order."""
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as fh:
-        return [(c.topic, m.log_time)
-                for _s, c, m in make_reader(fh).iter_messages(log_time_order=False)]
 
 
 @pytest.fixture(scope="module")
@@ -220,6 +163,67 @@ def test_late_declared_channels_survive_a_scan_and_recover(tmp_path: Path) -> No
         np.testing.assert_array_equal(rec.read_gps()["t"], written["gps"]["t"])
         assert rec.read_camera_info()[0][1] == written["info"]
         assert rec.read_events().tobytes() == written["events"].tobytes()
+
+
+def test_recover_merges_the_channels_by_time(mock_recording: Path, tmp_path: Path) -> None:
+    out = tmp_path / "recovered.mcap"
+    result = recover(mock_recording, out)
+    assert_in_log_time_order(out)
+    # Every message kept, byte for byte (events are cut into the same packets again).
+    assert messages_by_topic(out) == messages_by_topic(mock_recording)
+    assert result.frames == 25 and result.imu_samples == 1000 and result.stats_records == 1
+
+
+def test_recover_of_a_cut_file_keeps_every_channel_in_time_order(tmp_path: Path) -> None:
+    src = tmp_path / "every.mcap"
+    events = write_every_channel(src)
+    assert_in_log_time_order(src)
+    with RecordingReader(src) as rec:
+        summary_start = rec._index.metadata_indexes[-1].offset
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[:summary_start])  # no summary, every chunk kept
+    out = tmp_path / "fixed.mcap"
+    result = recover(cut, out)
+    assert_in_log_time_order(out)
+    assert messages_by_topic(out) == messages_by_topic(src)
+    assert (result.events, result.frames, result.imu_samples, result.special_events,
+            result.stats_records, result.gps_fixes, result.camera_infos,
+            result.signal_samples) == (events.size, 50, 2000, 40, 1, 2, 1, 60)
+    with RecordingReader(out) as rec:
+        assert rec.read_camera_info() == [(T0_US + 300_001, CAMERA_INFO)]
+
+
+def test_recover_of_an_unchunked_file_keeps_every_message(tmp_path: Path) -> None:
+    """Messages outside chunks (other writers' unchunked files), read by several streams."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    src = tmp_path / "every.mcap"
+    write_every_channel(src, seconds=1)
+    loose = tmp_path / "loose.mcap"
+    with open(src, "rb") as fh, open(loose, "wb") as out_fh:
+        reader = make_reader(fh)
+        writer = Writer(out_fh, use_chunking=False)
+        writer.start(profile="ros2", library="test")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.id not in channels:
+                if schema is not None and schema.id not in schemas:
+                    schemas[schema.id] = writer.register_schema(schema.name, schema.encoding,
+                                                                schema.data)
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding,
+                    schemas[schema.id] if schema is not None else 0, channel.metadata)
+            writer.add_message(channels[channel.id], message.log_time, message.data,
+                               message.publish_time, message.sequence)
+        writer.finish()
+    out = tmp_path / "fixed.mcap"
+    recover(loose, out)
+    assert_in_log_time_order(out)
+    assert messages_by_topic(out) == messages_by_topic(src)
 
 
 def test_streams_written_one_after_another_within_the_window_come_out_sorted(

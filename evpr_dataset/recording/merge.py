@@ -1,0 +1,170 @@
+"""Writing several channels into one recording in log-time order.
+
+The writer puts messages into the file in log-time order within a reorder window
+(:data:`~evpr_dataset.recording.mcap_writer.REORDER_WINDOW_NS`, 0.5 s).  A tool that
+writes one whole channel after another (every event, then every frame) leaves each later
+channel behind that window: its messages are stored late, out of order in the file.
+Tools that copy or convert recordings therefore merge their channels by time:
+
+* :class:`TimeMerge` hands out the items of several time-ordered streams in time order,
+  up to a given time, holding only each stream's next item;
+* :func:`time_pieces` cuts a long batch (a chunk of events, a signal read in blocks) into
+  pieces spanning less than :data:`MERGE_SPAN_US`, so no stream gets ahead of another by
+  more than that;
+* :class:`ChannelCopy` copies every channel of a recording but the events into a writer,
+  written between the pieces of events its caller hands over (``recover``, ``clean``).
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Iterable, Iterator
+from dataclasses import replace
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+import numpy.typing as npt
+
+from evpr_dataset.recording.reader import RecordingReader
+from evpr_dataset.recording.writer import RecordingWriter
+
+MERGE_SPAN_US = 100_000
+"""Longest span of one piece written at a time (µs): a fifth of the reorder window, so
+the streams merged never trail each other by more than the window."""
+
+_T = TypeVar("_T")
+
+
+def time_pieces(
+    t: npt.NDArray[np.int64], span_us: int = MERGE_SPAN_US
+) -> Iterator[tuple[int, int]]:
+    """Yield ``(lo, hi)`` bounds that cut sorted times ``t`` into consecutive pieces.
+
+    Each piece starts at its first time and holds the times less than ``span_us`` after
+    it; together the pieces cover ``t`` exactly once (also when ``t`` is not sorted, when
+    only the spans are off).
+    """
+    n = int(t.size)
+    if n and int(t[-1]) - int(t[0]) < span_us:
+        yield 0, n
+        return
+    lo = 0
+    while lo < n:
+        hi = max(lo + 1, int(np.searchsorted(t, int(t[lo]) + span_us, side="left")))
+        yield lo, hi
+        lo = hi
+
+
+class TimeMerge(Generic[_T]):
+    """The items of several streams, each in time order, handed out in time order.
+
+    Each stream yields ``(t_us, item)``; items of equal times keep the order of the
+    streams.  Streams are read lazily (``heapq.merge``), one item ahead each, so memory
+    stays bounded whatever their length.
+    """
+
+    def __init__(self, streams: Iterable[Iterable[tuple[int, _T]]]) -> None:
+        self._merged = heapq.merge(*streams, key=lambda item: item[0])
+        self._head = next(self._merged, None)
+
+    def before(self, t_us: int | None) -> Iterator[_T]:
+        """Yield the items timed before ``t_us`` not handed out yet (``None``: all)."""
+        while self._head is not None and (t_us is None or self._head[0] < t_us):
+            item = self._head[1]
+            self._head = next(self._merged, None)
+            yield item
+
+
+def _split(
+    batches: Iterable[npt.NDArray[np.void]], key: str, span_us: int
+) -> Iterator[tuple[int, tuple[str, Any]]]:
+    """Cut sorted structured arrays (field ``t``) into pieces for :class:`TimeMerge`."""
+    for batch in batches:
+        t = np.ascontiguousarray(batch["t"], dtype=np.int64)
+        for lo, hi in time_pieces(t, span_us):
+            yield int(t[lo]), (key, batch[lo:hi])
+
+
+class ChannelCopy:
+    """Copy a recording into a writer in log-time order, its events handed over in pieces.
+
+    Frames, IMU samples, special events, stats, GNSS fixes, calibrations and vehicle
+    signals are read from ``reader`` (each channel's own iterator, so a few chunks each)
+    and written unchanged: :meth:`write_events` writes, before each piece of the events it
+    is given, the other channels' messages timed before that piece, and :meth:`finish`
+    writes what is left.  The events come from the caller (the reader's, or a cleaned
+    version of them), in time order.  GNSS fixes, calibrations and vehicle signals, slow
+    channels, are read whole when the copy starts.
+
+    ``counts`` says what was copied: ``frames``, ``imu_samples``, ``special_events``,
+    ``stats_records``, ``gps_fixes``, ``camera_infos``, ``signal_samples``; ``events``
+    how many events were written.
+    """
+
+    def __init__(
+        self, reader: RecordingReader, writer: RecordingWriter, *, span_us: int = MERGE_SPAN_US
+    ) -> None:
+        self._writer = writer
+        self._span_us = span_us
+        self.events = 0
+        self.counts = dict.fromkeys(
+            ("frames", "imu_samples", "special_events", "stats_records", "gps_fixes",
+             "camera_infos", "signal_samples"), 0)
+        streams: list[Iterator[tuple[int, tuple[str, Any]]]] = [
+            ((f.t_us, ("frames", f)) for f in reader.iter_frames()),
+            _split(reader.iter_imu(), "imu_samples", span_us),
+            ((int(s["t"][0]), ("special_events", s)) for s in reader.iter_special()),
+            ((s.interval_end_us, ("stats_records", s)) for s in reader.iter_stats()),
+            _split([reader.read_gps()], "gps_fixes", span_us),
+            ((t, ("camera_infos", (t, info))) for t, info in reader.read_camera_info()),
+        ]
+        for name in reader.signal_names():
+            streams.append(self._signal(reader, name))
+        self._rest = TimeMerge(streams)
+
+    def _signal(self, reader: RecordingReader, name: str) -> Iterator[tuple[int, tuple[str, Any]]]:
+        signal = reader.read_signal(name)
+        for lo, hi in time_pieces(signal.t_us, self._span_us):
+            piece = replace(signal, t_us=signal.t_us[lo:hi], values=signal.values[lo:hi])
+            yield int(signal.t_us[lo]), ("signal_samples", piece)
+
+    def write_events(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], *,
+        words_checked: bool = False,
+    ) -> None:
+        """Write events (times and ``libcaer`` words, as
+        :meth:`RecordingWriter.write_event_words` takes them) with the messages before them.
+        """
+        for lo, hi in time_pieces(t, self._span_us):
+            self._write(self._rest.before(int(t[lo])))
+            self._writer.write_event_words(t[lo:hi], data[lo:hi], words_checked=words_checked)
+        self.events += int(t.size)
+
+    def finish(self) -> dict[str, int]:
+        """Write the messages after the last event; return ``counts``."""
+        self._write(self._rest.before(None))
+        return dict(self.counts)
+
+    def _write(self, items: Iterable[tuple[str, Any]]) -> None:
+        writer = self._writer
+        for key, item in items:
+            n = 1
+            if key == "frames":
+                writer.write_frame(item)
+            elif key == "imu_samples":
+                writer.write_imu(item)
+                n = item.size
+            elif key == "special_events":
+                writer.write_special(item)
+                n = item.size
+            elif key == "stats_records":
+                writer.write_stats(item)
+            elif key == "gps_fixes":
+                writer.write_gps(item)
+                n = item.size
+            elif key == "camera_infos":
+                writer.write_camera_info(item[1], t_us=item[0])
+            else:
+                writer.write_signal(item.name, item.t_us, item.values, unit=item.unit)
+                n = item.t_us.size
+            self.counts[key] += int(n)

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from evpr_dataset.cleaning import CleaningError, CleanOptions, CleanResult, clean_recording
+from evpr_dataset.cli.params import FiniteFloatRange
 from evpr_dataset.cli.unfinished import warn_if_unfinished
 
 
@@ -27,8 +28,11 @@ def _options(
             f"--burst-rule {burst_rule} needs --burst-active-fraction F (the fraction of "
             "pixels, 0 < F <= 1, that must fire in one bin for a burst)"
         )
-    if drop_first_s != drop_first_s or drop_first_s < 0:  # NaN or negative
-        raise CleaningError(f"--drop-first-s {drop_first_s} must be >= 0 seconds")
+    if hot_pixels_file is not None and (hot_top_n is not None or hot_per_polarity):
+        raise CleaningError(
+            "--hot-pixels-file replaces detection; it cannot be combined with --hot-top-n "
+            "or --hot-per-polarity"
+        )
     return CleanOptions(
         hot_pixels=not no_hot_pixels, hot_k=hot_k, hot_top_n=hot_top_n,
         hot_per_polarity=hot_per_polarity,
@@ -42,16 +46,28 @@ def _options(
     )
 
 
+def _hot_rule(result: CleanResult) -> str:
+    """How the hot pixels were found, in words (each rule has its own parameter)."""
+    hot = result.hot_pixels
+    if hot.rule == "std":
+        return f"count > mean + {hot.k:g}·std"
+    if hot.rule == "top_n":
+        return f"top {hot.top_n}"
+    if hot.rule == "file":
+        return f"listed in {result.options.hot_pixels_file}"
+    return hot.rule
+
+
 def _describe(result: CleanResult) -> list[str]:
     n_in = result.events_in
+    share = f", {100 * result.events_removed / n_in:.3f} %" if n_in else ""
     lines = [
         f"{result.source}: {n_in:,} events in, {result.events_out:,} out "
-        f"({result.events_removed:,} removed, {100 * result.events_removed / n_in:.3f} %)"
+        f"({result.events_removed:,} removed{share})"
     ]
     hot = result.hot_pixels
     if result.options.hot_pixels:
-        rule = {"std": f"count > mean + {hot.k:g}·std", "top_n": f"top {hot.top_n}",
-                "file": f"listed in {result.options.hot_pixels_file}"}.get(hot.rule, hot.rule)
+        rule = _hot_rule(result)
         lines.append(f"  hot pixels: {len(hot)} ({rule}), "
                      f"{result.removed['hot_pixels']:,} events removed")
     if result.burst_stats is not None:
@@ -72,34 +88,35 @@ def _describe(result: CleanResult) -> list[str]:
 @click.command("clean")
 @click.argument("source", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--hot-k", type=float, default=5.0, show_default=True,
+@click.option("--hot-k", type=FiniteFloatRange(min=0), default=5.0, show_default=True,
               help="Hot pixel: count > mean + K·std of the pixels that fired.")
-@click.option("--hot-top-n", type=int, default=None,
+@click.option("--hot-top-n", type=click.IntRange(min=1), default=None,
               help="Instead of --hot-k, the N pixels with the most events are hot.")
 @click.option("--hot-per-polarity", is_flag=True,
               help="Judge ON and OFF events separately; remove only the hot polarity.")
 @click.option("--hot-pixels-file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="Remove the pixels of this hot_pixels.txt instead of detecting.")
 @click.option("--no-hot-pixels", is_flag=True, help="Keep hot pixels.")
-@click.option("--burst-bin-us", type=int, default=500, show_default=True,
+@click.option("--burst-bin-us", type=click.IntRange(min=1), default=500, show_default=True,
               help="Burst bin length in µs.")
 @click.option("--burst-rule", type=click.Choice(["count", "active", "either"]), default="count",
               show_default=True,
               help="count: bin count > mean + K·std; active: more than a fraction of the "
                    "pixels fired in the bin; either: both rules.")
-@click.option("--burst-k", type=float, default=5.0, show_default=True,
+@click.option("--burst-k", type=FiniteFloatRange(min=0), default=5.0, show_default=True,
               help="K of the count rule.")
-@click.option("--burst-active-fraction", type=float, default=None,
+@click.option("--burst-active-fraction", type=FiniteFloatRange(0, 1, min_open=True),
+              default=None,
               help="Fraction (0..1] of the pixels of the active rule.")
 @click.option("--no-bursts", is_flag=True, help="Keep bursts.")
-@click.option("--drop-first-s", type=float, default=0.0, show_default=True,
+@click.option("--drop-first-s", type=FiniteFloatRange(min=0), default=0.0, show_default=True,
               help="Also remove the events of the first seconds.")
-@click.option("--refractory-us", type=int, default=None,
+@click.option("--refractory-us", type=click.IntRange(min=1), default=None,
               help="Refractory-period filter: period in µs (off by default).")
 @click.option("--refractory-refresh", type=click.Choice(["all", "kept"]), default="all",
               show_default=True,
               help="all: every event restarts the period; kept: only kept events do.")
-@click.option("--ba-us", type=int, default=None,
+@click.option("--ba-us", type=click.IntRange(min=1), default=None,
               help="Background-activity filter: window in µs (off by default).")
 @click.option("--report", "report_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Write the report (summary.json, hot_pixels.txt, plots) here.")
@@ -116,8 +133,9 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
     Two streaming passes (memory bounded whatever the length): the first learns the
     per-pixel counts and the 500 µs bin counts over the whole recording, the second
     removes the events of hot pixels (count > mean + 5·std of the pixels that fired) and
-    of burst bins (count > mean + 5·std of all bins).  Frames, IMU, special events and
-    stats are copied; TARGET's metadata record `evpr.cleaning` says what was removed.
+    of burst bins (count > mean + 5·std of all bins).  Every other channel (frames, IMU,
+    special events, stats, GPS, calibration, vehicle signals) is copied; TARGET's metadata
+    record `evpr.cleaning` says what was removed.
     """
     options = _options(
         no_hot_pixels=no_hot_pixels, hot_k=hot_k, hot_top_n=hot_top_n,

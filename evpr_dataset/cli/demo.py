@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from evpr_dataset.cli.params import FiniteFloatRange
 from evpr_dataset.demo import (
     DEFAULT_CONDITIONS,
     DEFAULT_LANDMARK_SPACING_M,
@@ -41,7 +42,8 @@ def _conditions(ctx: click.Context, param: click.Parameter, value: str) -> tuple
               callback=_conditions,
               help="Reference and query time of day: two of day, morning, sunrise, sunset, "
                    "night.")
-@click.option("--landmark-spacing-m", type=float, default=DEFAULT_LANDMARK_SPACING_M,
+@click.option("--landmark-spacing-m", type=FiniteFloatRange(min=0, min_open=True),
+              default=DEFAULT_LANDMARK_SPACING_M,
               show_default=True, help="The annotator marks landmarks at least this far apart.")
 @click.option("--stationary", type=click.Choice(STATIONARY_MODES), default="detect",
               show_default=True,

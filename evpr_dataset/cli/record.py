@@ -22,6 +22,7 @@ from evpr_dataset.davis import (
     load_preset,
     open_device,
 )
+from evpr_dataset.davis.device import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
 from evpr_dataset.recording import RecordingWriter, recording_is_finished
 
@@ -121,6 +122,9 @@ def _frame_interval(ctx: click.Context, param: click.Parameter, value: int) -> i
             "for no frames")
     if value < 0:
         raise click.BadParameter(f"{value} µs is negative; {hint}", ctx=ctx, param=param)
+    if value > FRAME_INTERVAL_US_MAX:
+        raise click.BadParameter(f"{value} µs is over the camera's longest interval, "
+                                 f"{FRAME_INTERVAL_US_MAX} µs; {hint}", ctx=ctx, param=param)
     if value == 0:
         # The register is a minimum start-to-start interval (reference §3.3), so 0 would
         # not turn frames off: the camera would take them back to back, as fast as it can.
@@ -156,7 +160,8 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
               help="Stop after this many seconds of device time (default: Ctrl-C).")
 @click.option("--no-aps", is_flag=True, help="Record no APS frames.")
 @click.option("--no-imu", is_flag=True, help="Record no IMU samples.")
-@click.option("--exposure-us", type=int, default=4000, show_default=True,
+@click.option("--exposure-us", type=click.IntRange(*EXPOSURE_US_RANGE), default=4000,
+              show_default=True,
               help="APS exposure, µs.")
 @click.option("--frame-interval-us", type=int, default=40_000, show_default=True,
               callback=_frame_interval,

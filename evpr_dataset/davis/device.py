@@ -63,6 +63,10 @@ DECODE_PIECE_BYTES = 256 * 1024
 """The decoder's numpy passes run fastest on pieces that stay in the CPU cache."""
 DECODE_WAIT_S = 0.010
 """The decoder thread decodes what it has at least this often (seconds)."""
+EXPOSURE_US_RANGE = (1, 4_194_303)
+"""The APS exposures :class:`DeviceConfig` accepts, µs (the command line's range too)."""
+FRAME_INTERVAL_US_MAX = 8_388_607
+"""The longest APS frame interval :class:`DeviceConfig` accepts, µs."""
 
 
 def _host_clock_us() -> int:
@@ -163,8 +167,8 @@ class DeviceConfig:
 
     def __post_init__(self) -> None:
         checks = (
-            ("exposure_us", self.exposure_us, 1, 4_194_303, "µs"),
-            ("frame_interval_us", self.frame_interval_us, 0, 8_388_607, "µs"),
+            ("exposure_us", self.exposure_us, *EXPOSURE_US_RANGE, "µs"),
+            ("frame_interval_us", self.frame_interval_us, 0, FRAME_INTERVAL_US_MAX, "µs"),
             ("accel_full_scale", self.accel_full_scale, 0, 3, "(0..3 = ±2/4/8/16 g)"),
             ("gyro_full_scale", self.gyro_full_scale, 0, 3, "(0..3 = ±250/500/1000/2000 °/s)"),
             ("imu_low_pass", self.imu_low_pass, 0, 6, "(DLPF setting)"),

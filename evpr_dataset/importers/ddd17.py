@@ -257,6 +257,13 @@ def inspect(f: h5py.File, name: str, skip_groups: tuple[str, ...] = ()) -> list[
             f"{name}: group 'dvs' holds {have}; a DDD-17 recording has dvs/data (N, 3) of "
             "variable-length bytes and dvs/timestamp (N,)"
         )
+    for key in skip_groups:
+        if key == "dvs" or key not in f:
+            why = ("'dvs' holds the camera's data and cannot be left out" if key == "dvs"
+                   else f"it has no top-level group {key!r}")
+            raise ImporterError(
+                f"{name}: --skip-group {key}: {why}; its groups are {sorted(f.keys())}"
+            )
     signals = []
     for key, item in f.items():
         if key == "dvs" or key in skip_groups:

@@ -132,8 +132,10 @@ class ChannelCopy:
         self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], *,
         words_checked: bool = False,
     ) -> None:
-        """Write events (times and ``libcaer`` words, as
-        :meth:`RecordingWriter.write_event_words` takes them) with the messages before them.
+        """Write events, each piece after the other channels' messages timed before it.
+
+        ``t`` and ``data`` are times and ``libcaer`` words, as
+        :meth:`RecordingWriter.write_event_words` takes them (with ``words_checked``).
         """
         for lo, hi in time_pieces(t, self._span_us):
             self._write(self._rest.before(int(t[lo])))

@@ -85,5 +85,5 @@ def recover(
 def _words(
     t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]]:
-    """The events of one chunk as stored: times and ``libcaer`` data words."""
+    """Return the events of one chunk as stored: times and ``libcaer`` data words."""
     return t, data

@@ -7,8 +7,17 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from evpr_dataset.cleaning import METADATA_NAME
+from evpr_dataset.cleaning import (
+    METADATA_NAME,
+    STAGES,
+    CleanOptions,
+    CleanResult,
+    find_hot_pixels,
+    write_hot_pixels,
+)
+from evpr_dataset.cleaning.hotpixels import HotPixels
 from evpr_dataset.cli import cli
+from evpr_dataset.cli.clean import _describe
 from evpr_dataset.events import EventArray
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.samples import Frame
@@ -101,24 +110,114 @@ def _error_line(code: int, err: str) -> str:
 
 
 @pytest.mark.parametrize(("args", "needle"), [
-    (["--hot-k", "-1"], "hot_k=-1.0 is out of range"),
-    (["--hot-top-n", "0"], "hot_top_n=0 is out of range"),
-    (["--burst-bin-us", "0"], "burst bin_us=0 is out of range"),
-    (["--burst-k", "-2"], "burst k=-2.0 is out of range"),
+    (["--hot-k", "-1"], "Invalid value for '--hot-k': -1.0 is not in the range x>=0."),
+    (["--hot-k", "nan"], "Invalid value for '--hot-k': nan is not a finite number."),
+    (["--hot-top-n", "0"], "Invalid value for '--hot-top-n': 0 is not in the range x>=1."),
+    (["--burst-bin-us", "0"],
+     "Invalid value for '--burst-bin-us': 0 is not in the range x>=1."),
+    (["--burst-k", "-2"], "Invalid value for '--burst-k': -2.0 is not in the range x>=0."),
+    (["--burst-k", "inf"], "Invalid value for '--burst-k': inf is not a finite number."),
+    (["--burst-rule", "active", "--burst-active-fraction", "1.5"],
+     "Invalid value for '--burst-active-fraction': 1.5 is not in the range 0<x<=1."),
+    (["--burst-rule", "active", "--burst-active-fraction", "0"],
+     "Invalid value for '--burst-active-fraction': 0.0 is not in the range 0<x<=1."),
+    (["--drop-first-s", "-1"],
+     "Invalid value for '--drop-first-s': -1.0 is not in the range x>=0."),
+    (["--refractory-us", "0"],
+     "Invalid value for '--refractory-us': 0 is not in the range x>=1."),
+    (["--ba-us", "-3"], "Invalid value for '--ba-us': -3 is not in the range x>=1."),
+])
+def test_options_out_of_range_are_usage_errors(tmp_path: Path, data: Planted,
+                                               args: list[str], needle: str) -> None:
+    src = _recording(tmp_path / "in.mcap", data.events[:1000])
+    code, _out, err = _run("clean", src, tmp_path / "out.mcap", *args)
+    assert code == 2 and needle in err and "Traceback" not in err
+    assert not (tmp_path / "out.mcap").exists()
+
+
+@pytest.mark.parametrize(("args", "needle"), [
     (["--burst-rule", "active"], "needs --burst-active-fraction"),
     (["--burst-active-fraction", "0.3"], "needs --burst-rule active or either"),
-    (["--burst-rule", "active", "--burst-active-fraction", "1.5"],
-     "active_fraction=1.5 is out of range"),
-    (["--drop-first-s", "-1"], "--drop-first-s -1.0 must be >= 0 seconds"),
-    (["--refractory-us", "0"], "refractory_us=0 is out of range"),
-    (["--ba-us", "-3"], "ba_duration_us=-3 is out of range"),
+    (["--hot-top-n", "3", "--hot-pixels-file", "HOT"],
+     "--hot-pixels-file replaces detection; it cannot be combined with --hot-top-n or "
+     "--hot-per-polarity"),
+    (["--hot-per-polarity", "--hot-pixels-file", "HOT"], "--hot-pixels-file replaces"),
 ])
-def test_options_out_of_range(tmp_path: Path, data: Planted, args: list[str],
-                              needle: str) -> None:
+def test_options_that_do_not_go_together(tmp_path: Path, data: Planted, args: list[str],
+                                         needle: str) -> None:
     src = _recording(tmp_path / "in.mcap", data.events[:1000])
+    (tmp_path / "hot.txt").write_text("1, 2\n")
+    args = [str(tmp_path / "hot.txt") if a == "HOT" else a for a in args]
     code, _out, err = _run("clean", src, tmp_path / "out.mcap", *args)
     assert needle in _error_line(code, err)
     assert not (tmp_path / "out.mcap").exists()
+
+
+# What changes the text summary: the hot-pixel rule (k, top N, a file; none), the burst
+# bin, bursts off, each stage that removed events, the report.
+@pytest.mark.parametrize(("args", "hot_rule", "bursts", "stages"), [
+    ([], "count > mean + 5·std", True, ()),
+    (["--hot-k", "3.5", "--burst-bin-us", "1000"], "count > mean + 3.5·std", True, ()),
+    (["--hot-top-n", "2", "--hot-per-polarity"], "top 2", True, ()),
+    (["--hot-pixels-file", "HOT", "--no-bursts"], "listed in HOT", False, ()),
+    (["--hot-pixels-file", "HOT"], "listed in HOT", True, ()),
+    (["--no-hot-pixels", "--burst-rule", "either", "--burst-active-fraction", "0.5"],
+     None, True, ()),
+    (["--no-hot-pixels", "--no-bursts", "--drop-first-s", "0.25"], None, False,
+     ("first seconds",)),
+    (["--drop-first-s", "0.25", "--refractory-us", "800", "--ba-us", "4000"],
+     "count > mean + 5·std", True, ("first seconds", "refractory", "background activity")),
+    (["--report", "REPORT", "--no-bursts"], "count > mean + 5·std", False, ()),
+])
+def test_the_text_summary_says_what_each_option_did(
+    tmp_path: Path, data: Planted, args: list[str], hot_rule: str | None, bursts: bool,
+    stages: tuple[str, ...],
+) -> None:
+    src = _recording(tmp_path / "in.mcap", data.events)
+    hot_file = tmp_path / "hot.txt"
+    write_hot_pixels(hot_file, find_hot_pixels(data.events, SENSOR))
+    args = [{"HOT": str(hot_file), "REPORT": str(tmp_path / "rep")}.get(a, a) for a in args]
+    code, out, err = _run("clean", src, tmp_path / "a.mcap", *args, "--json")
+    assert code == 0, err
+    summary = json.loads(out)
+    code, out, err = _run("clean", src, tmp_path / "b.mcap", *args)
+    assert code == 0, err
+    n_in, removed = summary["events_in"], summary["removed"]
+    gone = summary["events_removed"]
+    want = [f"{src}: {n_in:,} events in, {summary['events_out']:,} out "
+            f"({gone:,} removed, {100 * gone / n_in:.3f} %)"]
+    if hot_rule is not None:
+        pixels = len(summary["hot_pixels"]["pixels"])
+        want.append(f"  hot pixels: {pixels} ({hot_rule.replace('HOT', str(hot_file))}), "
+                    f"{removed['hot_pixels']:,} events removed")
+    if bursts:
+        stats = summary["bursts"]
+        want.append(f"  bursts: {stats['count']} in {stats['stats']['bins']:,} bins of "
+                    f"{summary['options']['burst_bin_us']} µs, "
+                    f"{removed['bursts']:,} events removed")
+    for stage in stages:
+        n = removed[stage.replace(" ", "_")]
+        assert n > 0
+        want.append(f"  {stage}: {n:,} events removed")
+    want.append(f"wrote {tmp_path / 'b.mcap'} (copied 1 frames, 0 IMU samples, "
+                "0 special events)")
+    if "--report" in args:
+        want.append(f"report in {tmp_path / 'rep'}")
+    assert out.splitlines() == want
+    assert err == ""
+
+
+def test_the_text_summary_of_an_input_without_events() -> None:
+    empty = CleanResult(options=CleanOptions(hot_pixels_file="hot.txt"), sensor_size=SENSOR,
+                        events_in=0, events_out=0, removed=dict.fromkeys(STAGES, 0),
+                        first_event_us=0, last_event_us=0,
+                        hot_pixels=HotPixels(rule="file"), burst_stats=None, bursts=(),
+                        source="in.mcap", target="out.mcap")
+    assert _describe(empty) == [
+        "in.mcap: 0 events in, 0 out (0 removed)",
+        "  hot pixels: 0 (listed in hot.txt), 0 events removed",
+        "wrote out.mcap (copied 0 frames, 0 IMU samples, 0 special events)",
+    ]
 
 
 def test_empty_recording(tmp_path: Path) -> None:

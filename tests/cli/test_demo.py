@@ -137,6 +137,10 @@ def test_a_second_run_needs_overwrite(quick: tuple[Result, Path]) -> None:
     (["--conditions", "day,noon"], 1, "error: unknown condition 'noon'"),
     (["--route-m", "50"], 1, "error: route length 50.0 m is outside [100, 10000] m"),
     (["--seed", "-1"], 2, "-1 is not in the range x>=0"),
+    (["--landmark-spacing-m", "0"], 2,
+     "Invalid value for '--landmark-spacing-m': 0.0 is not in the range x>0."),
+    (["--landmark-spacing-m", "-5"], 2, "-5.0 is not in the range x>0"),
+    (["--landmark-spacing-m", "nan"], 2, "'--landmark-spacing-m': nan is not a finite number"),
     (["--stationary", "gps"], 2, "'gps' is not one of 'detect', 'file'"),
 ])
 def test_bad_options(tmp_path: Path, args: list[str], code: int, message: str) -> None:
@@ -175,14 +179,14 @@ def test_options_reach_the_library(quick: tuple[Result, Path],
     assert runner.invoke(cli, ["demo"]).exit_code == 0
     assert runner.invoke(cli, ["demo", "--quick"]).exit_code == 0
     assert runner.invoke(cli, ["demo", "--quick", "--route-m", "150", "--seed", "4",
-                               "--conditions", "night, morning", "--landmark-spacing-m", "0",
+                               "--conditions", "night, morning", "--landmark-spacing-m", "12.5",
                                "--stationary", "file", "--keep-raw", "--no-plots",
                                "--overwrite", "--out", "x"]).exit_code == 0
     (default, _, _), (quick_opts, _, _), (custom, _, _) = fake.calls
     assert default == DemoOptions() and default.route_m == 600.0
     assert quick_opts == DemoOptions(route_m=QUICK_ROUTE_M)
     assert custom == DemoOptions(out_dir=Path("x"), route_m=150.0, seed=4,
-                                 conditions=("night", "morning"), landmark_spacing_m=0.0,
+                                 conditions=("night", "morning"), landmark_spacing_m=12.5,
                                  stationary="file", keep_raw=True, plots=False, overwrite=True)
 
 

@@ -106,6 +106,12 @@ def test_import_ddd17(tmp_path: Path) -> None:
     ok = CliRunner().invoke(cli, ["import", "ddd17", str(src), str(tmp_path / "f.mcap"),
                                   "--skip-group", "junk"])
     assert ok.exit_code == 0, ok.output
+    unknown = _one_error_line(CliRunner().invoke(
+        cli, ["import", "ddd17", str(src), str(tmp_path / "g.mcap"), "--skip-group", "junk",
+              "--skip-group", "nope"]))
+    assert "--skip-group nope: it has no top-level group 'nope'" in unknown
+    assert "its groups are ['dvs', 'junk']" in unknown
+    assert not (tmp_path / "g.mcap").exists()
 
 
 def test_import_aedat4(tmp_path: Path) -> None:

@@ -102,8 +102,12 @@ def test_errors_are_one_line(tmp_path: Path) -> None:
     assert code == 1 and "newer than firmware 6" in err
     code, _, err = run(str(out), "--device", MOCK + "&access_denied=1", "--no-realtime")
     assert code == 1 and "setup-udev" in err
-    code, _, err = run(str(out), "--device", MOCK, "--exposure-us", "0", "--no-realtime")
-    assert code == 1 and "exposure_us = 0" in err
+    for exposure in ("0", "4194304"):
+        code, _, err = run(str(out), "--device", MOCK, "--exposure-us", exposure,
+                           "--no-realtime")
+        assert code == 2, err
+        assert (f"Invalid value for '--exposure-us': {exposure} is not in the range "
+                "1<=x<=4194303.") in err
     assert all("Traceback" not in e for e in (err,))
     out.write_bytes(b"")
     code, _, err = run(str(out), "--device", MOCK, "--no-realtime")
@@ -183,6 +187,11 @@ def test_a_frame_interval_of_0_is_refused(tmp_path: Path) -> None:
     code, _, err = run(str(out), "--device", MOCK, "--frame-interval-us", "-40000",
                        "--no-realtime", "--duration", "0.2")
     assert code == 2 and "negative" in err and not out.exists()
+    code, _, err = run(str(out), "--device", MOCK, "--frame-interval-us", "8388608",
+                       "--no-realtime", "--duration", "0.2")
+    assert code == 2 and not out.exists()
+    assert ("'--frame-interval-us': 8388608 µs is over the camera's longest interval, "
+            "8388607 µs") in err
 
 
 # --- signals, sent to a recording in a process of its own -------------------------------

@@ -325,6 +325,12 @@ def test_unexpected_groups_and_layouts_are_named(tmp_path: Path) -> None:
         import_ddd17(odd, tmp_path / "a.mcap")
     assert not (tmp_path / "a.mcap").exists()
     assert import_ddd17(odd, tmp_path / "b.mcap", skip_groups=("calibration",)).events > 0
+    with pytest.raises(ImporterError, match=r"--skip-group calibrat: it has no top-level "
+                       r"group 'calibrat'; its groups are \['calibration', 'dvs'\]"):
+        import_ddd17(odd, tmp_path / "g.mcap", skip_groups=("calibrat",))
+    with pytest.raises(ImporterError, match="'dvs' holds the camera's data"):
+        import_ddd17(odd, tmp_path / "g.mcap", skip_groups=("dvs",))
+    assert not (tmp_path / "g.mcap").exists()
     loose = tmp_path / "loose.hdf5"
     write_ddd17(loose, drive.rows, extra={"notes": np.arange(4)})
     with pytest.raises(ImporterError, match=r"unexpected 'notes' \(a dataset of shape \(4,\)\)"):

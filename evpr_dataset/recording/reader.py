@@ -773,9 +773,7 @@ class RecordingReader:
             special = int(stored["special_events"])
             last_event = stored.get("last_event_us")
         else:
-            events, last_event = self._count_events_and_last()
-            special = sum(msgs.unpack_special(p).size for _k, _t, p in self._reported(
-                ["special"], f"counting special events in {self.path.name}"))
+            events, last_event, special = self._count_events()
         start = self._index.message_start_ns
         end = self._index.message_end_ns
         last_message = None if end is None or not counts else end // 1000
@@ -806,21 +804,27 @@ class RecordingReader:
             last_message_us=last_message,
         )
 
-    def _count_events_and_last(self) -> tuple[int, int | None]:
-        """Count events without decoding them, and find the last one's time (µs)."""
-        n = 0
+    def _count_events(self) -> tuple[int, int | None, int]:
+        """Count events (without decoding them) and special events, in one pass.
+
+        Returns the event count, the last event's time (µs) and the special-event count.
+        """
+        n = special = 0
         last: tuple[memoryview, int, int] | None = None  # words, time base, log time
-        for _key, log_ns, payload in self._reported(["events"],
-                                                     f"counting events in {self.path.name}"):
+        for key, log_ns, payload in self._reported(["events", "special"],
+                                                   f"counting events in {self.path.name}"):
+            if key == "special":
+                special += msgs.unpack_special(payload).size
+                continue
             blob, base = self._event_blob(payload)
             if blob.nbytes:
                 n += blob.nbytes // 8
                 if last is None or log_ns >= last[2]:
                     last = blob, base, log_ns
         if last is None:
-            return n, None
+            return n, None, special
         t, _data = _columns([last[0]], [last[1]], [last[0].nbytes // 8])
-        return n, int(t[-1]) if t.size else last[2] // 1000
+        return n, int(t[-1]) if t.size else last[2] // 1000, special
 
 
 def recording_is_finished(path: str | os.PathLike[str]) -> bool:

@@ -147,6 +147,33 @@ def test_summary(sample: tuple[Path, Sample]) -> None:
     assert "device" in s.metadata and "evpr.recording" in s.metadata
 
 
+def test_the_summary_of_an_unfinished_file_reads_each_chunk_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from evpr_dataset.recording import reader as reader_module
+
+    path = tmp_path / "r.mcap"
+    written = write_sample(path, chunk_bytes=16 * 1024)
+    with RecordingReader(path) as rec:
+        summary_start = rec._index.metadata_indexes[-1].offset
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:summary_start])  # no summary, every chunk kept
+    real = reader_module.decompress_chunk
+    reads: list[int] = []
+
+    def counted(stream: Any, ref: mcap_io.ChunkRef, what: str, *, verify_crc: bool) -> bytes:
+        reads.append(ref.offset)
+        return real(stream, ref, what, verify_crc=verify_crc)
+
+    with RecordingReader(cut) as rec:  # opening scans the file (its own reads)
+        monkeypatch.setattr(reader_module, "decompress_chunk", counted)
+        s = rec.summary()
+        chunks = sorted(ref.offset for ref in rec._index.chunks)
+    assert len(chunks) >= 3 and sorted(reads) == chunks  # events and specials in one pass
+    assert not s.complete and s.events == written.events.size and s.special_events == 4
+    assert s.last_event_us == int(written.events["t"][-1])
+
+
 def test_packets_never_span_more_than_packet_us(tmp_path: Path) -> None:
     events = random_events(50_000, span_us=100_000)
     with RecordingWriter(tmp_path / "p.mcap", packet_us=1000, max_packet_events=300) as rec:

@@ -1,19 +1,26 @@
-"""Channel constants of the recording format and the ROS 2 schema texts behind them.
+"""Channel constants of the recording format and the ROS 2 message types behind them.
 
 The ``.msg`` files live in the top-level ``schemas/ros2/`` folder, shipped in the wheel as
-``evpr_dataset.schemas``.  MCAP's ``ros2msg`` schema encoding wants the top-level
-definition followed, for each dependency, by a line of 80 ``=``, a line ``MSG: pkg/Type``
-and that definition; :func:`schema_text` builds exactly that.
+``evpr_dataset.schemas``; they are the one definition of every message's layout.
+:func:`typestore` turns them into rosbags types (which serialise messages), and
+:func:`schema_text` into the schemas a file carries: MCAP's ``ros2msg`` encoding wants the
+top-level definition followed, for each dependency, by a line of 80 ``=``, a line
+``MSG: pkg/Type`` and that definition.
 """
 
 from __future__ import annotations
 
 import functools
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib import resources
+from typing import TYPE_CHECKING
 
 from evpr_dataset.errors import RecordingError
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 FORMAT_NAME = "evpr-recording"
 FORMAT_VERSION = 1
@@ -125,6 +132,32 @@ _BUILTINS = {
     "string",
     "wstring",
 }
+
+
+def msg_types() -> Iterator[str]:
+    """Yield ``pkg/msg/Type`` for every ``.msg`` file in ``schemas/ros2``."""
+    root = resources.files("evpr_dataset.schemas").joinpath("ros2")
+    for package in sorted(root.iterdir(), key=lambda p: p.name):
+        if package.is_dir():
+            for path in sorted(package.iterdir(), key=lambda p: p.name):
+                if path.name.endswith(".msg"):
+                    yield f"{package.name}/msg/{path.name.removesuffix('.msg')}"
+
+
+@functools.cache
+def typestore() -> Typestore:
+    """Return a rosbags typestore of every message type in ``schemas/ros2``.
+
+    The recording's message layouts are these ``.msg`` files and nothing else: the
+    typestore serialises the messages that :mod:`~evpr_dataset.recording.messages` does
+    not pack by hand, and tests check the hand-packed ones against it.
+    """
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.EMPTY)
+    for msgtype in msg_types():
+        store.register(get_types_from_msg(msg_definition(msgtype), msgtype))
+    return store
 
 
 @functools.cache

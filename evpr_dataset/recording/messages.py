@@ -1,7 +1,16 @@
-"""CDR layouts of the recording's messages and the ``libcaer`` event encoding.
+"""The recording's messages as CDR, and the ``libcaer`` event encoding.
 
-Each ``*_SPEC`` mirrors a ``.msg`` file in ``schemas/ros2`` field by field (a test checks
-that they agree).  The ``libcaer`` encoding packs one event into 8 bytes: a uint32
+Every layout is the ``.msg`` file in ``schemas/ros2``.  Messages go through the rosbags
+typestore built from those files (:func:`~evpr_dataset.recording.channels.typestore`),
+but for the three a recording holds a thousand or more of a second, which are packed by
+hand: ``EventPacket`` (:func:`event_packet_head`, read by :func:`parse_event_packet`
+without a message object), and ``Imu`` and ``Temperature``, one of each per IMU sample,
+packed as one numpy array per batch (:func:`pack_imu_batch`,
+:func:`pack_temperature_batch`; ``Imu`` read by :func:`parse_imu`), which costs a
+twentieth of a typestore message each.  Tests check them byte for byte against the
+typestore.
+
+The ``libcaer`` encoding packs one event into 8 bytes: a uint32
 ``x << 17 | y << 2 | p << 1 | 1`` (bit 0 is libcaer's valid mark) and an int32 holding the
 low 31 bits of the timestamp in µs; the packet's ``time_base`` (ns) holds the rest, so the
 event's time is ``time_base + ts * 1000`` ns.
@@ -9,6 +18,7 @@ event's time is ``time_base + ts * 1000`` ns.
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 from typing import Any
 
@@ -17,138 +27,8 @@ import numpy.typing as npt
 
 from evpr_dataset.errors import RecordingError
 from evpr_dataset.events import EVENT_DTYPE, EventArray
-from evpr_dataset.recording.cdr import FieldSpec, deserialize, serialize
-from evpr_dataset.samples import (
-    IMU_DTYPE,
-    SPECIAL_DTYPE,
-    CameraInfo,
-    Frame,
-    RecordingStats,
-)
-
-TIME_SPEC: FieldSpec = (("sec", "int32"), ("nanosec", "uint32"))
-HEADER_SPEC: FieldSpec = (("stamp", TIME_SPEC), ("frame_id", "string"))
-EVENT_PACKET_SPEC: FieldSpec = (
-    ("header", HEADER_SPEC),
-    ("height", "uint32"),
-    ("width", "uint32"),
-    ("seq", "uint64"),
-    ("time_base", "uint64"),
-    ("encoding", "string"),
-    ("is_bigendian", "bool"),
-    ("events", "uint8[]"),
-)
-IMAGE_SPEC: FieldSpec = (
-    ("header", HEADER_SPEC),
-    ("height", "uint32"),
-    ("width", "uint32"),
-    ("encoding", "string"),
-    ("is_bigendian", "uint8"),
-    ("step", "uint32"),
-    ("data", "uint8[]"),
-)
-QUATERNION_SPEC: FieldSpec = (
-    ("x", "float64"),
-    ("y", "float64"),
-    ("z", "float64"),
-    ("w", "float64"),
-)
-VECTOR3_SPEC: FieldSpec = (("x", "float64"), ("y", "float64"), ("z", "float64"))
-IMU_SPEC: FieldSpec = (
-    ("header", HEADER_SPEC),
-    ("orientation", QUATERNION_SPEC),
-    ("orientation_covariance", "float64[9]"),
-    ("angular_velocity", VECTOR3_SPEC),
-    ("angular_velocity_covariance", "float64[9]"),
-    ("linear_acceleration", VECTOR3_SPEC),
-    ("linear_acceleration_covariance", "float64[9]"),
-)
-TEMPERATURE_SPEC: FieldSpec = (
-    ("header", HEADER_SPEC),
-    ("temperature", "float64"),
-    ("variance", "float64"),
-)
-FRAME_EXPOSURE_SPEC: FieldSpec = (
-    ("header", HEADER_SPEC),
-    ("frame_index", "uint64"),
-    ("exposure_start_us", "int64"),
-    ("exposure_end_us", "int64"),
-)
-SPECIAL_EVENTS_SPEC: FieldSpec = (
-    ("header", HEADER_SPEC),
-    ("t_us", "int64[]"),
-    ("kind", "uint8[]"),
-    ("data", "uint32[]"),
-)
-_STATS_COUNTERS = (
-    "events",
-    "frames",
-    "imu_samples",
-    "usb_transfers",
-    "usb_bytes",
-    "dropped_words",
-    "garbled_words",
-    "incomplete_frames",
-)
-RECORDING_STATS_SPEC: FieldSpec = (
-    ("header", HEADER_SPEC),
-    ("interval_start_us", "int64"),
-    ("interval_end_us", "int64"),
-    *((name, "uint64") for name in _STATS_COUNTERS),
-    ("queue_depth", "uint32"),
-    ("queue_capacity", "uint32"),
-)
-
-NAVSAT_STATUS_SPEC: FieldSpec = (("status", "int8"), ("service", "uint16"))
-NAVSAT_FIX_SPEC: FieldSpec = (
-    ("header", HEADER_SPEC),
-    ("status", NAVSAT_STATUS_SPEC),
-    ("latitude", "float64"),
-    ("longitude", "float64"),
-    ("altitude", "float64"),
-    ("position_covariance", "float64[9]"),
-    ("position_covariance_type", "uint8"),
-)
-ROI_SPEC: FieldSpec = (
-    ("x_offset", "uint32"),
-    ("y_offset", "uint32"),
-    ("height", "uint32"),
-    ("width", "uint32"),
-    ("do_rectify", "bool"),
-)
-CAMERA_INFO_SPEC: FieldSpec = (
-    ("header", HEADER_SPEC),
-    ("height", "uint32"),
-    ("width", "uint32"),
-    ("distortion_model", "string"),
-    ("d", "float64[]"),
-    ("k", "float64[9]"),
-    ("r", "float64[9]"),
-    ("p", "float64[12]"),
-    ("binning_x", "uint32"),
-    ("binning_y", "uint32"),
-    ("roi", ROI_SPEC),
-)
-VEHICLE_SIGNAL_SPEC: FieldSpec = (("header", HEADER_SPEC), ("value", "float64"), ("unit", "string"))
-
-SPECS_BY_TYPE: dict[str, FieldSpec] = {
-    "sensor_msgs/msg/NavSatFix": NAVSAT_FIX_SPEC,
-    "sensor_msgs/msg/NavSatStatus": NAVSAT_STATUS_SPEC,
-    "sensor_msgs/msg/CameraInfo": CAMERA_INFO_SPEC,
-    "sensor_msgs/msg/RegionOfInterest": ROI_SPEC,
-    "evpr_msgs/msg/VehicleSignal": VEHICLE_SIGNAL_SPEC,
-    "event_camera_msgs/msg/EventPacket": EVENT_PACKET_SPEC,
-    "sensor_msgs/msg/Image": IMAGE_SPEC,
-    "sensor_msgs/msg/Imu": IMU_SPEC,
-    "sensor_msgs/msg/Temperature": TEMPERATURE_SPEC,
-    "evpr_msgs/msg/FrameExposure": FRAME_EXPOSURE_SPEC,
-    "evpr_msgs/msg/SpecialEvents": SPECIAL_EVENTS_SPEC,
-    "evpr_msgs/msg/RecordingStats": RECORDING_STATS_SPEC,
-    "std_msgs/msg/Header": HEADER_SPEC,
-    "builtin_interfaces/msg/Time": TIME_SPEC,
-    "geometry_msgs/msg/Quaternion": QUATERNION_SPEC,
-    "geometry_msgs/msg/Vector3": VECTOR3_SPEC,
-}
+from evpr_dataset.recording import channels as ch
+from evpr_dataset.samples import SPECIAL_DTYPE, CameraInfo, Frame, RecordingStats
 
 TS_MASK = 0x7FFFFFFF
 """The ``libcaer`` encoding keeps 31 bits of µs per event; a packet never spans a wrap."""
@@ -172,15 +52,47 @@ IMAGE_ENCODINGS: dict[str, tuple[int, str]] = {
 }
 
 
-def header(t_us: int, frame_id: str) -> dict[str, Any]:
-    """Build a ``std_msgs/Header`` value for a time in µs since the Unix epoch."""
+def serialize(msgtype: str, **fields: Any) -> bytes:
+    """Serialise one ``msgtype`` message (``pkg/msg/Type``) with the typestore.
+
+    Nested messages are built by the caller from ``typestore().types``; primitive arrays
+    must be contiguous numpy arrays of the field's type.
+    """
+    from rosbags.serde import SerdeError  # here: reading events alone needs no rosbags
+
+    store = ch.typestore()
+    try:
+        return bytes(store.serialize_cdr(store.types[msgtype](**fields), msgtype))
+    except (struct.error, ValueError, TypeError, AttributeError, SerdeError) as exc:
+        raise RecordingError(f"cannot serialise a {msgtype}: {exc}") from exc
+
+
+def deserialize(msgtype: str, data: bytes | memoryview) -> Any:
+    """Deserialise one ``msgtype`` message; :class:`RecordingError` when it is corrupt."""
+    from rosbags.serde import SerdeError
+
+    try:
+        return ch.typestore().deserialize_cdr(data, msgtype)
+    except SerdeError as exc:
+        raise RecordingError(
+            f"a {msgtype} message is truncated or corrupt ({exc}); the file is damaged or "
+            "uses another definition of the message"
+        ) from exc
+
+
+def header(t_us: int, frame_id: str) -> Any:
+    """Build a ``std_msgs/Header`` for a time in µs since the Unix epoch."""
+    types = ch.typestore().types
     sec, rem_us = divmod(int(t_us), 1_000_000)
-    return {"stamp": {"sec": sec, "nanosec": rem_us * 1000}, "frame_id": frame_id}
+    return types["std_msgs/msg/Header"](
+        stamp=types["builtin_interfaces/msg/Time"](sec=sec, nanosec=rem_us * 1000),
+        frame_id=frame_id,
+    )
 
 
-def stamp_us(hdr: dict[str, Any]) -> int:
-    """Return a header's stamp in µs (nanoseconds below a µs are dropped)."""
-    return int(hdr["stamp"]["sec"]) * 1_000_000 + int(hdr["stamp"]["nanosec"]) // 1000
+def stamp_us(msg: Any) -> int:
+    """Return a message's header stamp in µs (nanoseconds below a µs are dropped)."""
+    return int(msg.header.stamp.sec) * 1_000_000 + int(msg.header.stamp.nanosec) // 1000
 
 
 # --- events -----------------------------------------------------------------------------
@@ -285,9 +197,7 @@ def pack_event_packet(
 ) -> bytes:
     """Serialise one ``EventPacket`` (encoding ``libcaer``) holding ``events``.
 
-    Equivalent to ``serialize(EVENT_PACKET_SPEC, ...)`` (a test checks it) but built with
-    a few ``struct`` calls around the words, since it runs for every millisecond of a
-    recording (the writer itself uses :func:`event_packet_head` and a view of the words).
+    The writer itself uses :func:`event_packet_head` and a view of the words.
     """
     words = encode_libcaer(events).view(np.uint8)
     head = event_packet_head(
@@ -313,7 +223,8 @@ def event_packet_head(
     """Return the serialised ``EventPacket`` up to its ``n_bytes`` of ``libcaer`` words.
 
     The packet is this head followed by the words themselves, so a writer can hand the
-    words over as a view instead of copying them into one ``bytes`` first.
+    words over as a view instead of copying them into one ``bytes`` first.  Built with a
+    few ``struct`` calls, since it runs for every millisecond of a recording.
     """
     time_base_ns = (first_t_us & ~TS_MASK) * 1000
     sec, rem_us = divmod(first_t_us if stamp_us is None else int(stamp_us), 1_000_000)
@@ -344,8 +255,8 @@ def parse_event_packet(
 ) -> tuple[int, int, int, int, str, bool, memoryview]:
     """Return ``(width, height, seq, time_base_ns, encoding, is_bigendian, payload)``.
 
-    The fast counterpart of ``deserialize(EVENT_PACKET_SPEC, ...)``: the payload is a view
-    into ``data``.  Raises :class:`RecordingError` when the message is short or corrupt.
+    The payload is a view into ``data`` (no copy, no message object).  Raises
+    :class:`RecordingError` when the message is short or corrupt.
     """
     buf = memoryview(data)
     try:
@@ -377,19 +288,6 @@ def parse_event_packet(
     return width, height, seq, time_base, encoding, is_bigendian, buf[start : start + n_bytes]
 
 
-def unpack_event_packet(data: bytes | memoryview) -> tuple[dict[str, Any], EventArray]:
-    """Deserialise an ``EventPacket``; returns its fields and the decoded events."""
-    msg = deserialize(EVENT_PACKET_SPEC, data, what="EventPacket")
-    if msg["encoding"] != "libcaer":
-        raise RecordingError(
-            f"EventPacket encoding {msg['encoding']!r} is not supported; this reader decodes "
-            "'libcaer' (convert with the tool that wrote it)"
-        )
-    if msg["is_bigendian"]:
-        raise RecordingError("big-endian EventPacket payloads are not supported")
-    return msg, decode_libcaer(msg["events"], int(msg["time_base"]))
-
-
 # --- frames -----------------------------------------------------------------------------
 
 
@@ -411,62 +309,53 @@ def pack_image(frame: Frame, frame_id: str) -> bytes:
         )
     height, width = img.shape[:2]
     return serialize(
-        IMAGE_SPEC,
-        {
-            "header": header(frame.t_us, frame_id),
-            "height": height,
-            "width": width,
-            "encoding": frame.encoding,
-            "is_bigendian": 0,
-            "step": width * channels * img.dtype.itemsize,
-            "data": img.view(np.uint8).ravel(),
-        },
+        "sensor_msgs/msg/Image",
+        header=header(frame.t_us, frame_id),
+        height=height,
+        width=width,
+        encoding=frame.encoding,
+        is_bigendian=0,
+        step=width * channels * img.dtype.itemsize,
+        data=img.view(np.uint8).reshape(-1),
     )
 
 
 def unpack_image(data: bytes | memoryview) -> tuple[int, str, npt.NDArray[Any]]:
     """Deserialise a ``sensor_msgs/Image``; returns ``(t_us, encoding, image)``."""
-    msg = deserialize(IMAGE_SPEC, data, what="Image")
-    enc = msg["encoding"]
+    msg = deserialize("sensor_msgs/msg/Image", data)
+    enc = msg.encoding
     if enc not in IMAGE_ENCODINGS:
         raise RecordingError(f"image encoding {enc!r} is not supported by this reader")
     channels, dt = IMAGE_ENCODINGS[enc]
-    height, width, step = int(msg["height"]), int(msg["width"]), int(msg["step"])
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
     itemsize = np.dtype(dt).itemsize
-    raw = msg["data"]
+    raw = msg.data
     if raw.size != step * height or step < width * channels * itemsize:
         raise RecordingError(
             f"image of {width}x{height} {enc} with step {step} holds {raw.size} bytes; corrupt"
         )
     rows = raw.reshape(height, step)[:, : width * channels * itemsize]
-    dtype = np.dtype(dt).newbyteorder(">" if msg["is_bigendian"] else "<") if itemsize > 1 else dt
+    dtype = np.dtype(dt).newbyteorder(">" if msg.is_bigendian else "<") if itemsize > 1 else dt
     img = np.ascontiguousarray(rows).view(dtype).astype(np.dtype(dt).newbyteorder("="))
     shape = (height, width) if channels == 1 else (height, width, channels)
-    return stamp_us(msg["header"]), enc, img.reshape(shape)
+    return stamp_us(msg), enc, img.reshape(shape)
 
 
 def pack_exposure(frame: Frame, frame_id: str) -> bytes:
     """Serialise the exposure record that accompanies a frame."""
     return serialize(
-        FRAME_EXPOSURE_SPEC,
-        {
-            "header": header(frame.t_us, frame_id),
-            "frame_index": frame.index,
-            "exposure_start_us": frame.exposure_start_us,
-            "exposure_end_us": frame.exposure_end_us,
-        },
+        "evpr_msgs/msg/FrameExposure",
+        header=header(frame.t_us, frame_id),
+        frame_index=frame.index,
+        exposure_start_us=frame.exposure_start_us,
+        exposure_end_us=frame.exposure_end_us,
     )
 
 
 def unpack_exposure(data: bytes | memoryview) -> tuple[int, int, int, int]:
     """Return ``(t_us, frame_index, exposure_start_us, exposure_end_us)``."""
-    msg = deserialize(FRAME_EXPOSURE_SPEC, data, what="FrameExposure")
-    return (
-        stamp_us(msg["header"]),
-        int(msg["frame_index"]),
-        int(msg["exposure_start_us"]),
-        int(msg["exposure_end_us"]),
-    )
+    m = deserialize("evpr_msgs/msg/FrameExposure", data)
+    return stamp_us(m), int(m.frame_index), int(m.exposure_start_us), int(m.exposure_end_us)
 
 
 # --- IMU --------------------------------------------------------------------------------
@@ -517,8 +406,8 @@ def _stamped_batch(
 def pack_imu_batch(samples: npt.NDArray[np.void], frame_id: str) -> list[bytes]:
     """Serialise IMU samples as ``sensor_msgs/Imu`` messages, one per sample.
 
-    Equivalent to ``serialize(IMU_SPEC, ...)`` per sample (a test checks it), built with
-    one numpy array per batch: IMU at 1 kHz is a recording's most frequent message.
+    Built with one numpy array per batch: IMU at 1 kHz is a recording's most frequent
+    message after the event packets.
     """
     values = np.zeros((samples.size, 37), dtype=np.float64)
     values[:, 3] = 1.0
@@ -531,7 +420,10 @@ def pack_imu_batch(samples: npt.NDArray[np.void], frame_id: str) -> list[bytes]:
 def pack_temperature_batch(
     t_us: npt.NDArray[np.int64], temperature_c: npt.NDArray[np.float64], frame_id: str
 ) -> list[bytes]:
-    """Serialise ``sensor_msgs/Temperature`` messages (variance 0 = unknown), one per time."""
+    """Serialise ``sensor_msgs/Temperature`` messages (variance 0 = unknown), one per time.
+
+    One per IMU sample, so packed like those.
+    """
     values = np.zeros((t_us.size, 2), dtype=np.float64)
     values[:, 0] = temperature_c
     return _stamped_batch(np.asarray(t_us, dtype=np.int64), frame_id, values)
@@ -552,66 +444,57 @@ def parse_imu(data: bytes | memoryview) -> tuple[int, float, float, float, float
     return sec * 1_000_000 + nsec // 1000, v[25], v[26], v[27], v[13], v[14], v[15]
 
 
-def unpack_imu(data: bytes | memoryview) -> npt.NDArray[np.void]:
-    """Deserialise a ``sensor_msgs/Imu`` into a one-element IMU array (temperature NaN)."""
-    t, ax, ay, az, gx, gy, gz = parse_imu(data)
-    out = np.zeros(1, dtype=IMU_DTYPE)
-    out[0] = (t, ax, ay, az, gx, gy, gz, np.nan)
-    return out
-
-
 def unpack_temperature(data: bytes | memoryview) -> tuple[int, float]:
     """Return ``(t_us, temperature_c)``."""
-    msg = deserialize(TEMPERATURE_SPEC, data, what="Temperature")
-    return stamp_us(msg["header"]), float(msg["temperature"])
+    msg = deserialize("sensor_msgs/msg/Temperature", data)
+    return stamp_us(msg), float(msg.temperature)
 
 
 # --- special events and stats -----------------------------------------------------------
 
 
+_SPECIAL_FIELDS = (("t_us", "t"), ("kind", "kind"), ("data", "data"))  # message, SPECIAL_DTYPE
+
+
 def pack_special(specials: npt.NDArray[np.void], frame_id: str) -> bytes:
     """Serialise a batch of special events (stamp = the first event's time)."""
     return serialize(
-        SPECIAL_EVENTS_SPEC,
-        {
-            "header": header(int(specials["t"][0]), frame_id),
-            "t_us": specials["t"],
-            "kind": specials["kind"],
-            "data": specials["data"],
-        },
+        "evpr_msgs/msg/SpecialEvents",
+        header=header(int(specials["t"][0]), frame_id),
+        **{name: np.ascontiguousarray(specials[column]) for name, column in _SPECIAL_FIELDS},
     )
 
 
 def unpack_special(data: bytes | memoryview) -> npt.NDArray[np.void]:
     """Deserialise a ``SpecialEvents`` batch into a special-event array."""
-    msg = deserialize(SPECIAL_EVENTS_SPEC, data, what="SpecialEvents")
-    n = msg["t_us"].size
-    if msg["kind"].size != n or msg["data"].size != n:
+    msg = deserialize("evpr_msgs/msg/SpecialEvents", data)
+    n = msg.t_us.size
+    if msg.kind.size != n or msg.data.size != n:
         raise RecordingError(
-            f"SpecialEvents has {n} times but {msg['kind'].size} kinds and "
-            f"{msg['data'].size} data words; corrupt"
+            f"SpecialEvents has {n} times but {msg.kind.size} kinds and "
+            f"{msg.data.size} data words; corrupt"
         )
     out = np.empty(n, dtype=SPECIAL_DTYPE)
-    out["t"] = msg["t_us"]
-    out["kind"] = msg["kind"]
-    out["data"] = msg["data"]
+    for name, column in _SPECIAL_FIELDS:
+        out[column] = getattr(msg, name)
     return out
 
 
 def pack_stats(stats: RecordingStats, frame_id: str) -> bytes:
-    """Serialise a :class:`RecordingStats`."""
-    values: dict[str, Any] = {
-        name: getattr(stats, name) for name, _ in RECORDING_STATS_SPEC if name != "header"
-    }
-    values["header"] = header(stats.interval_end_us, frame_id)
-    return serialize(RECORDING_STATS_SPEC, values)
+    """Serialise a :class:`RecordingStats` (its fields are the message's, header aside)."""
+    return serialize(
+        "evpr_msgs/msg/RecordingStats",
+        header=header(stats.interval_end_us, frame_id),
+        **dataclasses.asdict(stats),
+    )
 
 
 def unpack_stats(data: bytes | memoryview) -> RecordingStats:
     """Deserialise a ``RecordingStats`` message."""
-    msg = deserialize(RECORDING_STATS_SPEC, data, what="RecordingStats")
-    msg.pop("header")
-    return RecordingStats(**{k: int(v) for k, v in msg.items()})
+    msg = deserialize("evpr_msgs/msg/RecordingStats", data)
+    return RecordingStats(
+        **{f.name: int(getattr(msg, f.name)) for f in dataclasses.fields(RecordingStats)}
+    )
 
 
 # --- GPS, camera info, vehicle signals --------------------------------------------------
@@ -619,93 +502,82 @@ def unpack_stats(data: bytes | memoryview) -> RecordingStats:
 
 def pack_gps(fix: np.void, frame_id: str) -> bytes:
     """Serialise one GNSS fix as ``sensor_msgs/NavSatFix`` (covariance unknown)."""
+    status = ch.typestore().types["sensor_msgs/msg/NavSatStatus"]
     return serialize(
-        NAVSAT_FIX_SPEC,
-        {
-            "header": header(int(fix["t"]), frame_id),
-            "status": {"status": int(fix["status"]), "service": int(fix["service"])},
-            "latitude": float(fix["latitude_deg"]),
-            "longitude": float(fix["longitude_deg"]),
-            "altitude": float(fix["altitude_m"]),
-            "position_covariance": np.zeros(9),
-            "position_covariance_type": 0,
-        },
+        "sensor_msgs/msg/NavSatFix",
+        header=header(int(fix["t"]), frame_id),
+        status=status(status=int(fix["status"]), service=int(fix["service"])),
+        latitude=float(fix["latitude_deg"]),
+        longitude=float(fix["longitude_deg"]),
+        altitude=float(fix["altitude_m"]),
+        position_covariance=np.zeros(9),
+        position_covariance_type=0,
     )
 
 
 def unpack_gps(data: bytes | memoryview) -> tuple[int, float, float, float, int, int]:
     """Return ``(t_us, latitude, longitude, altitude, status, service)``."""
-    msg = deserialize(NAVSAT_FIX_SPEC, data, what="NavSatFix")
+    m = deserialize("sensor_msgs/msg/NavSatFix", data)
     return (
-        stamp_us(msg["header"]),
-        float(msg["latitude"]),
-        float(msg["longitude"]),
-        float(msg["altitude"]),
-        int(msg["status"]["status"]),
-        int(msg["status"]["service"]),
+        stamp_us(m),
+        float(m.latitude),
+        float(m.longitude),
+        float(m.altitude),
+        int(m.status.status),
+        int(m.status.service),
     )
 
 
 def pack_camera_info(t_us: int, info: CameraInfo, frame_id: str) -> bytes:
     """Serialise a :class:`CameraInfo` as ``sensor_msgs/CameraInfo``."""
     x, y, h, w, rectify = info.roi
+    roi = ch.typestore().types["sensor_msgs/msg/RegionOfInterest"]
     return serialize(
-        CAMERA_INFO_SPEC,
-        {
-            "header": header(t_us, frame_id),
-            "height": info.height,
-            "width": info.width,
-            "distortion_model": info.distortion_model,
-            "d": np.asarray(info.d, float),
-            "k": np.asarray(info.k, float),
-            "r": np.asarray(info.r, float),
-            "p": np.asarray(info.p, float),
-            "binning_x": info.binning_x,
-            "binning_y": info.binning_y,
-            "roi": {
-                "x_offset": x,
-                "y_offset": y,
-                "height": h,
-                "width": w,
-                "do_rectify": bool(rectify),
-            },
-        },
+        "sensor_msgs/msg/CameraInfo",
+        header=header(t_us, frame_id),
+        height=info.height,
+        width=info.width,
+        distortion_model=info.distortion_model,
+        **{name: np.asarray(getattr(info, name), np.float64) for name in "dkrp"},
+        binning_x=info.binning_x,
+        binning_y=info.binning_y,
+        roi=roi(x_offset=x, y_offset=y, height=h, width=w, do_rectify=bool(rectify)),
     )
 
 
 def unpack_camera_info(data: bytes | memoryview) -> tuple[int, CameraInfo]:
     """Return ``(t_us, CameraInfo)``."""
-    m = deserialize(CAMERA_INFO_SPEC, data, what="CameraInfo")
-    roi = m["roi"]
+    m = deserialize("sensor_msgs/msg/CameraInfo", data)
+    roi = m.roi
     info = CameraInfo(
-        width=int(m["width"]),
-        height=int(m["height"]),
-        distortion_model=m["distortion_model"],
-        d=tuple(float(v) for v in m["d"]),
-        k=tuple(float(v) for v in m["k"]),
-        r=tuple(float(v) for v in m["r"]),
-        p=tuple(float(v) for v in m["p"]),
-        binning_x=int(m["binning_x"]),
-        binning_y=int(m["binning_y"]),
+        width=int(m.width),
+        height=int(m.height),
+        distortion_model=m.distortion_model,
+        d=tuple(float(v) for v in m.d),
+        k=tuple(float(v) for v in m.k),
+        r=tuple(float(v) for v in m.r),
+        p=tuple(float(v) for v in m.p),
+        binning_x=int(m.binning_x),
+        binning_y=int(m.binning_y),
         roi=(
-            int(roi["x_offset"]),
-            int(roi["y_offset"]),
-            int(roi["height"]),
-            int(roi["width"]),
-            bool(roi["do_rectify"]),
+            int(roi.x_offset),
+            int(roi.y_offset),
+            int(roi.height),
+            int(roi.width),
+            bool(roi.do_rectify),
         ),
     )
-    return stamp_us(m["header"]), info
+    return stamp_us(m), info
 
 
 def pack_signal(t_us: int, value: float, unit: str, frame_id: str) -> bytes:
     """Serialise one vehicle-signal sample."""
     return serialize(
-        VEHICLE_SIGNAL_SPEC, {"header": header(t_us, frame_id), "value": value, "unit": unit}
+        ch.SIGNAL_TYPE, header=header(t_us, frame_id), value=float(value), unit=unit
     )
 
 
 def unpack_signal(data: bytes | memoryview) -> tuple[int, float, str]:
     """Return ``(t_us, value, unit)``."""
-    m = deserialize(VEHICLE_SIGNAL_SPEC, data, what="VehicleSignal")
-    return stamp_us(m["header"]), float(m["value"]), str(m["unit"])
+    m = deserialize(ch.SIGNAL_TYPE, data)
+    return stamp_us(m), float(m.value), str(m.unit)

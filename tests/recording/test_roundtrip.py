@@ -156,7 +156,8 @@ def test_packets_never_span_more_than_packet_us(tmp_path: Path) -> None:
     with RecordingReader(tmp_path / "p.mcap") as rec:
         sizes, spans = [], []
         for _key, log_ns, payload in rec._payloads(["events"], None, None):
-            _msg, packet = messages.unpack_event_packet(payload)
+            *_fields, time_base, _enc, _big, words = messages.parse_event_packet(payload)
+            packet = messages.decode_libcaer(np.frombuffer(words, np.uint8), time_base)
             sizes.append(packet.size)
             spans.append(int(packet["t"][-1]) // 1000 - log_ns // 1_000_000)
             assert int(packet["t"][0]) * 1000 == log_ns

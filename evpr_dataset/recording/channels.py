@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import re
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib import resources
@@ -144,20 +145,27 @@ def msg_types() -> Iterator[str]:
                     yield f"{package.name}/msg/{path.name.removesuffix('.msg')}"
 
 
-@functools.cache
+_TYPESTORE: list[Typestore] = []  # built once, on first use
+_TYPESTORE_LOCK = threading.Lock()
+
+
 def typestore() -> Typestore:
     """Return a rosbags typestore of every message type in ``schemas/ros2``.
 
     The recording's message layouts are these ``.msg`` files and nothing else: the
     typestore serialises the messages that :mod:`~evpr_dataset.recording.messages` does
-    not pack by hand, and tests check the hand-packed ones against it.
+    not pack by hand, and tests check the hand-packed ones against it.  Built on first
+    use, once (a writer has it built on a thread of its own while it opens).
     """
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    with _TYPESTORE_LOCK:
+        if not _TYPESTORE:
+            from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    store = get_typestore(Stores.EMPTY)
-    for msgtype in msg_types():
-        store.register(get_types_from_msg(msg_definition(msgtype), msgtype))
-    return store
+            store = get_typestore(Stores.EMPTY)
+            for msgtype in msg_types():
+                store.register(get_types_from_msg(msg_definition(msgtype), msgtype))
+            _TYPESTORE.append(store)
+        return _TYPESTORE[0]
 
 
 @functools.cache

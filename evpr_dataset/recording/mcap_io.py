@@ -22,6 +22,7 @@ from typing import IO
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Metadata, MetadataIndex, Schema, Statistics
 
 from evpr_dataset.errors import RecordingError
@@ -32,7 +33,6 @@ from evpr_dataset.recording.mcap_records import (
     MAGIC,
     MESSAGE_HEAD,
     RECORD_HEAD,
-    Opcode,
     parse_chunk_head,
     read_footer,
 )

@@ -47,6 +47,7 @@ from typing import IO
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
     ChunkIndex,
@@ -67,7 +68,6 @@ from evpr_dataset.recording.mcap_records import (
     MESSAGE_INDEX_RECORD_HEAD,
     MESSAGE_RECORD_HEAD,
     RECORD_HEAD,
-    Opcode,
     chunk_record_head,
     footer_record,
     read_footer,

@@ -52,6 +52,27 @@ IMAGE_ENCODINGS: dict[str, tuple[int, str]] = {
 }
 
 
+RECORDER_TYPES = (
+    "sensor_msgs/msg/Image",
+    "evpr_msgs/msg/FrameExposure",
+    "evpr_msgs/msg/SpecialEvents",
+    "evpr_msgs/msg/RecordingStats",
+)
+"""The typestore's messages a camera recorder writes while the camera streams."""
+
+
+def prepare(msgtypes: tuple[str, ...] = RECORDER_TYPES) -> None:
+    """Build the typestore and the serialisers of ``msgtypes`` before their first message.
+
+    rosbags parses the ``.msg`` files once and generates code for each message type on
+    its first use: some 80 ms of CPU for a recorder's types, which must not be spent
+    between two reads of a streaming camera.
+    """
+    store = ch.typestore()
+    for msgtype in msgtypes:
+        store.get_msgdef(msgtype)
+
+
 def serialize(msgtype: str, **fields: Any) -> bytes:
     """Serialise one ``msgtype`` message (``pkg/msg/Type``) with the typestore.
 

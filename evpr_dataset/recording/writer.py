@@ -17,6 +17,7 @@ import contextlib
 import datetime as _dt
 import itertools
 import os
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
@@ -154,6 +155,9 @@ class RecordingWriter:
             chunk_bytes=chunk_bytes,
             compression=compression,
         )
+        # The first frame, special events or stats would otherwise wait for the typestore,
+        # on the thread that must keep up with a streaming camera.
+        threading.Thread(target=_prepare_messages, name="evpr-typestore", daemon=True).start()
         # Channels are declared on their first message (see _channel_id): one declared
         # but never written shows up in every tool as a topic without messages.
         self._channel_ids: dict[str, int] = {}
@@ -671,6 +675,11 @@ def rosbag2_metadata_record(info: Mapping[str, Any]) -> dict[str, str]:
 def rosbag2_metadata_yaml(info: Mapping[str, Any]) -> str:
     """Return a bag folder's ``metadata.yaml``: ``info`` under ``rosbag2_bagfile_information``."""
     return yaml.safe_dump({"rosbag2_bagfile_information": dict(info)}, sort_keys=False)
+
+
+def _prepare_messages() -> None:
+    with contextlib.suppress(Exception):  # if it fails, the first message that needs it says why
+        msgs.prepare()
 
 
 def _created(when: _dt.datetime | None) -> _dt.datetime:

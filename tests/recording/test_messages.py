@@ -4,13 +4,16 @@ and every other message through our reader, rosbags and an independent ROS 2 dec
 from __future__ import annotations
 
 import re
+import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
 from evpr_dataset.errors import RecordingError
+from evpr_dataset.recording import RecordingWriter
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording import messages as msgs
 from evpr_dataset.samples import GPS_DTYPE, IMU_DTYPE, CameraInfo, Frame, RecordingStats
@@ -254,3 +257,16 @@ def test_a_truncated_or_foreign_cold_message_is_an_error() -> None:
         msgs.unpack_stats(data[:-3])
     with pytest.raises(RecordingError, match="truncated or corrupt"):
         msgs.unpack_stats(b"\x07\x07" + data[2:])  # no CDR encapsulation
+
+
+def test_a_writer_has_the_typestore_ready_before_its_first_frame(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Building it on the first frame would stall a recorder while the camera streams."""
+    monkeypatch.setattr(ch, "_TYPESTORE", [])
+    with RecordingWriter(tmp_path / "w.mcap"):
+        for thread in threading.enumerate():
+            if thread.name == "evpr-typestore":
+                thread.join(timeout=60)
+        assert ch._TYPESTORE, "opening a writer did not build the typestore"
+        assert set(msgs.RECORDER_TYPES) <= set(ch._TYPESTORE[0].cache)

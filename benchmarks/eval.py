@@ -87,7 +87,7 @@ def _load(work: Path, role: str) -> dict[str, np.ndarray]:
 
 
 def _config() -> Any:
-    from evpr_dataset.vpr.evaluate import config_from_document
+    from evpr_dataset.vpr.config import config_from_document
 
     return config_from_document({
         "windows": "paper", "descriptor": "sad",
@@ -100,13 +100,14 @@ def _config() -> Any:
 def stage_evaluate(work: Path, args: argparse.Namespace) -> dict[str, Any]:
     import pickle
 
-    from evpr_dataset.vpr.evaluate import TraversePair, _Timer, evaluate_descriptors
+    from evpr_dataset.vpr.config import TraversePair
+    from evpr_dataset.vpr.scoring import StageTimer, evaluate_descriptors
 
     ref, qry = _load(work, "reference"), _load(work, "query")
     cfg = _config()
     pair = TraversePair("synthetic", work / "reference.mcap", work / "query.mcap",
                         work / "query_vs_reference.csv")
-    timer = _Timer()
+    timer = StageTimer()
     t0 = time.perf_counter()
     result = evaluate_descriptors(cfg, pair, ref, qry, timer=timer)
     wall = time.perf_counter() - t0
@@ -120,8 +121,8 @@ def stage_evaluate(work: Path, args: argparse.Namespace) -> dict[str, Any]:
 def stage_report(work: Path, args: argparse.Namespace) -> dict[str, Any]:
     import pickle
 
-    from evpr_dataset.vpr.evaluate import EvalResult, summarise
     from evpr_dataset.vpr.report import write_report
+    from evpr_dataset.vpr.results import EvalResult, summarise
 
     with open(work / "pair_result.pkl", "rb") as fh:
         pair = pickle.load(fh)

@@ -82,6 +82,25 @@ class EvalError(EvprError):
     """The benchmark cannot run with the given inputs or configuration."""
 
 
+class EvalConfigError(EvalError, ValueError):
+    """The benchmark's configuration is invalid.
+
+    An eval config file or document, a window set, a method name or one of its options is
+    unknown, of the wrong type or out of range, or names a weight file that is not there.
+    A ``ValueError`` too, as bad values given to a library call are; what goes wrong while
+    running on valid settings (a recording that cannot be read, descriptors that do not
+    fit) stays a plain :class:`EvalError`.
+    """
+
+
+class DemoError(EvprError):
+    """The demo cannot run with these options, or a stage did not do what it must."""
+
+
+class DemoConfigError(DemoError, ValueError):
+    """The demo's options, or the results a demo call is handed, are invalid."""
+
+
 def yaml_problem(exc: BaseException) -> str:
     """One line saying where a YAML (PyYAML) parse error is and what it is.
 

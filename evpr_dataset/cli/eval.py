@@ -9,7 +9,8 @@ import click
 
 from evpr_dataset.cli.unfinished import warn_if_unfinished
 from evpr_dataset.progress import configure as configure_progress
-from evpr_dataset.vpr.evaluate import evaluate, load_config
+from evpr_dataset.vpr.config import load_config
+from evpr_dataset.vpr.evaluate import evaluate
 from evpr_dataset.vpr.report import pair_table, summary_table, text_table, write_report
 
 _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)

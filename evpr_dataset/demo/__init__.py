@@ -37,7 +37,6 @@ from evpr_dataset.demo.pipeline import (
     DEFAULT_ROUTE_M,
     QUICK_ROUTE_M,
     STATIONARY_MODES,
-    DemoError,
     DemoOptions,
     DemoOutputExistsError,
     DemoResult,
@@ -56,6 +55,7 @@ from evpr_dataset.demo.truth import (
     simulated_traverse,
     truth_table,
 )
+from evpr_dataset.errors import DemoConfigError, DemoError
 
 __all__ = [
     "DEFAULT_CONDITIONS",
@@ -64,6 +64,7 @@ __all__ = [
     "QUICK_ROUTE_M",
     "SIMULATION_METADATA",
     "STATIONARY_MODES",
+    "DemoConfigError",
     "DemoError",
     "DemoOptions",
     "DemoOutputExistsError",

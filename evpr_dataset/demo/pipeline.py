@@ -38,7 +38,7 @@ from evpr_dataset.demo.truth import (
     simulation_record,
     truth_table,
 )
-from evpr_dataset.errors import EvprError, OutputExistsError
+from evpr_dataset.errors import DemoConfigError, DemoError, OutputExistsError
 from evpr_dataset.groundtruth import (
     GroundTruth,
     Landmark,
@@ -60,8 +60,10 @@ from evpr_dataset.recording import RecordingWriter
 from evpr_dataset.sim import CONDITIONS, Traverse, get_condition, make_route
 from evpr_dataset.sim import DEFAULT_ROUTE_M as SIM_DEFAULT_ROUTE_M
 from evpr_dataset.sim.route import MAX_ROUTE_M, MIN_ROUTE_M
-from evpr_dataset.vpr.evaluate import EvalResult, evaluate, load_config
+from evpr_dataset.vpr.config import load_config
+from evpr_dataset.vpr.evaluate import evaluate
 from evpr_dataset.vpr.report import ReportFiles, write_report
+from evpr_dataset.vpr.results import EvalResult
 
 DEFAULT_ROUTE_M = SIM_DEFAULT_ROUTE_M
 """Length of the demo's route (m): the simulator's default, 600 m, about 1.5 minutes of
@@ -82,18 +84,14 @@ in the landmark files (the simulator's true stops, as a careful annotator marks 
 Log = Callable[[str], None]
 
 
-class DemoError(EvprError):
-    """The demo cannot run with these options, or a stage did not do what it must."""
-
-
 class DemoOutputExistsError(OutputExistsError, DemoError):
     """The output folder holds an earlier demo's files; pass ``overwrite=True`` to replace."""
 
 
 def _check_route_m(route_m: float) -> None:
     if not (math.isfinite(route_m) and MIN_ROUTE_M <= route_m <= MAX_ROUTE_M):
-        raise DemoError(f"route length {route_m} m is outside [{MIN_ROUTE_M:g}, "
-                        f"{MAX_ROUTE_M:g}] m; pick --route-m in that range")
+        raise DemoConfigError(f"route length {route_m} m is outside [{MIN_ROUTE_M:g}, "
+                              f"{MAX_ROUTE_M:g}] m; pick --route-m in that range")
 
 
 @dataclass(frozen=True)
@@ -133,20 +131,21 @@ class DemoOptions:
         object.__setattr__(self, "conditions", tuple(self.conditions))
         _check_route_m(float(self.route_m))
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise DemoError(f"seed {self.seed!r} must be a non-negative integer")
+            raise DemoConfigError(f"seed {self.seed!r} must be a non-negative integer")
         if len(self.conditions) != 2:
-            raise DemoError(f"conditions {list(self.conditions)}: give exactly two, the "
-                            "reference's and the query's, e.g. day,sunset")
+            raise DemoConfigError(f"conditions {list(self.conditions)}: give exactly two, the "
+                                  "reference's and the query's, e.g. day,sunset")
         for c in self.conditions:
             if c not in CONDITIONS:
-                raise DemoError(f"unknown condition {c!r}; use two of {', '.join(CONDITIONS)}")
+                raise DemoConfigError(
+                    f"unknown condition {c!r}; use two of {', '.join(CONDITIONS)}")
         if not (math.isfinite(self.landmark_spacing_m) and self.landmark_spacing_m >= 0):
-            raise DemoError(f"landmark spacing {self.landmark_spacing_m} m must be >= 0 m")
+            raise DemoConfigError(f"landmark spacing {self.landmark_spacing_m} m must be >= 0 m")
         if not (math.isfinite(self.jitter_s) and 0 <= self.jitter_s <= 5):
-            raise DemoError(f"annotator jitter {self.jitter_s} s must lie in [0, 5] s")
+            raise DemoConfigError(f"annotator jitter {self.jitter_s} s must lie in [0, 5] s")
         if self.stationary not in STATIONARY_MODES:
-            raise DemoError(f"stationary mode {self.stationary!r} is not one of "
-                            f"{', '.join(STATIONARY_MODES)}")
+            raise DemoConfigError(f"stationary mode {self.stationary!r} is not one of "
+                                  f"{', '.join(STATIONARY_MODES)}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready view."""

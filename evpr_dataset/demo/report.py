@@ -16,8 +16,9 @@ from typing import Any
 
 from evpr_dataset._version import __version__
 from evpr_dataset.atomic import atomic_write_text
-from evpr_dataset.vpr.evaluate import EvalResult, PairResult, finite_or_none
+from evpr_dataset.errors import DemoConfigError
 from evpr_dataset.vpr.report import ReportFiles, pair_table, text_table
+from evpr_dataset.vpr.results import EvalResult, PairResult, finite_or_none
 
 FORMAT = "evpr-demo-report"
 FORMAT_VERSION = 1
@@ -81,10 +82,18 @@ def compare_ensemble(pair: PairResult, tolerance_places: int, *,
 
     ``tolerance_places`` is the run's tolerance (``EvalResult.config.tolerance_places``),
     quoted in the sentence.
+
+    Raises:
+        DemoConfigError: the pair's results hold no single window set, or not ``ensemble``.
+
     """
     windows = [m for m in pair.methods if m.kind == "window"]
     if not windows:
-        raise ValueError(f"{pair.pair.name}: no single window set was evaluated")
+        raise DemoConfigError(f"{pair.pair.name}: no single window set was evaluated; run "
+                              "the benchmark with individual_windows enabled")
+    if ensemble not in pair.names:
+        raise DemoConfigError(f"{pair.pair.name}: the method {ensemble!r} was not evaluated; "
+                              f"the pair has {', '.join(pair.names)}")
     best = max(windows, key=lambda m: m.score)  # max keeps the first of equal scores
     ens = pair.method(ensemble)
     top = max(pair.methods, key=lambda m: m.score)

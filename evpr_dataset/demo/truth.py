@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from evpr_dataset.errors import EvprError
+from evpr_dataset.errors import DemoError
 from evpr_dataset.groundtruth import GroundTruth
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.sim import Traverse, make_route, place_errors
@@ -31,7 +31,7 @@ SIMULATION_METADATA = "evpr.simulation"
 F64 = npt.NDArray[np.float64]
 
 
-class TruthError(EvprError):
+class TruthError(DemoError):
     """A recording carries no (or an unusable) simulation record."""
 
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, ClassVar, Literal
@@ -36,7 +36,8 @@ import numpy.typing as npt
 
 from evpr_dataset.errors import EvalError
 from evpr_dataset.events import SensorSize
-from evpr_dataset.vpr._common import config_dict, make_config, stable_hash
+from evpr_dataset.vpr._common import config_dict, stable_hash
+from evpr_dataset.vpr.registry import Registry
 
 Images = npt.NDArray[np.uint8]
 """A ``(n, height, width)`` stack of uint8 grey images."""
@@ -378,32 +379,27 @@ def _netvlad() -> type[Descriptor]:
     return NetVladDescriptor
 
 
-_REGISTRY: dict[str, Callable[[], type[Descriptor]]] = {
+_REGISTRY: Registry[Descriptor] = Registry("descriptor", Descriptor, {
     "sad": lambda: SadDescriptor,
     "hog": lambda: HogDescriptor,
     "pixels": lambda: PixelsDescriptor,
     "netvlad": _netvlad,
-}
+})
 
 
 def descriptor_names() -> list[str]:
     """Names of the registered descriptors."""
-    return sorted(_REGISTRY)
+    return _REGISTRY.names()
 
 
 def descriptor_class(name: str) -> type[Descriptor]:
     """Return the class registered under ``name``.
 
     Raises:
-        EvalError: unknown name (the valid ones are listed).
+        EvalConfigError: unknown name (the valid ones are listed).
 
     """
-    factory = _REGISTRY.get(name)
-    if factory is None:
-        raise EvalError(
-            f"unknown descriptor {name!r}; valid descriptors: {', '.join(descriptor_names())}"
-        )
-    return factory()
+    return _REGISTRY.get(name)
 
 
 def make_descriptor(
@@ -412,17 +408,13 @@ def make_descriptor(
     """Instantiate the descriptor ``name`` with ``config`` (checked) for ``image_size``.
 
     Raises:
-        EvalError: unknown descriptor, unknown option, bad value, or a torch-only
-            descriptor without torch.
+        EvalConfigError: unknown descriptor, unknown option or bad value.
+        EvalError: a torch-only descriptor without torch.
 
     """
-    cls = descriptor_class(name)
-    cfg = make_config(cls.config_type, config, what=f"descriptor {name!r}")
-    return cls(cfg, image_size)
+    return _REGISTRY.make(name, config, image_size)
 
 
 def register_descriptor(cls: type[Descriptor]) -> None:
     """Add a descriptor class to the registry under ``cls.name`` (plug-ins, tests)."""
-    if not isinstance(cls, type) or not issubclass(cls, Descriptor):
-        raise EvalError(f"{cls!r} is not a Descriptor subclass")
-    _REGISTRY[cls.name] = lambda: cls
+    _REGISTRY.register(cls)

@@ -31,7 +31,8 @@ import numpy.typing as npt
 
 from evpr_dataset.errors import EvalError
 from evpr_dataset.events import EventArray, SensorSize
-from evpr_dataset.vpr._common import config_dict, make_config, stable_hash
+from evpr_dataset.vpr._common import config_dict, stable_hash
+from evpr_dataset.vpr.registry import Registry
 from evpr_dataset.vpr.windows import EventSource, WindowTable, iter_windows
 
 FloatImage = npt.NDArray[np.float32]
@@ -385,35 +386,29 @@ def _e2vid() -> type[Reconstruction]:
     return E2VidReconstruction
 
 
-_REGISTRY: dict[str, Callable[[], type[Reconstruction]]] = {
+_REGISTRY: Registry[Reconstruction] = Registry("reconstruction", Reconstruction, {
     "highpass": lambda: HighPassFilter,
     "event_count": lambda: EventCount,
     "polarity": lambda: Polarity,
     "time_surface": lambda: TimeSurface,
     "firenet": _firenet,
     "e2vid": _e2vid,
-}
+})
 
 
 def reconstruction_names() -> list[str]:
     """Names of the registered reconstruction methods."""
-    return sorted(_REGISTRY)
+    return _REGISTRY.names()
 
 
 def reconstruction_class(name: str) -> type[Reconstruction]:
     """Return the class registered under ``name``.
 
     Raises:
-        EvalError: unknown name (the valid ones are listed).
+        EvalConfigError: unknown name (the valid ones are listed).
 
     """
-    factory = _REGISTRY.get(name)
-    if factory is None:
-        raise EvalError(
-            f"unknown reconstruction {name!r}; valid reconstructions: "
-            f"{', '.join(reconstruction_names())}"
-        )
-    return factory()
+    return _REGISTRY.get(name)
 
 
 def make_reconstruction(
@@ -422,19 +417,15 @@ def make_reconstruction(
     """Instantiate the method ``name`` with ``config`` (checked) for ``sensor_size``.
 
     Raises:
-        EvalError: unknown method, unknown option or bad option value.
+        EvalConfigError: unknown method, unknown option or bad option value.
 
     """
-    cls = reconstruction_class(name)
-    cfg = make_config(cls.config_type, config, what=f"reconstruction {name!r}")
-    return cls(cfg, sensor_size)
+    return _REGISTRY.make(name, config, sensor_size)
 
 
 def register_reconstruction(cls: type[Reconstruction]) -> None:
     """Add a method class to the registry under ``cls.name`` (plug-ins, tests)."""
-    if not isinstance(cls, type) or not issubclass(cls, Reconstruction):
-        raise EvalError(f"{cls!r} is not a Reconstruction subclass")
-    _REGISTRY[cls.name] = lambda: cls
+    _REGISTRY.register(cls)
 
 
 # --- driving a method over the windows of a stream ----------------------------------------

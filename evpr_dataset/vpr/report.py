@@ -33,7 +33,7 @@ import numpy as np
 from evpr_dataset._version import __version__
 from evpr_dataset.atomic import atomic_write_text
 from evpr_dataset.errors import EvalError
-from evpr_dataset.vpr.evaluate import EvalResult, MethodResult, MethodSummary, PairResult
+from evpr_dataset.vpr.results import EvalResult, MethodResult, MethodSummary, PairResult
 from evpr_dataset.vpr.statistics import Summary, TTest
 
 REPORT_SCHEMA = "eval_report.schema.json"

@@ -37,7 +37,7 @@ from typing import Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from evpr_dataset.errors import EvalError
+from evpr_dataset.errors import EvalConfigError, EvalError
 from evpr_dataset.events import EventArray, SensorSize, empty_events, join_events
 
 WindowKind = Literal["count", "duration"]
@@ -64,14 +64,15 @@ class WindowSpec:
 
     def __post_init__(self) -> None:
         if self.kind not in ("count", "duration"):
-            raise EvalError(
+            raise EvalConfigError(
                 f"window kind {self.kind!r} is unknown; use 'count' (events per pixel) or "
                 "'duration' (milliseconds)"
             )
         value = float(self.value)
         if not math.isfinite(value) or value <= 0:
             unit = "events per pixel" if self.kind == "count" else "ms"
-            raise EvalError(f"window {self.kind} value {self.value!r} {unit} must be positive")
+            raise EvalConfigError(
+                f"window {self.kind} value {self.value!r} {unit} must be positive")
         object.__setattr__(self, "value", value)
 
     @property
@@ -93,7 +94,7 @@ class WindowSpec:
         width, height = sensor_size
         n = int(width * height * self.value)
         if n < 1:
-            raise EvalError(
+            raise EvalConfigError(
                 f"window set {self.name} gives N = int({width}·{height}·{self.value:g}) = {n} "
                 "events per window; use a larger events-per-pixel value"
             )
@@ -104,7 +105,7 @@ class WindowSpec:
         """Parse ``"N0.3"`` (events per pixel) or ``"T66ms"`` / ``"T66"`` (milliseconds)."""
         match = _NAME.match(name.strip())
         if match is None:
-            raise EvalError(
+            raise EvalConfigError(
                 f"window set name {name!r} is not understood; write N<events per pixel> "
                 "(e.g. N0.1) or T<milliseconds>ms (e.g. T44ms)"
             )
@@ -113,7 +114,7 @@ class WindowSpec:
                 return cls("count", float(match.group("n")))
             return cls("duration", float(match.group("t")))
         except ValueError as exc:
-            raise EvalError(f"window set name {name!r} holds no valid number") from exc
+            raise EvalConfigError(f"window set name {name!r} holds no valid number") from exc
 
 
 PAPER_EVENTS_PER_PIXEL: tuple[float, ...] = (0.1, 0.3, 0.6, 0.8)
@@ -135,9 +136,9 @@ def parse_windows(items: Iterable[str | WindowSpec]) -> tuple[WindowSpec, ...]:
     names = [s.name for s in out]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
-        raise EvalError(f"window set(s) {dupes} are listed twice; list each once")
+        raise EvalConfigError(f"window set(s) {dupes} are listed twice; list each once")
     if not out:
-        raise EvalError("no window sets given; pass at least one, e.g. PAPER_WINDOWS")
+        raise EvalConfigError("no window sets given; pass at least one, e.g. PAPER_WINDOWS")
     return out
 
 

@@ -17,6 +17,7 @@ from evpr_dataset.davis import (
 )
 from evpr_dataset.demo import (
     DEFAULT_ROUTE_M,
+    DemoConfigError,
     DemoError,
     DemoOptions,
     pipeline,
@@ -29,7 +30,7 @@ from evpr_dataset.groundtruth import RecordingIdentity, validate_landmarks
 from evpr_dataset.mock.route_scene import register_route_scene
 from evpr_dataset.mock.url import mock_camera_from_url
 from evpr_dataset.sim import TraverseScene
-from evpr_dataset.vpr.evaluate import load_config
+from evpr_dataset.vpr.config import load_config
 from evpr_dataset.vpr.windows import PAPER_WINDOWS
 
 T0_US = 1_700_000_000_000_000
@@ -54,8 +55,9 @@ def test_defaults() -> None:
     ({"stationary": "gps"}, "stationary mode 'gps' is not one of detect, file"),
 ])
 def test_bad_options_are_refused(changes: dict[str, object], message: str) -> None:
-    with pytest.raises(DemoError, match=message):
+    with pytest.raises(DemoError, match=message) as err:
         DemoOptions(**changes)  # type: ignore[arg-type]
+    assert isinstance(err.value, DemoConfigError) and isinstance(err.value, ValueError)
 
 
 def test_traverse_specs() -> None:

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from evpr_dataset.demo import compare_ensemble
-from evpr_dataset.vpr.evaluate import MethodResult, PairResult, TraversePair
+from evpr_dataset.errors import DemoConfigError, DemoError, EvprError
+from evpr_dataset.vpr.config import TraversePair
 from evpr_dataset.vpr.metrics import evaluate_matrix
+from evpr_dataset.vpr.results import MethodResult, PairResult
 
 N = 10
 
@@ -65,5 +67,14 @@ def test_equal_scores_and_a_zero_baseline() -> None:
 
 
 def test_without_windows() -> None:
-    with pytest.raises(ValueError, match="no single window set"):
+    with pytest.raises(ValueError, match="no single window set") as err:
         compare_ensemble(_pair(_method("ensemble_mean", "ensemble", 3)), 5)
+    assert isinstance(err.value, DemoConfigError) and isinstance(err.value, DemoError)
+    assert isinstance(err.value, EvprError)
+
+
+def test_without_the_ensemble() -> None:
+    with pytest.raises(DemoConfigError, match=r"q_vs_r: the method 'ensemble_mean' was not "
+                                              r"evaluated; the pair has N0.1, ensemble_max"):
+        compare_ensemble(_pair(_method("N0.1", "window", 3),
+                               _method("ensemble_max", "ensemble", 3)), 5)

@@ -9,6 +9,7 @@ import pytest
 
 from evpr_dataset.demo import (
     SIMULATION_METADATA,
+    DemoError,
     TruthError,
     ground_truth_accuracy,
     simulated_landmarks,
@@ -123,8 +124,9 @@ def test_record_rebuilds_the_traverse() -> None:
 def test_unusable_records_are_refused() -> None:
     traverse = Traverse(make_route(150.0, 0), "day", 1)
     good = simulation_record(traverse, route_m=150.0, route_seed=0, origin_us=T0_US)
-    with pytest.raises(TruthError, match="unusable"):
+    with pytest.raises(TruthError, match="unusable") as err:
         traverse_from_record({k: v for k, v in good.items() if k != "condition"})
+    assert isinstance(err.value, DemoError)  # the demo's one root error
     with pytest.raises(TruthError, match="simulator changed"):
         traverse_from_record({**good, "duration_us": good["duration_us"] + 1})
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from benchmarks.synthetic_traverses import write_traverse_pair
-from evpr_dataset.errors import EvalError
+from evpr_dataset.errors import EvalConfigError, EvalError
 from evpr_dataset.events import make_events
 from evpr_dataset.groundtruth import (
     GroundTruth,
@@ -18,15 +18,10 @@ from evpr_dataset.groundtruth import (
     write_ground_truth,
 )
 from evpr_dataset.recording import RecordingWriter
-from evpr_dataset.vpr.evaluate import (
-    EvalConfig,
-    TraversePair,
-    config_from_document,
-    evaluate,
-    evaluate_descriptors,
-    load_config,
-    summarise,
-)
+from evpr_dataset.vpr.config import EvalConfig, TraversePair, config_from_document, load_config
+from evpr_dataset.vpr.evaluate import evaluate
+from evpr_dataset.vpr.results import summarise
+from evpr_dataset.vpr.scoring import evaluate_descriptors
 from evpr_dataset.vpr.windows import PAPER_WINDOWS, WindowSpec
 
 T0 = 1_700_000_000_000_000
@@ -106,6 +101,7 @@ def test_bad_configs_name_the_key(tmp_path: Path, doc: dict[str, Any], key: str,
     message = str(err.value)
     assert message.startswith(f"eval config eval.yaml: {key}: "), message
     assert text in message
+    assert isinstance(err.value, EvalConfigError) and isinstance(err.value, ValueError)
 
 
 def test_missing_files_name_the_pair_key(tmp_path: Path) -> None:
@@ -186,6 +182,30 @@ def test_load_config_bad_files(tmp_path: Path) -> None:
 def test_no_pairs_is_an_error() -> None:
     with pytest.raises(EvalError, match="nothing to evaluate"):
         evaluate(config_from_document({}), describe=_fake_describe({}))
+
+
+def test_configuration_errors_are_value_errors(tmp_path: Path) -> None:
+    """What is wrong with the settings is a ValueError too; what goes wrong running is not."""
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"windows": [')
+    missing = tmp_path / "missing.yaml"
+    for call in (lambda: load_config(bad), lambda: load_config(missing),
+                 lambda: evaluate(config_from_document({}), describe=_fake_describe({})),
+                 lambda: config_from_document({"pairs": [{"reference": "r.mcap",
+                                                          "query": "q.mcap", "gt": "g.csv"}]},
+                                              base_dir=tmp_path)):
+        with pytest.raises(EvalConfigError) as err:
+            call()
+        assert isinstance(err.value, ValueError) and isinstance(err.value, EvalError)
+    files = _files(tmp_path, n=6)
+    cfg = _config(tmp_path, {"windows": ["T44ms"], "pairs": [files]})
+
+    def short(recording: str, times: np.ndarray, **kw: Any) -> dict[str, np.ndarray]:
+        return {"T44ms": np.zeros((times.size - 1, 4), dtype=np.float32)}
+
+    with pytest.raises(EvalError) as run_err:
+        evaluate(cfg, describe=short)
+    assert not isinstance(run_err.value, ValueError)
 
 
 # --- evaluation with a stand-in for describe_traverse ---------------------------------------

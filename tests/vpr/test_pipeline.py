@@ -94,7 +94,7 @@ class Flaky(EventCount):
 def test_an_interrupted_run_resumes_and_gives_the_same_descriptors(
     recording: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(reconstruction, "_REGISTRY", dict(reconstruction._REGISTRY))
+    monkeypatch.setattr(reconstruction, "_REGISTRY", reconstruction._REGISTRY.copy())
     reconstruction.register_reconstruction(Flaky)
     places = T0_US + np.arange(100_000, 3_000_000, 250_000)  # 12 places
     want = describe_traverse(recording, places, windows=WINDOWS, reconstruction="event_count",

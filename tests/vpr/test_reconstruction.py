@@ -173,7 +173,7 @@ class Counter(RecurrentReconstruction):
 def test_recurrent_driver_full_stream_and_warm_up(monkeypatch: pytest.MonkeyPatch) -> None:
     from evpr_dataset.vpr import reconstruction
 
-    monkeypatch.setattr(reconstruction, "_REGISTRY", dict(reconstruction._REGISTRY))
+    monkeypatch.setattr(reconstruction, "_REGISTRY", reconstruction._REGISTRY.copy())
     register_reconstruction(Counter)
     assert "counter_test" in reconstruction_names()
     events = random_events(5000, seed=4, span_us=1_000_000, sensor_size=SENSOR)

@@ -11,13 +11,7 @@ import numpy as np
 import pytest
 
 from evpr_dataset.errors import EvalError
-from evpr_dataset.vpr.evaluate import (
-    EvalResult,
-    TraversePair,
-    config_from_document,
-    evaluate_descriptors,
-    summarise,
-)
+from evpr_dataset.vpr.config import TraversePair, config_from_document
 from evpr_dataset.vpr.report import (
     CONVENTIONS,
     bars_figure,
@@ -32,6 +26,8 @@ from evpr_dataset.vpr.report import (
     validate_report,
     write_report,
 )
+from evpr_dataset.vpr.results import EvalResult, summarise
+from evpr_dataset.vpr.scoring import evaluate_descriptors
 from tests.figures import outside_the_figure
 
 PNG = b"\x89PNG\r\n\x1a\n"

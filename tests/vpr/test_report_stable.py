@@ -31,7 +31,8 @@ from evpr_dataset._version import __version__
 from evpr_dataset.events import make_events
 from evpr_dataset.groundtruth import GroundTruth, write_ground_truth
 from evpr_dataset.recording import RecordingWriter
-from evpr_dataset.vpr.evaluate import config_from_document, evaluate
+from evpr_dataset.vpr.config import config_from_document
+from evpr_dataset.vpr.evaluate import evaluate
 from evpr_dataset.vpr.report import write_report
 from evpr_dataset.vpr.windows import WindowSpec
 

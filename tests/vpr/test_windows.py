@@ -1,13 +1,14 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from evpr_dataset.errors import EvalError
+from evpr_dataset.errors import EvalConfigError, EvalError
 from evpr_dataset.events import EVENT_DTYPE, EventArray, join_events
 from evpr_dataset.vpr.windows import (
     PAPER_WINDOWS,
@@ -292,3 +293,18 @@ def test_tables_are_right_when_equal_times_straddle_batches() -> None:
     t = np.asarray(times) + T0_US
     assert np.array_equal(table.lead, table.start - np.searchsorted(t, t[table.start]))
     assert table.lead.tolist() == [0, 4, 1, 5, 1, 5, 3]
+
+
+@pytest.mark.parametrize("call", [
+    lambda: WindowSpec.from_name("X44"),
+    lambda: WindowSpec.from_name("N1.2.3"),
+    lambda: WindowSpec("count", -1.0),
+    lambda: WindowSpec("speed", 1.0),  # type: ignore[arg-type]
+    lambda: parse_windows(["N0.1", "N0.1"]),
+    lambda: parse_windows([]),
+    lambda: WindowSpec("count", 0.001).events_per_window((10, 10)),
+])
+def test_bad_window_sets_are_configuration_errors(call: Any) -> None:
+    with pytest.raises(EvalConfigError) as err:
+        call()
+    assert isinstance(err.value, ValueError) and isinstance(err.value, EvalError)

@@ -1,0 +1,106 @@
+"""Descriptors of each traverse, computed once for every pair and model that needs them.
+
+A recording that appears in several pairs (as reference or query) is described **once**,
+at the union of the place times all its pairs need, and each pair takes its rows from
+that.  Descriptors come from :func:`evpr_dataset.vpr.pipeline.describe_traverse` (or a
+stand-in with its signature); the APS-frame member's from
+:func:`evpr_dataset.vpr.aps_frames.describe_frames`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from evpr_dataset.errors import EvalError, EvprError
+from evpr_dataset.vpr.config import ModelSpec
+from evpr_dataset.vpr.distances import FloatMatrix
+from evpr_dataset.vpr.scoring import check_rows
+from evpr_dataset.vpr.windows import WindowSpec
+
+Describe = Callable[..., Mapping[str, npt.NDArray[Any]]]
+"""The signature of :func:`evpr_dataset.vpr.pipeline.describe_traverse`."""
+
+
+@dataclass
+class _Need:
+    times: list[npt.NDArray[np.int64]] = field(default_factory=list)
+    windows: set[str] = field(default_factory=set)
+
+
+class TraverseDescriptors:
+    """Describes each (recording, model) once, at the union of the place times asked for.
+
+    ``request`` registers what a pair needs; ``run`` calls ``describe`` once per recording
+    and model; ``get`` returns the rows of given place times.  This is how descriptors are
+    reused across pairs.
+    """
+
+    def __init__(self, describe: Describe, *, cache_dir: Path | None, progress: bool) -> None:
+        self._describe = describe
+        self._cache_dir = cache_dir
+        self._progress = progress
+        self._needs: dict[tuple[str, str], _Need] = {}
+        self._models: dict[str, ModelSpec] = {}
+        self._done: dict[tuple[str, str], tuple[npt.NDArray[np.int64],
+                                                dict[str, FloatMatrix]]] = {}
+        self.calls: list[tuple[Path, tuple[str, ...], int, str]] = []
+
+    def request(self, recording: Path, times: npt.NDArray[np.int64], windows: Iterable[str],
+                model: ModelSpec) -> None:
+        """Register that ``recording`` must be described at ``times`` for ``windows``."""
+        key = (str(recording.resolve()), model.key())
+        self._models[model.key()] = model
+        need = self._needs.setdefault(key, _Need())
+        need.times.append(np.asarray(times, dtype=np.int64))
+        need.windows.update(windows)
+
+    def run(self, key_of: Mapping[str, str] | None = None) -> None:
+        """Describe every registered recording (once per model); errors name the pair key."""
+        for (path, model_key), need in self._needs.items():
+            model = self._models[model_key]
+            times = np.unique(np.concatenate(need.times))
+            windows = sorted(need.windows)
+            specs = [WindowSpec.from_name(w) for w in windows]
+            self.calls.append((Path(path), tuple(windows), int(times.size), model.label))
+            try:
+                out = self._describe(
+                    path, times, windows=specs, reconstruction=model.reconstruction,
+                    reconstruction_config=dict(model.reconstruction_config) or None,
+                    descriptor=model.descriptor,
+                    descriptor_config=dict(model.descriptor_config) or None,
+                    cache_dir=self._cache_dir, progress=self._progress,
+                )
+            except EvprError as exc:
+                where = (key_of or {}).get(path, path)
+                raise EvalError(f"{where}: describing {path} with {model.label}: {exc}") from exc
+            got: dict[str, FloatMatrix] = {}
+            for w in windows:
+                if w not in out:
+                    raise EvalError(f"describing {path} returned no window set {w}")
+                got[w] = check_rows(out[w], times.size, f"{path} {w} ({model.label})")
+            self._done[(path, model_key)] = (times, got)
+
+    def get(self, recording: Path, times: npt.NDArray[np.int64], window: str,
+            model: ModelSpec) -> FloatMatrix:
+        """Rows of ``window`` descriptors at ``times`` (which must have been requested)."""
+        union, got = self._done[(str(recording.resolve()), model.key())]
+        idx = np.searchsorted(union, times)
+        return got[window][idx]
+
+
+def frame_descriptors(recording: Path, times: npt.NDArray[np.int64], model: ModelSpec,
+                      key: str) -> FloatMatrix:
+    """Descriptors of the APS frame nearest each place time (errors name ``key``)."""
+    from evpr_dataset.vpr.aps_frames import describe_frames
+
+    try:
+        return describe_frames(recording, times, descriptor=model.descriptor,
+                               descriptor_config=dict(model.descriptor_config) or None)
+    except EvprError as exc:
+        raise EvalError(f"{key} (aps_frames): {exc}") from exc

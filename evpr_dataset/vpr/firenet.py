@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -52,6 +52,7 @@ import numpy.typing as npt
 from evpr_dataset.errors import EvalError
 from evpr_dataset.events import EventArray, SensorSize
 from evpr_dataset.vpr._common import (
+    chunks,
     config_dict,
     file_sha256,
     require_file,
@@ -207,30 +208,81 @@ def save_firenet_npz(weights: Weights, path: str | Path) -> None:
 # --- pre- and post-processing (shared by both engines) ------------------------------------
 
 
-def voxel_grid(events: EventArray, sensor_size: SensorSize, num_bins: int = NUM_BINS) -> F32:
+VoxelArithmetic = Literal["rpg_e2vid", "exact_us"]
+"""How :func:`voxel_grid` computes bin positions and sums (see there)."""
+
+
+def voxel_grid(
+    events: EventArray, sensor_size: SensorSize, num_bins: int = NUM_BINS, *,
+    arithmetic: VoxelArithmetic = "exact_us", time_origin_us: int = 0,
+) -> F32:
     """Build the ``(num_bins, H, W)`` voxel grid of rpg_e2vid's ``events_to_voxel_grid``.
 
     Times are scaled to ``[0, num_bins − 1]`` between the first and last event; each
     event adds ``p·(1 − dt)`` to bin ``⌊t⌋`` and ``p·dt`` to bin ``⌊t⌋ + 1`` (p = ±1).
+
+    ``arithmetic`` says how:
+
+    * ``"exact_us"``: positions from the integer µs times in float64, the weights summed
+      in float64 and rounded once to float32.  An event exactly on a bin boundary puts
+      its whole weight in that bin.
+    * ``"rpg_e2vid"``: as rpg_e2vid's default (torch) path computes it, from float64
+      seconds ``(t − time_origin_us)/1e6`` (what its text reader parses from a file with
+      that origin; 0: Unix seconds, as ROS-bag extraction and ``export e2vid`` write):
+      ``4·(s − s0)/(s1 − s0)`` in float64, ``dt`` rounded to float32, float32 weights
+      added one by one in event order (all left weights, then all right weights), as
+      ``index_add_`` does.  Rounding can put a boundary event just past the boundary: a
+      weight of ~1e-16 then lands in the next bin, where the legacy normalisation counts
+      it as a non-zero voxel.  Far from the origin (Unix seconds, ~0.24 µs resolution)
+      every position carries that rounding.
     """
     width, height = sensor_size
     size = width * height
+    if not events.size:
+        return np.zeros((num_bins, height, width), dtype=np.float32)
+    pix = events["y"].astype(np.int64) * width + events["x"]
+    if arithmetic == "rpg_e2vid":
+        return _rpg_e2vid_grid(events, pix, num_bins, size, time_origin_us).reshape(
+            num_bins, height, width)
     grid = np.zeros(num_bins * size, dtype=np.float64)
-    if events.size:
-        t = events["t"]
-        span = float(int(t[-1]) - int(t[0])) or 1.0
-        ts = (num_bins - 1) * (t - t[0]).astype(np.float64) / span
-        ti = ts.astype(np.int64)
-        dt = ts - ti
-        pol = events["p"].astype(np.float64) * 2 - 1
-        pix = events["y"].astype(np.int64) * width + events["x"]
-        left = ti < num_bins
-        grid += np.bincount(pix[left] + ti[left] * size, weights=(pol * (1 - dt))[left],
-                            minlength=num_bins * size)
-        right = ti + 1 < num_bins
-        grid += np.bincount(pix[right] + (ti[right] + 1) * size, weights=(pol * dt)[right],
-                            minlength=num_bins * size)
+    t = events["t"]
+    span = float(int(t[-1]) - int(t[0])) or 1.0
+    ts = (num_bins - 1) * (t - t[0]).astype(np.float64) / span
+    ti = ts.astype(np.int64)
+    dt = ts - ti
+    pol = events["p"].astype(np.float64) * 2 - 1
+    left = ti < num_bins
+    grid += np.bincount(pix[left] + ti[left] * size, weights=(pol * (1 - dt))[left],
+                        minlength=num_bins * size)
+    right = ti + 1 < num_bins
+    grid += np.bincount(pix[right] + (ti[right] + 1) * size, weights=(pol * dt)[right],
+                        minlength=num_bins * size)
     return grid.astype(np.float32).reshape(num_bins, height, width)
+
+
+def _rpg_e2vid_grid(events: EventArray, pix: npt.NDArray[np.int64], num_bins: int,
+                    size: int, time_origin_us: int) -> F32:
+    """Return the flat voxel grid in rpg_e2vid's arithmetic (see :func:`voxel_grid`)."""
+    # int64 µs minus the origin is exact; one division by 1e6 rounds as parsing the
+    # decimal seconds of a text file does.
+    s = (events["t"].astype(np.int64) - np.int64(time_origin_us)).astype(np.float64) / 1e6
+    delta = s[-1] - s[0]
+    if delta == 0:
+        delta = 1.0
+    ts = (num_bins - 1) * (s - s[0]) / delta  # this order of operations, in float64
+    ti = np.floor(ts)
+    dt = (ts - ti).astype(np.float32)
+    pol = np.where(events["p"] > 0, np.float32(1.0), np.float32(-1.0))
+    bins = ti.astype(np.int64)
+    grid = np.zeros(num_bins * size, dtype=np.float32)
+    # np.add.at adds unbuffered, one index after the other, in the array's float32: the
+    # same roundings as index_add_ over the events in order (np.bincount would sum in
+    # float64, which rounds differently where several events share a voxel).
+    left = (ti < num_bins) & (ti >= 0)
+    np.add.at(grid, pix[left] + bins[left] * size, (pol * (np.float32(1.0) - dt))[left])
+    right = (ti + 1 < num_bins) & (ti >= 0)
+    np.add.at(grid, pix[right] + (bins[right] + 1) * size, (pol * dt)[right])
+    return grid
 
 
 def normalise_voxels(grid: F32) -> F32:
@@ -275,6 +327,10 @@ class Padding:
         widths = [(0, 0)] * (x.ndim - 2) + [(self.top, self.bottom), (self.left, self.right)]
         out: F32 = np.pad(x, widths, mode="reflect")
         return out
+
+    def padded_size(self, width: int, height: int) -> tuple[int, int]:
+        """``(width, height)`` after :meth:`pad`."""
+        return width + self.left + self.right, height + self.top + self.bottom
 
     def crop(self, x: F32) -> F32:
         """Undo :meth:`pad` on the last two axes."""
@@ -357,28 +413,33 @@ class NumpyFireNet:
         self.b[name] = (np.zeros(o, np.float32) if bias is None else bias).reshape(o, 1)
 
     def _conv(self, name: str, x: F32, bias: bool = True) -> F32:
-        c, h, w = x.shape
-        wp = w + 2
-        flat = np.zeros((c, (h + 2) * wp + 2), dtype=np.float32)
-        flat[:, : (h + 2) * wp].reshape(c, h + 2, wp)[:, 1:-1, 1:-1] = x
+        c, b, h, w = x.shape
+        wp, hp = w + 2, h + 2
+        # The B zero-padded images lie one below the other; output row y of image i reads
+        # padded rows y..y + 2 of that image only.
+        flat = np.zeros((c, b * hp * wp + 2), dtype=np.float32)
+        flat[:, : b * hp * wp].reshape(c, b, hp, wp)[:, :, 1:-1, 1:-1] = x
         taps = self.k[name]  # (O, 9·C), see _add
         o = taps.shape[0]
-        out = np.empty((o, h * wp), dtype=np.float32)
+        out = np.empty((o, b * hp * wp), dtype=np.float32)
         # Row strips, each unrolled (im2col) into a (9·C, strip) block that stays in
         # cache, then one product with K = 9·C: with K = C = 16 per tap the products are
-        # memory-bound and several times slower.
+        # memory-bound and several times slower.  Strips start at each image's first row,
+        # so an image meets the same products whatever the batch (BLAS may round the
+        # columns of a product differently by their place in it).
         rows = max(1, _STRIP_FLOATS // (9 * c * wp))
         cols = np.empty((9 * c, rows * wp), dtype=np.float32)
-        for r0 in range(0, h, rows):
-            lo, hi = r0 * wp, min(h, r0 + rows) * wp
-            n = hi - lo
-            for k in range(9):
-                off = (k // 3) * wp + (k % 3)
-                cols[k * c:(k + 1) * c, :n] = flat[:, lo + off:hi + off]
-            np.matmul(taps, cols[:, :n], out=out[:, lo:hi])
-        if bias:
-            out += self.b[name]
-        res: F32 = out.reshape(o, h, wp)[:, :, :w]
+        for i in range(b):
+            for r0 in range(0, h, rows):
+                lo, hi = (i * hp + r0) * wp, (i * hp + min(h, r0 + rows)) * wp
+                n = hi - lo
+                for k in range(9):
+                    off = (k // 3) * wp + (k % 3)
+                    cols[k * c:(k + 1) * c, :n] = flat[:, lo + off:hi + off]
+                np.matmul(taps, cols[:, :n], out=out[:, lo:hi])
+                if bias:
+                    out[:, lo:hi] += self.b[name]
+        res: F32 = out.reshape(o, b, hp, wp)[:, :, :h, :w]
         return res
 
     def _gru(self, tag: str, x: F32, h: F32 | None) -> F32:
@@ -395,28 +456,52 @@ class NumpyFireNet:
         out: F32 = h * (1 - u) + o * u
         return out
 
-    def forward(self, voxels: F32, states: list[F32] | None) -> tuple[F32, list[F32]]:
-        """One step: ``(bins, H, W)`` padded voxels → ``(H, W)`` raw output, new states."""
+    def forward_batch(self, voxels: F32, states: list[F32] | None
+                      ) -> tuple[F32, list[F32]]:
+        """Step B sequences at once.
+
+        ``(B, bins, H, W)`` padded voxels → ``(B, H, W)`` raw outputs and the new states
+        (two ``(16, B, H, W)`` arrays; None: zero states).
+        """
         h0, h1 = (None, None) if states is None else states
-        x = np.maximum(self._conv("head", voxels), 0)
+        x = np.maximum(self._conv("head", np.ascontiguousarray(voxels.transpose(1, 0, 2, 3))),
+                       0)
         s0 = self._gru("g0", x, h0)
         y = np.maximum(self._conv("r0c1", s0), 0)
         y = np.maximum(self._conv("r0c2", y) + s0, 0)
         s1 = self._gru("g1", y, h1)
         z = np.maximum(self._conv("r1c1", s1), 0)
         z = np.maximum(self._conv("r1c2", z) + s1, 0)
-        c, hh, ww = z.shape
-        img: F32 = (self.pred_w @ z.reshape(c, -1) + self.pred_b[:, None]).reshape(hh, ww)
+        c, b, hh, ww = z.shape
+        img: F32 = (self.pred_w @ z.reshape(c, -1) + self.pred_b[:, None]).reshape(b, hh, ww)
         return img, [s0, s1]
+
+    def forward(self, voxels: F32, states: list[F32] | None) -> tuple[F32, list[F32]]:
+        """One step: ``(bins, H, W)`` padded voxels → ``(H, W)`` raw output, new states.
+
+        The states are two ``(16, H, W)`` arrays.
+        """
+        batch = None if states is None else [s[:, None] for s in states]
+        out, new = self.forward_batch(voxels[None], batch)
+        return out[0], [s[:, 0] for s in new]
 
 
 class TorchFireNet:
-    """FireNet forward pass with ``torch.nn.functional`` (CPU), same interface as numpy's."""
+    """FireNet forward pass with ``torch.nn.functional`` (CPU), same interface as numpy's.
 
-    def __init__(self, weights: Weights) -> None:
+    Tensors are kept channels-last (NHWC): oneDNN's 3×3 convolutions with 16–32 channels
+    ran about 1.5× faster per image in that layout than in NCHW on this project's 2-core
+    machine, with the same arithmetic (each output a sum over the same 9·C products).
+    """
+
+    def __init__(self, weights: Weights, *, channels_last: bool = True) -> None:
         torch = require_torch("the torch FireNet engine")
         self.torch = torch
+        self.layout = torch.channels_last if channels_last else torch.contiguous_format
         self.w = {k: torch.from_numpy(v.copy()) for k, v in weights.items()}
+        for k, v in self.w.items():
+            if v.ndim == 4:
+                self.w[k] = v.contiguous(memory_format=self.layout)
 
     def _conv(self, x: Any, name: str, padding: int = 1) -> Any:
         f = self.torch.nn.functional
@@ -429,16 +514,24 @@ class TorchFireNet:
         stacked = torch.cat([x, h], dim=1)
         u = torch.sigmoid(self._conv(stacked, f"{pre}update_gate"))
         r = torch.sigmoid(self._conv(stacked, f"{pre}reset_gate"))
+        del stacked  # bounds the memory of a batch
         o = torch.tanh(self._conv(torch.cat([x, h * r], dim=1), f"{pre}out_gate"))
         return h * (1 - u) + o * u
 
-    def forward(self, voxels: F32, states: list[Any] | None) -> tuple[F32, list[Any]]:
-        """One step: ``(bins, H, W)`` padded voxels → ``(H, W)`` raw output, new states."""
+    def forward_batch(self, voxels: F32, states: list[Any] | None
+                      ) -> tuple[F32, list[Any]]:
+        """Step B sequences at once.
+
+        ``(B, bins, H, W)`` padded voxels → ``(B, H, W)`` raw outputs and the new states
+        (two ``(B, 16, H, W)`` tensors; None: zero states).
+        """
         torch = self.torch
         relu = torch.relu
         with torch.inference_mode():
             h0, h1 = (None, None) if states is None else states
-            x = relu(self._conv(torch.from_numpy(voxels)[None], "net.head.conv.conv2d"))
+            v = torch.from_numpy(np.ascontiguousarray(voxels)).contiguous(
+                memory_format=self.layout)
+            x = relu(self._conv(v, "net.head.conv.conv2d"))
             s0 = self._gru("net.head.recurrent_block.", x, h0)
             y = relu(self._conv(s0, "net.resblocks.0.conv.conv1"))
             y = relu(self._conv(y, "net.resblocks.0.conv.conv2") + s0)
@@ -446,11 +539,38 @@ class TorchFireNet:
             z = relu(self._conv(s1, "net.resblocks.1.conv1"))
             z = relu(self._conv(z, "net.resblocks.1.conv2") + s1)
             img = self._conv(z, "net.pred.conv2d", padding=0)
-        out: F32 = img[0, 0].numpy()
+        out: F32 = np.ascontiguousarray(img[:, 0].numpy())
         return out, [s0, s1]
+
+    def forward(self, voxels: F32, states: list[Any] | None) -> tuple[F32, list[Any]]:
+        """One step: ``(bins, H, W)`` padded voxels → ``(H, W)`` raw output, new states.
+
+        The states are two ``(1, 16, H, W)`` tensors.
+        """
+        out, new = self.forward_batch(voxels[None], states)
+        return out[0], new
 
 
 Engine = NumpyFireNet | TorchFireNet
+
+BATCH_BYTES = 512 << 20
+"""Memory for the activations of one batch of warm-up sequences."""
+MAX_BATCH = 4
+"""Largest automatic batch: larger ones were no faster per window (see
+``benchmarks/reconstruct.py``), their tensors no longer staying in cache."""
+PEAK_PLANES = 224
+"""Float32 ``H × W`` planes one sequence holds at the peak of a step (two states, the
+ConvGRU's concatenations, gates and temporaries, rounded up)."""
+
+
+def auto_batch_size(padded_size: tuple[int, int]) -> int:
+    """Return the sequences per batch for images of ``padded_size``.
+
+    ``BATCH_BYTES`` / (``PEAK_PLANES`` · 4 B · W · H), between 1 and ``MAX_BATCH``: 4 at
+    346×260 (352×272 padded, ~82 MiB a sequence).
+    """
+    per_sequence = PEAK_PLANES * 4 * padded_size[0] * padded_size[1]
+    return max(1, min(MAX_BATCH, BATCH_BYTES // per_sequence))
 
 
 def make_engine(weights: Weights, engine: Literal["auto", "numpy", "torch"] = "auto") -> Engine:
@@ -478,6 +598,15 @@ class FireNetConfig:
         unsharp_sigma: unsharp-mask σ, px.
         auto_hdr: rpg_e2vid's auto-HDR rescaling (median of the last 11 frames' clipped
             min/max); off, as in the paper's colour runs.
+        voxel_arithmetic: ``"rpg_e2vid"`` (the reference's float seconds and float32
+            sums, which the paper's reconstructions went through) or ``"exact_us"``
+            (bin positions exact in integer µs); see :func:`voxel_grid`.
+        voxel_time_origin_us: the time that is 0 s in ``rpg_e2vid`` arithmetic: 0 for
+            Unix seconds (ROS-bag extraction, ``export e2vid``'s default), the first
+            event's time for ``export e2vid --time-origin first``.
+        batch_places: warm-up sequences stepped together through the network; None
+            picks as many as :data:`BATCH_BYTES` of activations hold, at most
+            :data:`MAX_BATCH`.
 
     """
 
@@ -488,6 +617,9 @@ class FireNetConfig:
     unsharp_amount: float = 0.3
     unsharp_sigma: float = 1.0
     auto_hdr: bool = False
+    voxel_arithmetic: VoxelArithmetic = "rpg_e2vid"
+    voxel_time_origin_us: int = 0
+    batch_places: int | None = None
 
     def __post_init__(self) -> None:
         if self.warmup_windows is not None and self.warmup_windows < 0:
@@ -497,6 +629,8 @@ class FireNetConfig:
                 f"firenet unsharp_amount {self.unsharp_amount} must be >= 0 and unsharp_sigma "
                 f"{self.unsharp_sigma} px > 0"
             )
+        if self.batch_places is not None and self.batch_places < 1:
+            raise EvalError(f"firenet batch_places {self.batch_places} must be >= 1 or None")
 
 
 @dataclass
@@ -531,7 +665,10 @@ class FireNetReconstruction(RecurrentReconstruction):
         """Name, version, config with the weights identified by content."""
         cfg = config_dict(self.config)
         cfg["weights"] = self.weights_sha256
-        cfg.pop("engine")  # the engines agree; a cache made by one serves the other
+        # the engines, and batched or one-by-one stepping, agree to ~1e-6: a cache made
+        # one way serves the others
+        cfg.pop("engine")
+        cfg.pop("batch_places")
         return {"name": self.name, "version": self.version, "config": cfg}
 
     def initial_state(self) -> FireNetState:
@@ -540,12 +677,53 @@ class FireNetReconstruction(RecurrentReconstruction):
 
     def raw_step(self, events: EventArray, state: FireNetState) -> tuple[F32, FireNetState]:
         """Run the network on one window: its padded, un-postprocessed output and state."""
+        out, hidden = self.engine.forward(self.network_input(events), state.hidden)
+        return out, FireNetState(hidden, state.bounds)
+
+    def network_input(self, events: EventArray) -> F32:
+        """Return the padded, normalised ``(bins, H, W)`` voxel grid of one window."""
         cfg: FireNetConfig = self.config
-        grid = voxel_grid(events, self.sensor_size)
+        grid = voxel_grid(events, self.sensor_size, arithmetic=cfg.voxel_arithmetic,
+                          time_origin_us=cfg.voxel_time_origin_us)
         if cfg.normalize:
             grid = normalise_voxels(grid)
-        out, hidden = self.engine.forward(self.padding.pad(grid), state.hidden)
-        return out, FireNetState(hidden, state.bounds)
+        return self.padding.pad(grid)
+
+    @property
+    def warmup_batch_size(self) -> int:
+        """Places stepped together: ``batch_places``, or as many as fit (see the config)."""
+        cfg: FireNetConfig = self.config
+        if cfg.batch_places is not None:
+            return cfg.batch_places
+        return auto_batch_size(self.padding.padded_size(*self.sensor_size))
+
+    def warmup_images(self, sequences: Sequence[Iterable[EventArray]],
+                      tick: Callable[[int], None]) -> list[FloatImage]:
+        """Step the sequences together, :attr:`warmup_batch_size` at a time.
+
+        Each batch is one ``(B, bins, H, W)`` input per step and a batched recurrent
+        state; each sequence starts from zero and keeps its own auto-HDR history, so the
+        images equal those of stepping the sequences one by one (to ~1e-6: the products
+        are the same, their summation order may differ).
+        """
+        cfg: FireNetConfig = self.config
+        images: list[FloatImage] = []
+        for batch in chunks(list(sequences), self.warmup_batch_size):
+            n = len(batch)
+            hidden: list[Any] | None = None
+            bounds: list[deque[tuple[float, float]]] = [deque(maxlen=11) for _ in batch]
+            raw: F32 | None = None
+            for windows in zip(*batch, strict=True):
+                if raw is not None and cfg.auto_hdr:  # the bounds follow every frame
+                    bounds = [self.finish(raw[i], FireNetState(None, bounds[i]))[1].bounds
+                              for i in range(n)]
+                raw, hidden = self.engine.forward_batch(
+                    np.stack([self.network_input(ev) for ev in windows]), hidden)
+                tick(n)
+            if raw is not None:
+                images.extend(self.finish(raw[i], FireNetState(None, bounds[i]))[0]
+                              for i in range(n))
+        return images
 
     def step(self, events: EventArray, state: FireNetState) -> tuple[FloatImage, FireNetState]:
         """One window → its image in [0, 1] and the new state."""

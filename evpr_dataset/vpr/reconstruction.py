@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -107,6 +107,30 @@ class RecurrentReconstruction(Reconstruction):
     @abc.abstractmethod
     def step(self, events: EventArray, state: State) -> tuple[FloatImage, State]:
         """Consume one window; return its image and the new state."""
+
+    @property
+    def warmup_batch_size(self) -> int:
+        """How many warm-up sequences :meth:`warmup_images` takes at once."""
+        return 1
+
+    def warmup_images(self, sequences: Sequence[Iterable[EventArray]],
+                      tick: Callable[[int], None]) -> list[FloatImage]:
+        """Step each sequence of windows from a fresh state; return each one's last image.
+
+        The sequences of one call have the same length, so a method may step them
+        together (FireNet batches them through its network); this default steps them one
+        after the other.  ``tick`` is called with the number of windows stepped.
+        """
+        images = []
+        for windows in sequences:
+            state = self.initial_state()
+            last: FloatImage | None = None
+            for events in windows:
+                last, state = self.step(events, state)
+                tick(1)
+            if last is not None:
+                images.append(last)
+        return images
 
 
 # --- classical methods --------------------------------------------------------------------
@@ -546,12 +570,23 @@ def _recurrent(
             if w in targets:
                 yield w, image
         return
-    for target in wanted:
-        state = method.initial_state()
-        last: FloatImage | None = None
-        for _w, events in iter_windows(source, table, max(0, target - k), target):
-            last, state = method.step(events, state)
-            tick(1)
-        if last is None:
-            raise EvalError(f"window {target} of {table.spec.name} could not be read")
-        yield target, last
+    # Places whose warm-up sequences have the same length (all but those within K windows
+    # of the stream start) go to the method together, a batch at a time; each sequence
+    # reads its windows lazily, so memory holds one window per sequence.
+    lengths = [min(target, k) + 1 for target in wanted]
+    size = max(1, method.warmup_batch_size)
+    i = 0
+    while i < len(wanted):
+        j = i + 1
+        while j < len(wanted) and j - i < size and lengths[j] == lengths[i]:
+            j += 1
+        group = wanted[i:j]
+        sequences = [(events for _w, events in iter_windows(source, table, target - n + 1,
+                                                             target))
+                     for target, n in zip(group, lengths[i:j], strict=True)]
+        images = method.warmup_images(sequences, tick)
+        if len(images) != len(group):
+            raise EvalError(f"windows {group[0]}..{group[-1]} of {table.spec.name} could not "
+                            "be read")
+        yield from zip(group, images, strict=True)
+        i = j

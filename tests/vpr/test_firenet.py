@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import math
 import pickle
 import sys
 import zipfile
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 
 from evpr_dataset.errors import EvalError
-from evpr_dataset.events import EventArray, from_e2vid
+from evpr_dataset.events import EVENT_DTYPE, EventArray, from_e2vid
 from evpr_dataset.vpr.firenet import (
     FIRENET_SHAPES,
     FireNetReconstruction,
@@ -25,8 +26,14 @@ from evpr_dataset.vpr.firenet import (
 )
 from evpr_dataset.vpr.reconstruction import make_reconstruction, reconstruct_windows
 from evpr_dataset.vpr.torchfile import LEGACY_MAGIC, WeightsError, load_tensors
-from evpr_dataset.vpr.windows import ArraySource, WindowSpec, align_places, build_window_table
-from tests.conftest import random_events
+from evpr_dataset.vpr.windows import (
+    ArraySource,
+    WindowSpec,
+    align_places,
+    build_window_table,
+    iter_windows,
+)
+from tests.conftest import T0_US, random_events
 
 HAS_TORCH = True
 try:
@@ -318,3 +325,183 @@ def test_firenet_says_what_it_needs(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     assert isinstance(auto, FireNetReconstruction) and isinstance(auto.engine, NumpyFireNet)
     image, _state = auto.step(random_events(300, sensor_size=(32, 32)), auto.initial_state())
     assert image.shape == (32, 32) and image.min() >= 0 and image.max() <= 1
+
+
+# --- voxel arithmetic ----------------------------------------------------------------------
+
+
+def _events(t: list[int], x: list[int], y: list[int], p: list[int]) -> EventArray:
+    ev = np.empty(len(t), dtype=EVENT_DTYPE)
+    ev["t"], ev["x"], ev["y"], ev["p"] = t, x, y, p
+    return ev
+
+
+def test_rpg_e2vid_arithmetic_puts_a_tiny_weight_past_a_bin_boundary() -> None:
+    # 6, 2506 and 10006 µs: the middle event lies exactly on the boundary of bins 1 and 2.
+    # In seconds, 4·(0.002506 − 0.000006)/(0.010006 − 0.000006) rounds to 1 + 2.2e-16.
+    ev = _events([6, 2506, 10_006], [0, 1, 2], [0, 0, 0], [1, 0, 1])
+    exact = voxel_grid(ev, (3, 1), arithmetic="exact_us")
+    rpg = voxel_grid(ev, (3, 1), arithmetic="rpg_e2vid")
+    assert exact[:, 0].tolist() == [[1, 0, 0], [0, -1, 0], [0, 0, 0], [0, 0, 0], [0, 0, 1]]
+    assert np.count_nonzero(exact) == 3 and np.count_nonzero(rpg) == 4
+    tiny = float(rpg[2, 0, 1])
+    assert -1e-15 < tiny < 0 and abs(tiny + 2.220446e-16) < 1e-21  # OFF: negative
+    assert rpg[1, 0, 1] == -1.0  # 1 − 2.2e-16 is 1 in float32
+    np.testing.assert_array_equal(np.where(rpg == tiny, 0, rpg), exact)
+    # the legacy normalisation counts the tiny voxel: 4 values, mean 1/4
+    n_rpg, n_exact = normalise_voxels(rpg), normalise_voxels(exact)
+    std4, std3 = math.sqrt(3 / 4 - 1 / 16), math.sqrt(1 - 1 / 9)
+    assert n_rpg[2, 0, 1] == pytest.approx(-0.25 / std4, rel=1e-6)
+    assert n_rpg[0, 0, 0] == pytest.approx(0.75 / std4, rel=1e-6)
+    assert n_exact[0, 0, 0] == pytest.approx((2 / 3) / std3, rel=1e-6)
+    assert n_exact[2, 0, 1] == 0
+
+
+@pytest.mark.parametrize("origin_us", [0, T0_US])
+def test_rpg_e2vid_arithmetic_is_float_seconds_and_float32_sums_in_event_order(
+    origin_us: int,
+) -> None:
+    # Few pixels and many events: voxels collect dozens of weights, whose float32 sum
+    # depends on the order of the additions.
+    events = random_events(3000, seed=7, span_us=20_000, sensor_size=(3, 2))
+    grid = voxel_grid(events, (3, 2), arithmetic="rpg_e2vid", time_origin_us=origin_us)
+    assert grid.dtype == np.float32
+    s = (events["t"] - origin_us) / 1e6
+    ts = 4 * (s - s[0]) / (s[-1] - s[0])
+    ref = np.zeros((5, 2, 3), np.float32)
+    adds = []
+    for i, (x, y, p) in enumerate(events[["x", "y", "p"]].tolist()):
+        b = math.floor(ts[i])
+        dt = np.float32(ts[i] - b)
+        pol = np.float32(1 if p else -1)
+        adds.append(((b, y, x), pol * (np.float32(1) - dt)))
+        if b + 1 < 5:
+            adds.append(((b + 1, y, x), pol * dt, "right"))
+    for vox, w, *_ in [a for a in adds if len(a) == 2] + [a for a in adds if len(a) == 3]:
+        ref[vox] = np.float32(ref[vox] + w)  # left weights first, then right, in order
+    np.testing.assert_array_equal(grid, ref)
+    # float64 sums rounded once differ from the in-order float32 ones (the test can fail)
+    f64 = np.zeros((5, 2, 3))
+    for vox, w, *_ in adds:
+        f64[vox] += float(w)
+    assert not np.array_equal(f64.astype(np.float32), ref)
+    # exact µs arithmetic agrees to float32 rounding when times are near the origin
+    if origin_us == T0_US:
+        np.testing.assert_allclose(grid, voxel_grid(events, (3, 2)), atol=1e-4)
+
+
+def test_voxel_arithmetic_is_a_checked_option(tmp_path: Path) -> None:
+    save_firenet_npz(random_weights(), tmp_path / "w.npz")
+    weights = str(tmp_path / "w.npz")
+    with pytest.raises(EvalError, match=r"voxel_arithmetic' is 'float'; valid values: "
+                                        r"'rpg_e2vid' or 'exact_us'"):
+        make_reconstruction("firenet", {"weights": weights, "voxel_arithmetic": "float"},
+                            sensor_size=(16, 16))
+    ev = _events([6, 2506, 10_006], [0, 1, 2], [0, 0, 0], [1, 0, 1])
+    paper = make_reconstruction("firenet", {"weights": weights}, sensor_size=(16, 16))
+    exact = make_reconstruction("firenet", {"weights": weights, "voxel_arithmetic": "exact_us"},
+                                sensor_size=(16, 16))
+    assert isinstance(paper, FireNetReconstruction) and isinstance(exact, FireNetReconstruction)
+    assert paper.config.voxel_arithmetic == "rpg_e2vid"  # the reference's, by default
+    assert np.count_nonzero(paper.network_input(ev)) == 4  # 16×16: no padding
+    np.testing.assert_array_equal(  # exact µs: the grid as before, normalised and padded
+        exact.network_input(ev), exact.padding.pad(normalise_voxels(voxel_grid(ev, (16, 16)))))
+    assert paper.config_hash() != exact.config_hash()
+
+
+# --- batched warm-up -----------------------------------------------------------------------
+
+
+def _engines() -> list[str]:
+    return ["numpy", "torch"] if HAS_TORCH else ["numpy"]
+
+
+@pytest.mark.parametrize("engine", _engines())
+def test_a_batched_step_equals_stepping_each_sequence_alone(engine: str) -> None:
+    w = random_weights(3)
+    net = NumpyFireNet(w) if engine == "numpy" else TorchFireNet(w)
+    rng = np.random.default_rng(8)
+    # (below 32×48 oneDNN convolves a batch with other kernels than one image)
+    seqs = rng.standard_normal((4, 3, 5, 32, 48)).astype(np.float32)  # step, place, …
+    batch_state: list[Any] | None = None
+    alone: list[list[Any] | None] = [None] * 3
+    for step in seqs:
+        out_b, batch_state = net.forward_batch(step, batch_state)
+        assert out_b.shape == (3, 32, 48)
+        for i in range(3):
+            out_i, alone[i] = net.forward(step[i], alone[i])
+            assert np.abs(out_b[i] - out_i).max() <= 1e-6
+    for i, states in enumerate(alone):
+        assert states is not None
+        for s_alone, s_batch in zip(states, batch_state, strict=True):
+            a = np.asarray(s_alone).reshape(16, 32, 48)
+            b = np.asarray(s_batch)[i] if engine == "torch" else np.asarray(s_batch)[:, i]
+            assert np.abs(a - b).max() <= 1e-6
+
+
+def _one_by_one(method: FireNetReconstruction, src: ArraySource, table: Any, k: int,
+                wanted: list[int]) -> dict[int, np.ndarray]:
+    out = {}
+    for target in wanted:
+        state = method.initial_state()
+        for _w, events in iter_windows(src, table, max(0, target - k), target):
+            image, state = method.step(events, state)
+        out[target] = image
+    return out
+
+
+@pytest.mark.parametrize("engine", _engines())
+@pytest.mark.parametrize("auto_hdr", [False, True])
+def test_batched_warm_up_equals_one_by_one_stepping(tmp_path: Path, engine: str,
+                                                    auto_hdr: bool) -> None:
+    save_firenet_npz(random_weights(4), tmp_path / "w.npz")
+    sensor = (45, 30)  # padded to 48×32
+    events = random_events(13_500, seed=9, span_us=300_000, sensor_size=sensor)
+    src = ArraySource(events, sensor)
+    table = build_window_table(src, WindowSpec("count", 0.5))  # 675 events, 20 windows
+    wanted = [1, 2, 6, 7, 9, 15, 19]  # 1 and 2: shorter warm-ups; 6 and 7 overlap
+    cfg = {"weights": str(tmp_path / "w.npz"), "engine": engine, "warmup_windows": 3,
+           "auto_hdr": auto_hdr, "unsharp_amount": 0.3}
+    ref_method = make_reconstruction("firenet", cfg | {"batch_places": 1}, sensor_size=sensor)
+    assert isinstance(ref_method, FireNetReconstruction)
+    ref = _one_by_one(ref_method, src, table, 3, wanted)
+    for batch in (2, 4, None):
+        method = make_reconstruction("firenet", cfg | {"batch_places": batch},
+                                     sensor_size=sensor)
+        assert method.warmup_batch_size == (batch or 4)  # type: ignore[attr-defined]
+        ticks: list[int] = []
+        got = list(reconstruct_windows(method, src, table, wanted, on_window=ticks.append))
+        assert [w for w, _ in got] == wanted
+        assert sum(ticks) == 2 + 3 + 4 * 5 and max(ticks) == min(batch or 4, 4)
+        for w, image in got:
+            assert np.abs(image - ref[w]).max() <= 1e-6, (batch, w)
+        assert method.config_hash() == ref_method.config_hash()
+
+
+@pytest.mark.parametrize("engine", _engines())
+def test_batched_warm_up_equals_one_by_one_on_real_weights_and_events(
+    shared_dir: Path, engine: str,
+) -> None:
+    d = weights_dir(shared_dir)
+    src = ArraySource(ecd_events(shared_dir), (240, 180))
+    table = build_window_table(src, WindowSpec("count", 0.05))  # 2160 events
+    cfg = {"weights": str(d / "firenet_1000_state_dict.npz"), "engine": engine,
+           "warmup_windows": 2}
+    method = make_reconstruction("firenet", cfg, sensor_size=(240, 180))
+    assert isinstance(method, FireNetReconstruction) and method.warmup_batch_size == 4
+    wanted = [5, 9, 20]
+    ref = _one_by_one(method, src, table, 2, wanted)
+    raw_worst = 0.0
+    seqs = [[ev for _w, ev in iter_windows(src, table, w - 2, w)] for w in wanted]
+    hidden = None
+    for step in range(3):
+        raw_b, hidden = method.engine.forward_batch(
+            np.stack([method.network_input(s[step]) for s in seqs]), hidden)
+    for i, s in enumerate(seqs):
+        state = method.initial_state()
+        for ev in s:
+            raw_i, state = method.raw_step(ev, state)
+        raw_worst = max(raw_worst, float(np.abs(raw_b[i] - raw_i).max()))
+    assert raw_worst <= 1e-6
+    for w, image in reconstruct_windows(method, src, table, wanted):
+        assert np.abs(image - ref[w]).max() <= 1e-6

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -38,6 +39,7 @@ from scipy import ndimage
 from evpr_dataset.events import EVENT_DTYPE, EventArray, from_e2vid, join_events
 from evpr_dataset.vpr._common import torch_available
 from evpr_dataset.vpr.descriptors import make_descriptor
+from evpr_dataset.vpr.firenet import FireNetConfig
 from evpr_dataset.vpr.pipeline import to_uint8
 from evpr_dataset.vpr.reconstruction import (
     Reconstruction,
@@ -143,6 +145,86 @@ def firenet_ms(engines: list[str], src: ArraySource, table: WindowTable,
     return {e: 1000 * float(np.median(v)) for e, v in times.items()}
 
 
+def batched_vs_single(src: ArraySource, table: WindowTable, *, places: int, steps: int,
+                      rounds: int) -> dict[str, Any]:
+    """Per-window network time of FireNet stepped one window at a time and in batches.
+
+    ``places`` warm-up sequences of ``steps`` windows each (fresh state each, as the
+    warm-up runs them), stepped one sequence after the other (``forward``) and all
+    together (``forward_batch``, one ``(places, 5, 272, 352)`` input per step).  The
+    variants run in turn, the order rotated every round, so all see the same machine load;
+    the figure is the median over rounds of each variant's time per window.  The voxel
+    grids are made beforehand (both paths make the same ones).
+    """
+    from evpr_dataset.vpr.firenet import (
+        FireNetReconstruction,
+        NumpyFireNet,
+        TorchFireNet,
+        load_firenet_weights,
+    )
+
+    weights = load_firenet_weights(WEIGHTS)
+    method = make_reconstruction("firenet", {"weights": str(WEIGHTS), "engine": "numpy"},
+                                 sensor_size=SENSOR)
+    assert isinstance(method, FireNetReconstruction)
+    starts = np.linspace(0, len(table) - steps, places).astype(int)
+    seqs = [[method.network_input(ev) for _w, ev in iter_windows(src, table, a, a + steps - 1)]
+            for a in starts]
+    engines: dict[str, Any] = {"numpy": NumpyFireNet(weights)}
+    if torch_available():
+        engines["torch"] = TorchFireNet(weights)
+        engines["torch_nchw"] = TorchFireNet(weights, channels_last=False)
+
+    def single(engine: Any) -> Any:
+        outs = []
+        for seq in seqs:
+            state = None
+            for v in seq:
+                out, state = engine.forward(v, state)
+            outs.append(out)
+        return np.stack(outs)
+
+    def batched(engine: Any) -> Any:
+        state = None
+        for k in range(steps):
+            out, state = engine.forward_batch(np.stack([seq[k] for seq in seqs]), state)
+        return out
+
+    variants = {f"{e}_one_by_one": (single, eng) for e, eng in engines.items()}
+    variants |= {f"{e}_batched": (batched, eng) for e, eng in engines.items()
+                 if e != "torch_nchw"}
+    names = list(variants)
+    times: dict[str, list[float]] = {n: [] for n in names}
+    last: dict[str, Any] = {}
+    for r in range(rounds + 1):  # round 0 warms up allocators and oneDNN's kernels
+        for name in names[r % len(names):] + names[:r % len(names)]:
+            fn, eng = variants[name]
+            t = time.perf_counter()
+            last[name] = fn(eng)
+            if r:
+                times[name].append((time.perf_counter() - t) / (places * steps))
+    ms = {n: round(1000 * float(np.median(v)), 1) for n, v in times.items()}
+    out: dict[str, Any] = {"places": places, "steps": steps, "rounds": rounds,
+                           "ms_per_window": ms}
+    for e in engines:
+        if f"{e}_batched" in last:
+            out[f"{e}_max_abs_diff"] = float(np.abs(last[f"{e}_batched"]
+                                                    - last[f"{e}_one_by_one"]).max())
+    if "torch" in engines:
+        base = ms["torch_nchw_one_by_one"]
+        out["ratio_torch_batched_to_torch_one_by_one"] = round(
+            ms["torch_batched"] / ms["torch_one_by_one"], 3)
+        out["ratio_torch_batched_to_torch_nchw_one_by_one"] = round(ms["torch_batched"] / base, 3)
+        out["torch_vs_numpy_max_abs_diff"] = float(np.abs(last["torch_batched"]
+                                                          - last["numpy_batched"]).max())
+    return out
+
+
+def load_average() -> list[float]:
+    """The 1, 5 and 15 min load averages (what else the machine was doing)."""
+    return [round(x, 2) for x in os.getloadavg()]
+
+
 def netvlad_weights(path: Path) -> None:
     """Random VGG16-NetVLAD weights in the Nanne layout (for timing only)."""
     import torch
@@ -198,10 +280,18 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=4.0, help="simulated stream length")
     parser.add_argument("--quick", action="store_true", help="fewer windows and K values")
     parser.add_argument("--threads", type=int, default=None,
-                        help="torch threads (set OPENBLAS_NUM_THREADS for numpy's)")
+                        help="torch threads (default: the cores this process may use; set "
+                             "OPENBLAS_NUM_THREADS for numpy's)")
+    parser.add_argument("--firenet-only", action="store_true",
+                        help="skip the classical reconstructions and the descriptors")
+    parser.add_argument("--rounds", type=int, default=5,
+                        help="rounds of the batched vs one-by-one FireNet timing")
     args = parser.parse_args()
-    if args.threads is not None:
-        _set_threads(args.threads)
+    # One torch thread per core this process may run on (torch's own default counts the
+    # machine's cores, which overcommits a process limited to fewer).
+    args.threads = args.threads or len(os.sched_getaffinity(0))
+    _set_threads(args.threads)
+    load_start = load_average()
     t_gen = time.perf_counter()
     events, frame = panning_scene(args.seconds)
     src = ArraySource(events, SENSOR)
@@ -210,7 +300,7 @@ def main() -> None:
           f"{time.perf_counter() - t_gen:.1f} s")
     result: dict[str, Any] = {"sensor": list(SENSOR), "events": int(events.size),
                               "event_rate_hz": round(rate), "torch": torch_available(),
-                              "threads": args.threads}
+                              "threads": args.threads, "cpu_count": os.cpu_count()}
 
     # --- reconstruction cost per window -------------------------------------------------
     spec = WindowSpec("count", 0.3)
@@ -219,7 +309,8 @@ def main() -> None:
     places = np.arange(int(events["t"][0]) + 500_000, int(events["t"][-1]), 1_000_000)
     sel = align_places(table, places).tolist()
     recon_ms: dict[str, float] = {}
-    for name in ("event_count", "polarity", "time_surface", "highpass"):
+    for name in () if args.firenet_only else ("event_count", "polarity", "time_surface",
+                                                 "highpass"):
         method = make_reconstruction(name, sensor_size=SENSOR)
         if name == "highpass":  # a stream filter: one pass over the stream, per window
             t = time.perf_counter()
@@ -238,13 +329,24 @@ def main() -> None:
     result["reconstruction_ms_per_window"] = recon_ms
     print("reconstruction ms/window:", recon_ms)
 
+    # --- FireNet warm-up sequences stepped one by one and in batches ------------------------
+    if WEIGHTS.is_file():
+        batch = batched_vs_single(src, table, places=4, steps=3, rounds=args.rounds)
+        result["firenet_batched"] = batch
+        print("FireNet network ms/window, one by one and batched (4 sequences):",
+              batch["ms_per_window"])
+        for key in sorted(batch):
+            if key.startswith(("ratio", "torch_max", "numpy_max", "torch_vs")):
+                print(f"  {key}: {batch[key]:.3g}")
+
     # --- descriptors -----------------------------------------------------------------------
     images = np.stack([to_uint8(img) for _, img in reconstruct_windows(
         make_reconstruction("highpass", sensor_size=SENSOR), src, table, sel)])
     desc_ms: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        descs: dict[str, dict[str, Any]] = {"sad": {}, "hog": {}, "pixels": {}}
-        if torch_available():
+        descs: dict[str, dict[str, Any]] = {} if args.firenet_only else {
+            "sad": {}, "hog": {}, "pixels": {}}
+        if torch_available() and not args.firenet_only:
             netvlad_weights(Path(tmp) / "netvlad_random.pth")
             descs["netvlad"] = {"weights": str(Path(tmp) / "netvlad_random.pth")}
         for name, cfg in descs.items():
@@ -262,8 +364,8 @@ def main() -> None:
     # --- correlation with the true frame ---------------------------------------------------
     truth = {w: frame(int(table.t_last_us[w])) for w in sel}
     true_corr = {}
-    methods: dict[str, dict[str, Any]] = {"event_count": {}, "polarity": {}, "time_surface": {},
-                                          "highpass": {}}
+    methods: dict[str, dict[str, Any]] = {} if args.firenet_only else {
+        "event_count": {}, "polarity": {}, "time_surface": {}, "highpass": {}}
     if WEIGHTS.is_file():
         methods["firenet"] = {"weights": str(WEIGHTS), "warmup_windows": None}
     full_images: dict[int, Any] = {}
@@ -280,34 +382,61 @@ def main() -> None:
     # --- FireNet warm-up K vs the full stream ---------------------------------------------
     if full_images:
         warm: dict[str, dict[str, float]] = {}
-        ks = (2, 5, 10) if args.quick else (1, 2, 5, 10, 20, 40)
+        ks = (5, 10) if args.quick else (5, 10, 20, 40)
+        # Only places at least max(K) windows into the stream: nearer the start a warm-up
+        # is the whole stream, which would flatter the larger K.
+        far = [w for w in sel if w >= max(ks)]
         for k in ks:
             fn = make_reconstruction("firenet", {"weights": str(WEIGHTS), "warmup_windows": k},
                                      sensor_size=SENSOR)
             steps: list[int] = []
             t = time.perf_counter()
-            imgs = dict(reconstruct_windows(fn, src, table, sel, on_window=steps.append))
+            imgs = dict(reconstruct_windows(fn, src, table, far, on_window=steps.append))
             warm_s = time.perf_counter() - t
+            c_full = [corr(imgs[w], full_images[w]) for w in far]
             warm[str(k)] = {
                 "speedup": round(full_s / warm_s, 2),
                 "step_ratio": round((max(sel) + 1) / sum(steps), 2),
-                "mean_corr_vs_full": round(float(np.mean([corr(imgs[w], full_images[w])
-                                                          for w in sel])), 4),
+                "mean_corr_vs_full": round(float(np.mean(c_full)), 4),
+                "min_corr_vs_full": round(float(np.min(c_full)), 4),
+                "mean_abs_grey_vs_full": round(float(np.mean(
+                    [np.abs(to_uint8(imgs[w]).astype(int) - to_uint8(full_images[w])).mean()
+                     for w in far])), 1),
                 "mean_corr_vs_true": round(float(np.mean([corr(imgs[w], truth[w])
-                                                          for w in sel])), 3),
+                                                          for w in far])), 3),
             }
             print(f"K={k}: {warm[str(k)]}")
         result["warmup"] = {
-            "places": len(sel), "full_stream_windows": max(sel) + 1,
+            "places": len(far), "full_stream_windows": max(sel) + 1,
             "full_stream_s": round(full_s, 2),
             "windows_per_place": round((max(sel) + 1) / len(sel), 1),
             "by_k": warm,
         }
+        # the warm-up as the pipeline runs it, batched and one sequence at a time (4 places)
+        k = FireNetConfig().warmup_windows
+        far = far[:4]
+        walls: dict[str, list[float]] = {"batched": [], "one_by_one": []}
+        for _ in range(2):
+            for mode, batch_places in (("batched", None), ("one_by_one", 1)):
+                fn = make_reconstruction("firenet", {"weights": str(WEIGHTS), "warmup_windows": k,
+                                                     "batch_places": batch_places},
+                                         sensor_size=SENSOR)
+                t = time.perf_counter()
+                for _ in reconstruct_windows(fn, src, table, far):
+                    pass
+                walls[mode].append((time.perf_counter() - t) / (len(far) * (k + 1)))
+        result["warmup_end_to_end_ms_per_window"] = {
+            "k": k, **{m: round(1000 * min(v), 1) for m, v in walls.items()}}
+        print("warm-up end to end, ms/window (min of 2):",
+              result["warmup_end_to_end_ms_per_window"])
 
-    ecd = ecd_correlations()
+    ecd = None if args.firenet_only else ecd_correlations()
     if ecd is not None:
         result["ecd_slider_depth_corr_with_aps"] = ecd
         print("ECD slider_depth, mean correlation with the APS frames:", ecd)
+    result["load_average"] = {"start": load_start, "end": load_average()}
+    print(f"load average (1, 5, 15 min) at the start {load_start}, at the end "
+          f"{result['load_average']['end']} on {os.cpu_count()} cores")
     print(json.dumps(result))
 
 

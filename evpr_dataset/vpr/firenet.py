@@ -19,7 +19,9 @@ have the same topology and are mapped onto these names.
 Input and output as the reference ``ImageReconstructor`` does them:
 
 * a **voxel grid** of 5 bins spanning the window's first to last event, bilinear in time,
-  polarity 0 → −1 (``events_to_voxel_grid``);
+  polarity 0 → −1 (``events_to_voxel_grid``), by default in the reference's own arithmetic
+  (float seconds, float32 sums in event order; ``voxel_arithmetic``, see
+  :func:`voxel_grid`);
 * the **legacy normalisation**: mean and population std of the non-zero voxels, over all
   bins, ``v ← mask·(v − mean)/std`` (zeros stay zero);
 * **reflection padding** to a multiple of 16 (346×260 → 352×272), the recurrent state
@@ -29,7 +31,10 @@ Input and output as the reference ``ImageReconstructor`` does them:
 
 Engines: :class:`NumpyFireNet` (no torch needed: each 3×3 convolution is a matrix
 product over an unrolled, padded image) and :class:`TorchFireNet` (``torch.nn.functional``;
-used by default when torch is installed).  They agree to about 1e-6.
+used by default when torch is installed).  They agree to about 1e-6.  Both step a batch
+of sequences at once (``forward_batch``): the warm-ups of several places, each from its
+own zero state, go through the network together (:meth:`FireNetReconstruction.warmup_images`),
+with the images of stepping them one by one.
 
 Weights are user-supplied: the legacy ``.pth``/``.pth.tar`` (read with
 ``torch.load(weights_only=True)`` when torch is present, otherwise with

@@ -12,7 +12,9 @@ stream):
 * :class:`RecurrentReconstruction` — a recurrent network stepped once per window
   (FireNet, :mod:`evpr_dataset.vpr.firenet`; E2VID, :mod:`evpr_dataset.vpr.e2vid`),
   either over every window from the stream start (``warmup_windows = None``) or from a
-  fresh state over the K windows before each place window.
+  fresh state over the K windows before each place window; those warm-up sequences are
+  independent, and a method may step several together
+  (:meth:`RecurrentReconstruction.warmup_images`).
 
 Methods are looked up by name (:func:`reconstruction_names`, :func:`make_reconstruction`);
 each has a frozen config dataclass whose options are checked by name and type.

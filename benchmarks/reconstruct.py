@@ -413,7 +413,7 @@ def main() -> None:
             "by_k": warm,
         }
         # the warm-up as the pipeline runs it, batched and one sequence at a time (4 places)
-        k = FireNetConfig().warmup_windows
+        k = FireNetConfig().warmup_windows or 0
         far = far[:4]
         walls: dict[str, list[float]] = {"batched": [], "one_by_one": []}
         for _ in range(2):

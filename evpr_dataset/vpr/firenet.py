@@ -561,18 +561,21 @@ Engine = NumpyFireNet | TorchFireNet
 BATCH_BYTES = 512 << 20
 """Memory for the activations of one batch of warm-up sequences."""
 MAX_BATCH = 4
-"""Largest automatic batch: larger ones were no faster per window (see
-``benchmarks/reconstruct.py``), their tensors no longer staying in cache."""
-PEAK_PLANES = 224
-"""Float32 ``H × W`` planes one sequence holds at the peak of a step (two states, the
-ConvGRU's concatenations, gates and temporaries, rounded up)."""
+"""Largest automatic batch.  At 352×272 a channels-last 32→16 convolution took 9.6 ms of
+CPU per image in batches of 2 or 4 and 15.9 ms in batches of 8 (one thread), whose
+tensors no longer stay in cache."""
+PEAK_PLANES = 320
+"""Float32 ``H × W`` planes one sequence holds at the peak of a step: two states, the
+ConvGRU's concatenations, gates and temporaries, and the allocators' slack.  Measured:
+a step of 4 sequences at 352×272 grew the peak RSS by 450 MiB (torch) and 362 MiB
+(numpy), ~112 MiB a sequence, 306 planes."""
 
 
 def auto_batch_size(padded_size: tuple[int, int]) -> int:
     """Return the sequences per batch for images of ``padded_size``.
 
     ``BATCH_BYTES`` / (``PEAK_PLANES`` · 4 B · W · H), between 1 and ``MAX_BATCH``: 4 at
-    346×260 (352×272 padded, ~82 MiB a sequence).
+    346×260 (352×272 padded, ~117 MiB a sequence).
     """
     per_sequence = PEAK_PLANES * 4 * padded_size[0] * padded_size[1]
     return max(1, min(MAX_BATCH, BATCH_BYTES // per_sequence))

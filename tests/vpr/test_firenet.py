@@ -369,20 +369,21 @@ def test_rpg_e2vid_arithmetic_is_float_seconds_and_float32_sums_in_event_order(
     s = (events["t"] - origin_us) / 1e6
     ts = 4 * (s - s[0]) / (s[-1] - s[0])
     ref = np.zeros((5, 2, 3), np.float32)
-    adds = []
+    lefts: list[tuple[tuple[int, int, int], np.float32]] = []
+    rights: list[tuple[tuple[int, int, int], np.float32]] = []
     for i, (x, y, p) in enumerate(events[["x", "y", "p"]].tolist()):
         b = math.floor(ts[i])
         dt = np.float32(ts[i] - b)
         pol = np.float32(1 if p else -1)
-        adds.append(((b, y, x), pol * (np.float32(1) - dt)))
+        lefts.append(((b, y, x), pol * (np.float32(1) - dt)))
         if b + 1 < 5:
-            adds.append(((b + 1, y, x), pol * dt, "right"))
-    for vox, w, *_ in [a for a in adds if len(a) == 2] + [a for a in adds if len(a) == 3]:
-        ref[vox] = np.float32(ref[vox] + w)  # left weights first, then right, in order
+            rights.append(((b + 1, y, x), pol * dt))
+    for vox, w in lefts + rights:  # left weights first, then right, each in event order
+        ref[vox] = np.float32(ref[vox] + w)
     np.testing.assert_array_equal(grid, ref)
     # float64 sums rounded once differ from the in-order float32 ones (the test can fail)
     f64 = np.zeros((5, 2, 3))
-    for vox, w, *_ in adds:
+    for vox, w in lefts + rights:
         f64[vox] += float(w)
     assert not np.array_equal(f64.astype(np.float32), ref)
     # exact µs arithmetic agrees to float32 rounding when times are near the origin
@@ -431,6 +432,7 @@ def test_a_batched_step_equals_stepping_each_sequence_alone(engine: str) -> None
         for i in range(3):
             out_i, alone[i] = net.forward(step[i], alone[i])
             assert np.abs(out_b[i] - out_i).max() <= 1e-6
+    assert batch_state is not None
     for i, states in enumerate(alone):
         assert states is not None
         for s_alone, s_batch in zip(states, batch_state, strict=True):

@@ -2,9 +2,11 @@
 
 Usage::
 
-    python benchmarks/reconstruct.py [--seconds 4] [--quick]
+    python benchmarks/reconstruct.py [--seconds 4] [--quick] [--firenet-only] [--rounds 5]
     # one thread for every engine, the fairest comparison on a busy machine:
     OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 python benchmarks/reconstruct.py --threads 1
+    # the FireNet figures of the README (K and batching):
+    python benchmarks/reconstruct.py --firenet-only --seconds 10 --rounds 3
 
 Events come from a small ideal simulator (a textured scene panning across a 346×260
 sensor, log-intensity events with contrast 0.2), so every window has a true frame to
@@ -13,14 +15,21 @@ compare with.  Figures, all measured in this one run:
 * median ms per window of each reconstruction (FireNet's numpy and torch engines
   interleaved window by window, so both see the same load);
 * median ms per image of each descriptor (NetVLAD with random VGG16 weights: cost only);
-* FireNet warm-up over K windows before each place against running the whole stream:
-  speed-up (wall time, and the ratio of network steps, which no machine load disturbs)
-  and the mean correlation of the warm-up images with the full-stream ones;
+* FireNet's network time per window stepping 4 warm-up sequences one window at a time
+  (torch channels-last and NCHW, numpy) and as one batch, in turns within the run, with
+  the ratios and the largest difference of the outputs;
+* FireNet warm-up over K = 5, 10, 20, 40 windows before each place against running the
+  whole stream, at places at least 40 windows in: speed-up (wall time, and the ratio of
+  network steps, which no machine load disturbs), the mean and lowest correlation of the
+  warm-up images with the full-stream ones and their mean grey-level difference; then
+  the default K end to end, batched and one sequence at a time;
 * the correlation of each reconstruction with the true frame, and, where ../shared is
   present, on the real ECD ``slider_depth`` chunk with its APS frames.
 
-FireNet needs the weights in ../shared/weights/firenet (skipped without them).  The last
-line printed is one JSON object.
+FireNet needs the weights in ../shared/weights/firenet (skipped without them).  Torch
+gets one thread per core this process may use (``--threads``).  The load average at the
+start and end is printed: on a shared machine the times move with it, the ratios of
+variants timed in turns much less.  The last line printed is one JSON object.
 """
 
 from __future__ import annotations

@@ -494,9 +494,10 @@ class NumpyFireNet:
 class TorchFireNet:
     """FireNet forward pass with ``torch.nn.functional`` (CPU), same interface as numpy's.
 
-    Tensors are kept channels-last (NHWC): oneDNN's 3×3 convolutions with 16–32 channels
-    ran about 1.5× faster per image in that layout than in NCHW on this project's 2-core
-    machine, with the same arithmetic (each output a sum over the same 9·C products).
+    Tensors are kept channels-last (NHWC): a 3×3 convolution 32 → 16 at 352×272 took
+    10 ms of CPU per image in that layout and 15 ms in NCHW (oneDNN, one thread); a whole
+    step takes ~0.8–0.9× the time.  The products are the same; their summation order may
+    differ (~1e-7).
     """
 
     def __init__(self, weights: Weights, *, channels_last: bool = True) -> None:
@@ -600,7 +601,9 @@ class FireNetConfig:
         engine: ``"auto"`` (torch when installed), ``"numpy"`` or ``"torch"``.
         warmup_windows: K, windows run from a fresh state before each place window;
             None runs the network over every window from the stream start, as the
-            reference does.
+            reference does.  20: the smallest of 5, 10, 20, 40 whose images correlate
+            with the full-stream ones at ≥ 0.98 (0.889, 0.949, 0.985, 0.998 on the
+            simulated traverse of ``benchmarks/reconstruct.py``).
         normalize: the legacy voxel normalisation (on for ``firenet_1000``).
         unsharp_amount: unsharp-mask amount (0 disables it).
         unsharp_sigma: unsharp-mask σ, px.

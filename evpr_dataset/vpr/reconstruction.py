@@ -574,7 +574,8 @@ def _recurrent(
         return
     # Places whose warm-up sequences have the same length (all but those within K windows
     # of the stream start) go to the method together, a batch at a time; each sequence
-    # reads its windows lazily, so memory holds one window per sequence.
+    # reads its windows lazily, so memory holds one window (and one read batch) per
+    # sequence.
     lengths = [min(target, k) + 1 for target in wanted]
     size = max(1, method.warmup_batch_size)
     i = 0

@@ -507,3 +507,27 @@ def test_batched_warm_up_equals_one_by_one_on_real_weights_and_events(
     assert raw_worst <= 1e-6
     for w, image in reconstruct_windows(method, src, table, wanted):
         assert np.abs(image - ref[w]).max() <= 1e-6
+
+
+def test_batched_warm_up_reads_a_recording_as_it_reads_an_array(tmp_path: Path) -> None:
+    # Several warm-up sequences read the same file at once, chunk by chunk.
+    from evpr_dataset.recording import RecordingReader, RecordingWriter
+
+    save_firenet_npz(random_weights(5), tmp_path / "w.npz")
+    sensor = (45, 30)
+    events = random_events(13_500, seed=10, span_us=300_000, sensor_size=sensor)
+    with RecordingWriter(tmp_path / "r.mcap", sensor_size=sensor, chunk_bytes=4096) as rec:
+        rec.write_events(events)
+    cfg = {"weights": str(tmp_path / "w.npz"), "engine": "numpy", "warmup_windows": 3}
+    method = make_reconstruction("firenet", cfg, sensor_size=sensor)
+    assert isinstance(method, FireNetReconstruction)
+    src = ArraySource(events, sensor)
+    table = build_window_table(src, WindowSpec("count", 0.5))
+    wanted = [4, 5, 11, 12, 19]
+    ref = _one_by_one(method, src, table, 3, wanted)
+    with RecordingReader(tmp_path / "r.mcap") as reader:
+        got = dict(reconstruct_windows(method, reader, build_window_table(
+            reader, WindowSpec("count", 0.5)), wanted))
+    assert sorted(got) == wanted
+    for w in wanted:
+        np.testing.assert_array_equal(got[w], ref[w])

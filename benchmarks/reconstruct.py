@@ -202,19 +202,34 @@ def batched_vs_single(src: ArraySource, table: WindowTable, *, places: int, step
     variants = {f"{e}_one_by_one": (single, eng) for e, eng in engines.items()}
     variants |= {f"{e}_batched": (batched, eng) for e, eng in engines.items()
                  if e != "torch_nchw"}
-    names = list(variants)
-    times: dict[str, list[float]] = {n: [] for n in names}
     last: dict[str, Any] = {}
-    for r in range(rounds + 1):  # round 0 warms up allocators and oneDNN's kernels
-        for name in names[r % len(names):] + names[:r % len(names)]:
-            fn, eng = variants[name]
-            t = time.perf_counter()
-            last[name] = fn(eng)
-            if r:
-                times[name].append((time.perf_counter() - t) / (places * steps))
-    ms = {n: round(1000 * float(np.median(v)), 1) for n, v in times.items()}
+
+    def timed(names: list[str]) -> dict[str, float]:
+        times: dict[str, list[float]] = {n: [] for n in names}
+        for r in range(rounds + 1):  # round 0 warms up allocators and oneDNN's kernels
+            for name in names[r % len(names):] + names[:r % len(names)]:
+                fn, eng = variants[name]
+                t = time.perf_counter()
+                last[name] = fn(eng)
+                if r:
+                    times[name].append((time.perf_counter() - t) / (places * steps))
+        return {n: round(1000 * float(np.median(v)), 1) for n, v in times.items()}
+
+    ms = timed(list(variants))
     out: dict[str, Any] = {"places": places, "steps": steps, "rounds": rounds,
                            "ms_per_window": ms}
+    if torch_available():
+        # The same torch variants on one thread: no thread waits for another, so what
+        # remains is the work itself, which batching leaves about the same.
+        import torch
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            out["torch_1_thread_ms_per_window"] = timed(
+                [n for n in variants if n.startswith("torch")])
+        finally:
+            torch.set_num_threads(threads)
     for e in engines:
         if f"{e}_batched" in last:
             out[f"{e}_max_abs_diff"] = float(np.abs(last[f"{e}_batched"]
@@ -344,6 +359,8 @@ def main() -> None:
         result["firenet_batched"] = batch
         print("FireNet network ms/window, one by one and batched (4 sequences):",
               batch["ms_per_window"])
+        if "torch_1_thread_ms_per_window" in batch:
+            print("  torch on 1 thread:", batch["torch_1_thread_ms_per_window"])
         for key in sorted(batch):
             if key.startswith(("ratio", "torch_max", "numpy_max", "torch_vs")):
                 print(f"  {key}: {batch[key]:.3g}")

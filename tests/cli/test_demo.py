@@ -150,8 +150,8 @@ def test_existing_output_is_refused(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, ["demo", "--quick", "--out", str(out)])
     assert result.exit_code == 1
     assert result.stderr.strip().splitlines() == [
-        f"error: {out} already holds demo output (gt.csv); pass --overwrite to replace it or "
-        "choose another --out"]
+        f"error: {out} already holds demo output (gt.csv); choose another --out or pass "
+        "--overwrite"]
     assert [p.name for p in out.iterdir()] == ["gt.csv"]
     assert (out / "gt.csv").read_text() == "mine\n"
 

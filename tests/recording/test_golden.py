@@ -79,16 +79,18 @@ def write_golden(path: Path, frame_id: str) -> None:
 
 
 GOLDEN = {
-    # frame_id: SHA-256 of the recording, of its rosbag2 export's .mcap, of its recovered copy
+    # frame_id: SHA-256 of the recording, of its rosbag2 export's .mcap, of its recovered copy.
+    # The recovered copy's hash changed once, on purpose: recover now merges its channels by
+    # time (no late messages) and copies the non-event messages as stored, frame_id included.
     "cam": (
         "8412bcbf7fde54a685ec925e75cc56de6c03af9857c89bed86f1c75483ffc87c",
         "8d4201c684d7727eb5f1d134b6d70a6361f0438cf7f4ccb8fd00d3d9de67c7d5",
-        "a73fed2fc235a6b9e2019c6c195fea7f4d89495651d1dbdbdb334603c747ef4a",
+        "2e5fc7fd7e564ab9b42ab16b12dafb0e52e8d563d44005d20de3ad264b41f4de",
     ),
     "davis346": (
         "5d034923dfc950d959cf96c760b2195e253efba794944a7c1832c191a39582a0",
         "e1d052ba9c70eefb15fb707406a422ba0139fdb1ade4c81b90a0ef1c5b24a4b1",
-        "a73fed2fc235a6b9e2019c6c195fea7f4d89495651d1dbdbdb334603c747ef4a",
+        "3e9384b062a5e809670c721f6a6749769d76e9454c9acb91d5b5080ff9ee126a",
     ),
 }
 

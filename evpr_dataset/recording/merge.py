@@ -18,9 +18,9 @@ Tools that copy or convert recordings therefore merge their channels by time:
 from __future__ import annotations
 
 import heapq
-from collections.abc import Iterable, Iterator
-from dataclasses import replace
-from typing import Any, Generic, TypeVar
+from collections.abc import Callable, Iterable, Iterator
+from functools import partial
+from typing import Generic, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -75,14 +75,19 @@ class TimeMerge(Generic[_T]):
             yield item
 
 
+_Write = tuple[str, Callable[[], None], int]
+"""One piece to copy: its ``counts`` key, the call that writes it, and its size."""
+
+
 def _split(
-    batches: Iterable[npt.NDArray[np.void]], key: str, span_us: int
-) -> Iterator[tuple[int, tuple[str, Any]]]:
+    batches: Iterable[npt.NDArray[np.void]], key: str,
+    write: Callable[[npt.NDArray[np.void]], None], span_us: int,
+) -> Iterator[tuple[int, _Write]]:
     """Cut sorted structured arrays (field ``t``) into pieces for :class:`TimeMerge`."""
     for batch in batches:
         t = np.ascontiguousarray(batch["t"], dtype=np.int64)
         for lo, hi in time_pieces(t, span_us):
-            yield int(t[lo]), (key, batch[lo:hi])
+            yield int(t[lo]), (key, partial(write, batch[lo:hi]), hi - lo)
 
 
 class ChannelCopy:
@@ -110,23 +115,28 @@ class ChannelCopy:
         self.counts = dict.fromkeys(
             ("frames", "imu_samples", "special_events", "stats_records", "gps_fixes",
              "camera_infos", "signal_samples"), 0)
-        streams: list[Iterator[tuple[int, tuple[str, Any]]]] = [
-            ((f.t_us, ("frames", f)) for f in reader.iter_frames()),
-            _split(reader.iter_imu(), "imu_samples", span_us),
-            ((int(s["t"][0]), ("special_events", s)) for s in reader.iter_special()),
-            ((s.interval_end_us, ("stats_records", s)) for s in reader.iter_stats()),
-            _split([reader.read_gps()], "gps_fixes", span_us),
-            ((t, ("camera_infos", (t, info))) for t, info in reader.read_camera_info()),
+        w = writer
+        streams: list[Iterator[tuple[int, _Write]]] = [
+            ((f.t_us, ("frames", partial(w.write_frame, f), 1)) for f in reader.iter_frames()),
+            _split(reader.iter_imu(), "imu_samples", w.write_imu, span_us),
+            ((int(s["t"][0]), ("special_events", partial(w.write_special, s), s.size))
+             for s in reader.iter_special()),
+            ((s.interval_end_us, ("stats_records", partial(w.write_stats, s), 1))
+             for s in reader.iter_stats()),
+            _split([reader.read_gps()], "gps_fixes", w.write_gps, span_us),
+            ((t, ("camera_infos", partial(w.write_camera_info, info, t_us=t), 1))
+             for t, info in reader.read_camera_info()),
         ]
         for name in reader.signal_names():
             streams.append(self._signal(reader, name))
         self._rest = TimeMerge(streams)
 
-    def _signal(self, reader: RecordingReader, name: str) -> Iterator[tuple[int, tuple[str, Any]]]:
+    def _signal(self, reader: RecordingReader, name: str) -> Iterator[tuple[int, _Write]]:
         signal = reader.read_signal(name)
         for lo, hi in time_pieces(signal.t_us, self._span_us):
-            piece = replace(signal, t_us=signal.t_us[lo:hi], values=signal.values[lo:hi])
-            yield int(signal.t_us[lo]), ("signal_samples", piece)
+            write = partial(self._writer.write_signal, name, signal.t_us[lo:hi],
+                            signal.values[lo:hi], unit=signal.unit)
+            yield int(signal.t_us[lo]), ("signal_samples", write, hi - lo)
 
     def write_events(
         self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], *,
@@ -147,26 +157,7 @@ class ChannelCopy:
         self._write(self._rest.before(None))
         return dict(self.counts)
 
-    def _write(self, items: Iterable[tuple[str, Any]]) -> None:
-        writer = self._writer
-        for key, item in items:
-            n = 1
-            if key == "frames":
-                writer.write_frame(item)
-            elif key == "imu_samples":
-                writer.write_imu(item)
-                n = item.size
-            elif key == "special_events":
-                writer.write_special(item)
-                n = item.size
-            elif key == "stats_records":
-                writer.write_stats(item)
-            elif key == "gps_fixes":
-                writer.write_gps(item)
-                n = item.size
-            elif key == "camera_infos":
-                writer.write_camera_info(item[1], t_us=item[0])
-            else:
-                writer.write_signal(item.name, item.t_us, item.values, unit=item.unit)
-                n = item.t_us.size
-            self.counts[key] += int(n)
+    def _write(self, items: Iterable[_Write]) -> None:
+        for key, write, n in items:
+            write()
+            self.counts[key] += n

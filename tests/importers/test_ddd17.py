@@ -16,7 +16,7 @@ from evpr_dataset.importers import (
     import_ddd17,
     import_text,
 )
-from evpr_dataset.importers.ddd17 import pair_gps, signal_channel_name
+from evpr_dataset.importers.ddd17_signals import pair_gps, signal_channel_name
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.samples import SpecialKind
 from tests.importers.helpers import (

@@ -158,7 +158,7 @@ def test_the_summary_of_an_unfinished_file_reads_each_chunk_once(
         summary_start = rec._index.metadata_indexes[-1].offset
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[:summary_start])  # no summary, every chunk kept
-    real = reader_module.decompress_chunk
+    real = mcap_io.decompress_chunk  # what the reader calls
     reads: list[int] = []
 
     def counted(stream: Any, ref: mcap_io.ChunkRef, what: str, *, verify_crc: bool) -> bytes:

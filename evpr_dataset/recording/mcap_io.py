@@ -22,31 +22,24 @@ from typing import IO
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Metadata, MetadataIndex, Schema, Statistics
 
 from evpr_dataset.errors import RecordingError
+from evpr_dataset.recording.mcap_records import (
+    CHUNK_HEAD,
+    CHUNK_INDEX_HEAD,
+    FOOTER_RECORD,
+    MAGIC,
+    MESSAGE_HEAD,
+    RECORD_HEAD,
+    parse_chunk_head,
+    read_footer,
+)
 
-MAGIC = b"\x89MCAP0\r\n"
-
-OP_HEADER = 0x01
-OP_FOOTER = 0x02
-OP_SCHEMA = 0x03
-OP_CHANNEL = 0x04
-OP_MESSAGE = 0x05
-OP_CHUNK = 0x06
-OP_CHUNK_INDEX = 0x08
-OP_STATISTICS = 0x0B
-OP_METADATA = 0x0C
-OP_METADATA_INDEX = 0x0D
-OP_DATA_END = 0x0F
-
-_RECORD_HEAD = struct.Struct("<BQ")
-_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
-_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offsets start, crc
-# ChunkIndex up to its message index offsets: start, end, chunk offset and length, and
-# the byte length of the (channel u16, offset u64) entries that follow.
-_CHUNK_INDEX_HEAD = struct.Struct("<QQQQI")
+# Plain ints for the loops over every record of a chunk (an enum member is looked up each time).
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_CHANNEL_ID = struct.Struct("<H")  # a message record's first field
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,23 +140,16 @@ def _read_summary(stream: IO[bytes], what: str) -> McapIndex | None:
     chunk reference is all a reader needs.  The summary CRC is checked when present.
     """
     try:
-        size = stream.seek(0, os.SEEK_END)
-        footer_at = size - len(MAGIC) - _FOOTER.size
-        if footer_at < len(MAGIC):
+        footer = read_footer(stream)
+        if footer is None:
             return None
-        stream.seek(footer_at)
-        tail = stream.read(_FOOTER.size + len(MAGIC))
-        if tail[_FOOTER.size :] != MAGIC:
-            return None
-        opcode, length, summary_start, offsets_start, crc = _FOOTER.unpack_from(tail)
-        if opcode != OP_FOOTER or length != _FOOTER.size - 9 or summary_start == 0:
-            return None
+        footer_at, summary_start, offsets_start, crc = footer
         end = offsets_start or footer_at
-        if not len(MAGIC) <= summary_start <= end <= footer_at:
+        if summary_start == 0 or not len(MAGIC) <= summary_start <= end <= footer_at:
             return None
         stream.seek(summary_start)
-        summary = stream.read(footer_at - summary_start)
-        if crc and zlib.crc32(tail[: _FOOTER.size - 4], zlib.crc32(summary)) != crc:
+        summary = stream.read(footer_at - summary_start + FOOTER_RECORD.size - 4)
+        if crc and zlib.crc32(summary) != crc:  # the summary, and the footer up to its CRC
             return None
         idx = _parse_summary(memoryview(summary)[: end - summary_start])
         idx.metadata = [_read_metadata(stream, m) for m in idx.metadata_indexes]
@@ -184,13 +170,13 @@ def _parse_summary(section: memoryview) -> McapIndex:
     channel_sets: dict[frozenset[int], frozenset[int]] = {}  # one set object per mix
     id_formats: dict[int, struct.Struct] = {}
     pos, end = 0, len(section)
-    while pos + _RECORD_HEAD.size <= end:
-        opcode, length = _RECORD_HEAD.unpack_from(section, pos)
-        body, pos = pos + _RECORD_HEAD.size, pos + _RECORD_HEAD.size + length
+    while pos + RECORD_HEAD.size <= end:
+        opcode, length = RECORD_HEAD.unpack_from(section, pos)
+        body, pos = pos + RECORD_HEAD.size, pos + RECORD_HEAD.size + length
         if pos > end:
             raise ValueError("a summary record runs past the summary's end")
-        if opcode == OP_CHUNK_INDEX:
-            start_ns, end_ns, offset, chunk_len, map_len = _CHUNK_INDEX_HEAD.unpack_from(
+        if opcode == Opcode.CHUNK_INDEX:
+            start_ns, end_ns, offset, chunk_len, map_len = CHUNK_INDEX_HEAD.unpack_from(
                 section, body)
             n = map_len // 10
             ids: frozenset[int] | None = None
@@ -198,20 +184,20 @@ def _parse_summary(section: memoryview) -> McapIndex:
                 fmt = id_formats.get(n)
                 if fmt is None:  # the channel ids of n (u16 id, u64 offset) entries
                     fmt = id_formats[n] = struct.Struct("<" + "H8x" * n)
-                found = frozenset(fmt.unpack_from(section, body + _CHUNK_INDEX_HEAD.size))
+                found = frozenset(fmt.unpack_from(section, body + CHUNK_INDEX_HEAD.size))
                 ids = channel_sets.setdefault(found, found)
             idx.chunks.append(ChunkRef(offset, chunk_len, start_ns, end_ns, ids))
             continue
         content = ReadDataStream(io.BytesIO(section[body:pos].tobytes()))
         if _read_definition(idx, opcode, content):
             continue
-        if opcode == OP_STATISTICS:
+        if opcode == Opcode.STATISTICS:
             stats = Statistics.read(content)
             idx.has_statistics = True
             idx.channel_message_counts = dict(stats.channel_message_counts)
             idx.message_start_ns = stats.message_start_time
             idx.message_end_ns = stats.message_end_time
-        elif opcode == OP_METADATA_INDEX:
+        elif opcode == Opcode.METADATA_INDEX:
             idx.metadata_indexes.append(MetadataIndex.read(content))
     idx.chunks.sort(key=lambda c: c.offset)
     return idx
@@ -219,10 +205,10 @@ def _parse_summary(section: memoryview) -> McapIndex:
 
 def _read_definition(idx: McapIndex, opcode: int, content: ReadDataStream) -> bool:
     """Add a Schema or Channel record to ``idx``; False for any other record."""
-    if opcode == OP_SCHEMA:
+    if opcode == Opcode.SCHEMA:
         schema = Schema.read(content)
         idx.schemas[schema.id] = schema
-    elif opcode == OP_CHANNEL:
+    elif opcode == Opcode.CHANNEL:
         channel = Channel.read(content)
         idx.channels[channel.id] = channel
     else:
@@ -234,10 +220,10 @@ def _read_metadata(stream: IO[bytes], index: MetadataIndex) -> Metadata:
     stream.seek(index.offset)
     raw = stream.read(index.length)
     try:
-        opcode, length = _RECORD_HEAD.unpack_from(raw)
-        if opcode != OP_METADATA or len(raw) < _RECORD_HEAD.size + length:
+        opcode, length = RECORD_HEAD.unpack_from(raw)
+        if opcode != Opcode.METADATA or len(raw) < RECORD_HEAD.size + length:
             raise ValueError(f"no metadata record at byte {index.offset}")
-        record: Metadata = Metadata.read(ReadDataStream(io.BytesIO(raw[_RECORD_HEAD.size :])))
+        record: Metadata = Metadata.read(ReadDataStream(io.BytesIO(raw[RECORD_HEAD.size :])))
         return record
     except (McapError, struct.error, EOFError, ValueError, UnicodeDecodeError) as exc:
         raise _MetadataError(str(exc)) from exc
@@ -248,15 +234,15 @@ def _records(stream: IO[bytes], start: int) -> Iterator[tuple[int, int, int, byt
     stream.seek(start)
     offset = start
     while True:
-        head = stream.read(_RECORD_HEAD.size)
-        if len(head) < _RECORD_HEAD.size:
+        head = stream.read(RECORD_HEAD.size)
+        if len(head) < RECORD_HEAD.size:
             return
-        opcode, length = _RECORD_HEAD.unpack(head)
+        opcode, length = RECORD_HEAD.unpack(head)
         content = stream.read(length)
         if len(content) < length:
             return
-        yield offset, opcode, _RECORD_HEAD.size + length, content
-        offset += _RECORD_HEAD.size + length
+        yield offset, opcode, RECORD_HEAD.size + length, content
+        offset += RECORD_HEAD.size + length
 
 
 def scan(stream: IO[bytes], what: str) -> McapIndex:
@@ -269,19 +255,19 @@ def scan(stream: IO[bytes], what: str) -> McapIndex:
         try:
             if _read_definition(idx, opcode, rds):
                 pass
-            elif opcode == OP_METADATA:
+            elif opcode == Opcode.METADATA:
                 idx.metadata.append(Metadata.read(rds))
-            elif opcode == OP_CHUNK:
-                start_ns, end_ns, _, _ = _CHUNK_HEAD.unpack_from(content)
+            elif opcode == Opcode.CHUNK:
+                start_ns, end_ns, _, _ = CHUNK_HEAD.unpack_from(content)
                 ref = ChunkRef(offset, length, start_ns, end_ns, None)
                 records = decompress_chunk(stream, ref, what, verify_crc=True)
                 _scan_chunk(records, idx, counts)
                 idx.chunks.append(ref)
-            elif opcode == OP_MESSAGE:
+            elif opcode == Opcode.MESSAGE:
                 idx.loose_messages = True
-                ch_id = struct.unpack_from("<H", content)[0]
+                (ch_id,) = _CHANNEL_ID.unpack_from(content)
                 counts[ch_id] = counts.get(ch_id, 0) + 1
-            elif opcode in (OP_DATA_END, OP_FOOTER):
+            elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 idx.stop_reason = "finished file"
                 break
         except (
@@ -307,21 +293,17 @@ def scan(stream: IO[bytes], what: str) -> McapIndex:
 def _scan_chunk(records: bytes, idx: McapIndex, counts: dict[int, int]) -> None:
     """Count a chunk's messages and collect the schemas and channels written inside it."""
     pos = 0
-    while pos + 9 <= len(records):
-        opcode, length = _RECORD_HEAD.unpack_from(records, pos)
-        body = records[pos + 9 : pos + 9 + length]
-        pos += 9 + length
+    while pos + RECORD_HEAD.size <= len(records):
+        opcode, length = RECORD_HEAD.unpack_from(records, pos)
+        body = records[pos + RECORD_HEAD.size : pos + RECORD_HEAD.size + length]
+        pos += RECORD_HEAD.size + length
         if len(body) < length:
             raise RecordingError("a record inside a chunk runs past the chunk's end; corrupt")
-        if opcode == OP_MESSAGE:
-            ch_id = struct.unpack_from("<H", body)[0]
+        if opcode == _OP_MESSAGE:
+            (ch_id,) = _CHANNEL_ID.unpack_from(body)
             counts[ch_id] = counts.get(ch_id, 0) + 1
-        elif opcode == OP_SCHEMA:
-            schema = Schema.read(ReadDataStream(io.BytesIO(body)))
-            idx.schemas[schema.id] = schema
-        elif opcode == OP_CHANNEL:
-            channel = Channel.read(ReadDataStream(io.BytesIO(body)))
-            idx.channels[channel.id] = channel
+        else:
+            _read_definition(idx, opcode, ReadDataStream(io.BytesIO(body)))
 
 
 # One decompression context per thread: zstd contexts are not safe to share.
@@ -354,13 +336,7 @@ def decompress_chunk(stream: IO[bytes], ref: ChunkRef, what: str, *, verify_crc:
     if len(raw) < ref.length:
         raise RecordingError(f"{what}: chunk at byte {ref.offset} is truncated")
     try:
-        _start_ns, _end_ns, size, crc = _CHUNK_HEAD.unpack_from(raw, 9)
-        pos = 9 + _CHUNK_HEAD.size
-        (comp_len,) = struct.unpack_from("<I", raw, pos)
-        compression = raw[pos + 4 : pos + 4 + comp_len].decode("utf-8")
-        pos += 4 + comp_len
-        (data_len,) = struct.unpack_from("<Q", raw, pos)
-        pos += 8
+        size, crc, compression, pos, data_len = parse_chunk_head(raw)
     except (struct.error, UnicodeDecodeError) as exc:
         raise RecordingError(f"{what}: chunk at byte {ref.offset} is corrupt ({exc})") from exc
     data = memoryview(raw)[pos : pos + data_len]
@@ -404,17 +380,18 @@ def iter_messages_in(
     """
     pos = 0
     end = len(records)
-    unpack_rec = _RECORD_HEAD.unpack_from
-    unpack_msg = _MESSAGE_HEAD.unpack_from
-    while pos + 9 <= end:
+    unpack_rec = RECORD_HEAD.unpack_from
+    unpack_msg = MESSAGE_HEAD.unpack_from
+    head_size, msg_size, op_message = RECORD_HEAD.size, MESSAGE_HEAD.size, _OP_MESSAGE
+    while pos + head_size <= end:
         opcode, length = unpack_rec(records, pos)
-        body = pos + 9
+        body = pos + head_size
         pos = body + length
         if pos > end:
             raise RecordingError("a record inside a chunk runs past the chunk's end; corrupt")
-        if opcode == OP_MESSAGE:
+        if opcode == op_message:
             ch_id, seq, log_ns, pub_ns = unpack_msg(records, body)
-            yield ch_id, seq, log_ns, pub_ns, body + _MESSAGE_HEAD.size, pos, records
+            yield ch_id, seq, log_ns, pub_ns, body + msg_size, pos, records
 
 
 def iter_loose_messages(
@@ -422,8 +399,8 @@ def iter_loose_messages(
 ) -> Iterator[tuple[int, int, int, int, int, int, bytes]]:
     """Yield messages stored outside chunks (unchunked files from other writers)."""
     for _offset, opcode, _length, content in _records(stream, len(MAGIC)):
-        if opcode == OP_MESSAGE:
-            ch_id, seq, log_ns, pub_ns = _MESSAGE_HEAD.unpack_from(content)
-            yield ch_id, seq, log_ns, pub_ns, _MESSAGE_HEAD.size, len(content), content
-        elif opcode in (OP_DATA_END, OP_FOOTER):
+        if opcode == Opcode.MESSAGE:
+            ch_id, seq, log_ns, pub_ns = MESSAGE_HEAD.unpack_from(content)
+            yield ch_id, seq, log_ns, pub_ns, MESSAGE_HEAD.size, len(content), content
+        elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
             return

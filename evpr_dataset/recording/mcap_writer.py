@@ -8,9 +8,10 @@ bytes/event on realistic streams) about 35 % faster, and the chunks decompress a
 as level 3's.  (A 4-byte minimum saves another 7 % of size but costs 15 % more to
 compress and 20 % more to decompress; on a two-core laptop that is the difference
 between keeping up and not.)  Running it on worker threads (zstd releases the GIL)
-overlaps compression with packing.  Output is a standard MCAP file: record
-serialisation is done by the ``mcap`` package's record classes, and any zstd decoder
-reads the chunks.
+overlaps compression with packing.  Output is a standard MCAP file: records are laid
+out by :mod:`~evpr_dataset.recording.mcap_records`, and any zstd decoder reads the
+chunks.  (``benchmarks/recording_io.py`` writes the same events through the ``mcap``
+package's writer too, its row ``mcap_writer``: that takes about twice the CPU time.)
 
 Chunks are assembled without copying payloads twice: messages are kept as the list of
 buffers they arrived in (a payload may be a view of the caller's array) and joined once,
@@ -35,7 +36,6 @@ import contextlib
 import heapq
 import io
 import os
-import struct
 import sys
 import threading
 import zlib
@@ -47,11 +47,11 @@ from typing import IO
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
     ChunkIndex,
     DataEnd,
-    Footer,
     Header,
     Metadata,
     MetadataIndex,
@@ -61,12 +61,18 @@ from mcap.records import (
 )
 
 from evpr_dataset.errors import RecordingError
-
-MAGIC = b"\x89MCAP0\r\n"
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
-_OP_FOOTER, _OP_STATISTICS, _OP_CHUNK_INDEX, _OP_METADATA_INDEX = 0x02, 0x0B, 0x08, 0x0D
-_MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
-_CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, length, start, end, size, crc
+from evpr_dataset.recording.mcap_records import (
+    DATA_END_RECORD,
+    MAGIC,
+    MESSAGE_HEAD,
+    MESSAGE_INDEX_RECORD_HEAD,
+    MESSAGE_RECORD_HEAD,
+    RECORD_HEAD,
+    chunk_record_head,
+    footer_record,
+    read_footer,
+    record,
+)
 
 
 def _zstd_params() -> zstandard.ZstdCompressionParameters:
@@ -86,8 +92,6 @@ def _zstd_params() -> zstandard.ZstdCompressionParameters:
 
 _local = threading.local()
 _NO_TIME = 1 << 64
-_MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel, records length
-_OP_MESSAGE_INDEX = 0x07
 
 
 def _compress(parts: list[bytes | memoryview], compression: str) -> tuple[bytes, int]:
@@ -300,7 +304,7 @@ class McapFileWriter:
         self._finished = False
         self._io = _FileWriterThread(stream)
         self._write(MAGIC)
-        self._write(_record(Header(profile=profile, library=library)))
+        self._write(record(Header(profile=profile, library=library)))
 
     # --- low level ----------------------------------------------------------------------
 
@@ -332,27 +336,20 @@ class McapFileWriter:
                 self._write_chunk(head, data, crc)
             elif isinstance(head, tuple):  # (metadata record, name)
                 self._queue.popleft()
-                record, name = head
+                metadata, name = head
                 self._metadata_indexes.append(
-                    MetadataIndex(offset=self._offset, length=len(record), name=name)
+                    MetadataIndex(offset=self._offset, length=len(metadata), name=name)
                 )
-                self._write(record)
+                self._write(metadata)
             else:
                 self._queue.popleft()
                 self._write(head)
 
     def _write_chunk(self, chunk: _PendingChunk, data: bytes, crc: int) -> None:
         comp = self._compression if self._compression != "none" else ""
-        content_len = 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(data)
         start = self._offset
-        self._write(
-            _CHUNK_HEAD.pack(
-                _OP_CHUNK, content_len, chunk.start_ns, chunk.end_ns, chunk.uncompressed_size, crc
-            )
-            + struct.pack("<I", len(comp))
-            + comp.encode()
-            + struct.pack("<Q", len(data))
-        )
+        self._write(chunk_record_head(
+            chunk.start_ns, chunk.end_ns, chunk.uncompressed_size, crc, comp, len(data)))
         self._write(data)
         chunk_length = self._offset - start
         index_start = self._offset
@@ -362,14 +359,17 @@ class McapFileWriter:
         for ch_id in sorted(chunk.index):
             entries = np.array(chunk.index[ch_id], dtype="<u8").tobytes()
             offsets[ch_id] = pos
-            head = _MESSAGE_INDEX_HEAD.pack(
-                _OP_MESSAGE_INDEX, 6 + len(entries), ch_id, len(entries)
+            head = MESSAGE_INDEX_RECORD_HEAD.pack(
+                Opcode.MESSAGE_INDEX,
+                MESSAGE_INDEX_RECORD_HEAD.size - RECORD_HEAD.size + len(entries),
+                ch_id,
+                len(entries),
             )
             parts += (head, entries)
             pos += len(head) + len(entries)
         index_bytes = b"".join(parts)
         self._write(index_bytes)
-        self._chunk_indexes += _record(
+        self._chunk_indexes += record(
             ChunkIndex(
                 message_start_time=chunk.start_ns,
                 message_end_time=chunk.end_ns,
@@ -411,7 +411,7 @@ class McapFileWriter:
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
         self._schemas[schema.id] = schema
         self._stats.schema_count += 1
-        self._queue.append(_record(schema))
+        self._queue.append(record(schema))
         return schema.id
 
     def register_channel(
@@ -428,7 +428,7 @@ class McapFileWriter:
         self._channels[channel.id] = channel
         self._stats.channel_count += 1
         self._stats.channel_message_counts[channel.id] = 0
-        self._queue.append(_record(channel))
+        self._queue.append(record(channel))
         return channel.id
 
     def add_message(
@@ -446,23 +446,16 @@ class McapFileWriter:
         The caller must not modify a body's memory after handing it over.
         """
         if isinstance(data, tuple):
-            head, body = data
-            n = len(head) + body.nbytes
-            parts: tuple[bytes | memoryview, ...] = (
-                _MESSAGE.pack(_OP_MESSAGE, 22 + n, channel_id, sequence, log_time, publish_time),
-                head,
-                body,
-            )
+            pieces: tuple[bytes | memoryview, ...] = data
+            n = len(data[0]) + data[1].nbytes
         else:
-            n = len(data)
-            parts = (
-                _MESSAGE.pack(_OP_MESSAGE, 22 + n, channel_id, sequence, log_time, publish_time),
-                data,
-            )
+            pieces, n = (data,), len(data)
+        parts = (MESSAGE_RECORD_HEAD.pack(Opcode.MESSAGE, MESSAGE_HEAD.size + n, channel_id,
+                                          sequence, log_time, publish_time), *pieces)
         if log_time < self._released_ns:
             self.late_messages += 1
             self.max_lateness_ns = max(self.max_lateness_ns, self._released_ns - log_time)
-        size = 31 + n
+        size = MESSAGE_RECORD_HEAD.size + n
         heapq.heappush(self._held, (log_time, self._arrivals, channel_id, parts, size))
         self._arrivals += 1
         self._held_bytes += size
@@ -514,7 +507,7 @@ class McapFileWriter:
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Add a metadata record (written after the chunks queued before it)."""
         self._stats.metadata_count += 1
-        self._queue.append((_record(Metadata(name=name, metadata=dict(data))), name))
+        self._queue.append((record(Metadata(name=name, metadata=dict(data))), name))
         self._drain(block=False)
 
     def release(self) -> None:
@@ -564,7 +557,7 @@ class McapFileWriter:
             self._drain(block=True)
         finally:
             self._pool.shutdown(wait=True)
-        self._write(_record(DataEnd(data_section_crc=0)))
+        self._write(record(DataEnd(data_section_crc=0)))
         summary_start = self._offset
         builder = RecordBuilder()
         offsets: list[SummaryOffset] = []
@@ -592,35 +585,18 @@ class McapFileWriter:
                     )
                 )
 
-        group(_OP_SCHEMA, list(self._schemas.values()))
-        group(_OP_CHANNEL, list(self._channels.values()))
-        group(_OP_STATISTICS, [self._stats])
-        group(_OP_CHUNK_INDEX, self._chunk_indexes)
-        group(_OP_METADATA_INDEX, self._metadata_indexes)
+        group(Opcode.SCHEMA, list(self._schemas.values()))
+        group(Opcode.CHANNEL, list(self._channels.values()))
+        group(Opcode.STATISTICS, [self._stats])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
         summary_offset_start = summary_start + builder.count
         for off in offsets:
             off.write(builder)
         summary = builder.end()
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(
-            struct.pack("<BQQQ", _OP_FOOTER, 20, summary_start, summary_offset_start), crc
-        )
         self._write(summary)
-        self._write(
-            _record(
-                Footer(
-                    summary_start=summary_start,
-                    summary_offset_start=summary_offset_start,
-                    summary_crc=crc,
-                )
-            )
-        )
+        self._write(footer_record(summary, summary_start, summary_offset_start))
         self._write(MAGIC)
-
-
-_OP_DATA_END, _OP_SUMMARY_OFFSET = 0x0F, 0x0E
-_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offsets start, crc
-_DATA_END = struct.Struct("<BQI")  # opcode, length, data section crc
 
 
 def copy_with_metadata(
@@ -634,51 +610,49 @@ def copy_with_metadata(
     appended after the others, where it supersedes them for readers that take the last.
     Raises :class:`RecordingError` for a file without a readable summary.
     """
-    size = source.seek(0, os.SEEK_END)
-    footer_at = size - len(MAGIC) - _FOOTER.size
-    source.seek(max(footer_at, 0))
-    tail = source.read(_FOOTER.size + len(MAGIC))
     unreadable = RecordingError(
         f"{what} has no readable summary; run `evpr-dataset recover {what} FIXED.mcap` first"
     )
-    if footer_at < len(MAGIC) or tail[_FOOTER.size :] != MAGIC:
+    footer = read_footer(source)
+    if footer is None:
         raise unreadable
-    opcode, _len, summary_start, offsets_start, _crc = _FOOTER.unpack_from(tail)
-    data_end_at = summary_start - _DATA_END.size
-    if opcode != _OP_FOOTER or not len(MAGIC) < data_end_at < summary_start <= footer_at:
+    footer_at, summary_start, offsets_start, _crc = footer
+    data_end_at = summary_start - DATA_END_RECORD.size
+    if not len(MAGIC) < data_end_at < summary_start <= footer_at:
         raise unreadable
     source.seek(data_end_at)
-    end_op, end_len, _ = _DATA_END.unpack(source.read(_DATA_END.size))
-    if end_op != _OP_DATA_END or end_len != 4:
+    end_op, end_len, _ = DATA_END_RECORD.unpack(source.read(DATA_END_RECORD.size))
+    if end_op != Opcode.DATA_END or end_len != DATA_END_RECORD.size - 9:
         raise unreadable
     summary = source.read((offsets_start or footer_at) - summary_start)
     # The summary's records by group, in their order; summary offsets are recomputed.
     groups: dict[int, list[bytes]] = {}
     pos = 0
-    while pos + 9 <= len(summary):
-        op, length = struct.unpack_from("<BQ", summary, pos)
-        record = summary[pos : pos + 9 + length]
-        if len(record) < 9 + length:
+    while pos + RECORD_HEAD.size <= len(summary):
+        op, length = RECORD_HEAD.unpack_from(summary, pos)
+        end = pos + RECORD_HEAD.size + length
+        if end > len(summary):
             raise unreadable
-        pos += 9 + length
-        if op != _OP_SUMMARY_OFFSET:
-            groups.setdefault(op, []).append(record)
+        if op != Opcode.SUMMARY_OFFSET:
+            groups.setdefault(op, []).append(summary[pos:end])
+        pos = end
     indexes = [
-        MetadataIndex.read(ReadDataStream(io.BytesIO(r[9:])))
-        for r in groups.get(_OP_METADATA_INDEX, [])
+        MetadataIndex.read(ReadDataStream(io.BytesIO(r[RECORD_HEAD.size :])))
+        for r in groups.get(Opcode.METADATA_INDEX, [])
     ]
     cut = data_end_at
     same = [i for i, m in enumerate(indexes) if m.name == name]
     if same and indexes[same[-1]].offset + indexes[same[-1]].length == data_end_at:
         cut = indexes[same[-1]].offset
         del indexes[same[-1]]
-    new_record = _record(Metadata(name=name, metadata=dict(data)))
+    new_record = record(Metadata(name=name, metadata=dict(data)))
     indexes.append(MetadataIndex(offset=cut, length=len(new_record), name=name))
-    if len(indexes) != len(groups.get(_OP_METADATA_INDEX, [])) and _OP_STATISTICS in groups:
-        stats = Statistics.read(ReadDataStream(io.BytesIO(groups[_OP_STATISTICS][0][9:])))
+    if len(indexes) != len(groups.get(Opcode.METADATA_INDEX, [])) and Opcode.STATISTICS in groups:
+        stats = Statistics.read(
+            ReadDataStream(io.BytesIO(groups[Opcode.STATISTICS][0][RECORD_HEAD.size :])))
         stats.metadata_count += 1
-        groups[_OP_STATISTICS] = [_record(stats)]
-    groups[_OP_METADATA_INDEX] = [_record(m) for m in indexes]
+        groups[Opcode.STATISTICS] = [record(stats)]
+    groups[Opcode.METADATA_INDEX] = [record(m) for m in indexes]
 
     source.seek(0)
     left = cut
@@ -689,42 +663,19 @@ def copy_with_metadata(
         target.write(block)
         left -= len(block)
     target.write(new_record)
-    target.write(_record(DataEnd(data_section_crc=0)))
-    new_start = cut + len(new_record) + _DATA_END.size
+    target.write(record(DataEnd(data_section_crc=0)))
+    new_start = cut + len(new_record) + DATA_END_RECORD.size
     builder = bytearray()
     offsets: list[SummaryOffset] = []
     for op, records in groups.items():
         start = len(builder)
-        for record in records:
-            builder += record
+        for rec in records:
+            builder += rec
         offsets.append(SummaryOffset(op, new_start + start, len(builder) - start))
     new_offsets_start = new_start + len(builder)
     for off in offsets:
-        builder += _record(off)
-    crc = zlib.crc32(
-        struct.pack("<BQQQ", _OP_FOOTER, 20, new_start, new_offsets_start), zlib.crc32(builder)
-    )
+        builder += record(off)
     target.write(builder)
-    target.write(
-        _record(
-            Footer(summary_start=new_start, summary_offset_start=new_offsets_start, summary_crc=crc)
-        )
-    )
+    target.write(footer_record(builder, new_start, new_offsets_start))
     target.write(MAGIC)
 
-
-def _record(
-    rec: Header
-    | Schema
-    | Channel
-    | Metadata
-    | DataEnd
-    | Footer
-    | ChunkIndex
-    | MetadataIndex
-    | Statistics
-    | SummaryOffset,
-) -> bytes:
-    builder = RecordBuilder()
-    rec.write(builder)
-    return bytes(builder.end())

@@ -7,6 +7,10 @@ clustered on drifting edges, a bursty rate around 2 Mev/s) through
 
 * ``ours``: ``RecordingWriter`` / ``RecordingReader.iter_events`` (MCAP, libcaer packets,
   zstd chunks — the default); ``ours_lz4`` the same with lz4 chunks;
+* ``mcap_writer``: the same ``RecordingWriter`` (same packets, 1 MiB chunks, zstd) with the
+  ``mcap`` package's ``Writer`` in place of our MCAP writer, read back by ours: what our
+  writer saves (the package compresses on the calling thread at zstd's level 3 and
+  computes a CRC-32 of every chunk);
 * ``dv_lz4`` / ``dv_zstd``: dv-processing's AEDAT4 ``MonoCameraWriter`` /
   ``MonoCameraRecording`` reading into numpy (``EventStore.numpy()``);
 * ``ros1_bag``: a ROS1 bag of ``dvs_msgs/EventArray`` (10 ms messages) written with
@@ -17,7 +21,9 @@ first builds its whole input in memory (the event blocks; for dv-processing its
 ``EventStore`` objects, which have no numpy constructor — per-event ``push_back`` is what
 a user would pay on top, so the dv peers get fewer events by default), then times the
 writing alone, from the first call to the file's close: nothing else runs meanwhile, so
-work a writer leaves to background threads is inside the time.  Its memory figure is
+work a writer leaves to background threads is inside the time.  The CPU time of every
+stage (all its threads) is given beside the wall time, since a loaded machine slows the
+wall clock of a run but not the work it does.  Its memory figure is
 the peak RSS above that input.  ``ours`` is also run on a fifth of the events to show
 that peak memory does not grow with the file.
 
@@ -36,7 +42,8 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
+from unittest import mock
 
 import numpy as np
 
@@ -84,26 +91,72 @@ def ours_write(path: Path, n: int, compression: str = "zstd") -> dict[str, Any]:
 
     blocks = list(_blocks(n))
     input_mb = _input_ready()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     with RecordingWriter(path, overwrite=True, compression=compression) as rec:
         for block in blocks:
             rec.write_events(block)
     spent = time.perf_counter() - t0  # close() included: the last chunks and the summary
-    return {"seconds": spent, "bytes": path.stat().st_size,
-            "writer_rss_mb": _writer_memory(input_mb)}
+    return {"seconds": spent, "cpu_seconds": time.process_time() - cpu0,
+            "bytes": path.stat().st_size, "writer_rss_mb": _writer_memory(input_mb)}
+
+
+class _PackageWriter:
+    """The ``mcap`` package's ``Writer`` behind the interface ``RecordingWriter`` uses."""
+
+    def __init__(self, stream: IO[bytes], *, profile: str, library: str, chunk_bytes: int,
+                 compression: str) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self._writer = Writer(stream, chunk_size=chunk_bytes,
+                              compression=CompressionType[compression.upper()])
+        self._writer.start(profile=profile, library=library)
+        self.late_messages = self.max_lateness_ns = 0  # it writes in arrival order
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        return int(self._writer.register_schema(name, encoding, data))
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str]) -> int:
+        return int(self._writer.register_channel(topic, message_encoding, schema_id, metadata))
+
+    def add_message(self, channel_id: int, log_time: int,
+                    data: bytes | tuple[bytes, memoryview], publish_time: int,
+                    sequence: int = 0) -> None:
+        payload = b"".join(data) if isinstance(data, tuple) else data  # it takes one buffer
+        self._writer.add_message(channel_id, log_time, payload, publish_time, sequence)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
+
+    def release(self) -> None:
+        pass
+
+    def finish(self) -> None:
+        self._writer.finish()
+
+    def abort(self) -> None:
+        pass
+
+
+def mcap_package_write(path: Path, n: int) -> dict[str, Any]:
+    from evpr_dataset.recording import writer
+
+    with mock.patch.object(writer, "McapFileWriter", _PackageWriter):
+        return ours_write(path, n)
 
 
 def ours_read(path: Path, n: int) -> dict[str, Any]:
     from evpr_dataset.recording import RecordingReader
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     count = 0
     checksum = 0
     with RecordingReader(path) as rec:
         for batch in rec.iter_events():
             count += batch.size
             checksum ^= int(batch["t"][-1])
-    return {"seconds": time.perf_counter() - t0, "events": count, "checksum": checksum}
+    return {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu0,
+            "events": count, "checksum": checksum}
 
 
 def _dv_store(block: EventArray) -> Any:
@@ -128,20 +181,20 @@ def dv_write(path: Path, n: int, compression: str) -> dict[str, Any]:
     config = dv.io.MonoCameraWriter.EventOnlyConfig("DAVIS346_bench", SENSOR, comp)
     stores = [_dv_store(block) for block in _blocks(n)]  # the writer's input, not timed
     input_mb = _input_ready()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     writer = dv.io.MonoCameraWriter(str(path), config)
     for store in stores:
         writer.writeEvents(store)
     del writer  # the destructor flushes and closes the file
     spent = time.perf_counter() - t0
-    return {"seconds": spent, "bytes": path.stat().st_size,
-            "writer_rss_mb": _writer_memory(input_mb)}
+    return {"seconds": spent, "cpu_seconds": time.process_time() - cpu0,
+            "bytes": path.stat().st_size, "writer_rss_mb": _writer_memory(input_mb)}
 
 
 def dv_read(path: Path, n: int) -> dict[str, Any]:
     import dv_processing as dv
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     reader = dv.io.MonoCameraRecording(str(path))
     count = 0
     checksum = 0
@@ -153,7 +206,8 @@ def dv_read(path: Path, n: int) -> dict[str, Any]:
         if arr.size:
             count += arr.size
             checksum ^= int(arr["timestamp"][-1])
-    return {"seconds": time.perf_counter() - t0, "events": count, "checksum": checksum}
+    return {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu0,
+            "events": count, "checksum": checksum}
 
 
 _EVENT_ARRAY_MSG = "std_msgs/Header header\nuint32 height\nuint32 width\ndvs_msgs/Event[] events\n"
@@ -186,7 +240,7 @@ def bag_write(path: Path, n: int) -> dict[str, Any]:
     path.unlink(missing_ok=True)
     blocks = list(_blocks(n))
     input_mb = _input_ready()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     with Writer(path) as writer:
         conn = writer.add_connection("/dvs/events", "dvs_msgs/msg/EventArray", typestore=store)
         for block in blocks:
@@ -195,14 +249,14 @@ def bag_write(path: Path, n: int) -> dict[str, Any]:
                 writer.write(conn, int(part["t"][-1]) * 1000, _ros1_payload(seq, part))
                 seq += 1
     spent = time.perf_counter() - t0
-    return {"seconds": spent, "bytes": path.stat().st_size,
-            "writer_rss_mb": _writer_memory(input_mb)}
+    return {"seconds": spent, "cpu_seconds": time.process_time() - cpu0,
+            "bytes": path.stat().st_size, "writer_rss_mb": _writer_memory(input_mb)}
 
 
 def bag_read(path: Path, n: int) -> dict[str, Any]:
     from rosbags.rosbag1 import Reader
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     count = 0
     checksum = 0
     with Reader(path) as reader:
@@ -214,7 +268,8 @@ def bag_read(path: Path, n: int) -> dict[str, Any]:
             t = ev["sec"].astype(np.int64) * 1_000_000 + ev["nsec"] // 1000
             count += ev.size
             checksum ^= int(t[-1])
-    return {"seconds": time.perf_counter() - t0, "events": count, "checksum": checksum}
+    return {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu0,
+            "events": count, "checksum": checksum}
 
 
 STAGES = {
@@ -222,6 +277,8 @@ STAGES = {
     "ours_read": ours_read,
     "ours_lz4_write": lambda p, n: ours_write(p, n, "lz4"),
     "ours_lz4_read": ours_read,
+    "mcap_writer_write": mcap_package_write,
+    "mcap_writer_read": ours_read,
     "dv_lz4_write": lambda p, n: dv_write(p, n, "lz4"),
     "dv_lz4_read": dv_read,
     "dv_zstd_write": lambda p, n: dv_write(p, n, "zstd"),
@@ -272,6 +329,7 @@ def main() -> None:
             ("ours", ".mcap", args.events),
             ("ours_small", ".mcap", args.events // 5),
             ("ours_lz4", ".mcap", args.events),
+            ("mcap_writer", ".mcap", args.events),
         ]
         if not args.skip_peers:
             plan += [
@@ -293,14 +351,17 @@ def main() -> None:
                 "events": n,
                 "write_mev_s": n / w["seconds"] / 1e6,
                 "read_mev_s": n / r["seconds"] / 1e6,
+                "write_cpu_s": w["cpu_seconds"],
+                "read_cpu_s": r["cpu_seconds"],
                 "bytes_per_event": w["bytes"] / n,
                 "write_peak_rss_mb": w["writer_rss_mb"],  # above the input held in memory
                 "read_peak_rss_mb": r["peak_rss_mb"],
             }
             f = figures[name]
             print(
-                f"{name:10s} {n / 1e6:6.1f} M events  write {f['write_mev_s']:6.1f} Mev/s  "
-                f"read {f['read_mev_s']:6.1f} Mev/s  {f['bytes_per_event']:5.2f} B/event  "
+                f"{name:11s} {n / 1e6:6.1f} M events  write {f['write_mev_s']:6.1f} Mev/s  "
+                f"read {f['read_mev_s']:6.1f} Mev/s  CPU write {f['write_cpu_s']:5.2f} s "
+                f"read {f['read_cpu_s']:5.2f} s  {f['bytes_per_event']:5.2f} B/event  "
                 f"peak RSS write (above input) {f['write_peak_rss_mb']:5.0f} MB "
                 f"read {f['read_peak_rss_mb']:6.0f} MB",
                 flush=True,

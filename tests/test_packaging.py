@@ -10,6 +10,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "evpr_dataset"
 
 # Which package areas may import which (DESIGN §2); base modules are importable by all.
+# Data flows in through the importers and out through the exporters, both over recording:
+# importers → recording → events, exporters → recording → events; neither knows the other.
 BASE = {"events", "samples", "errors", "_version", "runtime", "atomic", "progress"}
 ALLOWED: dict[str, set[str]] = {
     "recording": set(),
@@ -17,6 +19,7 @@ ALLOWED: dict[str, set[str]] = {
     "mock": {"davis", "sim"},
     "sim": set(),
     "importers": {"recording"},
+    "exporters": {"recording"},
     "cleaning": {"recording"},
     "groundtruth": {"recording"},
     "vpr": {"recording", "groundtruth"},

@@ -54,7 +54,7 @@ def e2vid_cmd(source: Path, target: Path, time_origin: str, overwrite: bool,
 
     First line 'width height', then 't x y p' per event, t in seconds (6 decimals).
     """
-    from evpr_dataset.importers import export_e2vid
+    from evpr_dataset.exporters import export_e2vid
 
     _print(export_e2vid(source, target, time_origin=time_origin, overwrite=overwrite,
                         show_progress=not as_json), as_json)
@@ -74,7 +74,7 @@ def h5_cmd(source: Path, target: Path, image_depth: str, time_origin: str, overw
 
     The layout of events_contrast_maximization and event_cnn_minimal.
     """
-    from evpr_dataset.importers import export_h5
+    from evpr_dataset.exporters import export_h5
 
     _print(export_h5(source, target, image_depth=image_depth, time_origin=time_origin,
                      overwrite=overwrite, show_progress=not as_json), as_json)
@@ -90,7 +90,7 @@ def h5_cmd(source: Path, target: Path, image_depth: str, time_origin: str, overw
 def frames_cmd(source: Path, target: Path, eight_bit: bool, time_origin: str,
                overwrite: bool, as_json: bool) -> None:
     """Write SOURCE's APS frames as PNGs in folder TARGET, with timestamps.txt (s)."""
-    from evpr_dataset.importers import export_frames
+    from evpr_dataset.exporters import export_frames
 
     _print(export_frames(source, target, eight_bit=eight_bit, time_origin=time_origin,
                          overwrite=overwrite, show_progress=not as_json), as_json)
@@ -103,6 +103,6 @@ def frames_cmd(source: Path, target: Path, eight_bit: bool, time_origin: str,
 @_JSON
 def ros2_cmd(source: Path, target: Path, overwrite: bool, as_json: bool) -> None:
     """Write SOURCE as the rosbag2 folder TARGET (metadata.yaml + MCAP) for ros2 bag play."""
-    from evpr_dataset.importers import export_ros2
+    from evpr_dataset.exporters import export_ros2
 
     _print(export_ros2(source, target, overwrite=overwrite), as_json)

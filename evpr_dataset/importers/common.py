@@ -1,4 +1,4 @@
-"""What every importer and exporter shares: the error, the report, time order, output.
+"""What every importer shares: the error, the report, time order, output.
 
 * :class:`ImporterError` is the one exception of this area; every message names the bad
   value (with its unit) and how to fix it.
@@ -43,11 +43,11 @@ UNIX_2000_US = 946_684_800_000_000
 
 
 class ImporterError(EvprError, ValueError):
-    """A source file cannot be imported, or a recording cannot be exported."""
+    """A source file cannot be imported."""
 
 
 class ImportOutputExistsError(OutputExistsError, ImporterError):
-    """The recording or export to write exists; pass ``overwrite=True`` to replace it."""
+    """The recording to write exists; pass ``overwrite=True`` to replace it."""
 
 
 @dataclass(frozen=True)
@@ -85,26 +85,6 @@ class ImportReport:
         """JSON-ready view (the ``import --json`` object)."""
         out = asdict(self)
         out["sensor_size"] = list(self.sensor_size)
-        out["notes"] = list(self.notes)
-        return out
-
-
-@dataclass(frozen=True)
-class ExportReport:
-    """What an export wrote; ``time_unit`` says how the output counts time."""
-
-    source: str
-    output: str
-    format: str
-    events: int = 0
-    frames: int = 0
-    files: int = 1
-    time_unit: str = "s"
-    notes: tuple[str, ...] = ()
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready view (the ``export --json`` object)."""
-        out = asdict(self)
         out["notes"] = list(self.notes)
         return out
 
@@ -281,7 +261,7 @@ def staged_output(target: Path, *, overwrite: bool, is_dir: bool = False) -> Ite
 
 
 def progress(total: int | None, desc: str, unit: str, *, enabled: bool) -> Progress:
-    """Return the progress of an import or export; shown only when ``enabled``.
+    """Return the progress of an import; shown only when ``enabled``.
 
     Shown: a bar on a terminal, a line now and then elsewhere (:mod:`evpr_dataset.progress`).
     """

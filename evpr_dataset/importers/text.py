@@ -14,7 +14,7 @@ Seconds are rounded to the nearest microsecond.  Text files often count time fro
 start of the sequence; such times must be given their absolute start (``t0_us``) or be
 kept as they are on purpose (``t0_us=0``).
 
-:func:`format_event_lines` writes the same layout, vectorised, for the E2VID exporter.
+The E2VID exporter writes the same layout (:mod:`evpr_dataset.exporters.e2vid`).
 """
 
 from __future__ import annotations
@@ -52,111 +52,6 @@ from evpr_dataset.samples import IMU_DTYPE
 
 CHUNK_ROWS = 1 << 20
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
-
-
-# --- writing ---------------------------------------------------------------------------
-
-
-def _digits(values: npt.NDArray[np.int64], *, fixed: int = 0) -> tuple[
-        npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
-    """ASCII digits of non-negative integers, right-aligned, and the mask of those to keep.
-
-    With ``fixed`` the numbers are zero-padded to that many digits; otherwise each keeps
-    its own length (at least one digit).
-    """
-    top = int(values.max()) if values.size else 0
-    width = max(fixed, len(str(top)))
-    powers = 10 ** np.arange(width - 1, -1, -1, dtype=np.int64)
-    chars = ((values[:, None] // powers) % 10 + 48).astype(np.uint8)
-    if fixed:
-        return chars, np.ones(chars.shape, dtype=bool)
-    n_digits = 1 + (values[:, None] >= powers[None, :-1]).sum(axis=1)
-    mask = np.arange(width)[None, :] >= (width - n_digits)[:, None]
-    return chars, mask
-
-
-class _Line:
-    """Rows of fixed-width text being assembled column block by column block.
-
-    Each field is looked up in a small table of its possible renderings (viewed as one
-    opaque item per row, which numpy gathers far faster than a 2-D fancy index).
-    """
-
-    def __init__(self, n: int, width: int) -> None:
-        self.chars = np.empty((n, width), dtype=np.uint8)
-        self.keep = np.empty((n, width), dtype=bool)
-        self.col = 0
-
-    def field(self, table: npt.NDArray[np.uint8], mask: npt.NDArray[np.bool_],
-              index: npt.NDArray[np.intp]) -> None:
-        w = table.shape[1]
-        items = np.ascontiguousarray(table).view(f"V{w}").ravel()
-        keeps = np.ascontiguousarray(mask).view(f"V{w}").ravel()
-        self.chars[:, self.col : self.col + w] = items[index].view(np.uint8).reshape(-1, w)
-        self.keep[:, self.col : self.col + w] = keeps[index].view(np.bool_).reshape(-1, w)
-        self.col += w
-
-    def literal(self, char: bytes) -> None:
-        self.chars[:, self.col] = char[0]
-        self.keep[:, self.col] = True
-        self.col += 1
-
-    def text(self) -> bytes:
-        return self.chars[:, : self.col][self.keep[:, : self.col]].tobytes()
-
-
-def _table(top: int, *, fixed: int = 0) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
-    return _digits(np.arange(top + 1, dtype=np.int64), fixed=fixed)
-
-
-def format_event_lines(events: EventArray, *, time_origin_us: int = 0) -> bytes:
-    """Return ``events`` as E2VID text lines ``t x y p``, t in seconds with 6 decimals.
-
-    ``t`` is ``(t_us - time_origin_us) / 1e6`` written from the integer microseconds, so
-    reading it back and rounding to the µs gives the same time exactly.
-    """
-    n = events.size
-    if n == 0:
-        return b""
-    rel = events["t"] - np.int64(time_origin_us)
-    if int(rel.min()) < 0:
-        raise ImporterError(
-            f"an event at t={int(events['t'][int(rel.argmin())])} µs lies before the time "
-            f"origin {time_origin_us} µs; choose an earlier origin"
-        )
-    sec, frac = np.divmod(rel, 1_000_000)
-    # Seconds change rarely in sorted times: render each run once.
-    starts = np.concatenate(([0], np.flatnonzero(sec[1:] != sec[:-1]) + 1))
-    if starts.size * 16 <= n:
-        sec_table, sec_mask = _digits(sec[starts])
-        sec_index: npt.NDArray[np.intp] = np.repeat(np.arange(starts.size),
-                                                    np.diff(np.append(starts, n)))
-    else:
-        unique_sec = np.unique(sec)
-        sec_table, sec_mask = _digits(unique_sec)
-        sec_index = np.searchsorted(unique_sec, np.asarray(sec))
-    x, y = events["x"], events["y"]
-    x_table, x_mask = _table(int(x.max()))
-    y_table, y_mask = _table(int(y.max()))
-    k_table, k_mask = _table(999, fixed=3)
-    p_table, p_mask = _table(1)
-    line = _Line(n, sec_table.shape[1] + x_table.shape[1] + y_table.shape[1] + 12)
-    line.field(sec_table, sec_mask, sec_index)
-    line.literal(b".")
-    hi, lo = np.divmod(frac, 1000)
-    line.field(k_table, k_mask, hi)
-    line.field(k_table, k_mask, lo)
-    line.literal(b" ")
-    line.field(x_table, x_mask, x)
-    line.literal(b" ")
-    line.field(y_table, y_mask, y)
-    line.literal(b" ")
-    line.field(p_table, p_mask, events["p"])
-    line.literal(b"\n")
-    return line.text()
-
-
-# --- reading ----------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)

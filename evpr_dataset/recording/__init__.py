@@ -21,7 +21,6 @@ from evpr_dataset.recording.reader import (
     recording_is_finished,
 )
 from evpr_dataset.recording.recover import RecoveryResult, recover
-from evpr_dataset.recording.ros2bag import export_ros2_bag
 from evpr_dataset.recording.writer import RecordingWriter
 
 __all__ = [
@@ -29,7 +28,6 @@ __all__ = [
     "RecordingSummary",
     "RecordingWriter",
     "RecoveryResult",
-    "export_ros2_bag",
     "recording_is_finished",
     "recover",
 ]

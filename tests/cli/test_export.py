@@ -8,7 +8,7 @@ from click.testing import CliRunner
 
 from evpr_dataset.cli import cli
 from evpr_dataset.recording import RecordingReader
-from tests.importers.test_exporters import _recording
+from tests.exporters.test_exporters import _recording
 
 
 def test_export_commands_write_each_format(tmp_path: Path) -> None:

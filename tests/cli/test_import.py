@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from evpr_dataset.cli import cli
-from evpr_dataset.importers.text import format_event_lines
+from evpr_dataset.exporters import format_event_lines
 from evpr_dataset.recording import RecordingReader
 from tests.conftest import random_events
 from tests.importers.helpers import T0_US, write_aedat4, write_bag, write_ddd17

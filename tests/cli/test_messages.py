@@ -56,7 +56,7 @@ def test_access_denied_names_no_serial_nobody_gave(tmp_path: Path) -> None:
 def test_a_binary_hot_pixel_list_is_not_echoed(tmp_path: Path) -> None:
     import numpy as np
 
-    from tests.importers.test_exporters import _recording
+    from tests.exporters.test_exporters import _recording
 
     src = tmp_path / "in.mcap"
     _recording(src, n=200, frames=False)

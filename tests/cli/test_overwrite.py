@@ -15,11 +15,11 @@ import pytest
 from click.testing import CliRunner
 
 from evpr_dataset.cli import cli
-from evpr_dataset.importers.text import format_event_lines
+from evpr_dataset.exporters import format_event_lines
 from tests.conftest import random_events
+from tests.exporters.test_exporters import _recording
 from tests.importers.helpers import T0_US, write_aedat4, write_bag, write_ddd17
 from tests.importers.test_ddd17 import Drive
-from tests.importers.test_exporters import _recording
 
 MOCK = "mock://?scene=bars&seed=1&rate=3e5"
 
@@ -187,7 +187,7 @@ def test_library_callers_are_told_the_keyword(tmp_path: Path) -> None:
     import pickle
 
     from evpr_dataset.errors import OutputExistsError, RecordingError
-    from evpr_dataset.importers import ImporterError, export_e2vid
+    from evpr_dataset.exporters import ExporterError, export_e2vid
     from evpr_dataset.recording import RecordingWriter
 
     out = _file(tmp_path)
@@ -199,6 +199,6 @@ def test_library_callers_are_told_the_keyword(tmp_path: Path) -> None:
     again = pickle.loads(pickle.dumps(err.value))
     assert type(again) is type(err.value) and again.cli_message == err.value.cli_message
     _recording(tmp_path / "rec.mcap", n=50, frames=False)
-    with pytest.raises(ImporterError, match=r"pass overwrite=True$"):
+    with pytest.raises(ExporterError, match=r"pass overwrite=True$"):
         export_e2vid(tmp_path / "rec.mcap", out)
     assert out.read_bytes() == b"keep me"

@@ -6,10 +6,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from evpr_dataset.exporters import export_e2vid, export_ros2
 from evpr_dataset.importers import (
     ImporterError,
-    export_e2vid,
-    export_ros2,
     import_aedat4,
     import_bag,
     import_text,

@@ -9,10 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from evpr_dataset.events import EVENT_DTYPE
+from evpr_dataset.exporters import export_e2vid, export_ros2
 from evpr_dataset.importers import (
     ImporterError,
-    export_e2vid,
-    export_ros2,
     import_bag,
     import_text,
 )

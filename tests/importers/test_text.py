@@ -10,8 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from evpr_dataset.events import EVENT_DTYPE
-from evpr_dataset.importers import ImporterError, export_e2vid, import_text
-from evpr_dataset.importers.text import format_event_lines, iter_text_events
+from evpr_dataset.exporters import export_e2vid, format_event_lines
+from evpr_dataset.importers import ImporterError, import_text
+from evpr_dataset.importers.text import iter_text_events
 from evpr_dataset.recording import RecordingReader
 from tests.conftest import random_events
 from tests.importers.helpers import T0_US

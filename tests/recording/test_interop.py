@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import yaml
 
-from evpr_dataset.recording import RecordingReader, export_ros2_bag
+from evpr_dataset.exporters import export_ros2_bag
+from evpr_dataset.recording import RecordingReader
 from tests.recording.helpers import Sample, write_sample
 
 

@@ -232,7 +232,7 @@ def test_compression_options(tmp_path: Path, compression: str) -> None:
 def test_gps_camera_info_and_vehicle_signals_round_trip(tmp_path: Path) -> None:
     from rosbags.highlevel import AnyReader
 
-    from evpr_dataset.recording import export_ros2_bag
+    from evpr_dataset.exporters import export_ros2_bag
     from evpr_dataset.samples import CameraInfo, empty_gps
 
     fixes = empty_gps(3)

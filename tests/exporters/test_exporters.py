@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import yaml
 
-from evpr_dataset.importers import (
-    ImporterError,
+from evpr_dataset.exporters import (
+    ExporterError,
     export_e2vid,
     export_frames,
     export_h5,
     export_ros2,
-    import_text,
 )
+from evpr_dataset.importers import import_text
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.samples import Frame
 from tests.conftest import random_events
@@ -160,18 +160,18 @@ def test_ros2_folder_opens_with_rosbags(tmp_path: Path) -> None:
 def test_exporters_refuse_bad_input(tmp_path: Path) -> None:
     src = tmp_path / "r.mcap"
     _recording(src, frames=False)
-    with pytest.raises(ImporterError, match="holds no APS frames"):
+    with pytest.raises(ExporterError, match="holds no APS frames"):
         export_frames(src, tmp_path / "f")
     (tmp_path / "taken.txt").write_text("x")
-    with pytest.raises(ImporterError, match="already exists"):
+    with pytest.raises(ExporterError, match="already exists"):
         export_e2vid(src, tmp_path / "taken.txt")
     assert (tmp_path / "taken.txt").read_text() == "x"
-    with pytest.raises(ImporterError, match="time_origin='start' is unknown"):
+    with pytest.raises(ExporterError, match="time_origin='start' is unknown"):
         export_e2vid(src, tmp_path / "a.txt", time_origin="start")
-    with pytest.raises(ImporterError, match="image_depth"):
+    with pytest.raises(ExporterError, match="image_depth"):
         export_h5(src, tmp_path / "a.h5", image_depth="12")
     (tmp_path / "file").write_text("x")
-    with pytest.raises(ImporterError, match="not a folder"):
+    with pytest.raises(ExporterError, match="not a folder"):
         export_ros2(src, tmp_path / "file")
     leftovers = [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
     assert leftovers == []

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -33,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset._version import __version__
+from evpr_dataset.atomic import staged_path
 from evpr_dataset.cleaning._common import (
     CleaningError,
     CleaningOutputExistsError,
@@ -731,12 +731,10 @@ def clean_recording(
             )
         cleaner = Cleaner(det, opts)
         meta = reader.metadata
-        staging = dst.parent / f".{dst.name}.partial"
-        staging.mkdir(exist_ok=True)
-        tmp = staging / dst.name
-        try:
-            with RecordingWriter(tmp, sensor_size=size, packet_us=reader.packet_us or 1000,
-                                 overwrite=True) as writer:
+        with staged_path(dst, error=CleaningError) as tmp:
+            writer = RecordingWriter(tmp, sensor_size=size, packet_us=reader.packet_us or 1000,
+                                     overwrite=True)
+            with writer:
                 for name, record in meta.items():
                     if name not in _RESERVED:
                         writer.set_metadata(name, record)
@@ -767,9 +765,6 @@ def clean_recording(
                 if METADATA_NAME in meta:
                     record["previous"] = meta[METADATA_NAME]
                 writer.set_metadata(METADATA_NAME, record)
-            os.replace(tmp, dst)
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
     if report_dir is not None:
         from evpr_dataset.cleaning.report import write_report
 

@@ -16,6 +16,7 @@ from typing import Any
 
 from evpr_dataset._version import __version__
 from evpr_dataset.atomic import atomic_write_text
+from evpr_dataset.errors import EvprError
 from evpr_dataset.vpr.evaluate import EvalResult, PairResult, finite_or_none
 from evpr_dataset.vpr.report import ReportFiles, pair_table, text_table
 
@@ -117,10 +118,6 @@ def _md_table(rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(out)
 
 
-def _write(path: Path, text: str) -> None:
-    atomic_write_text(path, text)
-
-
 def _rel(path: Path, base: Path) -> str:
     return Path(os.path.relpath(path, base)).as_posix()
 
@@ -179,7 +176,7 @@ def write_demo_report(
         "plots": plots + extra,
     }
     js = out / "demo.json"
-    _write(js, json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    atomic_write_text(js, json.dumps(doc, indent=1, allow_nan=False) + "\n", error=EvprError)
 
     ref, qry = traverses[0], traverses[1]
     rows = [["", "reference", "query"]]
@@ -250,5 +247,5 @@ evpr-dataset eval --config eval.yaml --out eval
 {stage_lines}
 """
     md = out / "demo.md"
-    _write(md, text)
+    atomic_write_text(md, text, error=EvprError)
     return md, js

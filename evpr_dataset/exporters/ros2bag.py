@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from evpr_dataset.atomic import atomic_write_text, staged_path, write_problem
 from evpr_dataset.errors import RecordingError, RecordingExistsError
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording.mcap_writer import copy_with_metadata
@@ -47,7 +48,10 @@ def export_ros2_bag(
         # rosbag2's times are the messages' log times (its Statistics record's range).
         start_ns = (summary.start_us or 0) * 1000
         end_ns = (summary.last_message_us or 0) * 1000
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordingError(write_problem(out, exc)) from exc
     name = f"{out.name}_0.mcap"
     info = rosbag2_info(
         file_name=name,
@@ -56,18 +60,15 @@ def export_ros2_bag(
         counts=counts,
         message_count=sum(n for _t, n in counts.values()),
     )
-    tmp = out / (name + ".part")
-    try:
-        with open(src, "rb") as fin, open(tmp, "wb") as fout:
-            copy_with_metadata(
-                fin, fout, ch.ROSBAG2_METADATA, rosbag2_metadata_record(info), str(src)
-            )
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise RecordingError(f"cannot write {out / name}: {exc.strerror or exc}") from exc
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    os.replace(tmp, out / name)
-    (out / "metadata.yaml").write_text(rosbag2_metadata_yaml(info), encoding="utf-8")
+    with staged_path(out / name, error=RecordingError) as tmp:
+        try:
+            with open(src, "rb") as fin, open(tmp, "wb") as fout:
+                copy_with_metadata(
+                    fin, fout, ch.ROSBAG2_METADATA, rosbag2_metadata_record(info), str(src)
+                )
+        except OSError as exc:
+            raise RecordingError(write_problem(out / name, exc)) from exc
+    # Written last: rosbag2 opens a folder by its metadata.yaml, so the bag is whole once
+    # that file is there.
+    atomic_write_text(out / "metadata.yaml", rosbag2_metadata_yaml(info), error=RecordingError)
     return out

@@ -25,20 +25,13 @@ _HEADER = re.compile(r"^#\s*([a-z][a-z0-9_]*)\s*:(.*)$")
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` to ``path`` so that readers see the old file or the new one, never half.
+    """Write a landmark file or table whole, as is (``newline=""``: the text has its line ends).
 
-    The text goes to a temporary file in the same folder, is flushed to disk and then
-    renamed over ``path`` (an atomic rename on POSIX and Windows); the file gets the mode
-    any other new file gets (see :mod:`evpr_dataset.atomic`).
+    Readers see the old file or the new one, never half, and the file gets the mode any
+    other new file gets (see :mod:`evpr_dataset.atomic`); a failure is an
+    :class:`AnnotationError` naming the file and the fix.
     """
-    target = Path(path)
-    folder = target.parent if str(target.parent) else Path(".")
-    if not folder.is_dir():
-        raise AnnotationError(f"cannot write {target}: folder {folder} does not exist")
-    try:
-        return _write_and_rename(target, text, newline="")
-    except OSError as exc:
-        raise AnnotationError(f"cannot write {target}: {exc.strerror or exc}") from exc
+    return _write_and_rename(path, text, newline="", error=AnnotationError)
 
 
 def read_text(path: str | os.PathLike[str], what: str) -> str:

@@ -12,10 +12,6 @@
 from __future__ import annotations
 
 import contextlib
-import os
-import shutil
-import uuid
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -23,6 +19,7 @@ from typing import Any, Literal
 import numpy as np
 
 from evpr_dataset._version import __version__
+from evpr_dataset.atomic import staged_path
 from evpr_dataset.errors import EvprError, OutputExistsError
 from evpr_dataset.events import (
     EventArray,
@@ -230,34 +227,18 @@ class EventOrderer:
         return out
 
 
-@contextlib.contextmanager
-def staged_output(target: Path, *, overwrite: bool, is_dir: bool = False) -> Iterator[Path]:
-    """Yield a path to write ``target`` at; move it into place when the block succeeds.
+def staged_output(target: Path, *, overwrite: bool) -> contextlib.AbstractContextManager[Path]:
+    """Refuse an existing ``target`` unless ``overwrite``; else yield a path to write it at.
 
-    The staging path lies in a hidden folder beside ``target`` (same file system, same
-    file name), so a failed or interrupted import leaves ``target`` untouched.
+    See :func:`evpr_dataset.atomic.staged_path`: the path lies in a hidden folder beside
+    ``target`` (same file system, same file name), and ``target`` appears (or is
+    replaced) only when the block succeeds, so a failed or interrupted import leaves it
+    untouched and no temporary behind.
     """
     target = Path(target)
     if target.exists() and not overwrite:
         raise ImportOutputExistsError(target)
-    parent = target.parent if str(target.parent) else Path(".")
-    if not parent.is_dir():
-        raise ImporterError(f"folder {parent} does not exist; create it first")
-    stage = parent / f".{target.name}.{uuid.uuid4().hex[:8]}.partial"
-    try:
-        stage.mkdir()
-    except OSError as exc:
-        raise ImporterError(f"cannot write in {parent}: {exc.strerror}") from exc
-    try:
-        yield stage / target.name
-        if target.exists():
-            if target.is_dir() and not target.is_symlink():
-                shutil.rmtree(target)
-            else:
-                target.unlink()
-        os.replace(stage / target.name, target)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
+    return staged_path(target, error=ImporterError)
 
 
 def progress(total: int | None, desc: str, unit: str, *, enabled: bool) -> Progress:

@@ -543,13 +543,6 @@ def plot_bars(pairs: Sequence[PairResult], path: Path) -> Path:
     return _save(bars_figure(pairs), path)
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    try:
-        atomic_write_text(path, text)
-    except OSError as exc:
-        raise EvalError(f"cannot write {path}: {exc.strerror or exc}") from exc
-
-
 def write_report(result: EvalResult, out_dir: str | os.PathLike[str], *,
                  plots: bool = True) -> ReportFiles:
     """Write ``report.json``, ``report.md`` and (unless ``plots=False``) the plots."""
@@ -579,6 +572,7 @@ def write_report(result: EvalResult, out_dir: str | os.PathLike[str], *,
     validate_report(doc)
     json_path = out / "report.json"
     md_path = out / "report.md"
-    _atomic_write(json_path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
-    _atomic_write(md_path, markdown_summary(result, written, out))
+    atomic_write_text(json_path, json.dumps(doc, indent=1, allow_nan=False) + "\n",
+                      error=EvalError)
+    atomic_write_text(md_path, markdown_summary(result, written, out), error=EvalError)
     return ReportFiles(json_path, md_path, all_plots)

@@ -228,6 +228,18 @@ def test_output_paths_are_checked_before_any_work(tmp_path: Path) -> None:
         assert rec.count_events() == result.events_out > 0
 
 
+def test_a_cleaned_recording_never_replaces_a_folder(tmp_path: Path) -> None:
+    src = tmp_path / "in.mcap"
+    _write_recording(src, background(1000), extras=False)
+    folder = tmp_path / "out.mcap"
+    folder.mkdir()
+    (folder / "kept.txt").write_text("keep me")
+    with pytest.raises(CleaningError, match=r"out\.mcap is a folder; remove it or choose "):
+        clean_recording(src, folder, overwrite=True)
+    assert (folder / "kept.txt").read_text() == "keep me"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap", "out.mcap"]
+
+
 def test_a_failure_mid_way_leaves_no_output(tmp_path: Path,
                                              monkeypatch: pytest.MonkeyPatch) -> None:
     src = tmp_path / "in.mcap"

@@ -97,6 +97,17 @@ def test_staged_output_moves_into_place_only_on_success(tmp_path: Path) -> None:
         pass
 
 
+def test_staged_output_never_replaces_a_folder_with_a_file(tmp_path: Path) -> None:
+    folder = tmp_path / "out.mcap"
+    folder.mkdir()
+    (folder / "kept.txt").write_bytes(b"keep me")
+    with pytest.raises(ImporterError, match=r"out\.mcap is a folder; remove it"), \
+            staged_output(folder, overwrite=True) as path:
+        path.write_bytes(b"a recording")
+    assert [p.name for p in folder.iterdir()] == ["kept.txt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["out.mcap"]
+
+
 @pytest.mark.parametrize(("text", "size"), [("346x260", (346, 260)), ("240,180", (240, 180)),
                                             ("640X480", (640, 480))])
 def test_sensor_sizes_parse(text: str, size: tuple[int, int]) -> None:

@@ -29,7 +29,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
-import secrets
 import shutil
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -42,12 +41,18 @@ _TRIES = 100
 _T = TypeVar("_T")
 
 
+def _tag() -> str:
+    """Eight random hex digits, for a temporary's name."""
+    # Not ``secrets``: it loads OpenSSL (3 MB) into every process that writes a file.
+    return os.urandom(4).hex()
+
+
 def _beside(target: Path, make: Callable[[Path], _T]) -> _T:
     """Call ``make`` on a new hidden name in ``target``'s folder until one is not taken."""
     folder = target.parent
     for _ in range(_TRIES):
         try:
-            return make(folder / f".{target.name}.{secrets.token_hex(4)}.tmp")
+            return make(folder / f".{target.name}.{_tag()}.tmp")
         except FileExistsError:
             continue  # another writer picked the same name; draw again
     raise FileExistsError(errno.EEXIST, f"no unused temporary name in {_TRIES} tries",

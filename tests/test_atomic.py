@@ -153,7 +153,7 @@ def test_staging_into_a_missing_folder_is_refused_before_the_block(tmp_path: Pat
 def test_a_temporary_name_that_stays_taken_is_an_error(tmp_path: Path,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     # Root ignores permissions; a folder at every name the temporary could get fails for all.
-    monkeypatch.setattr("evpr_dataset.atomic.secrets.token_hex", lambda n: "0" * 2 * n)
+    monkeypatch.setattr("evpr_dataset.atomic._tag", lambda: "00000000")
     (tmp_path / ".r.json.00000000.tmp").mkdir()
     (tmp_path / ".out.mcap.00000000.tmp").write_text("")
     with pytest.raises(AreaError, match=r"cannot write .*r\.json: no unused temporary name"):

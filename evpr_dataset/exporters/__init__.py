@@ -26,9 +26,10 @@ microsecond gives the recording's times exactly.
 
 One module per format (:mod:`~evpr_dataset.exporters.e2vid`,
 :mod:`~evpr_dataset.exporters.hdf5`, :mod:`~evpr_dataset.exporters.frames`,
-:mod:`~evpr_dataset.exporters.ros2`); every output is written beside its place and moved
-there only when complete (:mod:`evpr_dataset.atomic`), and every failure raises
-:class:`ExporterError` with one line naming the problem and the fix.
+:mod:`~evpr_dataset.exporters.ros2`, whose folder :mod:`~evpr_dataset.exporters.ros2bag`
+writes); every output is written beside its place and moved there only when complete
+(:mod:`evpr_dataset.atomic`), and every failure raises :class:`ExporterError` with one
+line naming the problem and the fix.
 
 Layering: exporters read recordings (:mod:`evpr_dataset.recording`) and nothing else of
 the package's areas; the importers do not depend on them either.

@@ -128,7 +128,7 @@ def test_a_temporary_name_that_stays_taken(name: str, inputs: Path, tmp_path: Pa
     out = tmp_path / "out"
     out.mkdir()
     args, output = COMMANDS[name](inputs, out)
-    monkeypatch.setattr("evpr_dataset.atomic.secrets.token_hex", lambda n: "0" * 2 * n)
+    monkeypatch.setattr("evpr_dataset.atomic._tag", lambda: "00000000")
     taken = out / f".{output.name}.00000000.tmp"
     taken.mkdir()
     result = CliRunner().invoke(cli, args)

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evpr_dataset.recording import RecordingWriter, export_ros2_bag, recover
+from evpr_dataset.exporters import export_ros2_bag
+from evpr_dataset.recording import RecordingWriter, recover
 from evpr_dataset.recording import writer as writer_module
 from evpr_dataset.samples import GPS_DTYPE, CameraInfo, Frame, RecordingStats
 from tests.recording.helpers import METADATA, START_US, sample_events, sample_imu, sample_special

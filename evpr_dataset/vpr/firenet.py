@@ -496,7 +496,7 @@ class TorchFireNet:
 
     Tensors are kept channels-last (NHWC): a 3×3 convolution 32 → 16 at 352×272 took
     10 ms of CPU per image in that layout and 15 ms in NCHW (oneDNN, one thread); a whole
-    step takes ~0.8–0.9× the time.  The products are the same; their summation order may
+    step took 0.7–0.9× the time.  The products are the same; their summation order may
     differ (~1e-7).
     """
 

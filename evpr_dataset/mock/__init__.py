@@ -24,16 +24,11 @@ Plug in new scenes with :func:`register_scene` (see :mod:`evpr_dataset.mock.regi
 from __future__ import annotations
 
 from evpr_dataset.mock.backend import MockUsbBackend
-from evpr_dataset.mock.camera import (
-    ControlRecord,
-    Faults,
-    ManualClock,
-    MockCamera,
-    MockClock,
-    MockIdentity,
-    WallClock,
-)
+from evpr_dataset.mock.camera import ControlRecord, MockCamera
+from evpr_dataset.mock.clock import ManualClock, MockClock, WallClock
+from evpr_dataset.mock.faults import Faults
 from evpr_dataset.mock.process import ProcessCamera, process_mode_available
+from evpr_dataset.mock.registers import MockIdentity
 from evpr_dataset.mock.registry import (
     MockError,
     SceneFactory,

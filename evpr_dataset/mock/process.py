@@ -33,7 +33,9 @@ from typing import Any
 
 import usb.core
 
-from evpr_dataset.mock.camera import MockCamera, MockIdentity, _usb_error
+from evpr_dataset.mock.camera import MockCamera
+from evpr_dataset.mock.faults import usb_error
+from evpr_dataset.mock.registers import MockIdentity
 from evpr_dataset.mock.registry import MockError
 
 _CHANNELS = ("control", "bulk", "debug")
@@ -207,7 +209,7 @@ class ProcessCamera:
                 conn.send((name, args))
                 status, value = conn.recv()
             except (EOFError, OSError) as exc:
-                raise _usb_error("nodev", "No such device (the mocked camera's process has "
+                raise usb_error("nodev", "No such device (the mocked camera's process has "
                                  "ended)") from exc
         if status == "ok":
             return value
@@ -299,7 +301,7 @@ class ProcessCamera:
                 if status == "ok":
                     return conn.recv_bytes_into(buffer)
             except (EOFError, OSError) as exc:
-                raise _usb_error("nodev", "No such device (the mocked camera's process has "
+                raise usb_error("nodev", "No such device (the mocked camera's process has "
                                  "ended)") from exc
         raise _rebuild(value)
 

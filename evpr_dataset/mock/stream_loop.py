@@ -19,19 +19,20 @@ render the loop again, during which it sends only timestamps.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.davis import constants as k
+from evpr_dataset.events import empty_events
+from evpr_dataset.mock.clock import DeviceClock
+from evpr_dataset.mock.faults import Faults, FaultTable
+from evpr_dataset.mock.fifo import Fifo
+from evpr_dataset.mock.registers import MockIdentity, RegisterFile
 from evpr_dataset.mock.registry import MockError
+from evpr_dataset.mock.source import StreamSource
 from evpr_dataset.samples import Scene, SensorChunk
-
-if TYPE_CHECKING:
-    from evpr_dataset.mock.camera import MockCamera
 
 LOOP_STEP_US = k.TIMESTAMP_WRAP_US // 4
 """The device-time step of a looping camera (8192 µs): it must divide the wrap period."""
@@ -112,28 +113,26 @@ class _FramesInside:
         return SensorChunk(c.start_us, c.end_us, c.events, frames, c.imu, c.special)
 
 
-def render_loop(camera: MockCamera, length_us: int) -> StreamLoop:
-    """Render ``length_us`` of ``camera``'s stream as its registers now configure it.
+def render_loop(source: StreamSource, length_us: int) -> StreamLoop:
+    """Render ``length_us`` of ``source``'s stream as its registers now configure it.
 
     The stream is the one the camera would send right after a timestamp reset, from
-    the scene's start, with no faults injected.  ``camera`` itself is not changed.
+    the scene's start, with no faults injected.  ``source`` itself is not changed (a
+    scene that follows the APS timing is told the registers' timing, as it would be).
     """
-    from evpr_dataset.mock.camera import MockCamera, _Stream
-
     step = LOOP_STEP_US
     if length_us <= 0 or length_us % k.TIMESTAMP_WRAP_US:
         raise MockError(f"a loop of {length_us} µs is not a whole number of timestamp wraps")
-    if getattr(camera.scene, "duration_us", None) is not None:
+    if getattr(source.scene, "duration_us", None) is not None:
         raise MockError("loop_s needs a scene without an end (this one has duration_s)")
-    clone = MockCamera(_FramesInside(camera.scene, length_us), identity=camera.identity,
-                       seed=0, speed=0.0, step_us=step)
-    clone._regs = copy.deepcopy(camera._regs)
-    clone._stream = _Stream(device_us=0, ts_base_us=0, scene_origin_us=0)
+    clone = StreamSource(_FramesInside(source.scene, length_us), source.identity,
+                         source.registers.copy(), DeviceClock(scene_origin_us=0),
+                         FaultTable(Faults(), seed=0), Fifo(), step)
     cuts = [0]
     for _ in range(length_us // step):
-        clone._step()
-        cuts.append(len(clone._out))
-    words = bytes(clone._out)
+        clone.step()
+        cuts.append(len(clone.fifo))
+    words = bytes(clone.fifo.data)
     w = np.frombuffer(words, dtype=np.uint16)
     code = (w >> 12) & 7
     is_dvs = ((w & 0x8000) == 0) & np.isin(code, _DVS_CODES)
@@ -143,3 +142,92 @@ def render_loop(camera: MockCamera, length_us: int) -> StreamLoop:
     kept_before = np.concatenate([[0], np.cumsum(~is_dvs, dtype=np.int64)])
     return StreamLoop(words, word_cuts * 2, w[~is_dvs].tobytes(), kept_before[word_cuts] * 2,
                       np.diff(events_before[word_cuts]), step, length_us)
+
+
+class LoopSource(StreamSource):
+    """A source that renders its stream once (:func:`render_loop`) and replays it.
+
+    Steps are :data:`LOOP_STEP_US`.  Until a loop is rendered for the registers as they
+    are, and again after a timestamp reset until the next wrap, steps carry timestamps
+    only.  Faults that insert words and reset storms apply to the replayed words too.
+
+    Args:
+        loop_us: length of the loop, a whole number of timestamp wraps (µs).
+        The others: as for :class:`~evpr_dataset.mock.source.StreamSource`.
+
+    """
+
+    def __init__(self, scene: Scene, identity: MockIdentity, registers: RegisterFile,
+                 clock: DeviceClock, faults: FaultTable, fifo: Fifo, loop_us: int) -> None:
+        if loop_us <= 0 or loop_us % k.TIMESTAMP_WRAP_US:
+            raise MockError(f"loop_us = {loop_us} must be a whole number of timestamp "
+                            f"wraps ({k.TIMESTAMP_WRAP_US} µs)")
+        if getattr(scene, "duration_us", None) is not None:
+            raise MockError("a looping mock needs a scene without an end (drop "
+                            "duration_s)")
+        super().__init__(scene, identity, registers, clock, faults, fifo, LOOP_STEP_US)
+        self.loop_us = loop_us
+        self.loop: StreamLoop | None = None
+        self._loop_key: tuple[int, ...] = ()
+        self._loop_start: int | None = None
+
+    def timestamp_reset(self) -> None:
+        """Reset the timestamps; the loop starts again at the next wrap."""
+        self._loop_start = None
+        super().timestamp_reset()
+
+    def wants_render(self) -> bool:
+        """Whether a loop must be rendered: the camera streams, and none fits the registers."""
+        regs = self.registers
+        return (regs.streaming() and regs.producing()
+                and (self.loop is None or self._loop_key != regs.content_key()))
+
+    def render(self) -> StreamLoop:
+        """Render the loop for the registers as they are (touches nothing of this source)."""
+        return render_loop(self, self.loop_us)
+
+    def install(self, loop: StreamLoop, key: tuple[int, ...]) -> None:
+        """Replay ``loop``, rendered while the registers' content key was ``key``."""
+        self.loop, self._loop_key, self._loop_start = loop, key, None
+
+    def step(self, *, drop_dvs: bool = False) -> int:
+        """One step: the loop's words, or timestamps until it starts."""
+        c = self.clock
+        regs = self.registers
+        step = self.step_us
+        t0, t1 = c.device_us, c.device_us + step
+        if self.faults.reset_due(step):
+            self.timestamp_reset()
+        if self.loop is not None and self._loop_key != regs.content_key():
+            self.loop = None  # the configuration changed: render again
+        if self.wants_render():
+            # Only a camera that makes data as it is read gets here: the producer thread
+            # renders before it steps, outside the camera's lock.
+            self.install(self.render(), regs.content_key())
+        rel0 = t0 - c.ts_base_us
+        loop = self.loop
+        if loop is not None and (self._loop_start is None or rel0 < self._loop_start):
+            # Start on a wrap, on a step that is on time by a real-time clock: rendering
+            # took time, and the steps a clock that ran on meanwhile missed carry only
+            # timestamps (made back to back, events would flood the buffer).
+            start, late = rel0, False
+            if c.paced:
+                ahead = int(c.allowed_us(c.clock.now())) - c.ts_base_us
+                late = ahead > rel0 + 3 * step
+                start = max(start, ahead + step)
+            if self._loop_start is None or late:
+                wrap = k.TIMESTAMP_WRAP_US
+                self._loop_start = -(-start // wrap) * wrap
+        if loop is not None and self._loop_start is not None and rel0 >= self._loop_start:
+            drop = drop_dvs and regs.on(k.Module.MUX, k.Mux.DROP_DVS_ON_TRANSFER_STALL)
+            data, events = loop.step((rel0 - self._loop_start) // step, drop_dvs=drop)
+            if drop:
+                self.dvs_dropped += events
+            if self.faults.corrupts_words:
+                data = self.faults.inject(np.frombuffer(data, dtype=np.uint16), step).tobytes()
+            self.encoder.resume_at(t1 - c.ts_base_us)
+        else:
+            data = self.encoder.encode(empty_events(), until_us=t1 - c.ts_base_us).tobytes()
+        self.fifo.append(data)
+        c.device_us = t1
+        return len(data)

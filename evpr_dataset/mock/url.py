@@ -32,8 +32,11 @@ from evpr_dataset.davis import constants as k
 from evpr_dataset.davis.device import Davis346, DeviceUrl, register_url_scheme
 from evpr_dataset.davis.transport import UsbTransport
 from evpr_dataset.mock.backend import MockUsbBackend
-from evpr_dataset.mock.camera import Faults, MockCamera, MockClock, MockIdentity
+from evpr_dataset.mock.camera import MockCamera
+from evpr_dataset.mock.clock import MockClock
+from evpr_dataset.mock.faults import Faults
 from evpr_dataset.mock.process import ProcessCamera, process_mode_available
+from evpr_dataset.mock.registers import MockIdentity
 from evpr_dataset.mock.registry import MockError, SceneOptions, make_scene
 from evpr_dataset.mock.stream_loop import loop_length_us
 from evpr_dataset.samples import Scene

@@ -187,7 +187,7 @@ def _configured(**kw: object) -> MockCamera:
 
 
 def test_a_rendered_loop_decodes_as_a_continuing_stream() -> None:
-    loop = render_loop(_configured(), 8 * WRAP)
+    loop = render_loop(_configured().source, 8 * WRAP)
     assert loop.steps == 32 and loop.events > 200_000
     dec = Decoder()
     dec.decode(np.array([RESET_WORD], dtype=np.uint16).tobytes())  # a timestamp reset
@@ -205,7 +205,7 @@ def test_a_rendered_loop_decodes_as_a_continuing_stream() -> None:
 
 
 def test_a_loop_step_without_dvs_leaves_out_exactly_its_events() -> None:
-    loop = render_loop(_configured(), 2 * WRAP)
+    loop = render_loop(_configured().source, 2 * WRAP)
     dec_full, dec_free = Decoder(), Decoder()
     for d in (dec_full, dec_free):
         d.decode(np.array([RESET_WORD], dtype=np.uint16).tobytes())
@@ -244,17 +244,17 @@ def test_a_configuration_change_renders_the_loop_again() -> None:
     dec = Decoder()
     while cam.device_time_us() < 200_000:
         dec.decode(bytes(dev.read(0x82, 1 << 18, 100)))
-    first = cam._loop
+    first = cam.loop
     assert first is not None
     write_reg(dev, M.APS, k.Aps.EXPOSURE, 9000)
     while cam.device_time_us() < 400_000:
         dec.decode(bytes(dev.read(0x82, 1 << 18, 100)))
-    assert cam._loop is not None and cam._loop is not first
+    assert cam.loop is not None and cam.loop is not first
     write_reg(dev, M.DVS, k.Dvs.RUN, 0)  # DVS off: the new loop has no events
     got = 0
     while cam.device_time_us() < 600_000:
         got = dec.decode(bytes(dev.read(0x82, 1 << 18, 100))).events.size
-    assert got == 0 and cam._loop is not None and cam._loop.events == 0
+    assert got == 0 and cam.loop is not None and cam.loop.events == 0
     assert dec.stats.non_monotonic_timestamps == 0 and dec.stats.garbled_words == 0
 
 

@@ -33,6 +33,7 @@ from typing import Any
 
 import usb.core
 
+from evpr_dataset.davis.errors import DeviceIOError
 from evpr_dataset.mock.camera import MockCamera
 from evpr_dataset.mock.faults import usb_error
 from evpr_dataset.mock.registers import MockIdentity
@@ -78,7 +79,8 @@ def _rebuild(desc: tuple[Any, ...]) -> Exception:
         return exc
     if desc[0] == "mock":
         return MockError(desc[1])
-    return MockError(f"the mocked camera failed ({desc[1]}: {desc[2]})")
+    # Anything else is the camera misbehaving, not a setting to fix: a device error.
+    return DeviceIOError(f"the mocked camera failed ({desc[1]}: {desc[2]})")
 
 
 def _serve(camera: MockCamera, conn: Connection, slot: mmap.mmap) -> None:

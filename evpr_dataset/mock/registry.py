@@ -12,7 +12,9 @@ Other packages plug their scenes in without touching the mock::
     # now mock://?scene=route&condition=sunset&seed=3 streams it
 
 A module ``evpr_dataset/mock/<name>_scene.py`` that registers ``<name>`` on import is
-loaded the first time a URL asks for that scene, so a plug-in needs no import elsewhere.
+loaded the first time a URL asks for that scene, so a plug-in needs no import elsewhere;
+:func:`available_scenes` (and the error for an unknown name, which lists them) loads
+every such module first, so it names every scene a URL can ask for.
 
 A factory receives the URL's query options it has not consumed yet in a
 :class:`SceneOptions` and must read every option it accepts through its typed getters;
@@ -23,15 +25,24 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import pkgutil
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
-from evpr_dataset.errors import DriverError
+from evpr_dataset.errors import EvprError
 from evpr_dataset.samples import Scene
 
+_PLUGIN_SUFFIX = "_scene"
+"""Modules of this package named ``<name>_scene`` are scene plug-ins."""
 
-class MockError(DriverError):
-    """A mock device URL or scene option is invalid."""
+
+class MockError(EvprError, ValueError):
+    """A mock device URL, scene name or scene option is invalid.
+
+    A configuration error, so a ``ValueError``: the camera is not at fault and trying
+    again will not help (a :class:`~evpr_dataset.errors.DriverError` says the opposite).
+    """
 
 
 class SceneOptions:
@@ -152,8 +163,21 @@ def register_scene(name: str, factory: SceneFactory, description: str = "", *,
     _SCENES[name] = _Entry(factory, description)
 
 
+def _load_plugins() -> None:
+    """Import every plug-in scene module of this package, so that each registers."""
+    for info in pkgutil.iter_modules([str(Path(__file__).parent)]):
+        if info.name.endswith(_PLUGIN_SUFFIX):
+            try:
+                importlib.import_module(f"{__package__}.{info.name}")
+            except ImportError:
+                # A plug-in whose dependencies are missing offers no scene that works;
+                # asking for it by name still reports why.
+                continue
+
+
 def available_scenes() -> dict[str, str]:
-    """Return the registered scene names with their descriptions."""
+    """Return every scene a URL can ask for, with its description (plug-ins included)."""
+    _load_plugins()
     return {name: entry.description for name, entry in sorted(_SCENES.items())}
 
 
@@ -164,13 +188,13 @@ def make_scene(name: str, options: Mapping[str, str] | None = None, *, seed: int
     if entry is None and name.replace("_", "").isalnum():
         # Plug-in scenes living in ``evpr_dataset.mock.<name>_scene`` register themselves
         # when imported; load one on first use, as pyserial loads its URL handlers.
-        module = f"{__package__}.{name}_scene"
+        module = f"{__package__}.{name}{_PLUGIN_SUFFIX}"
         if importlib.util.find_spec(module) is not None:
             importlib.import_module(module)
             entry = _SCENES.get(name)
     if entry is None:
         raise MockError(f"unknown mock scene {name!r}; registered scenes are "
-                        f"{', '.join(sorted(_SCENES)) or 'none'}")
+                        f"{', '.join(available_scenes()) or 'none'}")
     opts = SceneOptions(name, options or {}, seed=seed, sensor_size=sensor_size)
     scene = entry.factory(opts)
     opts.finish()

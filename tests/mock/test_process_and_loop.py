@@ -103,6 +103,16 @@ def test_errors_in_the_child_reach_the_driver_as_usb_errors() -> None:
     assert gone.value.errno == 19
 
 
+def test_failures_in_the_child_keep_their_kind_across_the_pipe() -> None:
+    from evpr_dataset.mock.process import _describe, _rebuild
+
+    setting = _rebuild(_describe(MockError("scene frame has shape (2, 2)")))
+    assert isinstance(setting, MockError) and isinstance(setting, ValueError)
+    broken = _rebuild(_describe(RuntimeError("boom")))
+    assert isinstance(broken, CameraError) and not isinstance(broken, ValueError)
+    assert "RuntimeError: boom" in str(broken)
+
+
 @needs_fork
 def test_a_disconnect_in_the_child_finishes_the_recording(tmp_path: Path) -> None:
     result, events = record(ProcessCamera(MockCamera(scene(), speed=1.0, faults=_faults(15))),

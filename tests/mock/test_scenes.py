@@ -197,3 +197,76 @@ def test_plug_in_scene_modules_load_on_first_use(monkeypatch: pytest.MonkeyPatch
     assert isinstance(scene, SyntheticScene) and scene.seed == 5
     with pytest.raises(MockError, match="unknown mock scene 'absent'"):
         make_scene("absent")
+
+
+# -- what a mistyped URL gets ----------------------------------------------------------------
+
+
+@pytest.fixture
+def fresh_registry(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The scene registry as a program sees it right after ``import evpr_dataset.mock``.
+
+    Scenes other tests registered are gone, and no plug-in module is imported yet.
+    """
+    import sys
+
+    from evpr_dataset.mock import registry
+    from evpr_dataset.mock.scenes import register_builtin_scenes
+
+    monkeypatch.setattr(registry, "_SCENES", {})
+    for module in [m for m in sys.modules
+                   if m.startswith("evpr_dataset.mock.") and m.endswith("_scene")]:
+        monkeypatch.delitem(sys.modules, module)
+    register_builtin_scenes()
+
+
+def _listed_in_unknown_scene_error() -> list[str]:
+    with pytest.raises(MockError, match="unknown mock scene 'bras'") as err:
+        make_scene("bras")
+    return str(err.value).partition("registered scenes are ")[2].split(", ")
+
+
+@pytest.mark.parametrize("url", [
+    "mock://?scene=bras", "mock://?scene=bars&rate=fast", "mock://?scene=bars&colour=red",
+    "mock://?speed=-1", "mock://?loop_s=0.1&duration_s=2", "mock://?scene=route&condition=noon",
+])
+def test_a_mistyped_mock_url_is_a_value_error_not_an_os_error(url: str) -> None:
+    from evpr_dataset.davis import open_device
+    from evpr_dataset.errors import EvprError
+
+    with pytest.raises(MockError) as err:
+        open_device(url)
+    assert isinstance(err.value, ValueError) and isinstance(err.value, EvprError)
+    assert not isinstance(err.value, OSError)  # nothing a reconnect or a retry would fix
+
+
+@pytest.mark.usefixtures("fresh_registry")
+def test_an_unknown_scene_lists_every_registered_scene_plug_ins_included() -> None:
+    listed = _listed_in_unknown_scene_error()
+    assert "route" in listed  # a plug-in module nobody has imported yet
+    assert listed == list(available_scenes())
+    assert {"bars", "noise", "blank", "replay", "route"} <= set(listed)
+    register_scene("just_added", lambda o: SyntheticScene(seed=o.seed), "a test scene")
+    assert "just_added" in _listed_in_unknown_scene_error()
+
+
+@pytest.mark.usefixtures("fresh_registry")
+def test_every_scene_an_unknown_scene_lists_opens(tmp_path: Path) -> None:
+    from evpr_dataset.davis import DeviceConfig, open_device
+
+    np.save(tmp_path / "ev.npy", _recorded(20_000))
+    # What a scene needs (replay: a file) or what keeps it quick (route: a short one).
+    options = {"replay": f"&path={tmp_path / 'ev.npy'}", "route": "&route_m=120"}
+    for name in _listed_in_unknown_scene_error():
+        with open_device(f"mock://?scene={name}&seed=1&speed=0{options.get(name, '')}") as cam:
+            cam.configure(DeviceConfig())
+            cam.start()
+            got = 0
+            for _ in range(100):
+                batch = cam.read(timeout_s=2.0)
+                if batch is not None:
+                    got += batch.events.size + len(batch.frames) + batch.imu.size
+                if got:
+                    break
+            cam.stop()
+        assert got > 0, f"scene {name!r} opened but streamed nothing"

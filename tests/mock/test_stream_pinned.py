@@ -15,11 +15,12 @@ from dataclasses import dataclass, field
 
 import pytest
 import usb.core
-import usb.util
 
 from evpr_dataset.davis import constants as k
 from evpr_dataset.davis import parse_device_url
-from evpr_dataset.mock import ManualClock, MockCamera, MockUsbBackend, mock_camera_from_url
+from evpr_dataset.mock import ManualClock, MockCamera, mock_camera_from_url
+
+from .test_camera import opened, write_reg
 
 M = k.Module
 Write = tuple[int, int, int]
@@ -90,24 +91,16 @@ CASES = {
 }
 
 
-def _open(camera: MockCamera) -> usb.core.Device:
-    dev = usb.core.find(backend=MockUsbBackend(camera))
-    assert dev is not None
-    dev.set_configuration(1)
-    usb.util.claim_interface(dev, 0)
-    return dev
-
-
 def _write(dev: usb.core.Device, writes: tuple[Write, ...]) -> None:
     for module, param, value in writes:
-        assert dev.ctrl_transfer(0x40, 0xBF, module, param, value.to_bytes(4, "big")) == 4
+        write_reg(dev, module, param, value)
 
 
 def stream(case: Case) -> bytes:
     """The first ``case.total`` bytes the camera sends under the case's script."""
     clock = ManualClock() if case.manual_clock else None
     camera = mock_camera_from_url(parse_device_url(case.url), clock=clock)
-    dev = _open(camera)
+    dev = opened(camera)
     _write(dev, START)
     out = bytearray()
     i = 0

@@ -33,7 +33,10 @@ from typing import Any
 
 import usb.core
 
-from evpr_dataset.mock.camera import MockCamera, MockIdentity, _usb_error
+from evpr_dataset.davis.errors import DeviceIOError
+from evpr_dataset.mock.camera import MockCamera
+from evpr_dataset.mock.faults import usb_error
+from evpr_dataset.mock.registers import MockIdentity
 from evpr_dataset.mock.registry import MockError
 
 _CHANNELS = ("control", "bulk", "debug")
@@ -76,7 +79,8 @@ def _rebuild(desc: tuple[Any, ...]) -> Exception:
         return exc
     if desc[0] == "mock":
         return MockError(desc[1])
-    return MockError(f"the mocked camera failed ({desc[1]}: {desc[2]})")
+    # Anything else is the camera misbehaving, not a setting to fix: a device error.
+    return DeviceIOError(f"the mocked camera failed ({desc[1]}: {desc[2]})")
 
 
 def _serve(camera: MockCamera, conn: Connection, slot: mmap.mmap) -> None:
@@ -207,7 +211,7 @@ class ProcessCamera:
                 conn.send((name, args))
                 status, value = conn.recv()
             except (EOFError, OSError) as exc:
-                raise _usb_error("nodev", "No such device (the mocked camera's process has "
+                raise usb_error("nodev", "No such device (the mocked camera's process has "
                                  "ended)") from exc
         if status == "ok":
             return value
@@ -299,7 +303,7 @@ class ProcessCamera:
                 if status == "ok":
                     return conn.recv_bytes_into(buffer)
             except (EOFError, OSError) as exc:
-                raise _usb_error("nodev", "No such device (the mocked camera's process has "
+                raise usb_error("nodev", "No such device (the mocked camera's process has "
                                  "ended)") from exc
         raise _rebuild(value)
 

@@ -25,7 +25,8 @@ import time
 
 import numpy as np
 
-from evpr_dataset.davis.protocol import Decoder, Encoder, FrameToEncode, ImuEncoding
+from evpr_dataset.davis.decoder import Decoder
+from evpr_dataset.davis.encoder import Encoder, FrameToEncode, ImuEncoding
 from evpr_dataset.events import EVENT_DTYPE
 from evpr_dataset.samples import IMU_DTYPE
 

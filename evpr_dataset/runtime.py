@@ -29,6 +29,7 @@ from __future__ import annotations
 import ctypes
 import os
 import platform
+from collections.abc import Callable
 
 MMAP_THRESHOLD = 32 << 20
 """Blocks up to this size (bytes) come from the heaps, not from fresh mappings."""
@@ -56,12 +57,20 @@ def tune_for_streaming() -> bool:
         return False
     if any(name in os.environ for name in _ENV):
         return False  # the user chose
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
+    mallopt = _mallopt()
+    if mallopt is None:
         return False
-    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
-    mallopt.restype = ctypes.c_int
     _tuned = bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(
         mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))
     return _tuned
+
+
+def _mallopt() -> Callable[[int, int], int] | None:
+    """Glibc's ``mallopt(param, value)``, or None where the C library has none."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return None
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    mallopt.restype = ctypes.c_int
+    return mallopt

@@ -29,6 +29,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip)
 
 
+@pytest.fixture(autouse=True)
+def _keep_the_allocator(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Commands under test tune glibc's allocator (``evpr_dataset.runtime``): not here.
+
+    Without this, the first command a test ran would change malloc's settings for every
+    test after it; tests/test_runtime.py checks the tuning itself, in a child process.
+    """
+    from evpr_dataset import runtime
+
+    monkeypatch.setattr(runtime, "_mallopt", lambda: None)
+
+
 @pytest.fixture
 def shared_dir() -> Path:
     """The ../shared folder of the real recordings; skips the test when it is absent."""

@@ -22,6 +22,10 @@ ALLOWED: dict[str, set[str]] = {
     "vpr": {"recording", "groundtruth"},
     "annotation": {"recording", "groundtruth", "vpr"},
 }
+# Which driver modules the mock may use (DESIGN §2: mock → davis constants and encoder):
+# the word formats and the encoder it streams with, and what opens a mocked camera the way
+# a real one is opened.  Never the decoder: the mock must not grade its own homework.
+MOCK_USES_OF_DAVIS = {"constants", "words", "encoder", "device", "transport", "urls"}
 # Only these modules may import the hardware / file-format libraries.
 SOLE_IMPORTERS = {"usb": {"davis", "mock"}, "mcap": {"recording"}, "click": {"cli"}}
 
@@ -69,6 +73,34 @@ def test_layering() -> None:
             if lib in SOLE_IMPORTERS and area not in SOLE_IMPORTERS[lib]:
                 problems.append(f"{path.relative_to(ROOT)} imports {lib}")
     assert problems == []
+
+
+def _davis_modules(path: Path) -> set[str]:
+    """The ``evpr_dataset.davis`` modules a file imports (``from evpr_dataset.davis import
+    constants`` counts as ``constants``; the package itself as ``__init__``)."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            modules = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            modules = [node.module]
+            if node.module == "evpr_dataset.davis":
+                found.update(a.name if (PKG / "davis" / f"{a.name}.py").is_file()
+                             else "__init__" for a in node.names)
+                continue
+        else:
+            continue
+        found.update(m.split(".")[2] for m in modules
+                     if m.startswith("evpr_dataset.davis.") and m.count(".") >= 2)
+    return found
+
+
+def test_the_mock_uses_the_encoder_never_the_decoder() -> None:
+    used = {path.name: _davis_modules(path) for path in (PKG / "mock").rglob("*.py")}
+    wrong = {name: sorted(mods - MOCK_USES_OF_DAVIS) for name, mods in used.items()
+             if mods - MOCK_USES_OF_DAVIS}
+    assert wrong == {}
+    assert any("encoder" in mods for mods in used.values())
 
 
 def test_schemas_ship_as_package_data() -> None:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -12,16 +14,30 @@ from evpr_dataset.davis import list_cameras
 from evpr_dataset.davis.errors import UDEV_FIX
 from evpr_dataset.davis.udev import RULES_DIR, install_commands, install_rule
 
+USB_BACKEND = "usb_backend"
+"""Key of the click context object (a mapping) naming the pyusb backend to search.
+
+A program that embeds the command line, or a test with a mocked bus, passes
+``obj={USB_BACKEND: backend}`` to ``cli.main()`` or ``CliRunner.invoke()``; without it
+the system's libusb is searched.
+"""
+
+
+def _usb_backend(ctx: click.Context) -> Any:
+    obj = ctx.obj
+    return obj.get(USB_BACKEND) if isinstance(obj, Mapping) else None
+
 
 @click.command()
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON list instead of text.")
-def devices(as_json: bool) -> None:
+@click.pass_context
+def devices(ctx: click.Context, as_json: bool) -> None:
     """List connected DAVIS cameras: serial, USB bus/address and speed, firmware.
 
     A camera that cannot be opened is listed with the reason; for missing permissions
     that is the udev fix (`evpr-dataset setup-udev`).
     """
-    cameras = list_cameras()
+    cameras = list_cameras(_usb_backend(ctx))
     if as_json:
         click.echo(json.dumps([c.to_dict() for c in cameras], indent=2))
         return

@@ -2,9 +2,11 @@
 
 Layers (DESIGN §5): :mod:`~evpr_dataset.davis.constants` (identity, register map, word
 codes, with sources), :mod:`~evpr_dataset.davis.biases` (encodings, the chip's biases,
-YAML presets), :mod:`~evpr_dataset.davis.protocol` (the pure word-stream decoder and
-encoder), :mod:`~evpr_dataset.davis.transport` (the only ``usb`` importer),
-:mod:`~evpr_dataset.davis.device` (:class:`Davis346`, device URLs) and
+YAML presets), the pure word stream: :mod:`~evpr_dataset.davis.words` (what decoder and
+encoder share), :mod:`~evpr_dataset.davis.decoder` and :mod:`~evpr_dataset.davis.encoder`
+(the mock uses only the encoder), :mod:`~evpr_dataset.davis.transport` (the only ``usb``
+importer), :mod:`~evpr_dataset.davis.device` (:class:`Davis346`),
+:mod:`~evpr_dataset.davis.urls` (device URLs and their schemes) and
 :mod:`~evpr_dataset.davis.capture` (recording a camera into a writer)::
 
     from evpr_dataset.davis import DeviceConfig, load_preset, open_device, capture
@@ -27,16 +29,9 @@ from evpr_dataset.davis.biases import (
     load_preset,
 )
 from evpr_dataset.davis.capture import CaptureResult, CaptureStatus, RecordingSink, capture
-from evpr_dataset.davis.device import (
-    ClockAnchor,
-    Davis346,
-    DeviceBatch,
-    DeviceConfig,
-    DeviceInfo,
-    open_device,
-    parse_device_url,
-    register_url_scheme,
-)
+from evpr_dataset.davis.decoder import Decoder, DecoderStats
+from evpr_dataset.davis.device import ClockAnchor, Davis346, DeviceBatch, DeviceConfig, DeviceInfo
+from evpr_dataset.davis.encoder import Encoder
 from evpr_dataset.davis.errors import (
     BiasError,
     CameraError,
@@ -50,10 +45,12 @@ from evpr_dataset.davis.errors import (
     DeviceUrlError,
     FirmwareVersionError,
     LibusbMissingError,
+    ProtocolError,
     UnsupportedDeviceError,
 )
-from evpr_dataset.davis.protocol import Decoder, DecoderStats, Encoder, StreamLayout
 from evpr_dataset.davis.transport import CameraInfo, UsbTransport, list_cameras
+from evpr_dataset.davis.urls import open_device, parse_device_url, register_url_scheme
+from evpr_dataset.davis.words import StreamLayout
 
 __all__ = [
     "DAVIS346_BIASES", "BiasError", "BiasSet", "CameraError", "CameraInfo", "CaptureResult",
@@ -61,8 +58,8 @@ __all__ = [
     "DeviceBatch", "DeviceBusyError", "DeviceConfig", "DeviceConfigError",
     "DeviceDisconnectedError", "DeviceInfo", "DeviceNotFoundError", "DevicePermissionError",
     "DeviceStallError", "DeviceTimeoutError", "DeviceUrlError", "Encoder",
-    "FirmwareVersionError", "LibusbMissingError", "RecordingSink", "ShiftedSourceBias",
-    "StreamLayout", "UnsupportedDeviceError", "UsbTransport", "VdacBias",
+    "FirmwareVersionError", "LibusbMissingError", "ProtocolError", "RecordingSink",
+    "ShiftedSourceBias", "StreamLayout", "UnsupportedDeviceError", "UsbTransport", "VdacBias",
     "available_presets", "capture", "list_cameras", "load_preset", "open_device",
     "parse_device_url", "register_url_scheme",
 ]

@@ -11,6 +11,7 @@ end it cleanly: everything received is written first.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -19,9 +20,14 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from evpr_dataset.davis.decoder import DecoderStats
 from evpr_dataset.davis.device import Davis346, DeviceBatch
-from evpr_dataset.davis.errors import CameraError, DeviceDisconnectedError
-from evpr_dataset.davis.protocol import DecoderStats
+from evpr_dataset.davis.errors import (
+    CameraError,
+    DeviceConfigError,
+    DeviceDisconnectedError,
+    DeviceStateError,
+)
 from evpr_dataset.events import EventArray, time_slice
 from evpr_dataset.samples import Frame, RecordingStats
 
@@ -135,45 +141,118 @@ def capture(
     its stream ends, or when ``stop_requested()`` turns true (a signal handler's flag:
     safer than an exception arriving in the middle of a write); the camera is stopped and
     everything already received is written in every case.  Exceptions other than camera
-    errors propagate after the camera is stopped.
+    errors propagate after the camera is stopped.  A ``duration_s`` that is not a positive
+    number of seconds raises :class:`~evpr_dataset.davis.errors.DeviceConfigError`.
     """
-    if duration_s is not None and duration_s <= 0:
-        raise ValueError(f"duration_s = {duration_s} must be positive (seconds)")
+    if duration_s is not None and not 0 < duration_s < math.inf:
+        raise DeviceConfigError(f"duration_s = {duration_s} must be positive (seconds), "
+                                "or None to record until stopped")
     if not device.running:
         device.start()
-    meta = device.metadata()
-    if extra_metadata:
-        meta.update(extra_metadata)
-    sink.set_metadata(DEVICE_METADATA, meta)
-    assert device.anchor is not None
-    t0 = device.anchor.host_time_us
-    limit = None if duration_s is None else t0 + round(duration_s * 1e6)
-    totals = {"events": 0, "frames": 0, "imu": 0, "special": 0, "bytes": 0}
-    lag_max, lag_sum, lag_n = 0, 0.0, 0
-    second = _Second(t0)
-    last: DeviceBatch | None = None
-    reason = "ended"
-    error: CameraError | None = None
-    status_t = monotonic()
-    status_counts = (0, 0, 0)
-    prev_garbled = prev_incomplete = prev_dropped = 0
+    return _Capture(device, sink, duration_s=duration_s, on_status=on_status,
+                    status_interval_s=status_interval_s, monotonic=monotonic,
+                    extra_metadata=extra_metadata, stop_requested=stop_requested).run()
 
-    def flush_second(end_us: int, batch: DeviceBatch) -> None:
-        nonlocal prev_garbled, prev_incomplete, prev_dropped
-        garbled = batch.decoder.garbled_words
-        incomplete = batch.decoder.incomplete_frames
-        sink.write_stats(RecordingStats(
-            interval_start_us=second.start_us, interval_end_us=end_us, events=second.events,
-            frames=second.frames, imu_samples=second.imu, usb_transfers=second.transfers,
-            usb_bytes=second.bytes, dropped_words=(batch.dropped_bytes - prev_dropped) // 2,
-            garbled_words=garbled - prev_garbled, incomplete_frames=incomplete - prev_incomplete,
-            queue_depth=batch.queue_depth, queue_capacity=batch.queue_capacity,
-        ))
-        prev_garbled, prev_incomplete, prev_dropped = garbled, incomplete, batch.dropped_bytes
 
-    def write(batch: DeviceBatch) -> bool:
+class _Capture:
+    """One run of :func:`capture`: what it has written so far, and one method per step."""
+
+    def __init__(self, device: Davis346, sink: RecordingSink, *, duration_s: float | None,
+                 on_status: Callable[[CaptureStatus], None] | None, status_interval_s: float,
+                 monotonic: Callable[[], float], extra_metadata: Mapping[str, Any] | None,
+                 stop_requested: Callable[[], bool] | None) -> None:
+        if device.anchor is None:
+            raise DeviceStateError("the camera streams without a clock anchor (its start() "
+                                   "sets one); stop it and start it again")
+        self.device = device
+        self.sink = sink
+        self.on_status = on_status
+        self.status_interval_s = status_interval_s
+        self.monotonic = monotonic
+        self.extra_metadata = extra_metadata
+        self.stop_requested = stop_requested
+        self.t0 = device.anchor.host_time_us
+        self.limit = None if duration_s is None else self.t0 + round(duration_s * 1e6)
+        self.events = self.frames = self.imu = self.special = self.bytes = 0
+        self.lag_max, self.lag_sum, self.lag_n = 0, 0.0, 0
+        self.second = _Second(self.t0)
+        self.last: DeviceBatch | None = None
+        self.reason = "ended"
+        self.error: CameraError | None = None
+        self.status_t = 0.0
+        self.status_counts = (0, 0, 0)
+        # Decoder and queue counters are cumulative; each stats second records its increase.
+        self.prev_garbled = self.prev_incomplete = self.prev_dropped = 0
+
+    def run(self) -> CaptureResult:
+        """Record until a stop condition; finish the stats and metadata; say how it ended."""
+        self.sink.set_metadata(DEVICE_METADATA, self._metadata())
+        self.status_t = self.monotonic()
+        try:
+            self._loop()
+        except KeyboardInterrupt:
+            self.reason = "interrupted"
+        finally:
+            self.device.stop()
+        if self.reason == "interrupted":
+            self._drain()  # everything the reader had received before the stop
+        last = self.last
+        end_us = last.end_time_us if last is not None else self.t0
+        if self.limit is not None and self.reason == "duration":
+            end_us = self.limit
+        if last is not None and end_us > self.second.start_us:
+            self._flush_second(end_us, last)
+        result = self._result(end_us)
+        self.sink.set_metadata(DEVICE_METADATA, self._metadata())
+        self.sink.set_metadata(CAPTURE_METADATA, result.to_dict())
+        return result
+
+    def _metadata(self) -> dict[str, Any]:
+        """Return the device record: the camera's metadata plus the caller's extra entries."""
+        meta = self.device.metadata()
+        if self.extra_metadata:
+            meta.update(self.extra_metadata)
+        return meta
+
+    def _loop(self) -> None:
+        """Write batches until the duration, a stop request, a camera error or the end."""
+        while True:
+            batch = self._read(timeout_s=0.5)
+            if self.error is not None:
+                return
+            if batch is not None and self._write(batch):
+                self.reason = "duration"
+                return
+            if self.stop_requested is not None and self.stop_requested():
+                self.reason = "interrupted"
+                return
+            if batch is None:
+                if self.device.stream_ended:
+                    self.reason = "ended"
+                    return
+                continue
+            self._report_status(batch)
+
+    def _drain(self) -> None:
+        """Write what the camera delivered before it stopped."""
+        while True:
+            batch = self._read(timeout_s=0.0)
+            if batch is None or self._write(batch):
+                return
+
+    def _read(self, *, timeout_s: float) -> DeviceBatch | None:
+        """Read the next batch; a camera error ends the capture (kept in :attr:`error`)."""
+        try:
+            return self.device.read(timeout_s=timeout_s)
+        except CameraError as exc:
+            self.error = exc
+            self.reason = "disconnected" if isinstance(exc, DeviceDisconnectedError) else "error"
+            return None
+
+    def _write(self, batch: DeviceBatch) -> bool:
         """Write a batch; True when the duration limit was reached."""
-        nonlocal second, lag_max, lag_sum, lag_n
+        self.last = batch
+        limit = self.limit
         events, frames, imu, special = batch.events, batch.frames, batch.imu, batch.special
         done = limit is not None and batch.end_time_us >= limit
         if limit is not None:
@@ -181,11 +260,36 @@ def capture(
             frames = tuple(f for f in frames if f.t_us < limit)
             imu = imu[imu["t"] < limit]
             special = special[special["t"] < limit]
-        # Stats seconds follow device time: events, frames and IMU samples count in the
-        # second they happened in, transfers and bytes in the second their batch ended.
-        ev_t, imu_t = events["t"], imu["t"]
+        self._count_seconds(batch, events["t"], frames, imu["t"])
+        if events.size:
+            self.sink.write_events(events)
+        for frame in frames:
+            self.sink.write_frame(frame)
+        if imu.size:
+            self.sink.write_imu(imu)
+        if special.size:
+            self.sink.write_special(special)
+        self.events += int(events.size)
+        self.frames += len(frames)
+        self.imu += int(imu.size)
+        self.special += int(special.size)
+        self.bytes += batch.bytes
+        self.lag_max = max(self.lag_max, batch.max_lag_us)
+        self.lag_sum += batch.mean_lag_us * batch.transfers
+        self.lag_n += batch.transfers
+        return done
+
+    def _count_seconds(self, batch: DeviceBatch, ev_t: npt.NDArray[np.int64],
+                       frames: tuple[Frame, ...], imu_t: npt.NDArray[np.int64]) -> None:
+        """Add a batch to the stats seconds, writing each second the batch completes.
+
+        Stats seconds follow device time: events, frames and IMU samples count in the
+        second they happened in, transfers and bytes in the second their batch ended.
+        """
+        limit = self.limit
         fr_t = np.array([f.t_us for f in frames], dtype=np.int64)
         while True:
+            second = self.second
             boundary = second.start_us + 1_000_000
             if batch.end_time_us < boundary or (limit is not None and boundary > limit):
                 break
@@ -194,108 +298,67 @@ def capture(
             second.imu += int(np.count_nonzero(imu_t < boundary))
             ev_t = ev_t[np.searchsorted(ev_t, boundary):]
             fr_t, imu_t = fr_t[fr_t >= boundary], imu_t[imu_t >= boundary]
-            flush_second(boundary, batch)
-            second = _Second(boundary)
+            self._flush_second(boundary, batch)
+            self.second = _Second(boundary)
+        second = self.second
         second.events += int(ev_t.size)
         second.frames += int(fr_t.size)
         second.imu += int(imu_t.size)
         second.transfers += batch.transfers
         second.bytes += batch.bytes
-        if events.size:
-            sink.write_events(events)
-        for frame in frames:
-            sink.write_frame(frame)
-        if imu.size:
-            sink.write_imu(imu)
-        if special.size:
-            sink.write_special(special)
-        totals["events"] += int(events.size)
-        totals["frames"] += len(frames)
-        totals["imu"] += int(imu.size)
-        totals["special"] += int(special.size)
-        totals["bytes"] += batch.bytes
-        lag_max = max(lag_max, batch.max_lag_us)
-        lag_sum += batch.mean_lag_us * batch.transfers
-        lag_n += batch.transfers
-        return done
 
-    def drain() -> None:
-        nonlocal last, error, reason
-        while True:
-            try:
-                batch = device.read(timeout_s=0.0)
-            except CameraError as exc:
-                error = exc
-                reason = "disconnected" if isinstance(exc, DeviceDisconnectedError) else "error"
-                return
-            if batch is None:
-                return
-            last = batch
-            if write(batch):
-                return
+    def _flush_second(self, end_us: int, batch: DeviceBatch) -> None:
+        """Write the current stats second, ending at ``end_us``."""
+        second = self.second
+        garbled = batch.decoder.garbled_words
+        incomplete = batch.decoder.incomplete_frames
+        self.sink.write_stats(RecordingStats(
+            interval_start_us=second.start_us, interval_end_us=end_us, events=second.events,
+            frames=second.frames, imu_samples=second.imu, usb_transfers=second.transfers,
+            usb_bytes=second.bytes,
+            dropped_words=(batch.dropped_bytes - self.prev_dropped) // 2,
+            garbled_words=garbled - self.prev_garbled,
+            incomplete_frames=incomplete - self.prev_incomplete,
+            queue_depth=batch.queue_depth, queue_capacity=batch.queue_capacity,
+        ))
+        self.prev_garbled, self.prev_incomplete = garbled, incomplete
+        self.prev_dropped = batch.dropped_bytes
 
-    try:
-        while True:
-            try:
-                batch = device.read(timeout_s=0.5)
-            except CameraError as exc:
-                error = exc
-                reason = "disconnected" if isinstance(exc, DeviceDisconnectedError) else "error"
-                break
-            if batch is not None:
-                last = batch
-                if write(batch):
-                    reason = "duration"
-                    break
-            if stop_requested is not None and stop_requested():
-                reason = "interrupted"
-                break
-            if batch is None:
-                if device.stream_ended:
-                    reason = "ended"
-                    break
-                continue
-            now = monotonic()
-            if on_status is not None and now - status_t >= status_interval_s:
-                dt = now - status_t
-                counts = (totals["events"], totals["frames"], totals["imu"])
-                on_status(CaptureStatus(
-                    elapsed_s=(batch.end_time_us - t0) / 1e6, events=counts[0],
-                    frames=counts[1], imu_samples=counts[2],
-                    event_rate_hz=(counts[0] - status_counts[0]) / dt,
-                    frame_rate_hz=(counts[1] - status_counts[1]) / dt,
-                    imu_rate_hz=(counts[2] - status_counts[2]) / dt,
-                    dropped_transfers=batch.dropped_transfers,
-                    dropped_bytes=batch.dropped_bytes, dropped_events=batch.dropped_events,
-                    garbled_words=batch.decoder.garbled_words, queue_depth=batch.queue_depth,
-                    queue_capacity=batch.queue_capacity))
-                status_t, status_counts = now, counts
-    except KeyboardInterrupt:
-        reason = "interrupted"
-    finally:
-        device.stop()
-    if reason == "interrupted":
-        drain()  # everything the reader had received before the stop
-    end_us = last.end_time_us if last is not None else t0
-    if limit is not None and reason == "duration":
-        end_us = limit
-    if last is not None and end_us > second.start_us:
-        flush_second(end_us, last)
-    decoder = last.decoder if last is not None else DecoderStats()
-    result = CaptureResult(
-        stop_reason=reason, duration_s=max(0, end_us - t0) / 1e6, events=totals["events"],
-        frames=totals["frames"], imu_samples=totals["imu"], special_events=totals["special"],
-        usb_bytes=totals["bytes"],
-        dropped_transfers=last.dropped_transfers if last is not None else 0,
-        dropped_bytes=last.dropped_bytes if last is not None else 0,
-        dropped_events=last.dropped_events if last is not None else 0,
-        stalls=last.stalls if last is not None else 0, decoder=decoder, max_lag_us=lag_max,
-        mean_lag_us=lag_sum / lag_n if lag_n else 0.0, max_queue_depth=device.queue_max_depth,
-        device_dropped_events=device.device_statistics.get("dvs_dropped", 0), error=error,
-    )
-    final = device.metadata()
-    if extra_metadata:
-        final.update(extra_metadata)
-    sink.set_metadata(DEVICE_METADATA, final)
-    sink.set_metadata(CAPTURE_METADATA, result.to_dict())
-    return result
+    def _report_status(self, batch: DeviceBatch) -> None:
+        """Call ``on_status`` when a status interval has passed since the last call."""
+        now = self.monotonic()
+        if self.on_status is None or now - self.status_t < self.status_interval_s:
+            return
+        dt = now - self.status_t
+        counts = (self.events, self.frames, self.imu)
+        before = self.status_counts
+        self.on_status(CaptureStatus(
+            elapsed_s=(batch.end_time_us - self.t0) / 1e6, events=counts[0],
+            frames=counts[1], imu_samples=counts[2],
+            event_rate_hz=(counts[0] - before[0]) / dt,
+            frame_rate_hz=(counts[1] - before[1]) / dt,
+            imu_rate_hz=(counts[2] - before[2]) / dt,
+            dropped_transfers=batch.dropped_transfers,
+            dropped_bytes=batch.dropped_bytes, dropped_events=batch.dropped_events,
+            garbled_words=batch.decoder.garbled_words, queue_depth=batch.queue_depth,
+            queue_capacity=batch.queue_capacity))
+        self.status_t, self.status_counts = now, counts
+
+    def _result(self, end_us: int) -> CaptureResult:
+        """How the capture ended, with its totals (the last batch holds the counters)."""
+        last = self.last
+        return CaptureResult(
+            stop_reason=self.reason, duration_s=max(0, end_us - self.t0) / 1e6,
+            events=self.events, frames=self.frames, imu_samples=self.imu,
+            special_events=self.special, usb_bytes=self.bytes,
+            dropped_transfers=last.dropped_transfers if last is not None else 0,
+            dropped_bytes=last.dropped_bytes if last is not None else 0,
+            dropped_events=last.dropped_events if last is not None else 0,
+            stalls=last.stalls if last is not None else 0,
+            decoder=last.decoder if last is not None else DecoderStats(),
+            max_lag_us=self.lag_max,
+            mean_lag_us=self.lag_sum / self.lag_n if self.lag_n else 0.0,
+            max_queue_depth=self.device.queue_max_depth,
+            device_dropped_events=self.device.device_statistics.get("dvs_dropped", 0),
+            error=self.error,
+        )

@@ -29,24 +29,23 @@ from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from types import TracebackType
 from typing import Any
-from urllib.parse import unquote, urlsplit
 
 import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.davis import constants as k
 from evpr_dataset.davis.biases import BiasSet
+from evpr_dataset.davis.decoder import ApsFrame, Decoded, Decoder, DecoderStats
 from evpr_dataset.davis.errors import (
     CameraError,
     DeviceConfigError,
     DeviceStallError,
     DeviceStateError,
-    DeviceUrlError,
     FirmwareVersionError,
     UnsupportedDeviceError,
 )
-from evpr_dataset.davis.protocol import ApsFrame, Decoded, Decoder, DecoderStats, StreamLayout
 from evpr_dataset.davis.transport import UsbTransport
+from evpr_dataset.davis.words import StreamLayout
 from evpr_dataset.events import EventArray, SensorSize, empty_events, join_events
 from evpr_dataset.samples import Frame, empty_imu, empty_special
 
@@ -303,11 +302,6 @@ class Davis346:
                  end_of_stream: Callable[[], bool] | None = None,
                  on_close: Callable[[], None] | None = None,
                  url: str = "") -> None:
-        if transfer_bytes < 512 or transfer_bytes % 512:
-            raise DeviceStateError(f"transfer_bytes = {transfer_bytes} must be a positive "
-                                   "multiple of 512 (the bulk packet size)")
-        if queue_transfers < 1:
-            raise DeviceStateError(f"queue_transfers = {queue_transfers} must be at least 1")
         self.transport = transport
         self.url = url
         self._host_clock_us = host_clock_us
@@ -334,7 +328,13 @@ class Davis346:
         self._offset_first: list[tuple[int, int]] = []
         self._offset_last: deque[tuple[int, int]] = deque()
         self._resets: list[int] = []
-        try:
+        try:  # the camera is released whatever refuses it
+            if transfer_bytes < 512 or transfer_bytes % 512:
+                raise DeviceConfigError(f"transfer_bytes = {transfer_bytes} must be a positive "
+                                        "multiple of 512 (the bulk packet size)")
+            if queue_transfers < 1:
+                raise DeviceConfigError(
+                    f"queue_transfers = {queue_transfers} must be at least 1")
             self.info = self._identify()
         except BaseException:
             self.transport.close()
@@ -344,7 +344,10 @@ class Davis346:
 
     @classmethod
     def open(cls, url: str = "usb://", **options: Any) -> Davis346:
-        """Open the camera a device URL names (see :func:`open_device`)."""
+        """Open the camera a device URL names (see :func:`evpr_dataset.davis.open_device`)."""
+        # Imported here: the URL registry builds Davis346 objects, so it imports this module.
+        from evpr_dataset.davis.urls import open_device
+
         return open_device(url, **options)
 
     # -- context manager -------------------------------------------------------------------
@@ -933,95 +936,9 @@ def _merge(parts: list[Decoded]) -> Decoded:
     )
 
 
-# --- device URLs --------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class DeviceUrl:
-    """A parsed device URL: ``scheme://target?key=value&...``."""
-
-    scheme: str
-    target: str
-    options: dict[str, str]
-    text: str
-
-
-Opener = Callable[[DeviceUrl, dict[str, Any]], Davis346]
-_SCHEMES: dict[str, Opener] = {}
-
-
-def parse_device_url(url: str) -> DeviceUrl:
-    """Split a device URL; raise :class:`DeviceUrlError` showing the accepted forms."""
-    forms = ("usb:// (first camera), usb://SERIAL, mock://?scene=bars&seed=1&rate=1e6")
-    if "://" not in url:
-        raise DeviceUrlError(f"device URL {url!r} has no scheme; use {forms}")
-    parts = urlsplit(url)
-    scheme = parts.scheme.lower()
-    if not scheme:
-        raise DeviceUrlError(f"device URL {url!r} has no scheme; use {forms}")
-    target = (parts.netloc + parts.path).strip("/")
-    options: dict[str, str] = {}
-    # Split by hand rather than with parse_qsl, which reads '+' as a space: rates are
-    # written like rate=1.2e+07.
-    for pair in filter(None, parts.query.split("&")):
-        key, eq, value = pair.partition("=")
-        if not key or not eq:
-            raise DeviceUrlError(f"device URL {url!r} has a malformed query part {pair!r}; "
-                                 "write key=value pairs joined by '&'")
-        key, value = unquote(key), unquote(value)
-        if key in options:
-            raise DeviceUrlError(f"device URL {url!r} repeats option {key!r}")
-        options[key] = value
-    return DeviceUrl(scheme, target, options, url)
-
-
-def register_url_scheme(scheme: str, opener: Opener) -> None:
-    """Let :func:`open_device` open ``scheme://`` URLs with ``opener(url, options)``."""
-    _SCHEMES[scheme.lower()] = opener
-
-
-def url_schemes() -> list[str]:
-    """Schemes :func:`open_device` can open."""
-    return sorted(_SCHEMES)
-
-
-def open_device(url: str = "usb://", **options: Any) -> Davis346:
-    """Open the camera named by a device URL.
-
-    ``usb://`` opens the first DAVIS346, ``usb://SERIAL`` the one with that serial number;
-    ``mock://?...`` a mocked camera once :mod:`evpr_dataset.mock` is imported (which
-    registers the scheme).  Keyword options go to :class:`Davis346` (``host_clock_us``,
-    ``queue_transfers``, ...) or to the scheme's opener (``backend`` for ``usb://``,
-    ``realtime`` for ``mock://``).
-    """
-    parsed = parse_device_url(url)
-    opener = _SCHEMES.get(parsed.scheme)
-    if opener is None:
-        hint = "; import evpr_dataset.mock to enable mock://" if parsed.scheme == "mock" else ""
-        raise DeviceUrlError(f"unknown device URL scheme {parsed.scheme!r} in {url!r}; known: "
-                             f"{', '.join(url_schemes())}{hint}")
-    return opener(parsed, dict(options))
-
-
-def _open_usb(url: DeviceUrl, options: dict[str, Any]) -> Davis346:
-    if url.options:
-        raise DeviceUrlError(f"usb:// URLs take no options, got {sorted(url.options)}; use "
-                             "usb:// or usb://SERIAL")
-    backend = options.pop("backend", None)
-    options.pop("realtime", None)
-    transport = UsbTransport.open(url.target or None, backend=backend)
-    return Davis346(transport, url=url.text, **options)
-
-
-register_url_scheme("usb", _open_usb)
-
-
 def with_config(config: DeviceConfig, **changes: Any) -> DeviceConfig:
     """Return a copy of ``config`` with fields changed (validated again)."""
     return replace(config, **changes)
 
 
-__all__ = [
-    "ClockAnchor", "Davis346", "DeviceBatch", "DeviceConfig", "DeviceInfo", "DeviceUrl",
-    "open_device", "parse_device_url", "register_url_scheme", "url_schemes", "with_config",
-]
+__all__ = ["ClockAnchor", "Davis346", "DeviceBatch", "DeviceConfig", "DeviceInfo", "with_config"]

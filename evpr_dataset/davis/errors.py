@@ -1,8 +1,11 @@
-"""Errors of the DAVIS346 driver: one class per thing that can go wrong, all ``DriverError``.
+"""Errors of the DAVIS346 driver: one class per thing that can go wrong.
 
-They are ``OSError`` subclasses (through :class:`~evpr_dataset.errors.DriverError`) and
-keep the ``errno`` of the USB error that caused them, but print only their message, which
-names the problem and the fix.
+Camera errors are ``OSError`` subclasses (through :class:`~evpr_dataset.errors.DriverError`)
+and keep the ``errno`` of the USB error that caused them, but print only their message,
+which names the problem and the fix.  Where Python has a standard ``OSError`` for the
+problem they are that too, so ``except PermissionError`` / ``TimeoutError`` /
+``ConnectionError`` catch them.  Bad arguments and settings are not camera errors: their
+classes are ``ValueError`` (and :class:`~evpr_dataset.errors.EvprError`) subclasses.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ class DeviceNotFoundError(CameraError):
     """No camera matches the request (none plugged in, or none with that serial)."""
 
 
-class DevicePermissionError(CameraError):
+class DevicePermissionError(CameraError, PermissionError):
     """The operating system refuses access to the camera (missing udev rule)."""
 
 
@@ -46,11 +49,11 @@ class DeviceBusyError(CameraError):
     """Another program has claimed the camera's interface."""
 
 
-class DeviceDisconnectedError(CameraError):
+class DeviceDisconnectedError(CameraError, ConnectionError):
     """The camera went away (cable pulled, power lost) while it was open."""
 
 
-class DeviceTimeoutError(CameraError):
+class DeviceTimeoutError(CameraError, TimeoutError):
     """A control request was not answered in time."""
 
 
@@ -79,8 +82,16 @@ class BiasError(EvprError, ValueError):
 
 
 class DeviceConfigError(EvprError, ValueError):
-    """A device setting (exposure, IMU range, ...) is out of range."""
+    """A device or capture setting (exposure, IMU range, read size, duration) is out of range."""
 
 
 class DeviceUrlError(EvprError, ValueError):
     """A device URL cannot be understood; the message shows the accepted forms."""
+
+
+class ProtocolError(EvprError, ValueError):
+    """Data the camera's wire formats cannot carry.
+
+    The encoder's input is unsorted, earlier than what was already encoded, outside the
+    sensor or of a kind the camera never sends, or a 0xC2 payload is not whole entries.
+    """

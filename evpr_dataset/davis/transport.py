@@ -38,7 +38,7 @@ from evpr_dataset.davis.errors import (
     DeviceTimeoutError,
     LibusbMissingError,
 )
-from evpr_dataset.davis.protocol import encode_registers
+from evpr_dataset.davis.words import encode_registers
 
 CONTROL_TIMEOUT_MS = 1000
 """libcaer waits forever on control transfers; a pulled cable should not hang us."""
@@ -46,27 +46,11 @@ CONTROL_TIMEOUT_MS = 1000
 _SPEEDS = {usb.util.SPEED_LOW: "low (1.5 Mb/s)", usb.util.SPEED_FULL: "full (12 Mb/s)",
            usb.util.SPEED_HIGH: "high (480 Mb/s)", usb.util.SPEED_SUPER: "super (5 Gb/s)"}
 
-_backend_override: Any = None
-
-
-def set_default_backend(backend: Any) -> None:
-    """Use ``backend`` wherever no backend is passed (None restores libusb).
-
-    This is how a whole program (the CLI under test, for example) is pointed at mocked
-    cameras without threading a backend through every call.
-    """
-    global _backend_override
-    _backend_override = backend
-
-
 def default_backend() -> Any:
     """Return the backend used when none is passed.
 
-    That is the override, else the system's libusb-1.0, else the one bundled in the
-    ``libusb-package`` wheel.
+    That is the system's libusb-1.0, else the one bundled in the ``libusb-package`` wheel.
     """
-    if _backend_override is not None:
-        return _backend_override
     backend = usb.backend.libusb1.get_backend()
     if backend is not None:
         return backend
@@ -196,7 +180,10 @@ def _find(backend: Any) -> list[Any]:
 
 
 def list_cameras(backend: Any = None) -> list[CameraInfo]:
-    """Every DAVIS camera on the bus, with serial numbers where they can be read."""
+    """Every DAVIS camera on the bus, with serial numbers where they can be read.
+
+    ``backend`` is the pyusb backend to search (None: :func:`default_backend`).
+    """
     return [_describe(dev) for dev in _find(backend or default_backend())]
 
 

@@ -29,7 +29,8 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.davis import constants as k
-from evpr_dataset.davis.protocol import Encoder, FrameToEncode, ImuEncoding, StreamLayout
+from evpr_dataset.davis.encoder import Encoder, FrameToEncode, ImuEncoding
+from evpr_dataset.davis.words import StreamLayout
 from evpr_dataset.events import empty_events
 from evpr_dataset.mock.registry import MockError
 from evpr_dataset.mock.stream_loop import LOOP_STEP_US, StreamLoop, render_loop

@@ -29,8 +29,9 @@ import time
 from typing import Any
 
 from evpr_dataset.davis import constants as k
-from evpr_dataset.davis.device import Davis346, DeviceUrl, register_url_scheme
+from evpr_dataset.davis.device import Davis346
 from evpr_dataset.davis.transport import UsbTransport
+from evpr_dataset.davis.urls import DeviceUrl, register_url_scheme
 from evpr_dataset.mock.backend import MockUsbBackend
 from evpr_dataset.mock.camera import Faults, MockCamera, MockClock, MockIdentity
 from evpr_dataset.mock.process import ProcessCamera, process_mode_available

@@ -1,14 +1,13 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
+from click.testing import CliRunner, Result
 
+from evpr_dataset.cli.devices import USB_BACKEND
 from evpr_dataset.cli.main import cli
-from evpr_dataset.davis import transport
 from evpr_dataset.davis.udev import RULE_NAME
 from evpr_dataset.mock import Faults, MockCamera, MockIdentity, MockUsbBackend, make_scene
 
@@ -19,43 +18,43 @@ def _cam(serial: str, **faults: bool) -> MockCamera:
 
 
 @pytest.fixture
-def usb_bus() -> Iterator[MockUsbBackend]:
-    backend = MockUsbBackend()
-    transport.set_default_backend(backend)
-    try:
-        yield backend
-    finally:
-        transport.set_default_backend(None)
+def usb_bus() -> MockUsbBackend:
+    return MockUsbBackend()
+
+
+def devices(bus: MockUsbBackend, *args: str) -> Result:
+    """Run `evpr-dataset devices` against a mocked USB bus."""
+    return CliRunner().invoke(cli, ["devices", *args], obj={USB_BACKEND: bus})
 
 
 def test_devices_lists_cameras(usb_bus: MockUsbBackend) -> None:
     usb_bus.add(_cam("00000391"))
     usb_bus.add(_cam("00000448"))
-    result = CliRunner().invoke(cli, ["devices"])
+    result = devices(usb_bus)
     assert result.exit_code == 0, result.output
     lines = result.output.splitlines()
     assert lines[0].startswith("usb://00000391") and "firmware 6" in lines[0]
     assert "bus 001 address 007" in lines[0] and "super" in lines[0]
     assert lines[1].startswith("usb://00000448")
-    data = json.loads(CliRunner().invoke(cli, ["devices", "--json"]).output)
+    data = json.loads(devices(usb_bus, "--json").output)
     assert [d["serial"] for d in data] == ["00000391", "00000448"]
     assert data[0]["url"] == "usb://00000391" and data[0]["accessible"] is True
 
 
 def test_devices_answers_permission_problems_with_the_udev_fix(usb_bus: MockUsbBackend) -> None:
     usb_bus.add(_cam("00000391", access_denied=True))
-    result = CliRunner().invoke(cli, ["devices"])
+    result = devices(usb_bus)
     assert result.exit_code == 0
     assert "cannot open: no permission" in result.output
     assert "sudo evpr-dataset setup-udev" in result.output
-    data = json.loads(CliRunner().invoke(cli, ["devices", "--json"]).output)
+    data = json.loads(devices(usb_bus, "--json").output)
     assert data[0]["accessible"] is False and "udev" in data[0]["problem"]
 
 
 def test_devices_with_no_camera(usb_bus: MockUsbBackend) -> None:
-    result = CliRunner().invoke(cli, ["devices"])
+    result = devices(usb_bus)
     assert result.exit_code == 0 and "no DAVIS camera found" in result.output
-    assert json.loads(CliRunner().invoke(cli, ["devices", "--json"]).output) == []
+    assert json.loads(devices(usb_bus, "--json").output) == []
 
 
 def test_setup_udev_prints_the_commands_without_root(monkeypatch: pytest.MonkeyPatch,

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -7,6 +8,8 @@ import pytest
 
 from evpr_dataset.davis import DeviceConfig, capture, load_preset
 from evpr_dataset.davis.capture import CAPTURE_METADATA, DEVICE_METADATA, CaptureStatus
+from evpr_dataset.davis.errors import DeviceConfigError, DeviceStateError
+from evpr_dataset.errors import EvprError
 from evpr_dataset.mock import Faults, MockCamera
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from tests.davis.mockutil import camera, device, scene
@@ -85,10 +88,22 @@ def test_stop_request_finishes_with_what_arrived(tmp_path: Path) -> None:
         assert r.summary().events == result.events
 
 
-def test_duration_must_be_positive(tmp_path: Path) -> None:
+@pytest.mark.parametrize("duration_s", [0, -1.0, math.nan, math.inf])
+def test_duration_must_be_positive(tmp_path: Path, duration_s: float) -> None:
     with device() as cam, RecordingWriter(tmp_path / "x.mcap") as rec, \
-            pytest.raises(ValueError, match="must be positive"):
-        capture(cam, rec, duration_s=0)
+            pytest.raises(DeviceConfigError, match="must be positive") as err:
+        capture(cam, rec, duration_s=duration_s)
+    # A bad argument: the project's error, and a ValueError, not a camera (OS) error.
+    assert isinstance(err.value, EvprError) and isinstance(err.value, ValueError)
+    assert not isinstance(err.value, OSError)
+
+
+def test_a_camera_without_clock_anchor_is_refused(tmp_path: Path) -> None:
+    with device() as cam, RecordingWriter(tmp_path / "x.mcap") as rec:
+        cam.start()
+        cam.anchor = None  # started, but with no anchor the times would be meaningless
+        with pytest.raises(DeviceStateError, match="clock anchor"):
+            capture(cam, rec, duration_s=1.0)
 
 
 class _SlowHostClock:

@@ -17,11 +17,12 @@ from evpr_dataset.davis import (
 from evpr_dataset.davis import constants as k
 from evpr_dataset.davis.device import Davis346, DeviceBatch
 from evpr_dataset.davis.errors import DeviceStateError, DeviceUrlError
-from evpr_dataset.davis.protocol import decode_registers
+from evpr_dataset.davis.transport import UsbTransport
+from evpr_dataset.davis.words import decode_registers
 from evpr_dataset.events import EVENT_DTYPE, join_events
 from evpr_dataset.mock import Faults, MockCamera, ReplayScene, SyntheticScene
 from evpr_dataset.samples import IMU_DTYPE, SensorChunk
-from tests.davis.mockutil import HOST_T0_US, FakeHostClock, camera, device
+from tests.davis.mockutil import HOST_T0_US, FakeHostClock, backend, camera, device
 
 M = k.Module
 
@@ -129,6 +130,16 @@ def test_bad_settings_are_refused_with_their_range() -> None:
         DeviceConfig(exposure_us=0)
     with pytest.raises(DeviceConfigError, match="gyro_full_scale = 4"):
         DeviceConfig(gyro_full_scale=4)
+
+
+@pytest.mark.parametrize(("option", "value"), [("transfer_bytes", 1000),
+                                               ("queue_transfers", 0)])
+def test_bad_read_settings_are_configuration_errors(option: str, value: int) -> None:
+    transport = UsbTransport.open(backend=backend(camera()))
+    with pytest.raises(DeviceConfigError, match=f"{option} = {value}") as err:
+        Davis346(transport, **{option: value})
+    assert isinstance(err.value, ValueError) and not isinstance(err.value, OSError)
+    assert transport.closed  # the camera is released, not left claimed
 
 
 def test_start_follows_the_documented_order() -> None:

@@ -9,16 +9,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from evpr_dataset.davis.protocol import (
-    Decoded,
-    Decoder,
-    Encoder,
-    FrameToEncode,
-    ImuEncoding,
-    StreamLayout,
-    decode_registers,
-    encode_registers,
-)
+from evpr_dataset.davis.decoder import Decoded, Decoder
+from evpr_dataset.davis.encoder import Encoder, FrameToEncode, ImuEncoding
+from evpr_dataset.davis.errors import ProtocolError
+from evpr_dataset.davis.words import StreamLayout, decode_registers, encode_registers
+from evpr_dataset.errors import EvprError
 from evpr_dataset.events import EVENT_DTYPE, EventArray, join_events
 from evpr_dataset.samples import IMU_DTYPE, SPECIAL_DTYPE, SpecialKind
 
@@ -252,7 +247,7 @@ def test_registers_payload_round_trip() -> None:
     payload = encode_registers(entries)
     assert payload[:6] == bytes([0, 2, 0, 0, 0, 1])
     assert decode_registers(payload) == entries
-    with pytest.raises(ValueError, match="6-byte entries"):
+    with pytest.raises(ProtocolError, match="6-byte entries"):
         decode_registers(payload[:5])
 
 
@@ -290,16 +285,28 @@ def test_frames_round_trip_in_every_orientation(orientation: int) -> None:
 def test_encoder_refuses_out_of_order_and_outside_data() -> None:
     enc = Encoder()
     enc.encode(_events(10, 0, span=1000))
-    with pytest.raises(ValueError, match="already encoded"):
+    with pytest.raises(ProtocolError, match="already encoded"):
         enc.encode(_events(10, 1, span=10))
     bad = _events(3, 2)
     bad["x"][1] = 400
-    with pytest.raises(ValueError, match="outside"):
+    with pytest.raises(ProtocolError, match="outside"):
         Encoder().encode(bad)
     sp = np.zeros(1, dtype=SPECIAL_DTYPE)
     sp["kind"] = SpecialKind.TIMESTAMP_RESET
-    with pytest.raises(ValueError, match="cannot be encoded"):
+    with pytest.raises(ProtocolError, match="cannot be encoded"):
         Encoder().encode(special=sp)
+    unsorted = _events(3, 3)[::-1].copy()
+    with pytest.raises(ProtocolError, match="sorted"):
+        Encoder().encode(unsorted)
+    flat = FrameToEncode(np.zeros(10, dtype=np.uint16), 0, 0, 1, 2)
+    with pytest.raises(ProtocolError, match="2-D"):
+        Encoder().encode(frames=[flat])
+
+
+def test_protocol_errors_are_the_projects_value_errors() -> None:
+    # Bad input, not a camera problem: never an OSError, always catchable as EvprError.
+    assert issubclass(ProtocolError, EvprError) and issubclass(ProtocolError, ValueError)
+    assert not issubclass(ProtocolError, OSError)
 
 
 def test_long_gaps_and_idle_wraps() -> None:

@@ -8,6 +8,7 @@ import usb.core
 
 from evpr_dataset.davis import transport
 from evpr_dataset.davis.errors import (
+    CameraError,
     DeviceBusyError,
     DeviceDisconnectedError,
     DeviceIOError,
@@ -102,16 +103,27 @@ def test_data_reads_map_timeouts_and_disconnects() -> None:
     t.close()
 
 
-@pytest.mark.parametrize(("code", "cls"), [
-    (errno.EACCES, DevicePermissionError), (errno.ENODEV, DeviceDisconnectedError),
-    (errno.EBUSY, DeviceBusyError), (errno.EPIPE, DeviceStallError),
-    (errno.ETIMEDOUT, DeviceTimeoutError), (errno.EIO, DeviceIOError),
+@pytest.mark.parametrize(("code", "cls", "standard"), [
+    (errno.EACCES, DevicePermissionError, PermissionError),
+    (errno.ENODEV, DeviceDisconnectedError, ConnectionError),
+    (errno.EBUSY, DeviceBusyError, OSError), (errno.EPIPE, DeviceStallError, OSError),
+    (errno.ETIMEDOUT, DeviceTimeoutError, TimeoutError), (errno.EIO, DeviceIOError, OSError),
 ])
-def test_every_usb_error_maps_to_its_class(code: int, cls: type[Exception]) -> None:
+def test_every_usb_error_maps_to_its_class(code: int, cls: type[Exception],
+                                           standard: type[OSError]) -> None:
     err = usb_error(usb.core.USBError("libusb text", -1, code), "doing something")
     assert isinstance(err, cls) and isinstance(err, OSError)
+    # Where Python has a standard error for the problem, the camera's error is one too.
+    assert isinstance(err, standard) and isinstance(err, CameraError)
     assert err.errno == code
     assert "doing something" in str(err) and "libusb text" in str(err)
+
+
+def test_standard_errors_catch_the_cameras() -> None:
+    with pytest.raises(PermissionError, match="udev"):
+        UsbTransport.open(backend=backend(camera(faults=Faults(access_denied=True))))
+    with pytest.raises(ConnectionError, match="disconnected"):
+        raise usb_error(usb.core.USBError("gone", -4, errno.ENODEV), "reading")
 
 
 def test_missing_libusb_says_how_to_get_it(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -123,11 +135,11 @@ def test_missing_libusb_says_how_to_get_it(monkeypatch: pytest.MonkeyPatch) -> N
         transport.default_backend()
 
 
-def test_default_backend_override() -> None:
-    be = backend(camera(serial="00000007"))
-    transport.set_default_backend(be)
-    try:
-        assert [c.serial for c in list_cameras()] == ["00000007"]
-    finally:
-        transport.set_default_backend(None)
-    assert transport.default_backend() is not be
+def test_each_call_searches_the_backend_it_is_given() -> None:
+    # No process-wide default backend: two buses in one process never see each other.
+    a, b = backend(camera(serial="00000007")), backend(camera(serial="00000008"))
+    assert [c.serial for c in list_cameras(a)] == ["00000007"]
+    with UsbTransport.open(backend=b) as t:
+        assert t.info.serial == "00000008"
+    assert [c.serial for c in list_cameras(a)] == ["00000007"]
+    assert not hasattr(transport, "set_default_backend")

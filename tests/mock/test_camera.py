@@ -6,7 +6,7 @@ import usb.core
 import usb.util
 
 from evpr_dataset.davis import constants as k
-from evpr_dataset.davis.protocol import Decoder
+from evpr_dataset.davis.decoder import Decoder
 from evpr_dataset.mock import (
     Faults,
     ManualClock,

@@ -13,8 +13,9 @@ import usb.core
 
 from evpr_dataset.davis import DeviceConfig, capture, open_device
 from evpr_dataset.davis import constants as k
+from evpr_dataset.davis.decoder import Decoder
 from evpr_dataset.davis.errors import CameraError
-from evpr_dataset.davis.protocol import RESET_WORD, Decoder
+from evpr_dataset.davis.words import RESET_WORD
 from evpr_dataset.mock import (
     Faults,
     MockCamera,

@@ -5,7 +5,8 @@ codes, with sources), :mod:`~evpr_dataset.davis.biases` (encodings, the chip's b
 YAML presets), the pure word stream: :mod:`~evpr_dataset.davis.words` (what decoder and
 encoder share), :mod:`~evpr_dataset.davis.decoder` and :mod:`~evpr_dataset.davis.encoder`
 (the mock uses only the encoder), :mod:`~evpr_dataset.davis.transport` (the only ``usb``
-importer), :mod:`~evpr_dataset.davis.device` (:class:`Davis346`),
+importer), :mod:`~evpr_dataset.davis.config` (what the camera is, how it is set up),
+:mod:`~evpr_dataset.davis.device` (:class:`Davis346`),
 :mod:`~evpr_dataset.davis.urls` (device URLs and their schemes) and
 :mod:`~evpr_dataset.davis.capture` (recording a camera into a writer)::
 
@@ -29,8 +30,9 @@ from evpr_dataset.davis.biases import (
     load_preset,
 )
 from evpr_dataset.davis.capture import CaptureResult, CaptureStatus, RecordingSink, capture
+from evpr_dataset.davis.config import ClockAnchor, DeviceConfig, DeviceInfo
 from evpr_dataset.davis.decoder import Decoder, DecoderStats
-from evpr_dataset.davis.device import ClockAnchor, Davis346, DeviceBatch, DeviceConfig, DeviceInfo
+from evpr_dataset.davis.device import Davis346, DeviceBatch
 from evpr_dataset.davis.encoder import Encoder
 from evpr_dataset.davis.errors import (
     BiasError,

@@ -28,6 +28,11 @@ masked to 10 bits and wider ones counted; flipped IMU axes saturate instead of
 overflowing; a repeated IMU end emits nothing; frames with missing samples are dropped;
 IMU data before a scale byte is dropped; a column word with no row since the last reset is
 dropped.  All are counted in :class:`DecoderStats`.
+
+Long because the decoder is one state machine over one stream: the vectorised DVS and
+timestamp pass and the word-by-word APS frame, IMU sample and special-event assembly
+share its timeline, counters and per-call output, and they dispatch to each other on the
+hot path without indirection.
 """
 
 from __future__ import annotations

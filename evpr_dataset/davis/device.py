@@ -25,8 +25,8 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
@@ -35,6 +35,13 @@ import numpy.typing as npt
 
 from evpr_dataset.davis import constants as k
 from evpr_dataset.davis.biases import BiasSet
+from evpr_dataset.davis.config import (
+    ClockAnchor,
+    DeviceConfig,
+    DeviceInfo,
+    bias_registers,
+    fpga_registers,
+)
 from evpr_dataset.davis.decoder import ApsFrame, Decoded, Decoder, DecoderStats
 from evpr_dataset.davis.errors import (
     CameraError,
@@ -45,8 +52,7 @@ from evpr_dataset.davis.errors import (
     UnsupportedDeviceError,
 )
 from evpr_dataset.davis.transport import UsbTransport
-from evpr_dataset.davis.words import StreamLayout
-from evpr_dataset.events import EventArray, SensorSize, empty_events, join_events
+from evpr_dataset.events import EventArray, empty_events, join_events
 from evpr_dataset.samples import Frame, empty_imu, empty_special
 
 M = k.Module
@@ -67,138 +73,6 @@ DECODE_WAIT_S = 0.010
 def _host_clock_us() -> int:
     return time.time_ns() // 1000
 
-
-# --- what the camera is ------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class DeviceInfo:
-    """Identity and capabilities read from the camera when it is opened."""
-
-    serial: str
-    product_id: int
-    firmware_version: int
-    logic_version: int
-    logic_patch: int
-    chip_id: int
-    is_master: bool
-    logic_clock_mhz: int
-    adc_clock_mhz: int
-    usb_clock_mhz: int
-    clock_deviation: int
-    dvs_columns: int
-    dvs_rows: int
-    dvs_orientation: int
-    aps_columns: int
-    aps_rows: int
-    aps_orientation: int
-    color_filter: int
-    has_global_shutter: bool
-    imu_type: int
-    imu_orientation: int
-    features: Mapping[str, bool] = field(default_factory=dict)
-    usb_speed: str = "unknown"
-    bus: int | None = None
-    address: int | None = None
-
-    @property
-    def chip_name(self) -> str:
-        """e.g. ``DAVIS346B``."""
-        return k.CHIP_NAMES.get(self.chip_id, f"unknown chip {self.chip_id}")
-
-    @property
-    def layout(self) -> StreamLayout:
-        """What the decoder needs."""
-        return StreamLayout(self.dvs_columns, self.dvs_rows, self.dvs_orientation,
-                            self.aps_columns, self.aps_rows, self.aps_orientation,
-                            self.imu_type, self.imu_orientation)
-
-    @property
-    def sensor_size(self) -> SensorSize:
-        """Output ``(width, height)``: 346 x 260 for a DAVIS346."""
-        return self.layout.sensor_size
-
-    def clock_mhz(self, which: str) -> float:
-        """Actual clock in MHz: the register value times the deviation factor (§2.4)."""
-        base = {"logic": self.logic_clock_mhz, "adc": self.adc_clock_mhz,
-                "usb": self.usb_clock_mhz}[which]
-        return base * self.clock_deviation / 1000.0
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-compatible form."""
-        d = asdict(self)
-        d["features"] = dict(self.features)
-        d.update(chip_name=self.chip_name, product_id=f"0x{self.product_id:04X}",
-                 color=k.COLOR_FILTERS.get(self.color_filter, str(self.color_filter)),
-                 imu=k.IMU_TYPES.get(self.imu_type, str(self.imu_type)),
-                 sensor_size=list(self.sensor_size))
-        return d
-
-
-@dataclass(frozen=True)
-class DeviceConfig:
-    """How to set the camera up.  Defaults are libcaer's (reference §3), except where noted.
-
-    Ranges are checked here, with a message naming the value, its unit and the range.
-    """
-
-    biases: BiasSet = field(default_factory=BiasSet.defaults)
-    dvs: bool = True
-    aps: bool = True
-    imu: bool = True
-    external_input: bool = True
-    exposure_us: int = 4000
-    frame_interval_us: int = 40_000
-    global_shutter: bool = True
-    accel_full_scale: int = 1
-    gyro_full_scale: int = 1
-    imu_low_pass: int = 1
-    imu_rate_divider: int = 0
-    background_activity_filter: bool = True
-    background_activity_us: int = 2000
-    refractory_filter: bool = False
-    refractory_us: int = 250
-    early_packet_delay_us: int = 1000
-
-    def __post_init__(self) -> None:
-        checks = (
-            ("exposure_us", self.exposure_us, 1, 4_194_303, "µs"),
-            ("frame_interval_us", self.frame_interval_us, 0, 8_388_607, "µs"),
-            ("accel_full_scale", self.accel_full_scale, 0, 3, "(0..3 = ±2/4/8/16 g)"),
-            ("gyro_full_scale", self.gyro_full_scale, 0, 3, "(0..3 = ±250/500/1000/2000 °/s)"),
-            ("imu_low_pass", self.imu_low_pass, 0, 6, "(DLPF setting)"),
-            ("imu_rate_divider", self.imu_rate_divider, 0, 255, ""),
-            ("background_activity_us", self.background_activity_us, 250, 4095 * 250, "µs"),
-            ("refractory_us", self.refractory_us, 250, 4095 * 250, "µs"),
-            ("early_packet_delay_us", self.early_packet_delay_us, 125, 8_000_000, "µs"),
-        )
-        for name, value, lo, hi, unit in checks:
-            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-                raise DeviceConfigError(
-                    f"{name} = {value!r} {unit} is out of range; use {lo}..{hi}")
-        if not isinstance(self.biases, BiasSet):
-            raise DeviceConfigError("DeviceConfig.biases must be a BiasSet (see load_preset)")
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-compatible form, biases as preset keys."""
-        d = {f: getattr(self, f) for f in self.__dataclass_fields__ if f != "biases"}
-        d["biases"] = self.biases.to_mapping()
-        d["bias_preset"] = self.biases.name
-        d["bias_source"] = self.biases.source
-        return d
-
-
-@dataclass(frozen=True)
-class ClockAnchor:
-    """Device time 0 on the host clock (µs since the Unix epoch)."""
-
-    host_time_us: int
-    uncertainty_us: int
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-compatible form."""
-        return {"device_zero_unix_us": self.host_time_us, "uncertainty_us": self.uncertainty_us,
-                "method": "host clock read around the timestamp-reset request (midpoint)"}
 
 
 @dataclass(frozen=True)
@@ -435,79 +309,6 @@ class Davis346:
         if self._closed:
             raise DeviceStateError("the camera is closed; open it again")
 
-    def bias_registers(self, biases: BiasSet) -> list[tuple[int, int, int]]:
-        """Return the (module, param, value) entries of a bias set, in libcaer's order."""
-        return [(M.BIAS, addr, value) for addr, value in biases.registers()]
-
-    def fpga_registers(self, config: DeviceConfig) -> list[tuple[int, int, int]]:
-        """Return the (module, param, value) entries of the FPGA set-up (reference §3)."""
-        info = self.info
-        adc = info.clock_mhz("adc")
-        logic = info.clock_mhz("logic")
-        usbc = info.clock_mhz("usb")
-        f = info.features
-        out: list[tuple[int, int, int]] = [
-            (M.MUX, k.Mux.TIMESTAMP_RESET, 0),
-            (M.MUX, k.Mux.DROP_EXTINPUT_ON_TRANSFER_STALL, 1),
-            (M.MUX, k.Mux.DROP_DVS_ON_TRANSFER_STALL, 1),
-            (M.DVS, k.Dvs.WAIT_ON_TRANSFER_STALL, 0),
-            (M.DVS, k.Dvs.EXTERNAL_AER_CONTROL, 0),
-        ]
-        width, height = info.sensor_size
-        if f.get("pixel_filter"):
-            for n in range(8):  # in user coordinates: a value equal to the size disables
-                out += [(M.DVS, k.Dvs.FILTER_PIXEL_0_ROW + 2 * n, height),
-                        (M.DVS, k.Dvs.FILTER_PIXEL_0_ROW + 2 * n + 1, width)]
-        if f.get("background_activity_filter"):
-            out += [
-                (M.DVS, k.Dvs.FILTER_BACKGROUND_ACTIVITY, int(config.background_activity_filter)),
-                (M.DVS, k.Dvs.FILTER_BACKGROUND_ACTIVITY_TIME,
-                 round(config.background_activity_us / 250)),
-                (M.DVS, k.Dvs.FILTER_REFRACTORY_PERIOD, int(config.refractory_filter)),
-                (M.DVS, k.Dvs.FILTER_REFRACTORY_PERIOD_TIME, round(config.refractory_us / 250)),
-            ]
-        if f.get("roi_filter"):
-            out += [(M.DVS, k.Dvs.FILTER_ROI_START_COLUMN, 0),
-                    (M.DVS, k.Dvs.FILTER_ROI_START_ROW, 0),
-                    (M.DVS, k.Dvs.FILTER_ROI_END_COLUMN, width - 1),
-                    (M.DVS, k.Dvs.FILTER_ROI_END_ROW, height - 1)]
-        if f.get("skip_filter"):
-            out += [(M.DVS, k.Dvs.FILTER_SKIP_EVENTS, 0),
-                    (M.DVS, k.Dvs.FILTER_SKIP_EVENTS_EVERY, 5)]
-        if f.get("polarity_filter"):
-            out += [(M.DVS, p, 0) for p in (61, 62, 63)]
-        aps_w, aps_h = info.layout.aps_size
-        gs = int(config.global_shutter and info.has_global_shutter)
-        out += [
-            (M.APS, k.Aps.WAIT_ON_TRANSFER_STALL, 1),
-            (M.APS, k.Aps.GLOBAL_SHUTTER, gs),
-            (M.BIAS, k.Chip.GLOBAL_SHUTTER, gs),
-            (M.APS, k.Aps.START_COLUMN_0, 0), (M.APS, k.Aps.START_ROW_0, 0),
-            (M.APS, k.Aps.END_COLUMN_0, aps_w - 1), (M.APS, k.Aps.END_ROW_0, aps_h - 1),
-            (M.APS, k.Aps.EXPOSURE, round(config.exposure_us * adc)),
-            (M.APS, k.Aps.FRAME_INTERVAL, round(config.frame_interval_us * adc)),
-            (M.IMU, k.Imu.SAMPLE_RATE_DIVIDER, config.imu_rate_divider),
-            (M.IMU, k.Imu.ACCEL_DLPF, config.imu_low_pass),
-            (M.IMU, k.Imu.ACCEL_FULL_SCALE, config.accel_full_scale),
-        ]
-        if info.imu_type == 2:
-            out.append((M.IMU, k.Imu.GYRO_DLPF, config.imu_low_pass))
-        out += [
-            (M.IMU, k.Imu.GYRO_FULL_SCALE, config.gyro_full_scale),
-            (M.EXTINPUT, k.ExtInput.DETECT_RISING_EDGES, 0),
-            (M.EXTINPUT, k.ExtInput.DETECT_FALLING_EDGES, 0),
-            (M.EXTINPUT, k.ExtInput.DETECT_PULSES, 1),
-            (M.EXTINPUT, k.ExtInput.DETECT_PULSE_POLARITY, 1),
-            (M.EXTINPUT, k.ExtInput.DETECT_PULSE_LENGTH, round(10 * logic)),
-        ]
-        if f.get("ext_input_generator"):
-            out += [(M.EXTINPUT, k.ExtInput.RUN_GENERATOR, 0), (M.EXTINPUT, 12, 1),
-                    (M.EXTINPUT, 13, round(10 * logic)), (M.EXTINPUT, 14, round(5 * logic)),
-                    (M.EXTINPUT, 15, 0), (M.EXTINPUT, 16, 0)]
-        out.append((M.USB, k.UsbParam.EARLY_PACKET_DELAY,
-                    round(config.early_packet_delay_us * usbc)))
-        return out
-
     def configure(self, config: DeviceConfig | None = None, *, verify: bool = True) -> None:
         """Send biases (one 0xC2), chip configuration and FPGA settings (reference §2.5).
 
@@ -519,12 +320,12 @@ class Davis346:
             raise DeviceStateError("configure() while the camera streams; call stop() first")
         config = config or DeviceConfig()
         t = self.transport
-        t.write_registers(self.bias_registers(config.biases))
+        t.write_registers(bias_registers(config.biases))
         t.write_registers([(M.BIAS, param, value) for param, value in k.CHIP_CONFIG_DEFAULTS])
-        t.write_registers(self.fpga_registers(config))
+        t.write_registers(fpga_registers(self.info, config))
         if verify:
             wrong = []
-            for module, param, value in self.bias_registers(config.biases):
+            for module, param, value in bias_registers(config.biases):
                 got = t.read_register(module, param)
                 if got != value:
                     wrong.append(f"{param}: wrote 0x{value:04X}, read 0x{got:04X}")
@@ -936,9 +737,6 @@ def _merge(parts: list[Decoded]) -> Decoded:
     )
 
 
-def with_config(config: DeviceConfig, **changes: Any) -> DeviceConfig:
-    """Return a copy of ``config`` with fields changed (validated again)."""
-    return replace(config, **changes)
 
 
-__all__ = ["ClockAnchor", "Davis346", "DeviceBatch", "DeviceConfig", "DeviceInfo", "with_config"]
+__all__ = ["Davis346", "DeviceBatch"]

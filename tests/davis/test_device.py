@@ -136,8 +136,9 @@ def test_bad_settings_are_refused_with_their_range() -> None:
                                                ("queue_transfers", 0)])
 def test_bad_read_settings_are_configuration_errors(option: str, value: int) -> None:
     transport = UsbTransport.open(backend=backend(camera()))
+    options: dict[str, Any] = {option: value}
     with pytest.raises(DeviceConfigError, match=f"{option} = {value}") as err:
-        Davis346(transport, **{option: value})
+        Davis346(transport, **options)
     assert isinstance(err.value, ValueError) and not isinstance(err.value, OSError)
     assert transport.closed  # the camera is released, not left claimed
 

@@ -22,7 +22,7 @@ from evpr_dataset.davis import (
     load_preset,
     open_device,
 )
-from evpr_dataset.davis.device import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
+from evpr_dataset.davis.config import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
 from evpr_dataset.recording import RecordingWriter, recording_is_finished
 

@@ -13,7 +13,7 @@ import copy
 from dataclasses import dataclass
 
 from evpr_dataset.davis import constants as k
-from evpr_dataset.davis.protocol import ImuEncoding
+from evpr_dataset.davis.encoder import ImuEncoding
 
 
 @dataclass(frozen=True)

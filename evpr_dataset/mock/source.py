@@ -19,7 +19,8 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.davis import constants as k
-from evpr_dataset.davis.protocol import Encoder, FrameToEncode, StreamLayout
+from evpr_dataset.davis.encoder import Encoder, FrameToEncode
+from evpr_dataset.davis.words import StreamLayout
 from evpr_dataset.events import empty_events
 from evpr_dataset.mock.clock import DeviceClock
 from evpr_dataset.mock.faults import FaultTable

@@ -18,8 +18,9 @@ import usb.core
 from evpr_dataset.davis import CaptureResult, DeviceConfig, capture, open_device
 from evpr_dataset.davis import constants as k
 from evpr_dataset.davis.capture import CAPTURE_METADATA, DEVICE_METADATA
+from evpr_dataset.davis.decoder import Decoder
 from evpr_dataset.davis.errors import CameraError
-from evpr_dataset.davis.protocol import RESET_WORD, Decoder
+from evpr_dataset.davis.words import RESET_WORD
 from evpr_dataset.events import EventArray
 from evpr_dataset.mock import (
     Faults,

@@ -75,6 +75,7 @@ class Catalog:
     title: str
     licence: str
     sensor_size: tuple[int, int]
+    color_filter: str | None
     base_url: str
     url_suffix: str
     offset_tables: dict[str, str]
@@ -152,6 +153,7 @@ def parse_catalog(raw: Any, source: str) -> Catalog:
             title=str(raw.get("title", raw["name"])),
             licence=str(raw.get("licence", "")),
             sensor_size=(int(raw["sensor_size"][0]), int(raw["sensor_size"][1])),
+            color_filter=None if raw.get("color_filter") is None else str(raw["color_filter"]),
             base_url=str(raw.get("base_url", "")),
             url_suffix=str(raw.get("url_suffix", "")),
             offset_tables={str(k): str(v) for k, v in raw["offset_tables"].items()},

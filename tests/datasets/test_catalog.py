@@ -18,6 +18,7 @@ def test_packaged_brisbane_catalog() -> None:
     assert list(cat.traverses) == ["sunset1", "sunset2", "daytime", "morning", "sunrise",
                                    "night"]
     assert cat.sensor_size == (346, 260)
+    assert cat.color_filter == "RGBG"
     assert cat.default_offset_table == "ensemble-event-vpr"
     s1 = cat.traverse("sunset1")
     assert s1.bag.name == "dvs_vpr_2020-04-21-17-03-03.bag"

@@ -57,7 +57,8 @@ class ImportReport:
     streams, groups), with message or row counts, so that nothing is left out silently.
     ``signal_samples`` counts vehicle-signal samples over all ``/vehicle/...`` channels,
     ``gps_fixes`` the fixes on ``/gps/fix`` and ``camera_info`` the calibrations on
-    ``/dvs/camera_info``.
+    ``/dvs/camera_info``.  ``dropped`` counts what the import's quirk options removed
+    (``events_before_min_time``, ``frames_early_stamp``, ``frames_other_shape``).
     """
 
     source: str
@@ -77,6 +78,7 @@ class ImportReport:
     max_backstep_us: int = 0
     skipped: dict[str, int] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    dropped: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready view (the ``import --json`` object)."""

@@ -204,6 +204,11 @@ def _open_error(source: Path, exc: BaseException) -> ImporterError:
     )
 
 
+EARLY_STAMP_S = 100
+"""Frames stamped before this ROS time (s) carry the camera's clock before it was
+synchronised to the host (seen in Brisbane-Event-VPR's bags); ``frame_quirks="drop"``
+drops them."""
+
 _READ_ERRORS = (AnyReaderError, Ros1ReaderError, Ros2ReaderError, SerdeError, struct.error,
                 EOFError, ValueError, KeyError, OSError, AssertionError)
 
@@ -217,6 +222,7 @@ def import_bag(
     imu_axes: str = "as-is", unsorted: str = "error",
     sort_window_us: int = DEFAULT_SORT_WINDOW_US, fast_path: bool = True,
     compression: str = "zstd", overwrite: bool = False, show_progress: bool = False,
+    min_event_time_us: int | None = None, frame_quirks: str = "keep",
 ) -> ImportReport:
     """Import a ROS 1 bag or a rosbag2 folder into the recording ``target``.
 
@@ -249,6 +255,12 @@ def import_bag(
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` if it exists.
         show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
+        min_event_time_us: drop (and count) the events stamped before this ROS time, µs
+            since the epoch: a camera not yet synchronised to the host stamps them near 0.
+        frame_quirks: ``"keep"`` writes every frame as stamped; ``"drop"`` drops (and
+            counts) frames whose ``header.stamp.secs`` is below :data:`EARLY_STAMP_S` (the
+            camera's clock before synchronisation) and frames whose size differs from
+            the sensor's.
 
     Raises:
         ImporterError: unreadable or truncated bag, no event topic, mixed sensor sizes,
@@ -259,6 +271,8 @@ def import_bag(
     policy = check_policy(unsorted)
     if imu_axes not in IMU_AXES:
         raise ImporterError(f"imu_axes={imu_axes!r} is unknown; use 'as-is' or 'rpg'")
+    if frame_quirks not in ("keep", "drop"):
+        raise ImporterError(f"frame_quirks={frame_quirks!r} is unknown; use 'keep' or 'drop'")
     if not src.exists():
         raise ImporterError(f"{src} does not exist")
     if src.is_file() and src.suffix == ".bag":  # what rosbags reads as ROS 1
@@ -287,6 +301,7 @@ def import_bag(
             camera_info_topic=camera_info_topic, gps_topic=gps_topic, images=images,
             imu=imu, gps=gps, signals=signals, sensor_size=sensor_size, imu_axes=imu_axes,
             policy=policy, sort_window_us=sort_window_us, fast_path=fast_path,
+            min_event_time_us=min_event_time_us, drop_odd_frames=frame_quirks == "drop",
         ).run(overwrite=overwrite, show_progress=show_progress, compression=compression)
     finally:
         reader.close()
@@ -301,6 +316,7 @@ class _BagImport:
         camera_info_topic: str | None, gps_topic: str | None, images: bool, imu: bool,
         gps: bool, signals: bool, sensor_size: SensorSize | None, imu_axes: str,
         policy: Literal["error", "sort"], sort_window_us: int, fast_path: bool,
+        min_event_time_us: int | None = None, drop_odd_frames: bool = False,
     ) -> None:
         self.reader = reader
         self.src = src
@@ -326,7 +342,12 @@ class _BagImport:
             "imu": imu, "gps": gps, "signals": signals, "imu_axes": imu_axes, "unsorted": policy,
             "sort_window_us": sort_window_us, "fast_path": fast_path,
             "sensor_size": list(sensor_size) if sensor_size else None,
+            "min_event_time_us": min_event_time_us,
+            "frame_quirks": "drop" if drop_odd_frames else "keep",
         }
+        self.min_event_time_us = min_event_time_us
+        self.drop_odd_frames = drop_odd_frames
+        self.dropped: dict[str, int] = {}
         self.notes: list[str] = []
         self.first: int | None = None
         self.last: int | None = None
@@ -425,12 +446,21 @@ class _BagImport:
             # Sorted ROS 1 events go to the recording's stored form without an event array.
             width, height, t, data = words
             self._check_size(width, height, where, t_ns)
+            if t.size and self.min_event_time_us is not None and t[0] < self.min_event_time_us:
+                keep = t >= self.min_event_time_us
+                self._count_dropped("events_before_min_time", int(t.size - keep.sum()))
+                t, data = t[keep], data[keep]
             if t.size:
                 self.orderer.check(t, where)
                 self._guarded(where, lambda w: w.write_event_words(t, data), t)
             return
         width, height, events = self._decode_events(conn, raw)
         self._check_size(width, height, where, t_ns)
+        if self.min_event_time_us is not None and events.size:
+            keep = events["t"] >= self.min_event_time_us
+            if not keep.all():
+                self._count_dropped("events_before_min_time", int(events.size - keep.sum()))
+                events = events[keep]
         if events.size:
             self._write_events(self.orderer.push(events, where), where)
 
@@ -457,9 +487,20 @@ class _BagImport:
             raise ImporterError(f"{self.src}, {where}: {exc}") from None
         self.first, self.last = time_range(self.first, self.last, t[[0, -1]])
 
+    def _count_dropped(self, what: str, n: int) -> None:
+        if n:
+            self.dropped[what] = self.dropped.get(what, 0) + n
+
     def _frame(self, t_us: int, image: tuple[str, npt.NDArray[Any]], exposure: Any) -> None:
         assert self.writer is not None
         enc, img = image
+        if self.drop_odd_frames:
+            if t_us < EARLY_STAMP_S * 1_000_000:
+                self._count_dropped("frames_early_stamp", 1)
+                return
+            if img.shape[:2] != (self.size[1], self.size[0]):
+                self._count_dropped("frames_other_shape", 1)
+                return
         start, end = (t_us, t_us) if exposure is None else exposure
         self.writer.write_frame(img, t_us=t_us, exposure_start_us=start, exposure_end_us=end,
                                 encoding=enc)
@@ -604,7 +645,7 @@ class _BagImport:
                 "gps_fixes": report.gps_fixes, "signal_samples": report.signal_samples,
                 "camera_info": report.camera_info, "reordered_events": report.reordered_events,
                 "max_backstep_us": report.max_backstep_us, "skipped": report.skipped,
-                "notes": list(report.notes),
+                "notes": list(report.notes), "dropped": report.dropped,
             })
         return report
 
@@ -726,7 +767,7 @@ class _BagImport:
             start_us=self.first, end_us=self.last,
             reordered_events=self.orderer.reordered,
             max_backstep_us=self.orderer.max_backstep_us, skipped=skipped,
-            notes=tuple(notes),
+            notes=tuple(notes), dropped=dict(self.dropped),
         )
 
 

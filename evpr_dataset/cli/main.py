@@ -48,6 +48,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "evpr_dataset.cli.exporting:export_group",
         "Export to E2VID, HDF5, PNG frames, rosbag2.",
     ),
+    "dataset": (
+        "evpr_dataset.cli.dataset:dataset_group",
+        "Published datasets: fetch and prepare Brisbane-Event-VPR.",
+    ),
     "demo": (
         "evpr_dataset.cli.demo:demo",
         "The whole pipeline on two simulated traverses.",

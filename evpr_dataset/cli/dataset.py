@@ -1,0 +1,15 @@
+"""``evpr-dataset dataset``: published datasets (prepare them for the benchmark)."""
+
+from __future__ import annotations
+
+import click
+
+from evpr_dataset.cli.dataset_prepare import prepare
+
+
+@click.group("dataset")
+def dataset_group() -> None:
+    """Published datasets: prepare Brisbane-Event-VPR for the benchmark."""
+
+
+dataset_group.add_command(prepare)

@@ -9,7 +9,7 @@ from evpr_dataset.cli.dataset_prepare import prepare
 
 @click.group("dataset")
 def dataset_group() -> None:
-    """Published datasets: prepare Brisbane-Event-VPR for the benchmark."""
+    """Fetch and prepare published datasets (Brisbane-Event-VPR) for the benchmark."""
 
 
 dataset_group.add_command(prepare)

@@ -29,7 +29,7 @@ def _summary(report: PrepareReport) -> str:
             + (f" ({', '.join(f'{k} {v}' for k, v in dropped.items())} dropped)"
                if dropped else "")
             + f"; {steps['gps']['fixes_kept']} GPS fixes")
-    for key, rec in report.ground_truth.items():
+    for rec in report.ground_truth.values():
         lines.append(f"  {rec['path']}: {rec['places']} places")
     return "\n".join(lines)
 

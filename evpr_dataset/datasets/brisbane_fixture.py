@@ -130,7 +130,7 @@ class Fixture:
     traverses: dict[str, FixtureTraverse] = field(default_factory=dict)
 
     def catalog(self) -> Catalog:
-        """The fixture's catalog, loaded."""
+        """Load the fixture's catalog."""
         return load_catalog(self.catalog_path)
 
 
@@ -167,8 +167,8 @@ def _dm(value: float, width: int, signs: str) -> tuple[str, str]:
 
 def nmea_lines(utc_s: int, lat: float | None, lon: float | None, speed_mps: float,
                extra: bool) -> list[str]:
-    """The lines a consumer dash camera logs in one second (RMC, GGA, maybe GSV/VTG/GSA)."""
-    when = _dt.datetime.fromtimestamp(utc_s, _dt.timezone.utc)
+    """Return the lines a dash camera logs in one second (RMC, GGA, maybe GSV/VTG/GSA)."""
+    when = _dt.datetime.fromtimestamp(utc_s, _dt.UTC)
     hms, dmy = when.strftime("%H%M%S") + ".000", when.strftime("%d%m%y")
     if lat is None or lon is None:
         rmc = f"GPRMC,{hms},V,,,,,,,{dmy},,,N"
@@ -218,7 +218,7 @@ def _header(store: Any, t_us: int, seq: int, frame_id: str = "DAVIS-fixture") ->
 
 def event_array_bytes(store: Any, events: EventArray, seq: int,
                       width: int = 346, height: int = 260) -> bytes:
-    """A serialised ``dvs_msgs/EventArray``: rosbags serialises the header, numpy the events.
+    """Serialise a ``dvs_msgs/EventArray``: rosbags the header, numpy the events.
 
     One Python object per event would make the bags slow to write; the events' ROS 1
     layout is fixed (``x, y`` uint16, ``ts`` sec and nsec uint32, ``polarity`` uint8).
@@ -270,7 +270,7 @@ def _camera_info_bytes(store: Any, t_us: int, seq: int) -> bytes:
 
 
 def read_real_events(path: str | os.PathLike[str]) -> EventArray:
-    """The events of a real rpg_dvs_ros bag (``dvs_msgs/EventArray`` on ``/dvs/events``)."""
+    """Read the events of a real rpg_dvs_ros bag (its ``dvs_msgs/EventArray`` messages)."""
     from rosbags.highlevel import AnyReader
 
     from evpr_dataset.importers.bag_messages import parse_ros1_event_array
@@ -373,18 +373,20 @@ def _write_bag(path: Path, store: Any, events: EventArray, early: EventArray,
     records.sort(key=lambda r: (r[0], r[1]))
     with staged_path(path, error=FixtureError) as tmp, Writer(tmp) as bag:
         conns = [bag.add_connection(topic, msgtype, typestore=store) for topic, msgtype in (
-            ("/dvs/events", "dvs_msgs/msg/EventArray"), ("/dvs/image_raw", "sensor_msgs/msg/Image"),
-            ("/dvs/imu", "sensor_msgs/msg/Imu"), ("/dvs/camera_info", "sensor_msgs/msg/CameraInfo"))]
+            ("/dvs/events", "dvs_msgs/msg/EventArray"),
+            ("/dvs/image_raw", "sensor_msgs/msg/Image"),
+            ("/dvs/imu", "sensor_msgs/msg/Imu"),
+            ("/dvs/camera_info", "sensor_msgs/msg/CameraInfo"))]
         for t_ns, c, payload in records:
             bag.write(conns[c], t_ns, payload)
 
 
 def _write_nmea(path: Path, traverse: Any, t0_us: int, video_s: float, end_us: int,
                 rng: np.random.Generator) -> int:
-    """The GPS log from the video's start to the bag's end; returns the fixes with a position."""
-    n = int((end_us / 1e6 - video_s)) + 1
+    """Write the GPS log from the video's start to the bag's end; return its fixes."""
+    n = int(end_us / 1e6 - video_s) + 1
     t_bag = video_s + np.arange(n)
-    t_sim = np.clip(np.round((t_bag * 1e6 - t0_us)).astype(np.int64), 0, None)
+    t_sim = np.clip(np.round(t_bag * 1e6 - t0_us).astype(np.int64), 0, None)
     pos = traverse.position_at(t_sim)
     noise = rng.normal(scale=0.8, size=(2, n))
     lat, lon = _to_lat_lon(pos.x_m + noise[0], pos.y_m + noise[1])
@@ -467,6 +469,7 @@ def build_fixture(
         traverses: build only these (default all six); the catalog lists all six.
 
     Returns the :class:`Fixture`; its ``catalog.json`` is ``directory/catalog.json``.
+
     """
     from evpr_dataset.sim import make_route
 

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from evpr_dataset.atomic import atomic_write_text
+from evpr_dataset.atomic import atomic_write_text, write_problem
 from evpr_dataset.cleaning import CleanOptions, clean_recording
 from evpr_dataset.datasets.catalog import Catalog, TraverseEntry, load_catalog
 from evpr_dataset.errors import EvprError
@@ -102,7 +102,7 @@ class PrepareReport:
     wall_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON document."""
+        """Return the JSON document."""
         return {"format": REPORT_FORMAT, "format_version": REPORT_VERSION,
                 "dataset": self.dataset, "catalog": self.catalog,
                 "offset_table": self.offset_table,
@@ -136,7 +136,7 @@ def _stat(path: Path) -> dict[str, Any]:
 
 
 def _bag_span_us(bag: Path) -> tuple[int, int]:
-    """The bag's receive-time span from its index (no message is read)."""
+    """Return the bag's receive-time span from its index (no message is read)."""
     from rosbags.rosbag1 import Reader
 
     try:
@@ -164,7 +164,7 @@ class _Inputs:
     bag_span_us: tuple[int, int]
 
     def identity(self, settings: dict[str, Any]) -> dict[str, Any]:
-        """What must be unchanged for a prepared traverse to be skipped."""
+        """Return what must be unchanged for a prepared traverse to be skipped."""
         return {"bag": _stat(self.bag), "nmea": _stat(self.nmea),
                 "hot_pixels": _stat(self.hot_pixels), "settings": settings}
 
@@ -340,6 +340,20 @@ def prepare_dataset(
                 "settings; pass --overwrite to prepare it again")
         else:
             todo.append(n)
+    try:
+        _run(report, inputs, todo, data, cat, table, progress)
+        report.offsets_s = {n: cat.traverse(n).offset_s(table) for n in report.traverses}
+        report.wall_s = time.monotonic() - started
+        _write_report(report)
+    except OSError as exc:  # a folder that cannot be written, a full disk
+        raise PrepareError(write_problem(exc.filename or report.path, exc)) from None
+    return report
+
+
+def _run(report: PrepareReport, inputs: dict[str, _Inputs], todo: list[str], data: Path,
+         cat: Catalog, table: str, progress: bool | None) -> None:
+    """Prepare the traverses in ``todo``, then every ground truth that changed."""
+    prep = report.path.parent
     (prep / "gt").mkdir(parents=True, exist_ok=True)
     work = prep / ".work"
     shutil.rmtree(work, ignore_errors=True)  # what an interrupted run left
@@ -348,7 +362,7 @@ def prepare_dataset(
         for n in todo:
             report.traverses.pop(n, None)
             report.traverses[n] = _prepare_traverse(inputs[n], prep / f"{n}.mcap", work,
-                                                    settings, progress)
+                                                    report.settings, progress)
             _write_report(report)  # after each traverse, so a later failure keeps it
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -360,10 +374,6 @@ def prepare_dataset(
                               or key not in report.ground_truth
                               or not (data / report.ground_truth[key]["path"]).is_file()):
                 report.ground_truth[key] = _ground_truth(data, cat, cat.reference, q, table)
-    report.offsets_s = {n: cat.traverse(n).offset_s(table) for n in done}
-    report.wall_s = time.monotonic() - started
-    _write_report(report)
-    return report
 
 
 def _write_report(report: PrepareReport) -> None:

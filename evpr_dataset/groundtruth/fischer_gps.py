@@ -94,7 +94,7 @@ class FischerFixes:
         return int(self.t_s.size)
 
     def event_times_us(self, video_beginning_s: float) -> npt.NDArray[np.int64]:
-        """The fixes' times on the bag's clock, µs: ``t_s + video_beginning``."""
+        """Return the fixes' times on the bag's clock, µs: ``t_s + video_beginning``."""
         base = round(video_beginning_s * 1e6)
         return self.t_s * np.int64(1_000_000) + np.int64(base)
 
@@ -208,7 +208,7 @@ def fischer_ground_truth(
     query_offset_s: float, reference_identity: RecordingIdentity | None = None,
     query_identity: RecordingIdentity | None = None, params: dict[str, Any] | None = None,
 ) -> GroundTruth:
-    """The ground truth of one (reference, query) pair by the published rules.
+    """Build the ground truth of one (reference, query) pair by the published rules.
 
     ``*_offset_s`` are the traverses' ``video_beginning`` (Unix s on the bag's clock).
     Place ``i`` is query fix ``i`` and its matched reference fix, at their bag times.

@@ -250,7 +250,7 @@ def test_the_ground_truth_adds_video_beginning(tmp_path: Path) -> None:
 def test_a_log_without_fixes_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "empty.nmea"
     path.write_text(_sentence("GPGSV,1,1,01,02,15,123,40") + "\n")
-    with pytest.raises(AnnotationError, match="empty.nmea"):
+    with pytest.raises(AnnotationError, match=r"empty\.nmea"):
         read_fischer_gps(path)
     with pytest.raises(AnnotationError, match="does not exist"):
         read_fischer_gps(tmp_path / "missing.nmea")

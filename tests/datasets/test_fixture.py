@@ -93,7 +93,7 @@ def test_event_messages_decode_alike_by_numpy_and_by_rosbags(brisbane_fixture: F
         conn = next(c for c in reader.connections if c.topic == "/dvs/events")
         messages = reader.messages(connections=[conn])
         for k, (_c, _t, raw) in enumerate(messages):
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg: Any = reader.deserialize(raw, conn.msgtype)
             ours = parse_ros1_event_array(raw)[2]
             assert (msg.width, msg.height) == (346, 260)
             assert [e.x for e in msg.events] == ours["x"].tolist()
@@ -131,7 +131,8 @@ def test_nmea_logs_follow_the_route_from_the_video_start(brisbane_fixture: Fixtu
         t = fixes.event_times_us(fx.video_beginning_s)
         assert t[0] == round(fx.video_beginning_s * 1e6)
         assert fx.start_us <= t[0] and t[-1] <= fx.end_us
-        assert np.all(np.abs(fixes.lat + 27.47) < 0.01) and np.all(np.abs(fixes.lon - 153.03) < 0.01)
+        assert np.all(np.abs(fixes.lat + 27.47) < 0.01)
+        assert np.all(np.abs(fixes.lon - 153.03) < 0.01)
 
 
 def test_the_real_bag_is_spliced_into_daytime_when_shared_is_there(

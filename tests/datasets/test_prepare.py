@@ -230,3 +230,29 @@ def test_an_offset_table_not_in_the_catalog(brisbane_fixture: Fixture,
              data, "mine", "ensemble-event-vpr")
     _refused(_run(data, "--catalog", brisbane_fixture.catalog_path, "--offsets",
                   "sparse-event-vpr", "--traverse", "night"), data, "night")
+
+
+
+def test_a_folder_that_cannot_be_written(brisbane_fixture: Fixture, tmp_path: Path) -> None:
+    from tests.folders import unwritable_folder
+
+    with unwritable_folder(tmp_path) as locked:
+        locked.chmod(0o700)
+        link_fixture(brisbane_fixture, locked)
+        locked.chmod(0o500)
+        result = _run(locked, "--catalog", brisbane_fixture.catalog_path,
+                      "--traverse", "morning")
+        assert result.exit_code == 1, result.output
+        assert result.output.startswith("error: cannot write") and "Permission" in result.output
+        assert len(result.output.strip().splitlines()) == 1
+
+
+def test_an_output_folder_that_is_a_file(brisbane_fixture: Fixture, tmp_path: Path) -> None:
+    data = link_fixture(brisbane_fixture, tmp_path / "data")
+    (data / "prepared").write_text("not a folder")
+    result = _run(data, "--catalog", brisbane_fixture.catalog_path, "--traverse", "morning")
+    assert result.exit_code == 1, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: cannot write")
+    assert "is a file, not a folder" in lines[0]
+    assert (data / "prepared").read_text() == "not a folder"

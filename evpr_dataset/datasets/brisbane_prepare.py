@@ -34,9 +34,9 @@ Output layout (a contract the ``fischer2020`` evaluation reads)::
     DIR/prepared/prepare_report.json           inputs (md5, size), steps, counts, offsets
 
 Every file appears complete or not at all (staged and renamed).  A traverse whose inputs
-(name, size, modification time), offset and settings match the report is skipped, so an
+(name, size, modification time) and settings match the report is skipped, so an
 interrupted run resumes; an output that exists for other inputs is kept unless
-``overwrite``.
+``overwrite``.  The offset table changes only the ground truth, which is then redone.
 """
 
 from __future__ import annotations
@@ -203,7 +203,7 @@ def _load_report(path: Path) -> dict[str, Any]:
 
 def _prepare_traverse(inp: _Inputs, out: Path, work: Path, settings: dict[str, Any],
                       progress: bool | None) -> dict[str, Any]:
-    """Import and clean one traverse into ``out`` (appears only when complete)."""
+    """Import and clean one traverse into ``out`` (in the work folder); return its record."""
     from evpr_dataset.importers import import_bag
 
     imported = work / f"{inp.entry.name}.imported.mcap"
@@ -361,9 +361,14 @@ def _run(report: PrepareReport, inputs: dict[str, _Inputs], todo: list[str], dat
     try:
         for n in todo:
             report.traverses.pop(n, None)
-            report.traverses[n] = _prepare_traverse(inputs[n], prep / f"{n}.mcap", work,
-                                                    report.settings, progress)
-            _write_report(report)  # after each traverse, so a later failure keeps it
+            new, out = work / f"{n}.mcap", prep / f"{n}.mcap"
+            report.traverses[n] = _prepare_traverse(inputs[n], new, work, report.settings,
+                                                    progress)
+            # The report lists the traverse before its recording takes its place: a run
+            # killed in between finds the recording missing and prepares it again.
+            out.unlink(missing_ok=True)
+            _write_report(report)
+            os.replace(new, out)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     done = report.traverses

@@ -54,8 +54,20 @@ import numpy.typing as npt
 
 from evpr_dataset.atomic import atomic_write_text, staged_path
 from evpr_dataset.datasets.catalog import Catalog, load_catalog
+from evpr_dataset.datasets.fixture_io import (
+    camera_info_bytes,
+    event_array_bytes,
+    image_bytes,
+    imu_bytes,
+    nmea_lines,
+    nmea_sentence,
+    ros1_store,
+)
 from evpr_dataset.errors import EvprError
 from evpr_dataset.events import EVENT_DTYPE, EventArray
+
+__all__ = ["Fixture", "FixtureError", "FixtureTraverse", "bag_start_s", "build_fixture",
+           "nmea_lines", "nmea_sentence", "read_real_events", "write_fixture_catalog"]
 
 CONDITIONS = {"sunset1": "sunset", "sunset2": "sunset", "daytime": "day",
               "morning": "morning", "sunrise": "sunrise", "night": "night"}
@@ -87,10 +99,6 @@ DROPOUT_FIXES = (7, 9)
 """``[start, end)`` fix indices logged with empty positions (a short GPS dropout)."""
 _BRISBANE = _dt.timezone(_dt.timedelta(hours=10))
 _EARTH_R = 6_371_008.8
-_EVENT_MSG = "uint16 x\nuint16 y\ntime ts\nbool polarity\n"
-_EVENT_ARRAY_MSG = "std_msgs/Header header\nuint32 height\nuint32 width\ndvs_msgs/Event[] events\n"
-_ROS1_EVENT = np.dtype([("x", "<u2"), ("y", "<u2"), ("sec", "<u4"), ("nsec", "<u4"),
-                        ("p", "u1")])
 
 
 class FixtureError(EvprError):
@@ -148,46 +156,6 @@ def bag_start_s(bag_name: str) -> int:
     return calendar.timegm(stamp.replace(tzinfo=_BRISBANE).utctimetuple())
 
 
-# -- NMEA -------------------------------------------------------------------------------------
-
-def nmea_sentence(body: str) -> str:
-    """``$body*CS`` with its XOR checksum."""
-    check = functools.reduce(lambda a, c: a ^ ord(c), body, 0)
-    return f"${body}*{check:02X}"
-
-
-def _dm(value: float, width: int, signs: str) -> tuple[str, str]:
-    v = abs(value)
-    deg = int(v)
-    minutes = round((v - deg) * 60, 4)
-    if minutes >= 60:
-        deg, minutes = deg + 1, 0.0
-    return f"{deg:0{width}d}{minutes:07.4f}", signs[0] if value >= 0 else signs[1]
-
-
-def nmea_lines(utc_s: int, lat: float | None, lon: float | None, speed_mps: float,
-               extra: bool) -> list[str]:
-    """Return the lines a dash camera logs in one second (RMC, GGA, maybe GSV/VTG/GSA)."""
-    when = _dt.datetime.fromtimestamp(utc_s, _dt.UTC)
-    hms, dmy = when.strftime("%H%M%S") + ".000", when.strftime("%d%m%y")
-    if lat is None or lon is None:
-        rmc = f"GPRMC,{hms},V,,,,,,,{dmy},,,N"
-        gga = f"GPGGA,{hms},,,,,0,00,99.9,,M,,M,,"
-    else:
-        la, ns = _dm(lat, 2, "NS")
-        lo, ew = _dm(lon, 3, "EW")
-        knots = speed_mps / (1852.0 / 3600.0)
-        rmc = f"GPRMC,{hms},A,{la},{ns},{lo},{ew},{knots:.2f},0.00,{dmy},,,A"
-        gga = f"GPGGA,{hms},{la},{ns},{lo},{ew},1,09,0.9,25.0,M,39.5,M,,"
-    out = [nmea_sentence(rmc), nmea_sentence(gga)]
-    if extra:
-        out += [nmea_sentence("GPGSA,A,3,02,05,06,12,18,21,24,,,,,,1.6,0.9,1.3"),
-                nmea_sentence("GPGSV,2,1,08,02,15,123,40,05,45,347,45,06,58,198,38,12,39,002,45"),
-                nmea_sentence(f"GPVTG,0.00,T,,M,{speed_mps / 0.514444:.2f},N,"
-                              f"{speed_mps * 3.6:.2f},K,A")]
-    return out
-
-
 def _to_lat_lon(x_m: npt.NDArray[np.float64], y_m: npt.NDArray[np.float64]
                 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Route metres -> degrees around Brisbane (turned so both coordinates change)."""
@@ -197,76 +165,6 @@ def _to_lat_lon(x_m: npt.NDArray[np.float64], y_m: npt.NDArray[np.float64]
     lat = ORIGIN_LAT + np.degrees(north / _EARTH_R)
     lon = ORIGIN_LON + np.degrees(east / (_EARTH_R * np.cos(np.radians(ORIGIN_LAT))))
     return lat, lon
-
-
-# -- ROS 1 messages ---------------------------------------------------------------------------
-
-def _store() -> Any:
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS1_NOETIC)
-    store.register({**get_types_from_msg(_EVENT_MSG, "dvs_msgs/msg/Event"),
-                    **get_types_from_msg(_EVENT_ARRAY_MSG, "dvs_msgs/msg/EventArray")})
-    return store
-
-
-def _header(store: Any, t_us: int, seq: int, frame_id: str = "DAVIS-fixture") -> Any:
-    stamp = store.types["builtin_interfaces/msg/Time"](
-        sec=t_us // 1_000_000, nanosec=(t_us % 1_000_000) * 1000)
-    return store.types["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id=frame_id)
-
-
-def event_array_bytes(store: Any, events: EventArray, seq: int,
-                      width: int = 346, height: int = 260) -> bytes:
-    """Serialise a ``dvs_msgs/EventArray``: rosbags the header, numpy the events.
-
-    One Python object per event would make the bags slow to write; the events' ROS 1
-    layout is fixed (``x, y`` uint16, ``ts`` sec and nsec uint32, ``polarity`` uint8).
-    """
-    t0 = int(events["t"][0]) if events.size else 0
-    msg = store.types["dvs_msgs/msg/EventArray"](
-        header=_header(store, t0, seq), height=height, width=width, events=[])
-    head = bytes(store.serialize_ros1(msg, "dvs_msgs/msg/EventArray"))[:-4]
-    rec = np.empty(events.size, dtype=_ROS1_EVENT)
-    t = events["t"].astype(np.int64)
-    rec["x"], rec["y"], rec["p"] = events["x"], events["y"], events["p"]
-    rec["sec"], rec["nsec"] = t // 1_000_000, (t % 1_000_000) * 1000
-    return head + np.uint32(events.size).tobytes() + rec.tobytes()
-
-
-def _image_bytes(store: Any, t_us: int, img: npt.NDArray[np.uint8], seq: int) -> bytes:
-    height, width = img.shape[:2]
-    msg = store.types["sensor_msgs/msg/Image"](
-        header=_header(store, t_us, seq), height=height, width=width, encoding="bgr8",
-        is_bigendian=0, step=width * 3, data=np.ascontiguousarray(img).ravel())
-    return bytes(store.serialize_ros1(msg, "sensor_msgs/msg/Image"))
-
-
-def _imu_bytes(store: Any, sample: np.void, seq: int) -> bytes:
-    vec = store.types["geometry_msgs/msg/Vector3"]
-    msg = store.types["sensor_msgs/msg/Imu"](
-        header=_header(store, int(sample["t"]), seq),
-        orientation=store.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-        orientation_covariance=np.zeros(9),
-        angular_velocity=vec(x=float(sample["gx"]), y=float(sample["gy"]),
-                             z=float(sample["gz"])),
-        angular_velocity_covariance=np.zeros(9),
-        linear_acceleration=vec(x=float(sample["ax"]), y=float(sample["ay"]),
-                                z=float(sample["az"])),
-        linear_acceleration_covariance=np.zeros(9))
-    return bytes(store.serialize_ros1(msg, "sensor_msgs/msg/Imu"))
-
-
-def _camera_info_bytes(store: Any, t_us: int, seq: int) -> bytes:
-    roi = store.types["sensor_msgs/msg/RegionOfInterest"](
-        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-    f = 250.0
-    msg = store.types["sensor_msgs/msg/CameraInfo"](
-        header=_header(store, t_us, seq), height=260, width=346, distortion_model="plumb_bob",
-        D=np.zeros(5), K=np.array([f, 0, 173.0, 0, f, 130.0, 0, 0, 1.0]), R=np.eye(3).ravel(),
-        P=np.array([f, 0, 173.0, 0, 0, f, 130.0, 0, 0, 0, 1.0, 0]), binning_x=0,
-        binning_y=0, roi=roi)
-    return bytes(store.serialize_ros1(msg, "sensor_msgs/msg/CameraInfo"))
 
 
 def read_real_events(path: str | os.PathLike[str]) -> EventArray:
@@ -366,10 +264,10 @@ def _write_bag(path: Path, store: Any, events: EventArray, early: EventArray,
             records.append(((int(part["t"][-1]) + 800) * 1000, 0,
                             event_array_bytes(store, part, len(records))))
     for k, (recv, stamp, img) in enumerate(frames):
-        records.append((recv * 1000 + 300_000, 1, _image_bytes(store, stamp, img, k)))
-        records.append((recv * 1000 + 310_000, 3, _camera_info_bytes(store, recv, k)))
+        records.append((recv * 1000 + 300_000, 1, image_bytes(store, stamp, img, k)))
+        records.append((recv * 1000 + 310_000, 3, camera_info_bytes(store, recv, k)))
     for k, sample in enumerate(imu):
-        records.append((int(sample["t"]) * 1000 + 150_000, 2, _imu_bytes(store, sample, k)))
+        records.append((int(sample["t"]) * 1000 + 150_000, 2, imu_bytes(store, sample, k)))
     records.sort(key=lambda r: (r[0], r[1]))
     with staged_path(path, error=FixtureError) as tmp, Writer(tmp) as bag:
         conns = [bag.add_connection(topic, msgtype, typestore=store) for topic, msgtype in (
@@ -482,7 +380,7 @@ def build_fixture(
     for name in names:
         published.traverse(name)
     route = make_route(max(120.0, seconds * 9.0), seed=seed)
-    store = _store()
+    store = ros1_store()
     real = None if real_bag is None else read_real_events(real_bag)
     built = {name: _traverse(out, name, published.traverses[name], route, store,
                              seconds=seconds, seed=seed, threshold=threshold,

@@ -33,6 +33,8 @@ Output layout (a contract the ``fischer2020`` evaluation reads)::
     DIR/prepared/gt/<reference>__<query>.csv   GroundTruth CSV (method gps), one a pair
     DIR/prepared/prepare_report.json           inputs (md5, size), steps, counts, offsets
 
+(:func:`pair_ground_truth` adds ``gt/<reference>__<query>.csv`` for other pairs.)
+
 Every file appears complete or not at all (staged and renamed).  A traverse whose inputs
 (name, size, modification time) and settings match the report is skipped, so an
 interrupted run resumes; an output that exists for other inputs is kept unless
@@ -321,11 +323,14 @@ def prepare_dataset(
     prep = prepared_dir(data)
     report_path = prep / "prepare_report.json"
     old = _load_report(report_path)
+    old_gt = dict(old.get("ground_truth", {}))
+    if old_gt and old.get("offset_table") != table:
+        # Another offset table moves every place: the old tables go and are redone.
+        for rec in old_gt.values():
+            (data / str(rec.get("path", ""))).unlink(missing_ok=True)
+        old_gt = {}
     report = PrepareReport(report_path, cat.name, cat.source, table, cat.offset_tables[table],
-                           settings, dict(old.get("traverses", {})),
-                           # Another offset table moves every place: its tables are redone.
-                           dict(old.get("ground_truth", {}))
-                           if old.get("offset_table") == table else {})
+                           settings, dict(old.get("traverses", {})), old_gt)
     todo = []
     for n, inp in inputs.items():
         out = prep / f"{n}.mcap"
@@ -383,3 +388,44 @@ def _run(report: PrepareReport, inputs: dict[str, _Inputs], todo: list[str], dat
 
 def _write_report(report: PrepareReport) -> None:
     atomic_write_text(report.path, json.dumps(report.to_dict(), indent=1) + "\n")
+
+
+def pair_ground_truth(
+    data_dir: str | os.PathLike[str], catalog: Catalog | str | os.PathLike[str],
+    reference: str, query: str, *, offset_table: str | None = None,
+) -> Path:
+    """Build the ground truth of any prepared (reference, query) pair; return its path.
+
+    :func:`prepare_dataset` builds the catalog's reference against each query; this
+    builds another pair of prepared traverses (the public notebook's sunset2 reference
+    against the sunset1 query, say) by the same rules, at
+    ``DIR/prepared/gt/<reference>__<query>.csv``, and lists it in the report, so that a
+    later preparation with another offset table removes it with the others.
+
+    Raises :class:`PrepareError` when a traverse is not prepared, or was prepared with
+    another offset table (run ``dataset prepare`` with ``--offsets`` first).
+    """
+    cat = catalog if isinstance(catalog, Catalog) else load_catalog(catalog)
+    table = cat.offset_table(offset_table)
+    data = Path(data_dir)
+    path = prepared_dir(data) / "prepare_report.json"
+    doc = _load_report(path)
+    for name in (reference, query):
+        cat.traverse(name)
+        if name not in doc.get("traverses", {}) or not (
+                prepared_dir(data) / f"{name}.mcap").is_file():
+            raise PrepareError(f"{name} is not prepared in {prepared_dir(data)}; run "
+                               f"`evpr-dataset dataset prepare {cat.name} {data}` first")
+    if doc.get("offset_table") != table:
+        raise PrepareError(
+            f"{prepared_dir(data)} was prepared with the offset table "
+            f"{doc.get('offset_table')!r}, not {table!r}; run `evpr-dataset dataset prepare "
+            f"{cat.name} {data} --offsets {table}` first")
+    try:
+        rec = _ground_truth(data, cat, reference, query, table)
+        doc.setdefault("ground_truth", {})[f"{reference}__{query}"] = rec
+        atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
+    except OSError as exc:
+        raise PrepareError(write_problem(exc.filename or path, exc)) from None
+    return data / rec["path"]
+

@@ -18,7 +18,11 @@ from evpr_dataset.datasets.brisbane_fixture import (
     Fixture,
     nmea_lines,
 )
-from evpr_dataset.datasets.brisbane_prepare import prepare_dataset
+from evpr_dataset.datasets.brisbane_prepare import (
+    PrepareError,
+    pair_ground_truth,
+    prepare_dataset,
+)
 from evpr_dataset.groundtruth.fischer_gps import fischer_ground_truth, read_fischer_gps
 from evpr_dataset.groundtruth.table import read_ground_truth
 from evpr_dataset.recording import RecordingReader
@@ -173,6 +177,10 @@ def test_the_other_offset_table_moves_the_ground_truth(prepared: Path,
     data = link_fixture(brisbane_fixture, tmp_path / "data")
     base = prepare_dataset(data, str(catalog), ["sunset1", "sunrise"])
     gt0 = read_ground_truth(data / base.ground_truth["sunset1__sunrise"]["path"])
+    other = pair_ground_truth(data, str(catalog), "sunrise", "sunset1")
+    assert other == data / "prepared" / "gt" / "sunrise__sunset1.csv"
+    assert read_ground_truth(other).reference is not None
+    assert read_ground_truth(other).reference.name == "sunrise.mcap"  # type: ignore[union-attr]
     result = _run(data, "--catalog", catalog, "--traverse", "sunset1", "--traverse",
                   "sunrise", "--offsets", "sparse-event-vpr")
     assert result.exit_code == 0, result.output
@@ -182,6 +190,13 @@ def test_the_other_offset_table_moves_the_ground_truth(prepared: Path,
     report = json.loads((data / "prepared" / "prepare_report.json").read_text())
     assert report["offset_table"] == "sparse-event-vpr" and report["skipped"] == [
         "sunset1", "sunrise"]
+    assert not other.exists()  # made with the other table's offsets
+    with pytest.raises(PrepareError, match="--offsets ensemble-event-vpr"):
+        pair_ground_truth(data, str(catalog), "sunrise", "sunset1",
+                          offset_table="ensemble-event-vpr")
+    with pytest.raises(PrepareError, match="morning is not prepared"):
+        pair_ground_truth(data, str(catalog), "sunset1", "morning",
+                          offset_table="sparse-event-vpr")
 
 
 # -- bad input: one line, exit 1, nothing written ---------------------------------------------

@@ -169,10 +169,10 @@ def pair_specs(n_pairs: int, places: int, spacing_m: float, seed: int = 0) -> li
 
 
 def write_traverse(spec: TraverseSpec, path: Path, *, progress: bool) -> dict[str, Any]:
-    """Simulate ``spec``, write its events to a recording and clean it into ``path``."""
+    """Simulate ``spec``, write its events and APS frames to a recording, clean it into ``path``."""
     scene = TraverseScene(spec.traverse())
     raw = path.with_suffix(".raw.mcap")
-    events = 0
+    events = frames = 0
     duration_s = scene.duration_us / 1e6
     with Progress(f"simulating {path.name}", total=round(duration_s, 1), unit="s",
                   enabled=progress) as bar, \
@@ -182,17 +182,23 @@ def write_traverse(spec: TraverseSpec, path: Path, *, progress: bool) -> dict[st
             ev["t"] += T0_US
             rec.write_events(ev)
             events += ev.size
+            for f in chunk.frames:  # the APS member: the frames the simulated camera took
+                rec.write_frame(dataclasses.replace(
+                    f, t_us=f.t_us + T0_US, exposure_start_us=f.exposure_start_us + T0_US,
+                    exposure_end_us=f.exposure_end_us + T0_US))
+                frames += 1
             bar.update_to(round(chunk.end_us / 1e6, 1))
     cleaned = clean_recording(raw, path, CleanOptions(), overwrite=True, progress=progress)
     raw.unlink()
     kept = int(cleaned.summary()["events_out"])
-    return {"duration_s": duration_s, "events": events, "events_kept": kept,
+    return {"duration_s": duration_s, "events": events, "events_kept": kept, "frames": frames,
             "event_rate_hz": events / duration_s if duration_s else 0.0}
 
 
 def _stamp(spec: PairSpec, work: Path) -> tuple[Path, dict[str, Any]]:
     """The pair's stamp file and the identity a reusable stamp must carry."""
-    ident = {"pair": dataclasses.asdict(spec), "t0_us": T0_US, "margin_m": MARGIN_M}
+    ident = {"pair": dataclasses.asdict(spec), "t0_us": T0_US, "margin_m": MARGIN_M,
+             "aps_frames": True}
     return work / f"{spec.name}.json", ident
 
 
@@ -298,6 +304,7 @@ def eval_config(pairs: Sequence[tuple[PairSpec, Mapping[str, Any]]], work: Path,
         "windows": "paper", **model,
         "ensembles": ["mean", "majority_vote"],
         "approximate": {"query_window": WINDOWS[0]},
+        "aps_frames": True,
         "model_ensembles": ([{"name": f"model_based_{w}", "window": w, "models": members}
                              for w in WINDOWS] if len(members) > 1 else []),
         "cache_dir": str(work / "cache"),
@@ -422,6 +429,11 @@ def pair_figures(pair: PairResult, approx: Sequence[MethodResult],
     hits = np.stack([correct(pair.method(w), pair.gt) for w in WINDOWS])  # queries with gt
     all_miss = int((~hits.any(axis=0)).sum())
     model_based = [m for m in pair.methods if m.kind == "model_ensemble"]
+    aps = pair.method("aps_frames").score if "aps_frames" in pair.names else None
+    with_aps = (pair.method("ensemble_mean_with_aps").score
+                if "ensemble_mean_with_aps" in pair.names else None)
+    # The best member once the APS frames are a member too, chosen after the fact.
+    best_with_aps = None if aps is None else max(aps, ens.improvement.best_individual)
     return {
         "pair": pair.pair.name, "places": pair.n_places, "windows": windows,
         "ensemble_mean": ens.score,
@@ -453,6 +465,15 @@ def pair_figures(pair: PairResult, approx: Sequence[MethodResult],
             m.params["window"]: None if m.improvement is None else m.improvement.mean_individual
             for m in model_based},
         "model_based_vs_mean": {m.params["window"]: m.vs_mean_ensemble for m in model_based},
+        "aps_frames": aps,
+        "ensemble_mean_with_aps": with_aps,
+        "best_member_with_aps": best_with_aps,
+        "with_aps_over_best_member": (None if with_aps is None or best_with_aps is None
+                                      else relative_improvement(with_aps, best_with_aps)),
+        "with_aps_over_held_out": (None if with_aps is None or held_out is None
+                                   else relative_improvement(with_aps, windows[held_out])),
+        "with_aps_vs_mean": (None if with_aps is None
+                             else relative_improvement(with_aps, ens.score)),
         "queries": int(hits.shape[1]),
         "all_windows_miss": all_miss,
         "all_windows_right": int(hits.all(axis=0).sum()),
@@ -488,6 +509,20 @@ def study_table(per_pair: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     rows.append(_row("majority voting vs mean ensemble", PAPER["majority_vs_mean"],
                      "mean ensemble", [p["majority_vs_mean"] for p in per_pair],
                      [p["majority_vote"] for p in per_pair], ens))
+    if all(p.get("ensemble_mean_with_aps") is not None for p in per_pair):
+        aps_ens = [p["ensemble_mean_with_aps"] for p in per_pair]
+        rows.append(_row("mean ensemble + APS frames vs best member (post hoc)", None,
+                         "best of the nine windows and the APS frames, same pair",
+                         [p["with_aps_over_best_member"] for p in per_pair],
+                         aps_ens, [p["best_member_with_aps"] for p in per_pair]))
+        rows.append(_row("mean ensemble + APS frames vs best window (held out)", None,
+                         "window best on the other pairs",
+                         [p["with_aps_over_held_out"] for p in held],
+                         [p["ensemble_mean_with_aps"] for p in held],
+                         [p["held_out_score"] for p in held]))
+        rows.append(_row("mean ensemble + APS frames vs mean ensemble", None,
+                         "mean ensemble of the nine windows",
+                         [p["with_aps_vs_mean"] for p in per_pair], aps_ens, ens))
     if all(p["model_based"] for p in per_pair):
         mb = [_mean_of(p["model_based"]) or 0.0 for p in per_pair]
         rows.append(_row(
@@ -569,16 +604,17 @@ def markdown(report: Mapping[str, Any]) -> str:
         f"(stages: " + ", ".join(f"{k} {v:.0f} s" for k, v in report["stages_s"].items())
         + ").", "",
         "## Per pair", "",
-        "| pair | places | " + " | ".join(WINDOWS) + " | mean ens. | majority | best (post hoc)"
-        " | held out | all miss |",
-        "|---|---|" + "---|" * len(WINDOWS) + "---|---|---|---|---|",
+        "| pair | places | " + " | ".join(WINDOWS) + " | mean ens. | majority | APS frames"
+        " | mean ens. + APS | best (post hoc) | held out | all miss |",
+        "|---|---|" + "---|" * len(WINDOWS) + "---|---|---|---|---|---|---|",
     ]
     for p in report["pairs"]:
         lines.append(
             f"| {p['pair']} | {p['places']} | "
             + " | ".join(_f(p["windows"][w]) for w in WINDOWS)
             + f" | {_f(p['ensemble_mean'])}{_ci_text(p['ensemble_mean_ci'])} | "
-            f"{_f(p['majority_vote'])} | "
+            f"{_f(p['majority_vote'])} | {_f(p.get('aps_frames'))} | "
+            f"{_f(p.get('ensemble_mean_with_aps'))} | "
             f"{p['best_window_post_hoc']} | {p['held_out_window'] or '—'} | "
             f"{p['all_windows_miss']}/{p['queries']} |")
     lines += ["", "Approximate ensemble (query window → P@100R) and model-based ensemble "

@@ -80,6 +80,30 @@ def test_gains_and_misses_are_recomputed_from_the_distance_matrices(
 
 
 @pytest.mark.slow
+def test_aps_frames_are_a_member_recomputed_from_the_distance_matrices(
+        study: tuple[dict[str, Any], Path]) -> None:
+    report, _ = study
+    result = report["_result"]
+    rows = {r["label"]: r for r in report["table"]}
+    gains = []
+    for pair, figures in zip(result.pairs, report["pairs"], strict=True):
+        tol = pair.method("ensemble_mean").metrics.tolerance
+        aps = precision_at_100_recall(pair.method("aps_frames").distances, pair.gt, tol)
+        with_aps = precision_at_100_recall(
+            pair.method("ensemble_mean_with_aps").distances, pair.gt, tol)
+        best = max([aps] + [precision_at_100_recall(pair.method(w).distances, pair.gt, tol)
+                            for w in claim.WINDOWS])
+        assert figures["aps_frames"] == pytest.approx(aps)
+        assert figures["best_member_with_aps"] == pytest.approx(best)
+        gains.append((with_aps - best) / best)
+    np.testing.assert_allclose(
+        rows["mean ensemble + APS frames vs best member (post hoc)"]["per_pair"], gains)
+    prepared = report["prepared"]
+    assert all(p[role]["frames"] > 0 for p in prepared
+               for role in ("reference", "query"))
+
+
+@pytest.mark.slow
 def test_held_out_window_is_chosen_on_the_other_pair(study: tuple[dict[str, Any], Path]) -> None:
     report, _ = study
     first, second = report["pairs"]

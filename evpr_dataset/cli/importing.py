@@ -1,4 +1,4 @@
-"""``evpr-dataset import {bag,ddd17,aedat4,text}``: existing data into a recording."""
+"""``evpr-dataset import {bag,ddd17,aedat4,text,parquet}``: existing data into a recording."""
 
 from __future__ import annotations
 
@@ -83,7 +83,7 @@ def _window_us(ms: float) -> int:
 
 @click.group("import")
 def import_group() -> None:
-    """Import existing data (ROS bags, DDD-17, AEDAT4, E2VID text) into a recording.
+    """Import existing data (ROS bags, DDD-17, AEDAT4, E2VID text, parquet) into a recording.
 
     Every importer streams (memory stays bounded on multi-GB inputs), keeps absolute
     Unix time in µs and stores the source's metadata in the recording.
@@ -228,6 +228,34 @@ def text_cmd(source: Path, target: Path, sensor_size: Any, t0_us: int | None, un
     from evpr_dataset.importers import import_text
 
     report = import_text(
+        source, target, sensor_size=sensor_size, t0_us=t0_us, unsorted=unsorted,
+        sort_window_us=_window_us(sort_window_ms), compression=compression,
+        overwrite=overwrite, show_progress=not as_json,
+    )
+    _print(report, as_json)
+
+
+@import_group.command("parquet")
+@click.argument("source", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--sensor-size", callback=_sensor_size, metavar="WxH", default="346x260",
+              show_default=True, help="Sensor size in pixels (the file does not say).")
+@click.option("--t0-us", type=int, callback=_t0_us,
+              help="Absolute start (µs since the Unix epoch) added to relative times; "
+              "0 keeps them as they are.")
+@_common
+def parquet_cmd(source: Path, target: Path, sensor_size: Any, t0_us: int | None,
+                unsorted: str, sort_window_ms: float, compression: str, overwrite: bool,
+                as_json: bool) -> None:
+    """Import a parquet event table SOURCE (columns t µs, x, y, p) into the recording TARGET.
+
+    The layout of Brisbane-Event-VPR's cleaned versions
+    (*_no_hot_pixels_nobursts_denoised.parquet); read with pyarrow (the 'parquet'
+    extra), one record batch at a time.
+    """
+    from evpr_dataset.importers import import_parquet
+
+    report = import_parquet(
         source, target, sensor_size=sensor_size, t0_us=t0_us, unsorted=unsorted,
         sort_window_us=_window_us(sort_window_ms), compression=compression,
         overwrite=overwrite, show_progress=not as_json,

@@ -42,7 +42,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("evpr_dataset.cli.eval:eval_cmd", "Run the ensemble VPR benchmark."),
     "import": (
         "evpr_dataset.cli.importing:import_group",
-        "Import ROS1 bags, DDD-17, AEDAT4, E2VID text.",
+        "Import ROS1 bags, DDD-17, AEDAT4, E2VID text, parquet.",
+    ),
+    "dataset": (
+        "evpr_dataset.cli.dataset:dataset_group",
+        "Published datasets: fetch their files.",
     ),
     "export": (
         "evpr_dataset.cli.exporting:export_group",

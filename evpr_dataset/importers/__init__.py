@@ -3,7 +3,8 @@
 * :func:`import_bag` — ROS 1 bags (rpg_dvs_ros, Brisbane-Event-VPR) and rosbag2 folders;
 * :func:`import_ddd17` — DDD-17 / DDD-20 raw HDF5 recordings;
 * :func:`import_aedat4` — AEDAT 4.0 files of iniVation's DV software (via dv-processing);
-* :func:`import_text` — the rpg / E2VID ``t x y p`` text, zip and dataset-folder layouts.
+* :func:`import_text` — the rpg / E2VID ``t x y p`` text, zip and dataset-folder layouts;
+* :func:`import_parquet` — parquet event tables (``t`` µs, ``x``, ``y``, ``p``; via pyarrow).
 
 The exporters, which write recordings in other tools' formats, are
 :mod:`evpr_dataset.exporters`.
@@ -21,6 +22,7 @@ from evpr_dataset.importers.common import (
     parse_sensor_size,
 )
 from evpr_dataset.importers.ddd17 import import_ddd17
+from evpr_dataset.importers.parquet import import_parquet
 from evpr_dataset.importers.rosbag import import_bag
 from evpr_dataset.importers.text import import_text
 
@@ -32,6 +34,7 @@ __all__ = [
     "import_aedat4",
     "import_bag",
     "import_ddd17",
+    "import_parquet",
     "import_text",
     "parse_sensor_size",
 ]

@@ -19,7 +19,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def catalog_arguments(func: F) -> F:
-    """The ``DATASET`` argument and the ``--catalog FILE`` option of every subcommand."""
+    """Add the ``DATASET`` argument and the ``--catalog FILE`` option (every subcommand)."""
     func = click.option(
         "--catalog", "catalog_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
         help="A catalog JSON for DATASET (the packaged format: files, md5 sums, offsets), "
@@ -28,7 +28,7 @@ def catalog_arguments(func: F) -> F:
 
 
 def resolve_catalog(dataset: str, catalog_file: Path | None) -> Any:
-    """The :class:`~evpr_dataset.datasets.Catalog` named by ``DATASET`` and ``--catalog``.
+    """Return the :class:`~evpr_dataset.datasets.Catalog` of ``DATASET`` and ``--catalog``.
 
     Without ``--catalog``, ``dataset`` is a packaged name or a catalog path.  With it, the
     file's catalog is used and must describe ``dataset`` (unless ``dataset`` is itself a
@@ -48,7 +48,7 @@ def resolve_catalog(dataset: str, catalog_file: Path | None) -> Any:
 
 @click.group("dataset")
 def dataset_group() -> None:
-    """Published datasets (Brisbane-Event-VPR): fetch their files, check them.
+    """Fetch and check the files of published datasets (Brisbane-Event-VPR).
 
     DATASET is a packaged dataset's name (brisbane-event-vpr) or a catalog JSON file.
     """
@@ -57,7 +57,8 @@ def dataset_group() -> None:
 def _base_url(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
     if value is None:
         return None
-    from evpr_dataset.datasets.download import DownloadError, check_base_url
+    from evpr_dataset.datasets.download import check_base_url
+    from evpr_dataset.datasets.transfer import DownloadError
 
     try:
         return check_base_url(value)

@@ -35,8 +35,8 @@ from evpr_dataset.atomic import atomic_write_text
 from evpr_dataset.datasets.catalog import Catalog, DatasetFile
 from evpr_dataset.datasets.transfer import (
     DownloadError,
-    file_write_problem,
     download,
+    file_write_problem,
     hash_stream,
     size_text,
 )
@@ -75,7 +75,7 @@ class FetchedFile:
         return "verified (md5)" if self.verified else NOT_VERIFIED
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready view."""
+        """Return a JSON-ready view."""
         return {"traverse": self.traverse, "role": self.role, "path": str(self.path),
                 "size": self.size, "md5": self.md5, "published_md5": self.published_md5,
                 "verified": self.verified, "how": self.how}
@@ -103,7 +103,7 @@ class Md5Cache:
         return {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
     def get(self, path: Path) -> str | None:
-        """The remembered md5 of ``path``, if its size and mtime are those remembered."""
+        """Return the remembered md5 of ``path`` if its size and mtime are unchanged."""
         entry = self.entries.get(path.name)
         if entry is None or {k: entry.get(k) for k in ("size", "mtime_ns")} != self._key(path):
             return None
@@ -192,7 +192,7 @@ def _take_from(src: Path, final: Path, file: DatasetFile, md5_source: str,
 
 def _present(final: Path, file: DatasetFile, cache: Md5Cache, md5_source: str,
              show_progress: bool) -> str | None:
-    """The md5 of ``final`` when it is there and matches; None when it is not there."""
+    """Return the md5 of ``final`` when it is there and matches; None when it is not."""
     if not final.exists():
         return None
     if not final.is_file():
@@ -254,8 +254,9 @@ def fetch_dataset(
         traverses: names of traverses; ``None`` or empty: every traverse of the catalog.
         base_url: download from this folder URL (a mirror) instead of the catalog's.
         from_dir: take the files from this folder instead of downloading them.
-        timeout_s, retries, retry_wait_s: see
-            :func:`~evpr_dataset.datasets.transfer.download`.
+        timeout_s: seconds a connection may stay silent before it counts as dropped.
+        retries: times a dropped connection (or a 5xx answer) is resumed before giving up.
+        retry_wait_s: seconds before the first retry (twice that before the second ...).
         show_progress: progress bars over bytes (downloads, hashing, copies).
 
     Returns:

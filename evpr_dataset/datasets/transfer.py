@@ -51,7 +51,7 @@ class DownloadError(EvprError):
     """A dataset file cannot be downloaded, copied or verified."""
 
 
-class _Retry(Exception):
+class _RetryError(Exception):
     """A transient failure (dropped connection, timeout, 5xx): resume and try again."""
 
 
@@ -76,7 +76,7 @@ def bad_path(final: Path) -> Path:
 
 
 def size_text(n: float) -> str:
-    """A byte count for people: ``1.93 GB``, ``395 kB``, ``12 B`` (SI units)."""
+    """Format a byte count for people: ``1.93 GB``, ``395 kB``, ``12 B`` (SI units)."""
     for factor, unit in ((1e12, "TB"), (1e9, "GB"), (1e6, "MB"), (1e3, "kB")):
         if abs(n) >= factor:
             return f"{n / factor:.3g} {unit}"
@@ -194,7 +194,7 @@ class _Transfer:
                 return self._refused(exc)
         except (OSError, http.client.HTTPException) as exc:  # refused, DNS, timeout, TLS
             reason = getattr(exc, "reason", None) or exc
-            raise _Retry(f"cannot connect ({reason})") from None
+            raise _RetryError(f"cannot connect ({reason})") from None
         with resp:
             status = int(resp.status)
             if status == 206:
@@ -227,7 +227,7 @@ class _Transfer:
             self.restart()  # the part is longer than the file, or the size is unknown
             return False
         if exc.code in _RETRY_STATUS:
-            raise _Retry(f"HTTP {exc.code} {exc.reason}")
+            raise _RetryError(f"HTTP {exc.code} {exc.reason}")
         if exc.code == 404:
             hint = ("the file is not at this address; check --base-url (a mirror must "
                     "hold the dataset's files under their published names)")
@@ -268,7 +268,7 @@ class _Transfer:
                 block = resp.read(CHUNK_BYTES)
             except (OSError, http.client.HTTPException) as exc:
                 self._flush()
-                raise _Retry(f"the connection dropped ({exc or type(exc).__name__})") from None
+                raise _RetryError(f"the connection dropped ({exc or type(exc).__name__})") from None
             if not block:
                 break
             self._write(block)
@@ -282,7 +282,7 @@ class _Transfer:
                 self._check_space(None if length is None else length - got)
         self._flush()
         if length is not None and got < length:
-            raise _Retry(f"the connection closed after {got} of {length} bytes")
+            raise _RetryError(f"the connection closed after {got} of {length} bytes")
 
     def _flush(self) -> None:
         try:
@@ -303,7 +303,7 @@ def _fetch_into(job: _Transfer, url: str, *, retries: int, retry_wait_s: float) 
         try:
             if job.request():
                 break
-        except _Retry as exc:
+        except _RetryError as exc:
             failures += 1
             if failures > retries:
                 kept = (f"the part {job.part} ({size_text(job.have)}) is kept and a rerun "

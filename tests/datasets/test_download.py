@@ -16,9 +16,8 @@ import pytest
 from click.testing import CliRunner
 
 from evpr_dataset.cli import cli
-from evpr_dataset.datasets import CatalogError, load_catalog
+from evpr_dataset.datasets import CatalogError, load_catalog, transfer
 from evpr_dataset.datasets import download as dl
-from evpr_dataset.datasets import transfer
 from evpr_dataset.datasets.download import MD5_CACHE, fetch_dataset
 from evpr_dataset.datasets.transfer import DownloadError, file_write_problem
 from tests.datasets.http_server import FileServer
@@ -207,7 +206,7 @@ def test_404_and_server_errors(env: Env) -> None:
 
 def test_not_enough_disk_space(env: Env, monkeypatch: pytest.MonkeyPatch) -> None:
     real = shutil.disk_usage
-    monkeypatch.setattr(transfer.shutil, "disk_usage",
+    monkeypatch.setattr(shutil, "disk_usage",
                         lambda p: real(p)._replace(free=100_000))
     with pytest.raises(DownloadError, match=rf"not enough disk space for {BAG_A}: it needs "
                                             r"200 kB more, .* has 100 kB free"):
@@ -223,7 +222,7 @@ def test_the_disk_filling_up_while_writing(env: Env, monkeypatch: pytest.MonkeyP
         calls.append(path)
         return real(path)._replace(free=10**12 if len(calls) == 1 else 1000)
 
-    monkeypatch.setattr(transfer.shutil, "disk_usage", usage)
+    monkeypatch.setattr(shutil, "disk_usage", usage)
     monkeypatch.setattr(transfer, "DISK_CHECK_BYTES", 16_384)
     monkeypatch.setattr(transfer, "CHUNK_BYTES", 8192)
     with pytest.raises(DownloadError, match=r"not enough disk space .* \(the part is kept and "
@@ -254,7 +253,7 @@ def test_from_a_folder_links_or_copies_verified_files(env: Env, tmp_path: Path,
     def no_link(src: Any, dst: Any) -> None:
         raise OSError(errno.EXDEV, "Invalid cross-device link")
 
-    monkeypatch.setattr(dl.os, "link", no_link)
+    monkeypatch.setattr(os, "link", no_link)
     files = _fetch(env, traverses=["b"], from_dir=mine)
     assert [f.how for f in files] == ["copied"] * 3
     assert (env.dest / BAG_B).read_bytes() == FILES[BAG_B]

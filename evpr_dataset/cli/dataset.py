@@ -68,13 +68,13 @@ def _base_url(ctx: click.Context, param: click.Parameter, value: str | None) -> 
 
 @dataset_group.command("fetch")
 @catalog_arguments
-@click.argument("folder", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--traverse", "traverses", multiple=True, metavar="NAME",
               help="A traverse to fetch (repeat for several; default: all).")
 @click.option("--base-url", callback=_base_url, metavar="URL",
               help="Download from this folder URL (a mirror) instead of the catalog's.")
-@click.option("--from", "from_dir", type=click.Path(exists=True, file_okay=False,
-                                                    path_type=Path),
+@click.option("--from", "from_dir", metavar="SRC_DIR",
+              type=click.Path(exists=True, file_okay=False, path_type=Path),
               help="Take the files from this folder (checked, then hard-linked or copied) "
                    "instead of downloading them.")
 @click.option("--retries", type=click.IntRange(0, 100), default=3, show_default=True,
@@ -83,7 +83,7 @@ def _base_url(ctx: click.Context, param: click.Parameter, value: str | None) -> 
 def fetch_cmd(dataset: str, catalog_file: Path | None, folder: Path,
               traverses: tuple[str, ...], base_url: str | None, from_dir: Path | None,
               retries: int, as_json: bool) -> None:
-    """Download the files of DATASET (bags, NMEA logs, hot-pixel lists) into FOLDER.
+    """Download the files of DATASET (bags, NMEA logs, hot-pixel lists) into DIR.
 
     Each file is checked against its published md5 before it gets its name; a stopped
     download resumes where it ended when the command is run again, and files already

@@ -259,8 +259,6 @@ class _Transfer:
             self.bar = Progress(f"fetch {self.final.name}", total=self.total, unit="B",
                                 unit_scale=True, enabled=self.show_progress)
             self.bar.update_to(self.have)
-        elif self.total is not None:
-            self.bar.total = self.total
         got = 0
         next_check = DISK_CHECK_BYTES
         while True:
@@ -308,8 +306,9 @@ def _fetch_into(job: _Transfer, url: str, *, retries: int, retry_wait_s: float) 
             if failures > retries:
                 kept = (f"the part {job.part} ({size_text(job.have)}) is kept and a rerun "
                         "resumes it" if job.have else "nothing was kept")
-                raise DownloadError(f"{url}: {exc} (tried {failures} times); {kept}; check "
-                                    "the network and run the command again") from None
+                times = f"{failures} time{'s' if failures != 1 else ''}"
+                raise DownloadError(f"{url}: {exc} (tried {times}); {kept}; check the "
+                                    "network and run the command again") from None
             time.sleep(retry_wait_s * failures)
     try:
         os.fsync(job.fh.fileno())

@@ -73,6 +73,30 @@ class SpecialKind(enum.IntEnum):
     EVENT_READOUT_START = 18
 
 
+STANDARD_GRAVITY = 9.80665
+"""m/s² per g: what converts the g of DV's (AEDAT4) accelerometer values to SI."""
+
+DV_TRIGGER_KINDS: dict[int, SpecialKind] = {
+    0: SpecialKind.TIMESTAMP_RESET,
+    1: SpecialKind.EXTERNAL_INPUT_RISING_EDGE,
+    2: SpecialKind.EXTERNAL_INPUT_FALLING_EDGE,
+    3: SpecialKind.EXTERNAL_INPUT_PULSE,
+    4: SpecialKind.EXTERNAL_GENERATOR_RISING_EDGE,
+    5: SpecialKind.EXTERNAL_GENERATOR_FALLING_EDGE,
+    6: SpecialKind.APS_FRAME_START,
+    7: SpecialKind.APS_FRAME_END,
+    8: SpecialKind.APS_EXPOSURE_START,
+    9: SpecialKind.APS_EXPOSURE_END,
+}
+"""``dv::TriggerType`` value (AEDAT4 triggers) -> the special-event kind it stands for."""
+
+DV_COLOR_FILTERS: dict[str, str] = {"RGBG": "rggb", "GRGB": "grbg", "GBGR": "gbrg",
+                                    "BGRG": "bggr"}
+"""libcaer's colour filter names, which ``dv.PixelArrangement`` repeats (the 2×2 cell
+read clockwise from the top-left pixel) -> the cell read row by row, as the ``bayer_*``
+frame encodings name it (RGBG: first row R G, second row G B = ``bayer_rggb``)."""
+
+
 @dataclass(frozen=True)
 class Frame:
     """One APS frame.

@@ -1,4 +1,4 @@
-"""``evpr-dataset export {e2vid,h5,frames,ros2}``: a recording in other tools' formats."""
+"""``evpr-dataset export {e2vid,h5,frames,ros2,aedat4}``: a recording in other tools' formats."""
 
 from __future__ import annotations
 
@@ -37,8 +37,9 @@ def _print(report: Any, as_json: bool) -> None:
 def export_group() -> None:
     """Export a recording to the formats other tools read (every event is kept).
 
-    Only ros2 keeps every channel; the others say in a note which channels (IMU, GPS,
-    vehicle signals, calibration ...) their format has no place for.
+    Only ros2 keeps every channel (aedat4 keeps events, frames, IMU and triggers); the
+    others say in a note which channels (IMU, GPS, vehicle signals, calibration ...)
+    their format has no place for.
     """
 
 
@@ -106,3 +107,24 @@ def ros2_cmd(source: Path, target: Path, overwrite: bool, as_json: bool) -> None
     from evpr_dataset.exporters import export_ros2
 
     _print(export_ros2(source, target, overwrite=overwrite), as_json)
+
+
+@export_group.command("aedat4")
+@_SOURCE
+@click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--compression", type=click.Choice(["lz4", "lz4-high", "zstd", "zstd-high",
+                                                  "none"]),
+              default="lz4", show_default=True, help="Packet compression of the file.")
+@_OVERWRITE
+@_JSON
+def aedat4_cmd(source: Path, target: Path, compression: str, overwrite: bool,
+               as_json: bool) -> None:
+    """Write SOURCE as the AEDAT 4.0 file TARGET that iniVation DV opens.
+
+    Events, frames (exposure start and length), IMU (g, °/s) and triggers, through
+    dv-processing (pip install 'evpr-dataset[aedat4]'); `import aedat4` reads it back.
+    """
+    from evpr_dataset.exporters import export_aedat4
+
+    _print(export_aedat4(source, target, compression=compression, overwrite=overwrite,
+                         show_progress=not as_json), as_json)

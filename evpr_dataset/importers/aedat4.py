@@ -7,7 +7,9 @@ in Python.  The alternative decoder ``aedat`` (used by tonic) reads the same str
 is not installed here; one decoder is enough.
 
 What is taken: the event stream (µs since the Unix epoch, as DV stores them), the
-camera's APS frames (``timestamp`` = exposure start, plus the exposure length), IMU
+camera's APS frames (``timestamp`` = exposure start, plus the exposure length; grey
+frames of a stream whose ``colorFilter`` attribute names a layout, as ``export aedat4``
+writes raw colour mosaics, become ``bayer_*`` frames), IMU
 samples (DV stores g and °/s; converted to m/s² and rad/s) and triggers (as special
 events with libcaer's numbering).  Streams of other types (poses, bounding boxes, ...)
 are listed as skipped.  A frame's ``source`` says who made it: ``SENSOR`` frames are the
@@ -42,23 +44,19 @@ from evpr_dataset.importers.common import (
     time_range,
 )
 from evpr_dataset.recording import RecordingWriter
-from evpr_dataset.samples import IMU_DTYPE, SPECIAL_DTYPE, SpecialKind
+from evpr_dataset.samples import (
+    DV_COLOR_FILTERS,
+    DV_TRIGGER_KINDS,
+    IMU_DTYPE,
+    SPECIAL_DTYPE,
+    STANDARD_GRAVITY,
+)
 
-STANDARD_GRAVITY = 9.80665  # m/s² per g
-
-# dv::TriggerType -> libcaer special-event type (the numbering the recording uses).
-TRIGGER_KINDS = {
-    0: SpecialKind.TIMESTAMP_RESET,
-    1: SpecialKind.EXTERNAL_INPUT_RISING_EDGE,
-    2: SpecialKind.EXTERNAL_INPUT_FALLING_EDGE,
-    3: SpecialKind.EXTERNAL_INPUT_PULSE,
-    4: SpecialKind.EXTERNAL_GENERATOR_RISING_EDGE,
-    5: SpecialKind.EXTERNAL_GENERATOR_FALLING_EDGE,
-    6: SpecialKind.APS_FRAME_START,
-    7: SpecialKind.APS_FRAME_END,
-    8: SpecialKind.APS_EXPOSURE_START,
-    9: SpecialKind.APS_EXPOSURE_END,
-}
+TRIGGER_KINDS = DV_TRIGGER_KINDS
+"""dv::TriggerType -> libcaer special-event type (the numbering the recording uses)."""
+COLOR_FILTER_ATTRIBUTE = "colorFilter"
+"""A frame stream's attribute naming the colour filter of raw mosaic frames (``RGBG`` ...,
+libcaer's names; ``export aedat4`` writes it)."""
 _IMU_BATCH = 4096
 CAMERA_FRAME_SOURCES = frozenset({"SENSOR", "UNDEFINED"})
 """dv::FrameSource names of frames the camera itself took (its APS images)."""
@@ -258,6 +256,7 @@ class _Aedat4Copy:
 
     def frames(self, name: str) -> None:
         """Copy the camera's APS frames (frames DV made itself are counted and skipped)."""
+        layout = _mosaic_layout(self.src, dict(self.rec.getStreamMetadata(name)))
         while (frame := self.rec.getNextFrame(name)) is not None:
             source_name = str(frame.source).split(".")[-1]
             self.frame_sources[source_name] = self.frame_sources.get(source_name, 0) + 1
@@ -266,6 +265,9 @@ class _Aedat4Copy:
                 continue
             img = np.asarray(frame.image)
             enc = _encoding(self.src, img)
+            if layout is not None and enc.startswith("mono"):
+                # A raw colour mosaic travels as a grey image; the stream names its layout.
+                enc = f"bayer_{layout}{enc.removeprefix('mono')}"
             start = int(frame.timestamp)
             self.writer.write_frame(np.ascontiguousarray(img), t_us=start,
                                     exposure_start_us=start,
@@ -341,6 +343,18 @@ def _choose(src: Path, kind: str, wanted: str | None, candidates: list[str],
             f"--{kind}-stream"
         )
     return candidates[0] if candidates else None
+
+
+def _mosaic_layout(src: Path, metadata: dict[str, Any]) -> str | None:
+    """Return the Bayer layout (``rggb`` ...) a frame stream's colour filter names, if any."""
+    name = str(metadata.get(COLOR_FILTER_ATTRIBUTE, "MONO")).upper()
+    if name == "MONO":
+        return None
+    if name not in DV_COLOR_FILTERS:
+        raise ImporterError(
+            f"{src}: the frame stream's {COLOR_FILTER_ATTRIBUTE} {name!r} is unknown (known: "
+            f"MONO, {', '.join(DV_COLOR_FILTERS)})")
+    return DV_COLOR_FILTERS[name]
 
 
 def _encoding(src: Path, img: np.ndarray[Any, Any]) -> str:

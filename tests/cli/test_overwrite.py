@@ -95,6 +95,11 @@ def _export_ros2(d: Path, tmp: Path) -> Case:
                 fix="choose another folder", state="exists and is not empty")
 
 
+def _export_aedat4(d: Path, tmp: Path) -> Case:
+    pytest.importorskip("dv_processing")
+    return _export_file("aedat4")(d, tmp)
+
+
 def _import(kind: str, source: str) -> Callable[[Path, Path], Case]:
     def make(d: Path, tmp: Path) -> Case:
         if kind == "aedat4":
@@ -151,6 +156,7 @@ CASES = {
     "export h5": _export_file("h5"),
     "export frames": _export_frames,
     "export ros2": _export_ros2,
+    "export aedat4": _export_aedat4,
     "import bag": _import("bag", "in.bag"),
     "import ddd17": _import("ddd17", "in.hdf5"),
     "import aedat4": _import("aedat4", "in.aedat4"),

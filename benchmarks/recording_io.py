@@ -14,7 +14,11 @@ clustered on drifting edges, a bursty rate around 2 Mev/s) through
 * ``dv_lz4`` / ``dv_zstd``: dv-processing's AEDAT4 ``MonoCameraWriter`` /
   ``MonoCameraRecording`` reading into numpy (``EventStore.numpy()``);
 * ``ros1_bag``: a ROS1 bag of ``dvs_msgs/EventArray`` (10 ms messages) written with
-  ``rosbags`` and read back through its raw-bytes numpy path (the fastest way to read one).
+  ``rosbags`` and read back through its raw-bytes numpy path (the fastest way to read one);
+* ``export_aedat4``: ``export_aedat4`` of one of our recordings (``--peer-events``; and a
+  fifth of them, to show that its memory does not grow with the file), end to end: the
+  recording read in batches, each event handed to dv-processing, the file closed; the
+  AEDAT4 file is read back with dv-processing to check the count.
 
 Every stage runs in a fresh child process so that its peak RSS is its own. A write stage
 first builds its whole input in memory (the event blocks; for dv-processing its
@@ -162,6 +166,17 @@ def ours_read(path: Path, n: int) -> dict[str, Any]:
             "events": count, "checksum": checksum}
 
 
+def export_aedat4_stage(path: Path, n: int) -> dict[str, Any]:
+    from evpr_dataset.exporters import export_aedat4
+
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    report = export_aedat4(path, path.with_suffix(".aedat4"), overwrite=True)
+    if report.events != n:
+        raise SystemExit(f"export_aedat4: exported {report.events} events of {n}")
+    return {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu0,
+            "bytes": path.with_suffix(".aedat4").stat().st_size}
+
+
 def _dv_store(block: EventArray) -> Any:
     import dv_processing as dv
 
@@ -288,6 +303,7 @@ STAGES = {
     "dv_zstd_read": dv_read,
     "ros1_bag_write": bag_write,
     "ros1_bag_read": bag_read,
+    "export_aedat4": export_aedat4_stage,
 }
 
 
@@ -299,6 +315,29 @@ def _child(stage: str, path: Path, n: int) -> dict[str, Any]:
         text=True,
     )
     return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def _export_aedat4_rows(tmp: Path, n_events: int, figures: dict[str, Any]) -> None:
+    """Time ``export_aedat4`` on recordings of ``n_events`` and a fifth of them."""
+    for name, n in (("export_aedat4", n_events), ("export_aedat4_small", n_events // 5)):
+        path = tmp / f"{name}.mcap"
+        _child("ours_write", path, n)
+        os.sync()
+        e = _child("export_aedat4", path, n)
+        os.sync()
+        r = _child("dv_lz4_read", path.with_suffix(".aedat4"), n)
+        if r["events"] != n:
+            raise SystemExit(f"{name}: dv-processing read {r['events']} events, exported {n}")
+        f = figures[name] = {
+            "events": n, "export_mev_s": n / e["seconds"] / 1e6,
+            "export_cpu_s": e["cpu_seconds"], "bytes_per_event": e["bytes"] / n,
+            "export_peak_rss_mb": e["peak_rss_mb"],  # the whole process: reader and writer
+        }
+        print(f"{name:19s} {n / 1e6:6.1f} M events  export {f['export_mev_s']:6.2f} Mev/s  "
+              f"CPU {f['export_cpu_s']:6.2f} s  {f['bytes_per_event']:5.2f} B/event  "
+              f"peak RSS {f['export_peak_rss_mb']:5.0f} MB", flush=True)
+        path.unlink(missing_ok=True)
+        path.with_suffix(".aedat4").unlink(missing_ok=True)
 
 
 def main() -> None:
@@ -370,6 +409,8 @@ def main() -> None:
                 flush=True,
             )
             path.unlink(missing_ok=True)
+        if not args.skip_peers:
+            _export_aedat4_rows(Path(tmp), args.peer_events, figures)
     ours = figures["ours"]
     targets = {
         "write_ge_30_mev_s": ours["write_mev_s"] >= 30,

@@ -63,6 +63,7 @@ COLOR_FILTER_ATTRIBUTE = "colorFilter"
 """The frame stream's attribute that names a raw mosaic's layout (``RGBG``, ...)."""
 _CAER_FILTERS = {layout: name for name, layout in DV_COLOR_FILTERS.items()}
 _TRIGGER_TYPES = {int(kind): value for value, kind in DV_TRIGGER_KINDS.items()}
+_PUSH_EVENTS = 1 << 16
 _KEPT = tuple(ch.CHANNELS_BY_KEY[k].topic
               for k in ("events", "image", "exposure", "imu", "temperature", "special"))
 
@@ -220,9 +221,13 @@ class _Copy:
     def events(self, batch: npt.NDArray[np.void]) -> None:
         """Write one batch of events (dv-processing takes them one call each)."""
         store = self.dv.EventStore()
-        # map() drives the calls from C, the fastest way to feed pybind11 one by one.
-        collections.deque(map(store.push_back, batch["t"].tolist(), batch["x"].tolist(),
-                              batch["y"].tolist(), (batch["p"] != 0).tolist()), maxlen=0)
+        # map() drives the calls from C, the fastest way to feed pybind11 one by one; the
+        # Python lists it reads (~130 B an event) are made a slice at a time, so a burst
+        # of events in one batch costs no more memory than a quiet one.
+        for lo in range(0, batch.size, _PUSH_EVENTS):
+            part = batch[lo : lo + _PUSH_EVENTS]
+            collections.deque(map(store.push_back, part["t"].tolist(), part["x"].tolist(),
+                                  part["y"].tolist(), (part["p"] != 0).tolist()), maxlen=0)
         self.writer.writeEvents(store)
         self.counts["events"] += batch.size
 

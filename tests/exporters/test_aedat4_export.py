@@ -121,6 +121,41 @@ def test_dv_processing_itself_reads_the_file(tmp_path: Path) -> None:
     assert str(triggers[0].type).endswith("EXTERNAL_SIGNAL_RISING_EDGE")
 
 
+def test_events_are_streamed_in_batches_with_the_rest_interleaved(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from evpr_dataset.exporters import aedat4
+
+    src = tmp_path / "r.mcap"
+    _recording(src)
+    written: list[tuple[str, int]] = []
+
+    def spying(kind: str) -> Any:
+        original = getattr(aedat4._Copy, kind)
+
+        def spy(self: Any, item: Any, *rest: Any) -> None:
+            written.append((kind, 1 if kind == "frame" else len(item)))
+            original(self, item, *rest)
+        return spy
+
+    for kind in ("events", "frame", "imu"):
+        monkeypatch.setattr(aedat4._Copy, kind, spying(kind))
+    monkeypatch.setattr(aedat4, "_PUSH_EVENTS", 100)  # the slices fed to dv-processing
+    export_aedat4(src, tmp_path / "r.aedat4")
+    batches = [n for kind, n in written if kind == "events"]
+    assert sum(batches) == 6000 and len(batches) >= 3 and max(batches) < 6000 / 2
+    kinds = [kind for kind, _n in written]
+    # frames and IMU samples go out between event batches, not all at the end
+    assert kinds.index("frame") < len(kinds) - kinds[::-1].index("events") - 1
+    assert kinds.index("imu") < len(kinds) - kinds[::-1].index("events") - 1
+    with RecordingReader(tmp_path / "r.mcap") as rec:
+        expect = rec.read_events()
+    got = dv.io.MonoCameraRecording(str(tmp_path / "r.aedat4"))
+    parts = []
+    while (batch := got.getNextEventBatch("events")) is not None:
+        parts.append(batch.numpy())
+    assert np.array_equal(np.concatenate(parts)["timestamp"], expect["t"])
+
+
 @pytest.mark.parametrize("layout", ["rggb", "gbrg"])
 def test_a_raw_colour_mosaic_keeps_its_layout(tmp_path: Path, layout: str) -> None:
     src, out, back = tmp_path / "r.mcap", tmp_path / "r.aedat4", tmp_path / "back.mcap"

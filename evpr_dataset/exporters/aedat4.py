@@ -287,8 +287,11 @@ class _Copy:
     def notes(self) -> list[str]:
         """Say what the file holds differently from the recording, for the report."""
         c = self.counts
-        notes = [f"{c['imu']:,} IMU samples as float32 g and °/s; {c['triggers']:,} special "
-                 "events as triggers"]
+        notes = []
+        if c["imu"]:
+            notes.append(f"{c['imu']:,} IMU samples as float32 g and °/s")
+        if c["triggers"]:
+            notes.append(f"{c['triggers']:,} special events as triggers")
         if c["rgb8"]:
             notes.append(f"{c['rgb8']} rgb8 frames written in BGR (DV's channel order); "
                          "they import back as bgr8")

@@ -63,7 +63,8 @@ def test_round_trip_is_exact_on_events_frames_imu_and_triggers(tmp_path: Path) -
     report = export_aedat4(src, out)
     assert (report.events, report.frames, report.format, report.time_unit) == (
         6000, 5, "aedat4", "µs")
-    assert "500 IMU samples as float32 g and °/s; 3 special events as triggers" in report.notes
+    assert report.notes[:2] == ("500 IMU samples as float32 g and °/s",
+                                "3 special events as triggers")
     assert any("1 rgb8 frames written in BGR" in n for n in report.notes)
     assert any("1 special events of kinds DV has no trigger type" in n for n in report.notes)
     import_aedat4(out, back)

@@ -154,7 +154,7 @@ def _from_tensorflow(path: Path, what: str, whiten: bool) -> NetVladWeights:
             f"vgg16NetvladPca variables missing){hint}")
 
     def get(name: str, shape: tuple[int | None, ...]) -> np.ndarray:
-        return expect(name, ckpt.tensor(scope + name), shape, what)
+        return expect(scope + name, ckpt.tensor(scope + name), shape, what)
 
     convs = []
     for name, (o, c) in zip(TF_CONV_NAMES, vgg_shapes(), strict=True):

@@ -241,6 +241,9 @@ def _whitening(layers: list[_Layer], v_at: int, k: int, what: str
             w.shape[-2] != k * 512:
         raise WeightsError(f"{what}: tensor '{label} weights[0]' has shape {tuple(w.shape)}, "
                            f"NetVLAD expects (1, 1, {k * 512}, ?) or ({k * 512}, ?)")
-    ww = np.ascontiguousarray(w.reshape(k * 512, -1).T)
+    # Indexing rather than reshaping keeps the (out, K·D) matrix a view of what the file
+    # holds (both scipy's Fortran-ordered arrays and v7.3's reversed axes), so the 0.5 GB
+    # projection is not copied more than once.
+    ww = np.ascontiguousarray((w[0, 0] if w.ndim == 4 else w).T)
     wb = expect(f"{label} weights[1]", np.ravel(layer.weights[1]), (ww.shape[0],), what)
     return ww, wb

@@ -109,9 +109,8 @@ def test_converted_matlab_struct_v73(tmp_path: Path, net: dict[str, Any], grey: 
                                         "matlab")
 
 
-@needs_torch
-def test_converted_matlab_struct_v5(tmp_path: Path, net: dict[str, Any], grey: np.ndarray,
-                                    expected: np.ndarray) -> None:
+def write_v5_struct(path: Path, net: dict[str, Any]) -> None:
+    """The converted struct as MATLAB's default ``save`` writes it (MAT v5)."""
     from scipy.io import savemat
 
     from tests.vpr.netvlad_writers import matconvnet_layers
@@ -128,9 +127,40 @@ def test_converted_matlab_struct_v5(tmp_path: Path, net: dict[str, Any], grey: n
                                                         "weights": []})
     for layer in layers:
         layer["weights"] = cell(layer["weights"])
-    savemat(tmp_path / "s.mat", {"net": {"layers": cell(layers), "meta": {
+    savemat(path, {"net": {"layers": cell(layers), "meta": {
         "normalization": {"averageImage": net["average"].astype(np.float64).reshape(1, 1, 3)}}}})
+
+
+@needs_torch
+def test_converted_matlab_struct_v5(tmp_path: Path, net: dict[str, Any], grey: np.ndarray,
+                                    expected: np.ndarray) -> None:
+    write_v5_struct(tmp_path / "s.mat", net)
     assert "struct (MAT v5)" in check(tmp_path / "s.mat", grey, expected, "matlab")
+
+
+def test_v5_file_with_class_objects_says_how_to_convert(
+        tmp_path: Path, net: dict[str, Any], monkeypatch: pytest.MonkeyPatch) -> None:
+    """An original network saved as v5/v7: scipy gives its VLAD layer as an opaque object."""
+    import scipy.io
+    from scipy.io.matlab import MatlabOpaque
+
+    write_v5_struct(tmp_path / "o.mat", net)
+    real = scipy.io.loadmat
+
+    def with_objects(*args: Any, **kwargs: Any) -> Any:
+        mat = real(*args, **kwargs)
+        vlad_at = next(i for i, layer in enumerate(mat["net"].layers)
+                       if getattr(layer, "name", "") == "vlad_core")
+        opaque = np.zeros((), dtype=[(n, object) for n in ("s0", "s1", "s2", "arr")])
+        opaque["s1"], opaque["s2"] = "MCOS", "layerVLAD"
+        mat["net"].layers[vlad_at] = opaque.view(MatlabOpaque)
+        return mat
+
+    monkeypatch.setattr(scipy.io, "loadmat", with_objects)
+    with pytest.raises(WeightsError, match=r"layer 30 \(layerVLAD\) is a MATLAB class object, "
+                                           r"which a MAT v5/v7 file keeps where scipy cannot "
+                                           r"read it; load it in MATLAB .*net_class2struct"):
+        load_netvlad_weights(tmp_path / "o.mat")
 
 
 # --- errors ---------------------------------------------------------------------------------

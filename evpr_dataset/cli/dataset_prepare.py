@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
+from evpr_dataset.cli.dataset import catalog_arguments, resolve_catalog
 from evpr_dataset.datasets.brisbane_prepare import PrepareReport, prepare_dataset
-from evpr_dataset.datasets.catalog import CatalogError, load_catalog
 
 
 def _summary(report: PrepareReport) -> str:
@@ -35,19 +35,17 @@ def _summary(report: PrepareReport) -> str:
 
 
 @click.command("prepare")
-@click.argument("dataset")
+@catalog_arguments
 @click.argument("data_dir", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--traverse", "traverses", multiple=True,
               help="Prepare only this traverse (repeatable; default all).")
 @click.option("--offsets", "offset_table", default=None,
               help="video_beginning table (default: the catalog's, ensemble-event-vpr for "
                    "Brisbane-Event-VPR; or sparse-event-vpr).")
-@click.option("--catalog", "catalog_file", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="A catalog file describing the files (a mirror, a fixture).")
 @click.option("--overwrite", is_flag=True, help="Prepare again what is already prepared.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
-def prepare(dataset: str, data_dir: Path, traverses: tuple[str, ...],
-            offset_table: str | None, catalog_file: Path | None, overwrite: bool,
+def prepare(dataset: str, catalog_file: Path | None, data_dir: Path,
+            traverses: tuple[str, ...], offset_table: str | None, overwrite: bool,
             as_json: bool) -> None:
     """Import, clean and build the GPS ground truth of a fetched DATASET in DATA_DIR.
 
@@ -56,9 +54,7 @@ def prepare(dataset: str, data_dir: Path, traverses: tuple[str, ...],
     DATA_DIR/prepared/<traverse>.mcap, prepared/gt/<reference>__<query>.csv and
     prepared/prepare_report.json.  What is already prepared from the same files is skipped.
     """
-    catalog = load_catalog(catalog_file if catalog_file is not None else dataset)
-    if catalog.name != dataset:
-        raise CatalogError(f"{catalog.source} describes {catalog.name!r}, not {dataset!r}")
+    catalog = resolve_catalog(dataset, catalog_file)
     report = prepare_dataset(data_dir, catalog, traverses or None, offset_table,
                              overwrite=overwrite)
     click.echo(json.dumps(report.to_dict(), indent=1) if as_json else _summary(report))

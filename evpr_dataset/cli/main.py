@@ -42,15 +42,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("evpr_dataset.cli.eval:eval_cmd", "Run the ensemble VPR benchmark."),
     "import": (
         "evpr_dataset.cli.importing:import_group",
-        "Import ROS1 bags, DDD-17, AEDAT4, E2VID text.",
+        "Import ROS1 bags, DDD-17, AEDAT4, E2VID text, parquet.",
+    ),
+    "dataset": (
+        "evpr_dataset.cli.dataset:dataset_group",
+        "Published datasets: fetch their files, prepare them.",
     ),
     "export": (
         "evpr_dataset.cli.exporting:export_group",
         "Export to E2VID, HDF5, PNG frames, rosbag2.",
-    ),
-    "dataset": (
-        "evpr_dataset.cli.dataset:dataset_group",
-        "Published datasets: fetch and prepare Brisbane-Event-VPR.",
     ),
     "demo": (
         "evpr_dataset.cli.demo:demo",

@@ -23,7 +23,10 @@ naming its source in the report:
    the chosen offset table; a log less than half of whose fixes fall inside the bag's
    time span does not belong to it (wrong file or offset) and is refused.
 
-Then, for the catalog's reference against each prepared query, the published windowed
+Before any work, every selected traverse's files are checked: present, matching the
+catalog's md5 where one is published (remembered by size and modification time in the
+sidecar ``dataset fetch`` keeps, so only new files are read), the NMEA log covering its
+bag.  Then, for the catalog's reference against each prepared query, the published windowed
 matching gives a ground-truth table; places whose query or reference time lies outside
 its prepared recording are dropped (counted).
 
@@ -58,6 +61,7 @@ import numpy as np
 from evpr_dataset.atomic import atomic_write_text, write_problem
 from evpr_dataset.cleaning import CleanOptions, clean_recording
 from evpr_dataset.datasets.catalog import Catalog, TraverseEntry, load_catalog
+from evpr_dataset.datasets.download import Md5Cache
 from evpr_dataset.errors import EvprError
 from evpr_dataset.groundtruth import fischer_gps
 from evpr_dataset.groundtruth.identity import format_utc, recording_identity
@@ -171,15 +175,30 @@ class _Inputs:
                 "hot_pixels": _stat(self.hot_pixels), "settings": settings}
 
 
-def _check_inputs(data_dir: Path, catalog: Catalog, name: str, table: str) -> _Inputs:
+def _md5_of(path: Path, cache: Md5Cache) -> str:
+    """Return the file's md5, remembered as ``dataset fetch`` does (by size and mtime)."""
+    md5 = cache.get(path)
+    if md5 is None:
+        md5 = _md5(path)
+        cache.put(path, md5)
+    return md5
+
+
+def _check_inputs(data_dir: Path, catalog: Catalog, name: str, table: str,
+                  cache: Md5Cache) -> _Inputs:
     entry = catalog.traverse(name)
+    kinds = {entry.bag.name: "bag", entry.nmea.name: "NMEA log",
+             entry.hot_pixels.name: "hot-pixel list"}
     for f in entry.files():
         path = data_dir / f.name
         if not path.is_file():
             raise PrepareError(
-                f"{path} is missing ({name}'s {'bag' if f is entry.bag else 'file'}); "
-                f"download the dataset first: evpr-dataset dataset fetch {catalog.name} "
-                f"{data_dir}")
+                f"{path} is missing ({name}'s {kinds[f.name]}); download the dataset first: "
+                f"evpr-dataset dataset fetch {catalog.name} {data_dir}")
+        if f.md5 is not None and _md5_of(path, cache) != f.md5:
+            raise PrepareError(
+                f"{path} does not match its published md5 ({f.md5}, {catalog.source}); "
+                f"fetch it again: evpr-dataset dataset fetch {catalog.name} {data_dir}")
     offset_s = entry.offset_s(table)
     bag, nmea = data_dir / entry.bag.name, data_dir / entry.nmea.name
     fixes = fischer_gps.read_fischer_gps(nmea)
@@ -204,7 +223,7 @@ def _load_report(path: Path) -> dict[str, Any]:
 
 
 def _prepare_traverse(inp: _Inputs, out: Path, work: Path, settings: dict[str, Any],
-                      progress: bool | None) -> dict[str, Any]:
+                      progress: bool | None, cache: Md5Cache) -> dict[str, Any]:
     """Import and clean one traverse into ``out`` (in the work folder); return its record."""
     from evpr_dataset.importers import import_bag
 
@@ -219,7 +238,7 @@ def _prepare_traverse(inp: _Inputs, out: Path, work: Path, settings: dict[str, A
     fx = inp.fixes
     hot = cleaned.hot_pixels
     return {
-        "inputs": {k: {**_stat(p), "md5": _md5(p)} for k, p in (
+        "inputs": {k: {**_stat(p), "md5": _md5_of(p, cache)} for k, p in (
             ("bag", inp.bag), ("nmea", inp.nmea), ("hot_pixels", inp.hot_pixels))},
         "identity": inp.identity(settings),
         "output": {"path": f"prepared/{out.name}", "size": out.stat().st_size},
@@ -319,7 +338,8 @@ def prepare_dataset(
                 "burst_bin_us": BURST_BIN_US, "burst_k": BURST_K,
                 "drop_first_s": float(drop_first_s), "gps_rules": fischer_gps.RULES}
     # Every input is checked before any work, so a bad one leaves nothing behind.
-    inputs = {n: _check_inputs(data, cat, n, table) for n in names}
+    cache = Md5Cache(data)
+    inputs = {n: _check_inputs(data, cat, n, table, cache) for n in names}
     prep = prepared_dir(data)
     report_path = prep / "prepare_report.json"
     old = _load_report(report_path)
@@ -368,7 +388,7 @@ def _run(report: PrepareReport, inputs: dict[str, _Inputs], todo: list[str], dat
             report.traverses.pop(n, None)
             new, out = work / f"{n}.mcap", prep / f"{n}.mcap"
             report.traverses[n] = _prepare_traverse(inputs[n], new, work, report.settings,
-                                                    progress)
+                                                    progress, Md5Cache(data))
             # The report lists the traverse before its recording takes its place: a run
             # killed in between finds the recording missing and prepares it again.
             out.unlink(missing_ok=True)
@@ -427,5 +447,5 @@ def pair_ground_truth(
         atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
     except OSError as exc:
         raise PrepareError(write_problem(exc.filename or path, exc)) from None
-    return data / rec["path"]
+    return data / str(rec["path"])
 

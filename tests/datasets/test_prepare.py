@@ -228,8 +228,20 @@ def test_an_nmea_log_that_does_not_cover_its_bag(brisbane_fixture: Fixture,
         lines += nmea_lines(1_600_000_000 + i, -27.47 + i * 2e-4, 153.02 + i * 2e-4, 8.0,
                             extra=False)
     (data / fx.nmea.name).write_text("\n".join(lines) + "\n")
-    _refused(_run(data, "--catalog", brisbane_fixture.catalog_path), data, fx.nmea.name,
+    doc = json.loads(brisbane_fixture.catalog_path.read_text())
+    doc["traverses"]["daytime"]["nmea"]["md5"] = None  # a log with no published md5
+    catalog = tmp_path / "catalog.json"
+    catalog.write_text(json.dumps(doc))
+    _refused(_run(data, "--catalog", catalog), data, fx.nmea.name,
              "does not cover", fx.bag.name, "but the bag spans")
+
+
+def test_a_file_that_does_not_match_its_md5(brisbane_fixture: Fixture, tmp_path: Path) -> None:
+    fx = brisbane_fixture.traverses["sunrise"]
+    data = link_fixture(brisbane_fixture, tmp_path / "data", leave_out=(fx.nmea.name,))
+    (data / fx.nmea.name).write_bytes(fx.nmea.read_bytes() + b"\r\n")
+    _refused(_run(data, "--catalog", brisbane_fixture.catalog_path), data, fx.nmea.name,
+             "does not match its published md5", "dataset fetch")
 
 
 def test_a_traverse_not_in_the_dataset(brisbane_fixture: Fixture, tmp_path: Path) -> None:

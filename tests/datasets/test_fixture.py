@@ -154,3 +154,13 @@ def test_the_build_is_deterministic(tmp_path: Path) -> None:
         assert _md5(pa) == _md5(pb)
     assert (tmp_path / "a" / "catalog.json").read_text() == \
         (tmp_path / "b" / "catalog.json").read_text()
+
+
+def test_dataset_fetch_takes_the_fixture_with_its_catalog(brisbane_fixture: Fixture,
+                                                          tmp_path: Path) -> None:
+    from evpr_dataset.datasets.download import fetch_dataset
+
+    files = fetch_dataset(brisbane_fixture.catalog(), tmp_path / "fetched",
+                          from_dir=brisbane_fixture.directory)
+    assert len(files) == 18
+    assert sum(f.verified for f in files) == 12  # bags and NMEA logs; hot pixels have no md5

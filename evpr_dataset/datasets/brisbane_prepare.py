@@ -75,9 +75,10 @@ BURST_K = 5.0
 MIN_COVERED = 0.5
 """Least share of a log's kept fixes that must fall inside its bag's time span."""
 IMPORT_SOURCE = ("evpr_dataset.importers.import_bag, numpy fast path over "
-                 "dvs_msgs/EventArray; events before ROS time 20 s dropped (the published "
-                 "post-processing, read as absolute ROS time); frames with header.stamp.secs "
-                 "< 100 or of another shape dropped; frames kept in the bag's encoding")
+                 "dvs_msgs/EventArray; events and IMU samples before ROS time 20 s dropped "
+                 "(the published post-processing, read as absolute ROS time); frames with "
+                 "header.stamp.secs < 100 or of another shape dropped; frames kept in the "
+                 "bag's encoding")
 BURST_SOURCE = ("Brisbane-Event-VPR post-processing as published: 500 µs bins, a bin with "
                 "count > mean + 5·std of all bins is a burst (evpr_dataset.cleaning)")
 

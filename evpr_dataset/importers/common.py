@@ -58,7 +58,8 @@ class ImportReport:
     ``signal_samples`` counts vehicle-signal samples over all ``/vehicle/...`` channels,
     ``gps_fixes`` the fixes on ``/gps/fix`` and ``camera_info`` the calibrations on
     ``/dvs/camera_info``.  ``dropped`` counts what the import's quirk options removed
-    (``events_before_min_time``, ``frames_early_stamp``, ``frames_other_shape``).
+    (``events_before_min_time``, ``imu_before_min_time``, ``frames_early_stamp``,
+    ``frames_other_shape``).
     """
 
     source: str

@@ -255,8 +255,9 @@ def import_bag(
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` if it exists.
         show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
-        min_event_time_us: drop (and count) the events stamped before this ROS time, µs
-            since the epoch: a camera not yet synchronised to the host stamps them near 0.
+        min_event_time_us: drop (and count) the events and IMU samples stamped before
+            this ROS time, µs since the epoch: a camera not yet synchronised to the host
+            stamps them near 0.
         frame_quirks: ``"keep"`` writes every frame as stamped; ``"drop"`` drops (and
             counts) frames whose ``header.stamp.secs`` is below :data:`EARLY_STAMP_S` (the
             camera's clock before synchronisation) and frames whose size differs from
@@ -683,6 +684,9 @@ class _BagImport:
 
     def _imu_in(self, imus: _Pairer, stamp: int, values: tuple[float, ...]) -> None:
         """Take one IMU sample: paired with the temperature topic if there is one."""
+        if self.min_event_time_us is not None and stamp < self.min_event_time_us:
+            self._count_dropped("imu_before_min_time", 1)  # the same unsynchronised clock
+            return
         if self.topics.temperature:
             imus.add_left(stamp, values)
         else:

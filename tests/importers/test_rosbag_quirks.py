@@ -10,7 +10,7 @@ import pytest
 from evpr_dataset.importers import ImporterError, import_bag
 from evpr_dataset.recording import RecordingReader
 from tests.conftest import random_events
-from tests.importers.helpers import T0_US, event_array, image_msg, ros1_store
+from tests.importers.helpers import T0_US, event_array, image_msg, imu_msg, ros1_store, sample_imu
 
 
 def _quirky_bag(path: Path) -> None:
@@ -24,7 +24,12 @@ def _quirky_bag(path: Path) -> None:
     with Writer(path) as bag:
         ev = bag.add_connection("/dvs/events", "dvs_msgs/msg/EventArray", typestore=store)
         im = bag.add_connection("/dvs/image_raw", "sensor_msgs/msg/Image", typestore=store)
+        imu = bag.add_connection("/dvs/imu", "sensor_msgs/msg/Imu", typestore=store)
         t = T0_US * 1000
+        for k, sample in enumerate(np.concatenate([sample_imu(2, t0_us=4_000_000),
+                                                   sample_imu(3)])):
+            bag.write(imu, t + 500 + k, bytes(store.serialize_ros1(imu_msg(store, sample),
+                                                                   imu.msgtype)))
         bag.write(ev, t, bytes(store.serialize_ros1(event_array(store, early), ev.msgtype)))
         for k, (stamp, frame) in enumerate(((3_000_000, img), (T0_US + 10_000, img[:-1]),
                                             (T0_US + 20_000, img))):
@@ -40,14 +45,15 @@ def test_quirks_are_kept_by_default_and_dropped_on_request(tmp_path: Path,
     bag = tmp_path / "q.bag"
     _quirky_bag(bag)
     kept = import_bag(bag, tmp_path / "kept.mcap", fast_path=fast_path)
-    assert (kept.events, kept.frames, kept.dropped) == (530, 3, {})
+    assert (kept.events, kept.frames, kept.imu_samples, kept.dropped) == (530, 3, 5, {})
     report = import_bag(bag, tmp_path / "dropped.mcap", fast_path=fast_path,
                         min_event_time_us=20_000_000, frame_quirks="drop")
-    assert report.events == 500
-    assert report.dropped == {"events_before_min_time": 30, "frames_early_stamp": 1,
-                              "frames_other_shape": 1}
+    assert (report.events, report.imu_samples) == (500, 3)
+    assert report.dropped == {"events_before_min_time": 30, "imu_before_min_time": 2,
+                              "frames_early_stamp": 1, "frames_other_shape": 1}
     with RecordingReader(tmp_path / "dropped.mcap") as rec:
         assert rec.read_events()["t"].min() >= T0_US
+        assert rec.read_imu()["t"].min() >= T0_US
         frames = list(rec.iter_frames())
         assert rec.metadata["import"]["dropped"] == report.dropped
     assert [(f.t_us, f.image.shape, f.encoding) for f in frames] == [

@@ -33,12 +33,38 @@ _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
               help="Folder for report.json, report.md and plots/.")
 @click.option("--cache-dir", type=click.Path(file_okay=False, path_type=Path),
               help="Cache descriptors here (overrides the configuration's cache_dir).")
+@click.option("--preset", type=click.Choice(["fischer2020"]),
+              help="A published protocol: fischer2020 = Fischer & Milford (RA-L 2020) on "
+                   "Brisbane-Event-VPR prepared under --data (see docs/reproduce-brisbane.md).")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="With --preset: the folder `dataset fetch` filled (prepared if needed).")
+@click.option("--firenet-weights", type=_FILE,
+              help="With --preset: FireNet weights (firenet_1000.pth.tar, .pth or .npz).")
+@click.option("--netvlad", "netvlad_weights", type=click.Path(exists=True, path_type=Path),
+              help="With --preset: NetVLAD weights (.mat, TensorFlow checkpoint or .pth.tar); "
+                   "without them SAD is used and the report says so.")
+@click.option("--catalog", "catalog_path", type=_FILE,
+              help="With --preset: a dataset catalog file instead of the packaged one.")
+@click.option("--traverse", "queries", multiple=True,
+              help="With --preset: query traverses to evaluate (default: the catalog's).")
+@click.option("--offsets", "offset_table", default=None,
+              help="With --preset: the video_beginning offset table (default: the catalog's).")
+@click.option("--places", type=click.IntRange(min=1), default=None,
+              help="With --preset: only the first N places of each pair (a quick look).")
+@click.option("--firenet-warmup", "warmup", type=click.IntRange(min=0), default=None,
+              help="With --preset: FireNet warm-up windows before each place (default 20).")
+@click.option("--grey", is_flag=True,
+              help="With --preset: FireNet in grey instead of the paper's colour mode.")
 @click.option("--no-plots", is_flag=True, help="Skip the plots.")
 @click.option("--quiet", is_flag=True, help="No progress bars or progress lines.")
 @click.option("--json", "as_json", is_flag=True, help="Print report.json instead of tables.")
-def eval_cmd(
+def eval_cmd(  # noqa: PLR0913 - one keyword per command-line option
     reference: Path | None, query: Path | None, gt: Path | None, config_path: Path | None,
-    out: Path, cache_dir: Path | None, no_plots: bool, quiet: bool, as_json: bool,
+    out: Path, cache_dir: Path | None, preset: str | None, data_dir: Path | None,
+    firenet_weights: Path | None, netvlad_weights: Path | None, catalog_path: Path | None,
+    queries: tuple[str, ...], offset_table: str | None, places: int | None,
+    warmup: int | None, grey: bool,
+    no_plots: bool, quiet: bool, as_json: bool,
 ) -> None:
     """Run the VPR benchmark and write a report to --out.
 
@@ -50,15 +76,43 @@ def eval_cmd(
     given = [reference, query, gt]
     if any(given) and not all(given):
         raise click.UsageError("--reference, --query and --gt go together; give all three")
-    extra = [(reference, query, gt)] if reference and query and gt else []
-    config = load_config(config_path, extra_pairs=extra)
-    if cache_dir is not None:
-        config = dataclasses.replace(config, cache_dir=cache_dir)
     shown = not quiet and not as_json
     if not shown:
         configure_progress(enabled=False)  # reading recordings too, not only describing
+    run = None
+    if preset is not None:
+        if any(given) or config_path is not None:
+            raise click.UsageError("--preset builds its own pairs; leave out --reference, "
+                                   "--query, --gt and --config")
+        if data_dir is None:
+            raise click.UsageError("--preset needs --data DIR (the folder `dataset fetch` "
+                                   "filled)")
+        from evpr_dataset.datasets.fischer2020 import fischer2020_run
+
+        run = fischer2020_run(
+            data_dir, firenet_weights=firenet_weights, netvlad=netvlad_weights,
+            catalog=catalog_path or "brisbane-event-vpr", queries=queries or None,
+            offset_table=offset_table, places=places, color=not grey, warmup_windows=warmup,
+            progress=shown)
+        config = run.config
+    else:
+        preset_only = {"--data": data_dir, "--firenet-weights": firenet_weights,
+                       "--netvlad": netvlad_weights, "--catalog": catalog_path,
+                       "--traverse": queries, "--offsets": offset_table, "--places": places,
+                       "--firenet-warmup": warmup, "--grey": grey}
+        used = [k for k, v in preset_only.items() if v]
+        if used:
+            raise click.UsageError(f"{', '.join(used)} go with --preset")
+        extra = [(reference, query, gt)] if reference and query and gt else []
+        config = load_config(config_path, extra_pairs=extra)
+    if cache_dir is not None:
+        config = dataclasses.replace(config, cache_dir=cache_dir)
     result = evaluate(config, progress=shown)
     files = write_report(result, out, plots=not no_plots)
+    if run is not None:
+        from evpr_dataset.datasets.fischer2020_report import write_reproduction
+
+        reproduction = write_reproduction(run, result, out)
     warn_if_unfinished(path for p in config.pairs for path in (p.reference, p.query))
     if as_json:
         click.echo(files.json.read_text(encoding="utf-8"), nl=False)
@@ -80,5 +134,11 @@ def eval_cmd(
             click.echo("gains over each baseline (mean ± sd over pairs, paired t-test p):")
             click.echo(text_table(stats))
             click.echo()
+    if run is not None:
+        click.echo(f"beside the paper ({run.settings['preset']}):")
+        click.echo(text_table(reproduction.table))
+        for note in run.notes:
+            click.echo(f"note: {note}")
+        click.echo()
     click.echo(f"report: {files.markdown} ({len(files.plots)} plots)")
     click.echo("timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.timings_s.items()))

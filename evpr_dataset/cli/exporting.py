@@ -84,16 +84,20 @@ def h5_cmd(source: Path, target: Path, image_depth: str, time_origin: str, overw
 @_SOURCE
 @click.argument("target", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--eight-bit", is_flag=True, help="Write 16-bit frames as 8-bit PNGs (top byte).")
+@click.option("--demosaic", is_flag=True,
+              help="Write raw colour mosaics (bayer_* frames, or grey frames of a recording "
+              "whose metadata names a colour filter) as colour PNGs (OpenCV, bilinear).")
 @_ORIGIN
 @_OVERWRITE
 @_JSON
-def frames_cmd(source: Path, target: Path, eight_bit: bool, time_origin: str,
+def frames_cmd(source: Path, target: Path, eight_bit: bool, demosaic: bool, time_origin: str,
                overwrite: bool, as_json: bool) -> None:
     """Write SOURCE's APS frames as PNGs in folder TARGET, with timestamps.txt (s)."""
     from evpr_dataset.exporters import export_frames
 
-    _print(export_frames(source, target, eight_bit=eight_bit, time_origin=time_origin,
-                         overwrite=overwrite, show_progress=not as_json), as_json)
+    _print(export_frames(source, target, eight_bit=eight_bit, demosaic=demosaic,
+                         time_origin=time_origin, overwrite=overwrite,
+                         show_progress=not as_json), as_json)
 
 
 @export_group.command("ros2")

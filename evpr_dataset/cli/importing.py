@@ -34,6 +34,17 @@ def _t0_us(ctx: click.Context, param: click.Parameter, value: int | None) -> int
     return value
 
 
+def _color_filter(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
+    if value is None:
+        return None
+    from evpr_dataset.color_filter import ColorFilterError, parse_color_filter
+
+    try:
+        return parse_color_filter(value).name
+    except ColorFilterError as exc:
+        raise click.BadParameter(str(exc)) from None
+
+
 def _common(func: F) -> F:
     """Options every import command takes."""
     for option in reversed([
@@ -46,6 +57,11 @@ def _common(func: F) -> F:
         click.option("--compression", type=click.Choice(["zstd", "lz4", "none"]),
                      default="zstd", show_default=True,
                      help="Chunk compression of TARGET (lz4: faster, bigger files)."),
+        click.option("--color-filter", callback=_color_filter, metavar="LAYOUT",
+                     help="The camera's colour filter layout, libcaer's name (RGBG for the "
+                     "DAVIS346 colour, GRGB, GBGR, BGRG, RGBW, GRWB, WBGR, BWRG, or mono); "
+                     "stored in TARGET's metadata for demosaicing and colour "
+                     "reconstruction (default: not recorded)."),
         click.option("--overwrite", is_flag=True, help="Replace TARGET if it exists."),
         click.option("--json", "as_json", is_flag=True, help="Print the report as JSON."),
     ]):
@@ -118,8 +134,8 @@ def bag_cmd(source: Path, target: Path, namespace: str, events_topic: str | None
             image_topic: str | None, imu_topic: str | None, camera_info_topic: str | None,
             gps_topic: str | None, no_images: bool, no_imu: bool, no_gps: bool,
             sensor_size: Any, imu_axes: str, slow_path: bool,
-            unsorted: str, sort_window_ms: float, compression: str, overwrite: bool,
-            as_json: bool) -> None:
+            unsorted: str, sort_window_ms: float, compression: str,
+            color_filter: str | None, overwrite: bool, as_json: bool) -> None:
     """Import a ROS 1 bag (or a rosbag2 folder) SOURCE into the recording TARGET.
 
     Reads dvs_msgs/EventArray (Brisbane-Event-VPR, rpg_dvs_ros) through a numpy fast
@@ -136,6 +152,7 @@ def bag_cmd(source: Path, target: Path, namespace: str, events_topic: str | None
         sensor_size=sensor_size, imu_axes=imu_axes,
         unsorted=unsorted, sort_window_us=_window_us(sort_window_ms),
         fast_path=not slow_path, compression=compression, overwrite=overwrite,
+        color_filter=color_filter,
         show_progress=not as_json,
     )
     _print(report, as_json)
@@ -160,7 +177,8 @@ def bag_cmd(source: Path, target: Path, namespace: str, events_topic: str | None
 def ddd17_cmd(source: Path, target: Path, sensor_size: Any, rotate180: bool,
               no_signals: bool, no_gps: bool, gps_pair_ms: float, signals_csv: Path | None,
               skip_group: tuple[str, ...], unsorted: str, sort_window_ms: float,
-              compression: str, overwrite: bool, as_json: bool) -> None:
+              compression: str, color_filter: str | None, overwrite: bool,
+              as_json: bool) -> None:
     """Import a DDD-17 / DDD-20 raw HDF5 recording SOURCE into the recording TARGET.
 
     Events, APS frames, IMU and special events come from the cAER packets in dvs/data;
@@ -174,7 +192,7 @@ def ddd17_cmd(source: Path, target: Path, sensor_size: Any, rotate180: bool,
         signals=not no_signals, gps=not no_gps, gps_pair_us=round(gps_pair_ms * 1000),
         signals_csv=signals_csv, skip_groups=skip_group,
         unsorted=unsorted, sort_window_us=_window_us(sort_window_ms), compression=compression,
-        overwrite=overwrite, show_progress=not as_json,
+        overwrite=overwrite, color_filter=color_filter, show_progress=not as_json,
     )
     _print(report, as_json)
 
@@ -192,7 +210,8 @@ def ddd17_cmd(source: Path, target: Path, sensor_size: Any, rotate180: bool,
 def aedat4_cmd(source: Path, target: Path, sensor_size: Any, events_stream: str | None,
                frames_stream: str | None, imu_stream: str | None,
                triggers_stream: str | None, unsorted: str, sort_window_ms: float,
-               compression: str, overwrite: bool, as_json: bool) -> None:
+               compression: str, color_filter: str | None, overwrite: bool,
+              as_json: bool) -> None:
     """Import an AEDAT 4.0 file SOURCE (iniVation DV) into the recording TARGET.
 
     Events, frames, IMU (converted to m/s² and rad/s) and triggers, decoded by
@@ -204,7 +223,7 @@ def aedat4_cmd(source: Path, target: Path, sensor_size: Any, events_stream: str 
         source, target, sensor_size=sensor_size, events_stream=events_stream,
         frames_stream=frames_stream, imu_stream=imu_stream, triggers_stream=triggers_stream,
         unsorted=unsorted, sort_window_us=_window_us(sort_window_ms), compression=compression,
-        overwrite=overwrite, show_progress=not as_json,
+        overwrite=overwrite, color_filter=color_filter, show_progress=not as_json,
     )
     _print(report, as_json)
 
@@ -219,7 +238,8 @@ def aedat4_cmd(source: Path, target: Path, sensor_size: Any, events_stream: str 
               "0 keeps them as they are.")
 @_common
 def text_cmd(source: Path, target: Path, sensor_size: Any, t0_us: int | None, unsorted: str,
-             sort_window_ms: float, compression: str, overwrite: bool, as_json: bool) -> None:
+             sort_window_ms: float, compression: str, color_filter: str | None,
+             overwrite: bool, as_json: bool) -> None:
     """Import E2VID / rpg text SOURCE ('t x y p', t in s) into the recording TARGET.
 
     SOURCE is a text file, a zip holding one, or an RPG Event-Camera Dataset folder
@@ -230,6 +250,6 @@ def text_cmd(source: Path, target: Path, sensor_size: Any, t0_us: int | None, un
     report = import_text(
         source, target, sensor_size=sensor_size, t0_us=t0_us, unsorted=unsorted,
         sort_window_us=_window_us(sort_window_ms), compression=compression,
-        overwrite=overwrite, show_progress=not as_json,
+        overwrite=overwrite, color_filter=color_filter, show_progress=not as_json,
     )
     _print(report, as_json)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import enum
 
+from evpr_dataset.color_filter import COLOR_FILTER_CODES
+
 # --- USB identity (reference §1.1, §1.2) -------------------------------------------------
 
 VENDOR_ID = 0x152A
@@ -217,8 +219,7 @@ DAVIS346_CHIP_IDS = (4, 5, 9)
 """libcaer treats DAVIS346A, B and C (BSI) identically."""
 
 IMU_TYPES = {0: "none", 1: "InvenSense MPU-6050/6150", 2: "InvenSense MPU-9250"}
-COLOR_FILTERS = {0: "mono", 1: "RGBG", 2: "GRGB", 3: "GBGR", 4: "BGRG", 5: "RGBW",
-                 6: "GRWB", 7: "WBGR", 8: "BWRG"}
+COLOR_FILTERS = COLOR_FILTER_CODES
 """APS COLOR_FILTER values (libcaer ``frame.h``), reference §6.6."""
 
 DAVIS346_COLUMNS = 260

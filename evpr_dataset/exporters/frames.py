@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from evpr_dataset.color_filter import MONO, ColorFilter, encoding_pattern
+from evpr_dataset.color_filter import demosaic as demosaic_image
 from evpr_dataset.exporters._common import (
     ExporterError,
     ExportReport,
@@ -28,11 +30,18 @@ from evpr_dataset.recording import RecordingReader
 from evpr_dataset.samples import Frame
 
 
-def _png(frame: Frame, eight_bit: bool) -> npt.NDArray[Any]:
+def _png(frame: Frame, eight_bit: bool, mosaic: ColorFilter | None = None) -> npt.NDArray[Any]:
+    """Return the PNG's pixels; ``mosaic``: demosaic raw mosaics (grey ones: this layout)."""
     import cv2
 
     img = np.asarray(frame.image)
-    if frame.encoding == "rgb8":
+    if mosaic is not None:
+        pattern = encoding_pattern(frame.encoding)
+        if pattern is None and frame.encoding in ("mono8", "mono16") and mosaic.is_color:
+            pattern = mosaic.bayer_pattern()
+        if pattern is not None:
+            img = cv2.cvtColor(demosaic_image(img, pattern), cv2.COLOR_RGB2BGR)
+    elif frame.encoding == "rgb8":
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)  # PNG writers take OpenCV's BGR
     if eight_bit and img.dtype != np.uint8:
         img = (img >> 8).astype(np.uint8)
@@ -42,7 +51,7 @@ def _png(frame: Frame, eight_bit: bool) -> npt.NDArray[Any]:
 def export_frames(
     recording: str | os.PathLike[str], target: str | os.PathLike[str], *,
     eight_bit: bool = False, time_origin: str = "unix", overwrite: bool = False,
-    show_progress: bool = False,
+    show_progress: bool = False, demosaic: bool = False,
 ) -> ExportReport:
     """Write every APS frame as ``target/frame_%010d.png`` with ``timestamps.txt``.
 
@@ -50,6 +59,9 @@ def export_frames(
     ``images.txt`` repeats it as ``t frame_%010d.png`` (the RPG Event-Camera Dataset's
     index, which ``import text`` reads back).  PNGs are lossless: 16-bit frames become
     16-bit PNGs unless ``eight_bit`` (top byte); colour frames are written in colour.
+    With ``demosaic``, raw colour mosaics (``bayer_*`` frames, or ``mono*`` frames of a
+    recording whose metadata names a colour filter layout) are demosaiced by OpenCV
+    (:func:`evpr_dataset.color_filter.demosaic`) and written in colour too.
     """
     import cv2
 
@@ -61,6 +73,7 @@ def export_frames(
             raise ExporterError(f"{src} holds no APS frames; there is nothing to export")
         origin = resolve_origin(reader, time_origin) if reader.has("events") else 0
         kept_out = left_out(reader, ("/dvs/image_raw",))
+        mosaic = (reader.color_filter or MONO) if demosaic else None
         n = 0
         with staged_output(dst, overwrite=overwrite) as folder:
             folder.mkdir()
@@ -70,7 +83,7 @@ def export_frames(
                                  unit_scale=True, enabled=show_progress) as bar:
                 for frame in frames_in_order(reader):
                     name = f"frame_{n:010d}.png"
-                    if not cv2.imwrite(str(folder / name), _png(frame, eight_bit)):
+                    if not cv2.imwrite(str(folder / name), _png(frame, eight_bit, mosaic)):
                         raise ExporterError(f"cannot write {dst / name}")
                     t = seconds(frame.t_us, origin)
                     stamps.write(t + "\n")

@@ -36,6 +36,7 @@ from evpr_dataset.importers.common import (
     EventOrderer,
     ImporterError,
     ImportReport,
+    check_color_filter,
     check_policy,
     progress,
     staged_output,
@@ -104,6 +105,7 @@ def import_aedat4(
     triggers_stream: str | None = None, unsorted: str = "error",
     sort_window_us: int = DEFAULT_SORT_WINDOW_US, compression: str = "zstd",
     overwrite: bool = False, show_progress: bool = False,
+    color_filter: str | None = None,
 ) -> ImportReport:
     """Import an AEDAT 4.0 file into the recording ``target``.
 
@@ -120,12 +122,15 @@ def import_aedat4(
         sort_window_us: with ``"sort"``, how late (µs) an event may arrive and be placed.
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` if it exists.
+        color_filter: the camera's colour filter layout (libcaer's name: ``RGBG``, ...,
+            ``mono``), stored in the recording's metadata; None: not known.
         show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
 
     """
     dv = _dv()
     src = Path(source)
     policy = check_policy(unsorted)
+    layout = check_color_filter(color_filter)
     if not src.is_file():
         raise ImporterError(f"{src} does not exist or is not a file")
     _check_not_empty(src)
@@ -160,7 +165,7 @@ def import_aedat4(
                            hint="--unsorted sort (or a larger --sort-window-ms)")
     with staged_output(Path(target), overwrite=overwrite) as path, RecordingWriter(
         path, sensor_size=size, overwrite=True, compression=compression,
-        warm_messages=False,
+        warm_messages=False, color_filter=layout,
     ) as writer:
         writer.set_metadata("source", {
             "format": "aedat4", "file": src.name, "bytes": src.stat().st_size,

@@ -20,6 +20,7 @@ import numpy as np
 
 from evpr_dataset._version import __version__
 from evpr_dataset.atomic import staged_path
+from evpr_dataset.color_filter import ColorFilterError, parse_color_filter
 from evpr_dataset.errors import EvprError, OutputExistsError
 from evpr_dataset.events import (
     EventArray,
@@ -111,6 +112,16 @@ def check_policy(unsorted: str) -> UnsortedPolicy:
     raise ImporterError(
         f"unsorted={unsorted!r} is unknown; use 'error' (reject) or 'sort' (reorder)"
     )
+
+
+def check_color_filter(value: str | None) -> str | None:
+    """Validate a user-given colour filter layout name (None: not given); return libcaer's."""
+    if value is None:
+        return None
+    try:
+        return parse_color_filter(value).name
+    except ColorFilterError as exc:
+        raise ImporterError(str(exc)) from None
 
 
 class EventOrderer:

@@ -60,6 +60,7 @@ from evpr_dataset.importers.common import (
     ImporterError,
     ImportOutputExistsError,
     ImportReport,
+    check_color_filter,
     check_policy,
     progress,
     staged_output,
@@ -270,6 +271,7 @@ def import_ddd17(
     skip_groups: tuple[str, ...] = (), unsorted: str = "error",
     sort_window_us: int = DEFAULT_SORT_WINDOW_US, compression: str = "zstd",
     overwrite: bool = False, show_progress: bool = False,
+    color_filter: str | None = None,
 ) -> ImportReport:
     """Import a DDD-17 / DDD-20 HDF5 recording into the recording ``target``.
 
@@ -296,12 +298,15 @@ def import_ddd17(
         sort_window_us: with ``"sort"``, how late (µs) an event may arrive and be placed.
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` (and the CSV) if they exist.
+        color_filter: the camera's colour filter layout (libcaer's name: ``RGBG``, ...,
+            ``mono``), stored in the recording's metadata; None: not known.
         show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
 
     """
     src = Path(source)
     dst = Path(target)
     policy = check_policy(unsorted)
+    layout = check_color_filter(color_filter)
     if gps_pair_us < 0:
         raise ImporterError(
             f"GPS pairing gap {gps_pair_us} µs must not be negative; pass e.g. 250000"
@@ -332,7 +337,7 @@ def import_ddd17(
             path = stack.enter_context(staged_output(dst, overwrite=overwrite))
             writer = stack.enter_context(RecordingWriter(
                 path, sensor_size=sensor_size, overwrite=True, compression=compression,
-                warm_messages=False))
+                warm_messages=False, color_filter=layout))
             writer.set_metadata("source", {
                 "format": "ddd17-hdf5", "file": src.name, "bytes": src.stat().st_size,
                 "attributes": _attrs(f), "dvs_rows": int(f["dvs"]["data"].shape[0]),

@@ -92,6 +92,7 @@ from evpr_dataset.importers.common import (
     EventOrderer,
     ImporterError,
     ImportReport,
+    check_color_filter,
     check_policy,
     progress,
     staged_output,
@@ -217,6 +218,7 @@ def import_bag(
     imu_axes: str = "as-is", unsorted: str = "error",
     sort_window_us: int = DEFAULT_SORT_WINDOW_US, fast_path: bool = True,
     compression: str = "zstd", overwrite: bool = False, show_progress: bool = False,
+    color_filter: str | None = None,
 ) -> ImportReport:
     """Import a ROS 1 bag or a rosbag2 folder into the recording ``target``.
 
@@ -248,6 +250,8 @@ def import_bag(
             comparison only).
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` if it exists.
+        color_filter: the camera's colour filter layout (libcaer's name: ``RGBG``, ...,
+            ``mono``), stored in the recording's metadata; None: not known.
         show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
 
     Raises:
@@ -257,6 +261,7 @@ def import_bag(
     """
     src = Path(source)
     policy = check_policy(unsorted)
+    layout = check_color_filter(color_filter)
     if imu_axes not in IMU_AXES:
         raise ImporterError(f"imu_axes={imu_axes!r} is unknown; use 'as-is' or 'rpg'")
     if not src.exists():
@@ -287,7 +292,8 @@ def import_bag(
             camera_info_topic=camera_info_topic, gps_topic=gps_topic, images=images,
             imu=imu, gps=gps, signals=signals, sensor_size=sensor_size, imu_axes=imu_axes,
             policy=policy, sort_window_us=sort_window_us, fast_path=fast_path,
-        ).run(overwrite=overwrite, show_progress=show_progress, compression=compression)
+        ).run(overwrite=overwrite, show_progress=show_progress, compression=compression,
+              color_filter=layout)
     finally:
         reader.close()
 
@@ -569,7 +575,8 @@ class _BagImport:
             "topics": topics,
         }
 
-    def run(self, *, overwrite: bool, show_progress: bool, compression: str) -> ImportReport:
+    def run(self, *, overwrite: bool, show_progress: bool, compression: str,
+            color_filter: str | None = None) -> ImportReport:
         t = self.topics
         self.size = self._probe_size()
         wanted = t.all()
@@ -579,7 +586,7 @@ class _BagImport:
         imus = _Pairer(lambda ts, s, temp: self._imu_sample(ts, s, temp))
         with staged_output(self.target, overwrite=overwrite) as path, RecordingWriter(
             path, sensor_size=self.size, overwrite=True, compression=compression,
-            warm_messages=False,
+            warm_messages=False, color_filter=color_filter,
         ) as writer:
             self.writer = writer
             writer.set_metadata("source", self._source_metadata())

@@ -42,6 +42,7 @@ from evpr_dataset.importers.common import (
     EventOrderer,
     ImporterError,
     ImportReport,
+    check_color_filter,
     check_policy,
     progress,
     staged_output,
@@ -350,6 +351,7 @@ def import_text(
     sensor_size: SensorSize | None = None, t0_us: int | None = None,
     unsorted: str = "error", sort_window_us: int = DEFAULT_SORT_WINDOW_US,
     compression: str = "zstd", overwrite: bool = False, show_progress: bool = False,
+    color_filter: str | None = None,
 ) -> ImportReport:
     """Import an E2VID text or zip file, or an RPG dataset folder, into ``target``.
 
@@ -365,11 +367,14 @@ def import_text(
         sort_window_us: with ``"sort"``, how late (µs) an event may arrive and be placed.
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` if it exists.
+        color_filter: the camera's colour filter layout (libcaer's name: ``RGBG``, ...,
+            ``mono``), stored in the recording's metadata; None: not known.
         show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
 
     """
     src_path = Path(source)
     policy = check_policy(unsorted)
+    layout = check_color_filter(color_filter)
     src = locate(src_path)
     name = str(src.events) + (f":{src.member}" if src.member else "")
     notes: list[str] = []
@@ -399,7 +404,7 @@ def import_text(
         n_imu = 0
         with staged_output(Path(target), overwrite=overwrite) as path, RecordingWriter(
             path, sensor_size=size, overwrite=True, compression=compression,
-            warm_messages=False,
+            warm_messages=False, color_filter=layout,
         ) as writer:
             writer.set_metadata("source", _source_metadata(src, header))
 

@@ -27,6 +27,8 @@ from typing import IO, Any, TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from evpr_dataset.color_filter import METADATA_KEY as COLOR_FILTER_KEY
+from evpr_dataset.color_filter import ColorFilter, ColorFilterError, parse_color_filter
 from evpr_dataset.errors import RecordingError
 from evpr_dataset.events import EventArray, SensorSize, join_events
 from evpr_dataset.progress import Progress
@@ -303,6 +305,29 @@ class RecordingReader:
     def metadata(self) -> dict[str, dict[str, Any]]:
         """Every metadata record by name (the last one of a name wins)."""
         return {k: dict(v) for k, v in self._metadata.items()}
+
+    @property
+    def color_filter(self) -> ColorFilter | None:
+        """The camera's colour filter layout, or None where the file does not say.
+
+        From the ``color_filter`` key of the ``evpr.recording`` record; in a recording
+        made before that key existed, from the camera's ``COLOR_FILTER`` in the
+        ``evpr.device`` record.
+
+        Raises:
+            RecordingError: the file names a layout libcaer does not have.
+
+        """
+        name = self._metadata.get(ch.RECORDING_METADATA, {}).get(COLOR_FILTER_KEY)
+        if name is None:
+            device = self._metadata.get("evpr.device", {}).get("device")
+            name = device.get("color_filter") if isinstance(device, dict) else None
+        if name is None:
+            return None
+        try:
+            return parse_color_filter(name)
+        except ColorFilterError as exc:
+            raise RecordingError(f"{self._what}: {exc}") from None
 
     @property
     def topics(self) -> dict[str, str]:

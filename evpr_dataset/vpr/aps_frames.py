@@ -12,6 +12,13 @@ its top 8 bits; ``mono8`` is used as is; ``rgb8``/``bgr8`` use BT.601 luma; a ra
 mosaic (colour DAVIS346) averages each 2×2 quad, which holds one R, two G and one B
 whatever the pattern, and repeats it over the quad, so the image keeps its size.
 
+With ``color`` (the colour reconstructions' counterpart) each frame is RGB instead
+(:func:`frame_to_rgb8`): a ``bayer_*`` mosaic is demosaiced with OpenCV
+(:func:`evpr_dataset.color_filter.demosaic`), as is a ``mono*`` frame of a recording whose
+metadata names a colour filter layout (a mosaic stored as grey, e.g. DDD-17's colour
+frames); ``rgb8``/``bgr8`` are used as they are; a grey camera's frame is replicated to
+the three channels.  16-bit values keep their top 8 bits.
+
 Frames are read in one streaming pass; memory holds one frame plus the selected 8-bit
 images, described in batches.
 """
@@ -25,6 +32,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from evpr_dataset.color_filter import ColorFilter, demosaic, encoding_pattern
 from evpr_dataset.errors import EvalError
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.samples import Frame
@@ -67,13 +75,49 @@ def frame_to_grey8(frame: Frame) -> npt.NDArray[np.uint8]:
     raise EvalError(f"APS frame encoding {enc!r} cannot be turned into a grey image")
 
 
+def _top8(img: npt.NDArray[Any]) -> npt.NDArray[np.uint8]:
+    if img.dtype == np.uint16:
+        out: npt.NDArray[np.uint8] = (img >> 8).astype(np.uint8)
+        return out
+    return _u8(img)
+
+
+def frame_to_rgb8(frame: Frame, color_filter: ColorFilter | None = None
+                  ) -> npt.NDArray[np.uint8]:
+    """Return the frame as an ``(height, width, 3)`` uint8 RGB image (see the module docstring).
+
+    ``color_filter``: the recording's layout, which says that a ``mono*`` frame is a raw
+    mosaic (None or ``mono``: a grey frame).
+    """
+    img = np.asarray(frame.image)
+    enc = frame.encoding
+    pattern = encoding_pattern(enc)
+    if pattern is None and enc in ("mono8", "mono16") and color_filter is not None \
+            and color_filter.is_color:
+        pattern = color_filter.bayer_pattern()
+    if pattern is not None:
+        return _top8(demosaic(img.astype(np.uint16 if img.dtype == np.uint16 else np.uint8),
+                              pattern))
+    if enc == "rgb8":
+        return _u8(img)
+    if enc == "bgr8":
+        return _u8(img[..., ::-1])
+    grey = frame_to_grey8(frame)
+    out: npt.NDArray[np.uint8] = np.repeat(grey[..., None], 3, axis=2)
+    return out
+
+
 def nearest_frames(
     recording: str | os.PathLike[str],
     place_times_us: npt.ArrayLike,
     *,
     max_offset_us: int = DEFAULT_MAX_OFFSET_US,
+    color: bool = False,
 ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
     """Return grey images ``(n_places, height, width)`` of each place's nearest frame and its index.
+
+    With ``color``, RGB images ``(n_places, height, width, 3)`` (:func:`frame_to_rgb8`,
+    the recording's colour filter layout from its metadata).
 
     Raises:
         EvalError: the recording has no frames, or a place is farther than
@@ -101,9 +145,10 @@ def nearest_frames(
                 f"recording {os.fspath(recording)} has no APS frames (/dvs/image_raw); set "
                 "aps_frames: false"
             )
+        layout = reader.color_filter if color else None
         for frame in reader.iter_frames():
             mid = (frame.exposure_start_us + frame.exposure_end_us) // 2
-            grey = frame_to_grey8(frame)
+            grey = frame_to_rgb8(frame, layout) if color else frame_to_grey8(frame)
             if images is None:
                 images = np.zeros((times.size, *grey.shape), dtype=np.uint8)
             elif grey.shape != images.shape[1:]:
@@ -153,12 +198,14 @@ def describe_frames(
     descriptor_config: Mapping[str, Any] | None = None,
     max_offset_us: int = DEFAULT_MAX_OFFSET_US,
     batch: int = 64,
+    color: bool = False,
 ) -> npt.NDArray[np.float32]:
-    """Descriptors ``(n_places, d)`` of the nearest APS frame per place."""
+    """Descriptors ``(n_places, d)`` of the nearest APS frame per place (RGB with ``color``)."""
     from evpr_dataset.vpr.descriptors import make_descriptor
 
-    images, _ = nearest_frames(recording, place_times_us, max_offset_us=max_offset_us)
-    height, width = images.shape[1:]
+    images, _ = nearest_frames(recording, place_times_us, max_offset_us=max_offset_us,
+                               color=color)
+    height, width = images.shape[1:3]
     desc = make_descriptor(descriptor, descriptor_config, image_size=(width, height))
     parts = [desc.describe(images[i:i + batch]) for i in range(0, images.shape[0], batch)]
     return np.concatenate(parts).astype(np.float32)

@@ -7,6 +7,7 @@ recording gets a new file).  Inside::
     /windows/<window set>                                   the window table
     /images/<method>-<config hash>/<window set>/<places hash>
         images  (n_places, H, W) uint8     window  (n_places,) int64
+                (n_places, H, W, 3) RGB in colour mode
         done    (n_places,) bool           attrs: method, config (JSON)
     /descriptors/<method>-<hash>/<window set>/<places hash>/<descriptor>-<hash>
         data    (n_places, d) float32      done    (n_places,) bool
@@ -144,7 +145,7 @@ class FeatureCache:
     # --- rows of images and descriptors -------------------------------------------------
 
     def images(
-        self, method_key: str, spec: WindowSpec, places: str, n: int, shape: tuple[int, int],
+        self, method_key: str, spec: WindowSpec, places: str, n: int, shape: tuple[int, ...],
         attrs: dict[str, Any],
     ) -> Rows:
         """Open the image rows of one traverse × window set × method × config × place set."""
@@ -168,11 +169,11 @@ class FeatureCache:
             g = None
         if g is None:
             g = self._h5.create_group(name)
-            chunks = (1, *shape[1:]) if len(shape) == 3 else (min(max(shape[0], 1), 256),
-                                                               shape[1])
+            image = len(shape) >= 3  # (n, H, W) or (n, H, W, 3) images; else (n, d) rows
+            chunks = (1, *shape[1:]) if image else (min(max(shape[0], 1), 256), shape[1])
             g.create_dataset(field, shape=shape, dtype=dtype, chunks=chunks if shape[0] else None,
-                             compression="gzip" if len(shape) == 3 else None,
-                             compression_opts=1 if len(shape) == 3 else None)
+                             compression="gzip" if image else None,
+                             compression_opts=1 if image else None)
             g.create_dataset("done", shape=(shape[0],), dtype=bool)
             for k, v in attrs.items():
                 g.attrs[k] = json.dumps(v, sort_keys=True) if not isinstance(v, str) else v

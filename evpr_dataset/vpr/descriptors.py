@@ -1,7 +1,10 @@
 """Place descriptors: a registry of named methods turning images into vectors.
 
 Every descriptor takes a stack of uint8 grey images ``(n, height, width)`` (as the
-reconstructions are stored) and returns float32 ``(n, d)``.
+reconstructions are stored) and returns float32 ``(n, d)``.  Colour images
+``(n, height, width, 3)`` (RGB, from a colour reconstruction) are turned grey first by
+OpenCV's ``cv2.cvtColor(RGB2GRAY)``, BT.601 luma ``0.299 R + 0.587 G + 0.114 B`` rounded to
+uint8 (:func:`to_grey`), except by ``netvlad``, which takes the RGB channels as they are.
 
 * ``sad`` — SeqSLAM patch normalisation at low resolution, VPR_Tutorial's ``SAD``
   (``feature_extraction/feature_extractor_holistic.py``): resize so that about
@@ -85,6 +88,8 @@ class Descriptor(abc.ABC):
     def _check(self, images: Images) -> npt.NDArray[np.float64]:
         a = np.asarray(images)
         width, height = self.image_size
+        if is_colour(a, height, width):
+            a = to_grey(a)
         if a.ndim == 2:
             a = a[None]
         if a.ndim != 3 or a.shape[1:] != (height, width):
@@ -93,6 +98,22 @@ class Descriptor(abc.ABC):
                 f"{a.shape}"
             )
         return a.astype(np.float64)
+
+
+def is_colour(images: npt.NDArray[Any], height: int, width: int) -> bool:
+    """Whether ``images`` is an RGB image ``(H, W, 3)`` or a stack of them ``(n, H, W, 3)``."""
+    return images.shape[-3:] == (height, width, 3) and images.ndim in (3, 4)
+
+
+def to_grey(images: npt.NDArray[Any]) -> npt.NDArray[np.uint8]:
+    """RGB uint8 images ``(..., H, W, 3)`` → grey ``(..., H, W)`` by ``cv2.cvtColor(RGB2GRAY)``."""
+    import cv2
+
+    a = np.ascontiguousarray(images, dtype=np.uint8)
+    lead, (h, w) = a.shape[:-3], a.shape[-3:-1]
+    flat = a.reshape(-1, w, 3)  # one tall image: the conversion is per pixel
+    grey = np.asarray(cv2.cvtColor(flat, cv2.COLOR_RGB2GRAY), dtype=np.uint8)
+    return grey.reshape(*lead, h, w)
 
 
 # --- resampling ---------------------------------------------------------------------------

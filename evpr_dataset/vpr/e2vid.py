@@ -39,6 +39,7 @@ from evpr_dataset.vpr.firenet import (
     F32,
     FireNetState,
     Padding,
+    finisher,
     normalise_voxels,
     postprocess,
     voxel_grid,
@@ -227,6 +228,10 @@ class E2VidConfig:
         unsharp_amount: unsharp-mask amount (0 disables it).
         unsharp_sigma: unsharp-mask σ, px.
         auto_hdr: rpg_e2vid's auto-HDR rescaling.
+        color: colour mode (:mod:`evpr_dataset.vpr.colour`): 5 network passes per window,
+            an ``(H, W, 3)`` RGB image; auto-HDR off.  The sub-grid passes are stepped one
+            after the other (this engine takes one input at a time).
+        color_filter: the colour filter layout; None: the recording's, else ``RGBG``.
 
     """
 
@@ -236,8 +241,14 @@ class E2VidConfig:
     unsharp_amount: float = 0.3
     unsharp_sigma: float = 1.0
     auto_hdr: bool = False
+    color: bool = False
+    color_filter: str | None = None
 
     def __post_init__(self) -> None:
+        if self.color:
+            from evpr_dataset.vpr.colour import colour_layout
+
+            colour_layout(self.color_filter)
         if self.warmup_windows is not None and self.warmup_windows < 0:
             raise EvalError(f"e2vid warmup_windows {self.warmup_windows} must be >= 0 or None")
         if self.unsharp_amount < 0 or not self.unsharp_sigma > 0:
@@ -259,6 +270,25 @@ class E2VidReconstruction(RecurrentReconstruction):
         self.arch = arch
         self.engine = TorchE2Vid(arch, weights)
         self.padding = Padding.for_size(*self.sensor_size, multiple=2 ** arch.num_encoders)
+        self.colour = None if not config.color else self._colour_passes()
+
+    def _colour_passes(self) -> Any:
+        from evpr_dataset.vpr.colour import ColourPasses, check_even, colour_layout, one_by_one
+
+        cfg: E2VidConfig = self.config
+        sub = Padding.for_size(*check_even(self.sensor_size),
+                               multiple=2 ** self.arch.num_encoders)
+        grey_done = finisher(self.padding, cfg.unsharp_amount, cfg.unsharp_sigma)
+        sub_done = finisher(sub, cfg.unsharp_amount, cfg.unsharp_sigma)
+        return ColourPasses(
+            colour_layout(cfg.color_filter), self.sensor_size, voxels=self.voxels,
+            forward_batch=one_by_one(self.engine.forward), pad_grey=self.padding.pad,
+            pad_sub=sub.pad, finish_grey=grey_done, finish_sub=sub_done)
+
+    @property
+    def channels(self) -> int:
+        """3 (RGB) in colour mode, else 1."""
+        return 1 if self.colour is None else 3
 
     @property
     def warmup_windows(self) -> int | None:
@@ -270,25 +300,39 @@ class E2VidReconstruction(RecurrentReconstruction):
         """Name, version, config with the weights identified by content."""
         cfg = config_dict(self.config)
         cfg["weights"] = self.weights_sha256
+        if not cfg["color"]:  # grey images keep the key they had before colour mode
+            cfg.pop("color")
+            cfg.pop("color_filter")
         return {"name": self.name, "version": self.version, "config": cfg}
 
-    def initial_state(self) -> FireNetState:
-        """Zero recurrent state."""
+    def initial_state(self) -> Any:
+        """Zero recurrent state (a :class:`~evpr_dataset.vpr.colour.ColourState` in colour)."""
+        if self.colour is not None:
+            from evpr_dataset.vpr.colour import ColourState
+
+            return ColourState(None, None)
         return FireNetState(None, deque(maxlen=11))
+
+    def voxels(self, events: EventArray) -> F32:
+        """Return the normalised, unpadded voxel grid of one window."""
+        cfg: E2VidConfig = self.config
+        grid = voxel_grid(events, self.sensor_size, self.arch.num_bins)
+        return normalise_voxels(grid) if cfg.normalize else grid
 
     def raw_step(self, events: EventArray, state: FireNetState) -> tuple[F32, FireNetState]:
         """Run the network on one window: its padded output in [0, 1] and state."""
-        cfg: E2VidConfig = self.config
-        grid = voxel_grid(events, self.sensor_size, self.arch.num_bins)
-        if cfg.normalize:
-            grid = normalise_voxels(grid)
+        grid = self.voxels(events)
         out, hidden = self.engine.forward(np.ascontiguousarray(self.padding.pad(grid)),
                                           state.hidden)
         return out, FireNetState(hidden, state.bounds)
 
-    def step(self, events: EventArray, state: FireNetState) -> tuple[FloatImage, FireNetState]:
-        """One window → its image in [0, 1] and the new state."""
+    def step(self, events: EventArray, state: Any) -> tuple[FloatImage, Any]:
+        """One window → its image in [0, 1] (RGB in colour mode) and the new state."""
         cfg: E2VidConfig = self.config
+        if self.colour is not None:
+            image: FloatImage
+            image, state = self.colour.step(events, state)
+            return image, state
         raw, state = self.raw_step(events, state)
         return postprocess(raw, state, self.padding, cfg.unsharp_amount, cfg.unsharp_sigma,
                            cfg.auto_hdr)

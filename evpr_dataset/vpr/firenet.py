@@ -618,6 +618,12 @@ class FireNetConfig:
         batch_places: warm-up sequences stepped together through the network; None
             picks as many as :data:`BATCH_BYTES` of activations hold, at most
             :data:`MAX_BATCH`.
+        color: colour mode for a colour DAVIS346 (:mod:`evpr_dataset.vpr.colour`): a
+            grey pass plus one pass per sub-grid of the colour filter, 5 network passes
+            per window, merged into an ``(H, W, 3)`` RGB image; auto-HDR is off, as
+            rpg_e2vid turns it off with ``--color``.
+        color_filter: the layout of the colour filter (libcaer's name); None: the
+            recording's (``eval``), else ``RGBG``, the DAVIS346 colour's.
 
     """
 
@@ -631,8 +637,14 @@ class FireNetConfig:
     voxel_arithmetic: VoxelArithmetic = "rpg_e2vid"
     voxel_time_origin_us: int = 0
     batch_places: int | None = None
+    color: bool = False
+    color_filter: str | None = None
 
     def __post_init__(self) -> None:
+        if self.color:
+            from evpr_dataset.vpr.colour import colour_layout
+
+            colour_layout(self.color_filter)
         if self.warmup_windows is not None and self.warmup_windows < 0:
             raise EvalError(f"firenet warmup_windows {self.warmup_windows} must be >= 0 or None")
         if self.unsharp_amount < 0 or not self.unsharp_sigma > 0:
@@ -665,6 +677,24 @@ class FireNetReconstruction(RecurrentReconstruction):
         self.weights_sha256 = file_sha256(path)
         self.engine = make_engine(load_firenet_weights(path), config.engine)
         self.padding = Padding.for_size(*self.sensor_size)
+        self.colour = None if not config.color else self._colour_passes()
+
+    def _colour_passes(self) -> Any:
+        from evpr_dataset.vpr.colour import ColourPasses, check_even, colour_layout
+
+        cfg: FireNetConfig = self.config
+        sub = Padding.for_size(*check_even(self.sensor_size))
+        grey_done = finisher(self.padding, cfg.unsharp_amount, cfg.unsharp_sigma)
+        sub_done = finisher(sub, cfg.unsharp_amount, cfg.unsharp_sigma)
+        return ColourPasses(
+            colour_layout(cfg.color_filter), self.sensor_size, voxels=self.voxels,
+            forward_batch=self.engine.forward_batch, pad_grey=self.padding.pad,
+            pad_sub=sub.pad, finish_grey=grey_done, finish_sub=sub_done)
+
+    @property
+    def channels(self) -> int:
+        """3 (RGB) in colour mode, else 1."""
+        return 1 if self.colour is None else 3
 
     @property
     def warmup_windows(self) -> int | None:
@@ -680,10 +710,17 @@ class FireNetReconstruction(RecurrentReconstruction):
         # one way serves the others
         cfg.pop("engine")
         cfg.pop("batch_places")
+        if not cfg["color"]:  # grey images keep the key they had before colour mode
+            cfg.pop("color")
+            cfg.pop("color_filter")
         return {"name": self.name, "version": self.version, "config": cfg}
 
-    def initial_state(self) -> FireNetState:
-        """Zero recurrent state."""
+    def initial_state(self) -> Any:
+        """Zero recurrent state (a :class:`~evpr_dataset.vpr.colour.ColourState` in colour)."""
+        if self.colour is not None:
+            from evpr_dataset.vpr.colour import ColourState
+
+            return ColourState(None, None)
         return FireNetState(None, deque(maxlen=11))
 
     def raw_step(self, events: EventArray, state: FireNetState) -> tuple[F32, FireNetState]:
@@ -693,12 +730,16 @@ class FireNetReconstruction(RecurrentReconstruction):
 
     def network_input(self, events: EventArray) -> F32:
         """Return the padded, normalised ``(bins, H, W)`` voxel grid of one window."""
+        return self.padding.pad(self.voxels(events))
+
+    def voxels(self, events: EventArray) -> F32:
+        """Return the normalised, unpadded ``(bins, H, W)`` voxel grid of one window."""
         cfg: FireNetConfig = self.config
         grid = voxel_grid(events, self.sensor_size, arithmetic=cfg.voxel_arithmetic,
                           time_origin_us=cfg.voxel_time_origin_us)
         if cfg.normalize:
             grid = normalise_voxels(grid)
-        return self.padding.pad(grid)
+        return grid
 
     @property
     def warmup_batch_size(self) -> int:
@@ -706,7 +747,10 @@ class FireNetReconstruction(RecurrentReconstruction):
         cfg: FireNetConfig = self.config
         if cfg.batch_places is not None:
             return cfg.batch_places
-        return auto_batch_size(self.padding.padded_size(*self.sensor_size))
+        size = self.padding.padded_size(*self.sensor_size)
+        if self.colour is not None:  # four quarter-size passes: twice the activations
+            return max(1, auto_batch_size(size) // 2)
+        return auto_batch_size(size)
 
     def warmup_images(self, sequences: Sequence[Iterable[EventArray]],
                       tick: Callable[[int], None]) -> list[FloatImage]:
@@ -718,6 +762,10 @@ class FireNetReconstruction(RecurrentReconstruction):
         are the same, their summation order may differ).
         """
         cfg: FireNetConfig = self.config
+        if self.colour is not None:
+            out: list[FloatImage] = self.colour.warmup_images(sequences,
+                                                              self.warmup_batch_size, tick)
+            return out
         images: list[FloatImage] = []
         for batch in chunks(list(sequences), self.warmup_batch_size):
             n = len(batch)
@@ -736,8 +784,12 @@ class FireNetReconstruction(RecurrentReconstruction):
                               for i in range(n))
         return images
 
-    def step(self, events: EventArray, state: FireNetState) -> tuple[FloatImage, FireNetState]:
+    def step(self, events: EventArray, state: Any) -> tuple[FloatImage, Any]:
         """One window → its image in [0, 1] and the new state."""
+        if self.colour is not None:
+            image: FloatImage
+            image, state = self.colour.step(events, state)
+            return image, state
         raw, state = self.raw_step(events, state)
         return self.finish(raw, state)
 
@@ -746,6 +798,16 @@ class FireNetReconstruction(RecurrentReconstruction):
         cfg: FireNetConfig = self.config
         return postprocess(raw, state, self.padding, cfg.unsharp_amount, cfg.unsharp_sigma,
                            cfg.auto_hdr)
+
+
+def finisher(padding: Padding, unsharp_amount: float, unsharp_sigma: float
+             ) -> Callable[[F32], FloatImage]:
+    """:func:`postprocess` without auto-HDR (colour mode's), as a function of the raw output."""
+    def finish(raw: F32) -> FloatImage:
+        return postprocess(raw, FireNetState(None, deque(maxlen=11)), padding, unsharp_amount,
+                           unsharp_sigma, False)[0]
+
+    return finish
 
 
 def postprocess(

@@ -18,7 +18,8 @@ format           file                                   flatten order       whit
                  (Nanne's keys + ``WPCA.0.*``)                              ``num_pcs``
 ===============  =====================================  ==================  =============
 
-Pipeline: grey image replicated to RGB → preprocessing (``matlab``: 0–255 minus the
+Pipeline: RGB image (a colour reconstruction's channels as they are; a grey image
+replicated to the three channels) → preprocessing (``matlab``: 0–255 minus the
 model's ``averageImage``; the others: 0–1, ImageNet mean/std) → VGG16 to conv5_3 without
 its ReLU → L2 over channels → soft-assignment (1×1 conv, softmax over K) → residuals to
 the centroids summed per cluster → intra-normalisation over D → flatten → L2 →
@@ -38,7 +39,7 @@ import numpy as np
 from evpr_dataset.errors import EvalError
 from evpr_dataset.events import SensorSize
 from evpr_dataset.vpr._common import config_dict, file_sha256, require_file, require_torch
-from evpr_dataset.vpr.descriptors import Descriptor, Descriptors, Images, resize
+from evpr_dataset.vpr.descriptors import Descriptor, Descriptors, Images, is_colour, resize
 from evpr_dataset.vpr.torchfile import WeightsError
 
 VGG16_CHANNELS = (64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M",
@@ -309,11 +310,21 @@ class NetVladDescriptor(Descriptor):
         return key
 
     def describe(self, images: Images) -> Descriptors:
-        """Descriptors of a stack of grey images."""
+        """Descriptors of a stack of grey ``(n, H, W)`` or RGB ``(n, H, W, 3)`` images."""
         cfg: NetVladConfig = self.config
-        a = self._check(images)
-        if cfg.size is not None:
-            a = resize(a, cfg.size)
+        width, height = self.image_size
+        raw = np.asarray(images)
+        if is_colour(raw, height, width):
+            rgb = raw.reshape(-1, height, width, 3).transpose(0, 3, 1, 2).astype(np.float64)
+            if cfg.size is not None:  # each channel resized as a grey image is
+                n = rgb.shape[0]
+                rgb = resize(rgb.reshape(n * 3, height, width), cfg.size).reshape(
+                    n, 3, cfg.size[1], cfg.size[0])
+            a = rgb
+        else:
+            a = self._check(images)
+            if cfg.size is not None:
+                a = resize(a, cfg.size)
         out = [self.aggregate(self.features(a[i:i + cfg.batch_size]))
                for i in range(0, len(a), cfg.batch_size)]
         if not out:
@@ -321,13 +332,17 @@ class NetVladDescriptor(Descriptor):
         return np.concatenate(out).astype(np.float32)
 
     def features(self, grey: np.ndarray) -> np.ndarray:
-        """VGG16 conv5_3 maps ``(n, 512, h, w)`` of grey images ``(n, H, W)`` in 0–255."""
+        """VGG16 conv5_3 maps ``(n, 512, h, w)`` of images in 0–255.
+
+        ``grey`` is ``(n, H, W)`` grey (replicated to RGB) or ``(n, 3, H, W)`` RGB.
+        """
         torch = self.torch
         fn = torch.nn.functional
         p = self.params
         with torch.inference_mode():
             x = torch.from_numpy((np.asarray(grey) / 255.0 * p.scale).astype(np.float32))
-            x = x[:, None].expand(-1, 3, -1, -1)
+            if x.ndim == 3:
+                x = x[:, None].expand(-1, 3, -1, -1)
             mean = torch.tensor(p.mean, dtype=torch.float32).view(1, 3, 1, 1)
             std = torch.tensor(p.std, dtype=torch.float32).view(1, 3, 1, 1)
             x = (x - mean) / std

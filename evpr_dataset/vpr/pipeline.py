@@ -122,6 +122,7 @@ def describe_traverse(
             stem = Path(recording).stem
             cache_path = Path(cache_dir) / f"{stem}-{stable_hash(fingerprint, 12)}.h5"
         name = Path(recording).name
+        reconstruction_config = _with_color_filter(reconstruction_config, reader)
         with Progress(f"describing {name}: {len(windows)} window sets at "
                       f"{np.asarray(place_times_us).size} places", enabled=progress,
                       announce=True):
@@ -131,6 +132,21 @@ def describe_traverse(
                 descriptor_config=descriptor_config, cache_path=cache_path,
                 fingerprint=fingerprint, progress=progress, total_events=summary.events,
             )
+
+
+def _with_color_filter(config: Mapping[str, Any] | None, reader: RecordingReader
+                       ) -> Mapping[str, Any] | None:
+    """Fill a colour reconstruction's unset ``color_filter`` from the recording's metadata."""
+    if not config or not config.get("color") or config.get("color_filter") is not None:
+        return config
+    layout = reader.color_filter
+    if layout is None:
+        return config  # not recorded: the method assumes the DAVIS346 colour's RGBG
+    if not layout.is_color:
+        raise EvalError(
+            f"recording {reader.path} was made with a mono camera (color_filter 'mono'); "
+            "colour reconstruction needs a colour DAVIS346: set color: false")
+    return {**config, "color_filter": layout.name}
 
 
 def describe_source(
@@ -235,7 +251,8 @@ class _PlaceSet:
         self.descriptors = cache.descriptors(
             method_key, spec, p_hash, f"{desc.name}-{desc.config_hash()}", n, desc.dim,
             {"descriptor": desc.cache_key()})
-        self.images = cache.images(method_key, spec, p_hash, n, (height, width),
+        shape = (height, width) if method.channels == 1 else (height, width, method.channels)
+        self.images = cache.images(method_key, spec, p_hash, n, shape,
                                    {"reconstruction": method.cache_key(),
                                     "window_set": spec.name})
         self.window = align_places(table, places)

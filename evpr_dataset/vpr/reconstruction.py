@@ -1,6 +1,8 @@
 """Reconstructions: a registry of named methods turning event windows into images.
 
-Every method returns one float32 ``(height, width)`` image in [0, 1] per window.
+Every method returns one float32 ``(height, width)`` image in [0, 1] per window, or in a
+recurrent network's colour mode (:mod:`evpr_dataset.vpr.colour`) an ``(height, width, 3)``
+RGB image (:attr:`Reconstruction.channels` says which).
 
 **The window contract.**  A window's image depends only on that window's events, plus, for
 a recurrent network (FireNet, E2VID), the state warmed up over the preceding windows *of
@@ -61,7 +63,7 @@ from evpr_dataset.vpr.windows import (
 )
 
 FloatImage = npt.NDArray[np.float32]
-"""A ``(height, width)`` float32 image in [0, 1]."""
+"""A ``(height, width)`` float32 image in [0, 1] (``(height, width, 3)`` RGB in colour)."""
 
 State = Any
 """Opaque recurrent state of a :class:`RecurrentReconstruction`."""
@@ -88,6 +90,11 @@ class Reconstruction(abc.ABC):
     def __init__(self, config: Any, sensor_size: SensorSize) -> None:
         self.config = config
         self.sensor_size = (int(sensor_size[0]), int(sensor_size[1]))
+
+    @property
+    def channels(self) -> int:
+        """Channels of the images: 1 (``(H, W)`` grey) or 3 (``(H, W, 3)`` RGB, colour)."""
+        return 1
 
     def cache_key(self) -> dict[str, Any]:
         """Return what identifies this method's output (name, version, config)."""

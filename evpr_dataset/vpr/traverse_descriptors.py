@@ -100,7 +100,9 @@ def frame_descriptors(recording: Path, times: npt.NDArray[np.int64], model: Mode
     from evpr_dataset.vpr.aps_frames import describe_frames
 
     try:
+        # colour reconstructions are compared with colour frames
         return describe_frames(recording, times, descriptor=model.descriptor,
-                               descriptor_config=dict(model.descriptor_config) or None)
+                               descriptor_config=dict(model.descriptor_config) or None,
+                               color=bool(model.reconstruction_config.get("color")))
     except EvprError as exc:
         raise EvalError(f"{key} (aps_frames): {exc}") from exc

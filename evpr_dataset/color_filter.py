@@ -10,10 +10,11 @@ them.  So ``RGBG`` (``COLOR_FILTER`` 1, the DAVIS346 colour) is the tile ``R G /
 red at the top-left, ROS's ``bayer_rggb``; the ``…W`` layouts put a white (unfiltered)
 pixel in place of one green.  ``mono`` (0) is a camera without filters.
 
-A recording stores the layout's name in the ``color_filter`` key of its
-``evpr.recording`` metadata record (:class:`~evpr_dataset.recording.RecordingWriter`
-``color_filter=``; read back with
-:attr:`~evpr_dataset.recording.RecordingReader.color_filter`).
+A recording stores the layout's name in the ``color_filter`` key of its ``evpr.sensor``
+metadata record (:func:`set_color_filter`; ``record`` fills it from the camera's
+register, ``import … --color-filter`` from the user; read back, typed, with
+:attr:`~evpr_dataset.recording.RecordingReader.color_filter`).  A file without it does
+not say (None), unless its ``evpr.device`` record (the camera's identity) does.
 
 :func:`demosaic` turns a raw mosaic (an APS frame before demosaicing) into RGB with
 OpenCV.  OpenCV names its Bayer codes after the **second row's second and third pixels**,
@@ -41,8 +42,10 @@ COLOR_FILTER_CODES: dict[int, str] = {0: "mono", 1: "RGBG", 2: "GRGB", 3: "GBGR"
 COLOR_FILTER_NAMES: tuple[str, ...] = tuple(COLOR_FILTER_CODES.values())
 """Every valid layout name, ``mono`` first."""
 
+METADATA_RECORD = "evpr.sensor"
+"""Name of the metadata record holding facts of the sensor itself (the colour filter)."""
 METADATA_KEY = "color_filter"
-"""Key of the layout's name in a recording's ``evpr.recording`` metadata record."""
+"""Key of the layout's name in the :data:`METADATA_RECORD` record."""
 
 # Tile positions (row dy, column dx) in libcaer's clockwise reading order.
 _CLOCKWISE = ((0, 0), (0, 1), (1, 1), (1, 0))
@@ -135,6 +138,18 @@ def parse_color_filter(value: Any) -> ColorFilter:
     text = str(value).strip()
     name = "mono" if text.lower() == "mono" else text.upper()
     return ColorFilter(name)
+
+
+def set_color_filter(writer: Any, value: Any) -> ColorFilter:
+    """Store the layout ``value`` in a recording being written (``writer.set_metadata``).
+
+    Raises:
+        ColorFilterError: not a layout libcaer has.
+
+    """
+    layout = parse_color_filter(value)
+    writer.set_metadata(METADATA_RECORD, {METADATA_KEY: layout.name})
+    return layout
 
 
 def bayer_code(pattern: str) -> int:

@@ -563,8 +563,7 @@ def clean_recording(
         meta = reader.metadata
         with staged_path(dst, error=CleaningError) as tmp:
             writer = RecordingWriter(tmp, sensor_size=size, packet_us=reader.packet_us or 1000,
-                                     overwrite=True, warm_messages=False,
-                                     color_filter=reader.color_filter)
+                                     overwrite=True, warm_messages=False)
             with writer:
                 for name, record in meta.items():
                     if name not in _RESERVED:

@@ -15,7 +15,7 @@ import click
 
 import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
 from evpr_dataset.cli.unfinished import recover_command
-from evpr_dataset.color_filter import COLOR_FILTER_CODES
+from evpr_dataset.color_filter import COLOR_FILTER_CODES, set_color_filter
 from evpr_dataset.davis import (
     CaptureStatus,
     DeviceConfig,
@@ -199,8 +199,9 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
             # Outside the main thread (ValueError) Ctrl-C arrives as KeyboardInterrupt.
             with contextlib.suppress(ValueError):
                 stops.install()
-            rec = RecordingWriter(out, sensor_size=cam.info.sensor_size, overwrite=overwrite,
-                                  color_filter=COLOR_FILTER_CODES.get(cam.info.color_filter))
+            rec = RecordingWriter(out, sensor_size=cam.info.sensor_size, overwrite=overwrite)
+            if cam.info.color_filter in COLOR_FILTER_CODES:  # the camera's own register
+                set_color_filter(rec, cam.info.color_filter)
             try:
                 result = capture(cam, rec, duration_s=duration,
                                  on_status=_status_line(out) if show else None,

@@ -40,6 +40,7 @@ from evpr_dataset.importers.common import (
     check_policy,
     progress,
     staged_output,
+    store_color_filter,
     time_range,
 )
 from evpr_dataset.recording import RecordingWriter
@@ -165,8 +166,9 @@ def import_aedat4(
                            hint="--unsorted sort (or a larger --sort-window-ms)")
     with staged_output(Path(target), overwrite=overwrite) as path, RecordingWriter(
         path, sensor_size=size, overwrite=True, compression=compression,
-        warm_messages=False, color_filter=layout,
+        warm_messages=False,
     ) as writer:
+        store_color_filter(writer, layout)
         writer.set_metadata("source", {
             "format": "aedat4", "file": src.name, "bytes": src.stat().st_size,
             "camera": str(rec.getCameraName()),

@@ -20,7 +20,7 @@ import numpy as np
 
 from evpr_dataset._version import __version__
 from evpr_dataset.atomic import staged_path
-from evpr_dataset.color_filter import ColorFilterError, parse_color_filter
+from evpr_dataset.color_filter import ColorFilterError, parse_color_filter, set_color_filter
 from evpr_dataset.errors import EvprError, OutputExistsError
 from evpr_dataset.events import (
     EventArray,
@@ -122,6 +122,12 @@ def check_color_filter(value: str | None) -> str | None:
         return parse_color_filter(value).name
     except ColorFilterError as exc:
         raise ImporterError(str(exc)) from None
+
+
+def store_color_filter(writer: Any, name: str | None) -> None:
+    """Store a checked layout name (:func:`check_color_filter`) in the recording; None: skip."""
+    if name is not None:
+        set_color_filter(writer, name)
 
 
 class EventOrderer:

@@ -64,6 +64,7 @@ from evpr_dataset.importers.common import (
     check_policy,
     progress,
     staged_output,
+    store_color_filter,
     time_range,
 )
 from evpr_dataset.importers.ddd17_signals import (
@@ -337,7 +338,8 @@ def import_ddd17(
             path = stack.enter_context(staged_output(dst, overwrite=overwrite))
             writer = stack.enter_context(RecordingWriter(
                 path, sensor_size=sensor_size, overwrite=True, compression=compression,
-                warm_messages=False, color_filter=layout))
+                warm_messages=False))
+            store_color_filter(writer, layout)
             writer.set_metadata("source", {
                 "format": "ddd17-hdf5", "file": src.name, "bytes": src.stat().st_size,
                 "attributes": _attrs(f), "dvs_rows": int(f["dvs"]["data"].shape[0]),

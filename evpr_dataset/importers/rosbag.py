@@ -96,6 +96,7 @@ from evpr_dataset.importers.common import (
     check_policy,
     progress,
     staged_output,
+    store_color_filter,
     time_range,
 )
 from evpr_dataset.importers.ros1bag import MAGIC as ROS1_MAGIC
@@ -586,9 +587,10 @@ class _BagImport:
         imus = _Pairer(lambda ts, s, temp: self._imu_sample(ts, s, temp))
         with staged_output(self.target, overwrite=overwrite) as path, RecordingWriter(
             path, sensor_size=self.size, overwrite=True, compression=compression,
-            warm_messages=False, color_filter=color_filter,
+            warm_messages=False,
         ) as writer:
             self.writer = writer
+            store_color_filter(writer, color_filter)
             writer.set_metadata("source", self._source_metadata())
             index = 0
             bar = progress(total, f"import {self.src.name}", "msg", enabled=show_progress)

@@ -46,6 +46,7 @@ from evpr_dataset.importers.common import (
     check_policy,
     progress,
     staged_output,
+    store_color_filter,
     time_range,
 )
 from evpr_dataset.recording import RecordingWriter
@@ -404,8 +405,9 @@ def import_text(
         n_imu = 0
         with staged_output(Path(target), overwrite=overwrite) as path, RecordingWriter(
             path, sensor_size=size, overwrite=True, compression=compression,
-            warm_messages=False, color_filter=layout,
+            warm_messages=False,
         ) as writer:
+            store_color_filter(writer, layout)
             writer.set_metadata("source", _source_metadata(src, header))
 
             def write(events: EventArray) -> None:

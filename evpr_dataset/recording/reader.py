@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.color_filter import METADATA_KEY as COLOR_FILTER_KEY
+from evpr_dataset.color_filter import METADATA_RECORD as COLOR_FILTER_RECORD
 from evpr_dataset.color_filter import ColorFilter, ColorFilterError, parse_color_filter
 from evpr_dataset.errors import RecordingError
 from evpr_dataset.events import EventArray, SensorSize, join_events
@@ -310,15 +311,14 @@ class RecordingReader:
     def color_filter(self) -> ColorFilter | None:
         """The camera's colour filter layout, or None where the file does not say.
 
-        From the ``color_filter`` key of the ``evpr.recording`` record; in a recording
-        made before that key existed, from the camera's ``COLOR_FILTER`` in the
-        ``evpr.device`` record.
+        From the ``color_filter`` key of the ``evpr.sensor`` record, else from the
+        camera's ``COLOR_FILTER`` in the ``evpr.device`` record (:mod:`evpr_dataset.color_filter`).
 
         Raises:
             RecordingError: the file names a layout libcaer does not have.
 
         """
-        name = self._metadata.get(ch.RECORDING_METADATA, {}).get(COLOR_FILTER_KEY)
+        name = self._metadata.get(COLOR_FILTER_RECORD, {}).get(COLOR_FILTER_KEY)
         if name is None:
             device = self._metadata.get("evpr.device", {}).get("device")
             name = device.get("color_filter") if isinstance(device, dict) else None

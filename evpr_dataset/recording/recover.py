@@ -50,7 +50,7 @@ def recover(
         packet_us = int(rec.get("packet_us", 1000)) or 1000
         with RecordingWriter(
             dst, sensor_size=reader.sensor_size, packet_us=packet_us, overwrite=overwrite,
-            warm_messages=False, color_filter=reader.color_filter,
+            warm_messages=False,
         ) as writer:
             for name, record in meta.items():
                 if name not in (ch.RECORDING_METADATA, ch.ROSBAG2_METADATA, ch.SUMMARY_METADATA):

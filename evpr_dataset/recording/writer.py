@@ -28,8 +28,6 @@ import numpy.typing as npt
 import yaml
 
 from evpr_dataset._version import __version__
-from evpr_dataset.color_filter import METADATA_KEY as COLOR_FILTER_KEY
-from evpr_dataset.color_filter import ColorFilter, ColorFilterError, parse_color_filter
 from evpr_dataset.errors import EventError, RecordingError, RecordingExistsError
 from evpr_dataset.events import (
     DAVIS346_SENSOR_SIZE,
@@ -96,9 +94,6 @@ class RecordingWriter:
             now.  The file's bytes depend only on what is written and this time.
         warm_messages: build the message serialisers (~80 ms of CPU) on a thread as the
             file opens, for a streaming camera; writers fed from a file pass ``False``.
-        color_filter: the camera's colour filter layout (libcaer's name, ``"RGBG"``, ...,
-            or ``"mono"``; :mod:`evpr_dataset.color_filter`), stored as ``color_filter``
-            in the ``evpr.recording`` record; None (not known) leaves the key out.
 
     """
 
@@ -115,7 +110,6 @@ class RecordingWriter:
         overwrite: bool = False,
         created_utc: _dt.datetime | None = None,
         warm_messages: bool = True,
-        color_filter: str | int | ColorFilter | None = None,
     ) -> None:
         self.path = Path(path)
         width, height = (int(v) for v in sensor_size)
@@ -130,10 +124,6 @@ class RecordingWriter:
             raise RecordingError(
                 f"compression {compression!r} is unknown; use one of {sorted(_COMPRESSION)}"
             )
-        try:
-            layout = None if color_filter is None else parse_color_filter(color_filter)
-        except ColorFilterError as exc:
-            raise RecordingError(str(exc)) from None
         if self.path.exists() and not overwrite:
             raise RecordingExistsError(self.path)
         created = _created(created_utc)  # before the file exists: it may raise
@@ -187,7 +177,6 @@ class RecordingWriter:
                     "events_encoding": ch.EVENTS_ENCODING,
                     "writer": f"evpr-dataset {__version__}",
                     "created_utc": created.isoformat(),
-                    **({} if layout is None else {COLOR_FILTER_KEY: layout.name}),
                 },
             ),
         )

@@ -112,8 +112,9 @@ def _shift(image: U8, dy: int, dx: int) -> U8:
     return out
 
 
-def merge_channels(grey: F32, channels: Mapping[Channel, F32], layout: ColorFilter) -> F32:
-    """Merge the grey image and the four sub-grid images into one RGB image (see the module)."""
+def upsampled_channels(channels: Mapping[Channel, F32], layout: ColorFilter
+                       ) -> dict[Channel, U8]:
+    """Return each channel as uint8, upsampled ×2 and shifted by its tile position."""
     import cv2
 
     off = layout.offsets()
@@ -121,6 +122,14 @@ def merge_channels(grey: F32, channels: Mapping[Channel, F32], layout: ColorFilt
     for c in CHANNELS:
         big = cv2.resize(_u8(channels[c]), None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
         up[c] = _shift(np.asarray(big, dtype=np.uint8), *off[c])
+    return up
+
+
+def merge_channels(grey: F32, channels: Mapping[Channel, F32], layout: ColorFilter) -> F32:
+    """Merge the grey image and the four sub-grid images into one RGB image (see the module)."""
+    import cv2
+
+    up = upsampled_channels(channels, layout)
     green = cv2.addWeighted(up["G"], 0.5, up["W"], 0.5, 0.0, dtype=cv2.CV_8U)
     bgr = np.ascontiguousarray(np.dstack([up["B"], green, up["R"]]))
     lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB)

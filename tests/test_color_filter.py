@@ -74,7 +74,8 @@ def _picture(h: int = 24, w: int = 32) -> np.ndarray:
     """A smooth colour image: bilinear demosaicing gives it back inside the border."""
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
     rgb = np.stack([40 + 5 * xx, 200 - 4 * yy, 60 + 2 * xx + 3 * yy], axis=-1)
-    return np.clip(rgb, 0, 255).astype(np.uint8)
+    out: np.ndarray = np.clip(rgb, 0, 255).astype(np.uint8)
+    return out
 
 
 @pytest.mark.parametrize("pattern", ["rggb", "bggr", "gbrg", "grbg"])

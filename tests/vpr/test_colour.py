@@ -61,7 +61,7 @@ def test_each_event_lands_in_its_sub_grid_with_halved_coordinates(name: str) -> 
         np.testing.assert_array_equal(part["t"], mine["t"])  # order and times kept
         np.testing.assert_array_equal(part["p"], mine["p"])
     # the DAVIS346 colour: red at even rows and columns, blue at odd ones
-    rgbg = split_events(_events([(4, 6), (5, 6), (4, 7), (5, 7)]), ColorFilter("RGBG"))
+    rgbg: Any = split_events(_events([(4, 6), (5, 6), (4, 7), (5, 7)]), ColorFilter("RGBG"))
     assert [(int(rgbg[c]["x"][0]), int(rgbg[c]["y"][0])) for c in "RGWB"] == [(2, 3)] * 4
     assert [int(rgbg[c]["t"][0] - T0_US) for c in "RGWB"] == [0, 10, 20, 30]
 
@@ -112,7 +112,7 @@ def test_merging_constant_channels_gives_their_colour() -> None:
     layout = ColorFilter("RGBG")
     r, g, b = 0.8, 0.4, 0.2
     chans = {"R": r, "G": g, "W": g, "B": b}
-    flat = {c: np.full((15, 20), v, dtype=np.float32) for c, v in chans.items()}
+    flat: dict[Any, Any] = {c: np.full((15, 20), v, dtype=np.float32) for c, v in chans.items()}
     bgr = np.array([[[int(b * 255), int(g * 255), int(r * 255)]]], dtype=np.uint8)
     light = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB)[0, 0, 0]
     grey = np.full((30, 40), (light + 0.5) / 255, dtype=np.float32)  # floor gives `light`
@@ -144,10 +144,10 @@ def test_colour_firenet_equals_stepping_each_sub_grid_alone(weights: str, engine
     if engine == "torch":
         pytest.importorskip("torch")
     layout = ColorFilter("GRGB")
-    m = make_reconstruction("firenet", {"weights": weights, "engine": engine, "color": True,
+    m: Any = make_reconstruction("firenet", {"weights": weights, "engine": engine, "color": True,
                                         "color_filter": "GRGB", "auto_hdr": True},
                             sensor_size=SENSOR)
-    grey_m = make_reconstruction("firenet", {"weights": weights, "engine": engine},
+    grey_m: Any = make_reconstruction("firenet", {"weights": weights, "engine": engine},
                                  sensor_size=SENSOR)
     assert m.channels == 3 and grey_m.channels == 1
     src = ArraySource(_stream(), SENSOR)
@@ -158,11 +158,11 @@ def test_colour_firenet_equals_stepping_each_sub_grid_alone(weights: str, engine
     hidden: dict[str, Any] = dict.fromkeys(CHANNELS)
     state, grey_state = m.initial_state(), grey_m.initial_state()
     for ev in windows:
-        grey, channels, state = m.colour.step_channels(ev, state)  # type: ignore[attr-defined]
+        grey, channels, state = m.colour.step_channels(ev, state)
         alone: dict[str, np.ndarray] = {}
-        sub = subgrid_voxels(m.voxels(ev), layout)  # type: ignore[attr-defined]
+        sub = subgrid_voxels(m.voxels(ev), layout)
         for k, c in enumerate(CHANNELS):
-            raw, hidden[c] = m.engine.forward(sub_pad.pad(sub[k]), hidden[c])  # type: ignore[attr-defined]
+            raw, hidden[c] = m.engine.forward(sub_pad.pad(sub[k]), hidden[c])
             alone[c] = done(raw)
             assert alone[c].shape == (15, 20)
             np.testing.assert_allclose(channels[c], alone[c], atol=1e-5)
@@ -213,8 +213,8 @@ def test_colour_e2vid_steps_five_passes(tmp_path: Path) -> None:
 
     path = checkpoint(tmp_path / "e.pth.tar", E2VidArchitecture(
         num_encoders=2, base_num_channels=4, num_residual_blocks=1))
-    m = make_reconstruction("e2vid", {"weights": str(path), "color": True, "warmup_windows": 2},
-                            sensor_size=SENSOR)
+    m: Any = make_reconstruction("e2vid", {"weights": str(path), "color": True,
+                                           "warmup_windows": 2}, sensor_size=SENSOR)
     src = ArraySource(_stream(), SENSOR)
     table = build_window_table(src, WindowSpec("count", 0.5))
     image = dict(reconstruct_windows(m, src, table, [4]))[4]

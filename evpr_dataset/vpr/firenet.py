@@ -36,6 +36,11 @@ of sequences at once (``forward_batch``): the warm-ups of several places, each f
 own zero state, go through the network together (:meth:`FireNetReconstruction.warmup_images`),
 with the images of stepping them one by one.
 
+``color: true`` is colour mode for a colour DAVIS346 (:mod:`evpr_dataset.vpr.colour`): the
+grey pass plus one pass per colour-filter sub-grid, each with its own recurrent state
+(5 network passes per window, the four sub-grid ones batched together), merged into an
+RGB image; auto-HDR is off.
+
 Weights are user-supplied: the legacy ``.pth``/``.pth.tar`` (read with
 ``torch.load(weights_only=True)`` when torch is present, otherwise with
 :mod:`evpr_dataset.vpr.torchfile`, which accepts nothing but tensors) or an ``.npz`` of the

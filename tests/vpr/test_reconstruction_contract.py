@@ -51,13 +51,20 @@ TARGET = 8  # the window whose image is checked
 WARMUP = 2  # K of the recurrent cases with a bounded warm-up
 
 
+COLOUR = ":color"  # a case name's suffix: the method's colour mode (``color: true``)
+
+
 def _cases() -> list[Any]:
-    """``(name, K)`` for every registered method; recurrent ones with K = 2 and None."""
+    """``(name, K)`` for every registered method; recurrent ones with K = 2 and None, and
+    in colour mode too where they have one (``name:color``)."""
     out = []
     for name in reconstruction_names():
-        if issubclass(reconstruction_class(name), RecurrentReconstruction):
-            out += [pytest.param(name, WARMUP, id=f"{name}-K{WARMUP}"),
-                    pytest.param(name, None, id=f"{name}-Kfull")]
+        cls = reconstruction_class(name)
+        if issubclass(cls, RecurrentReconstruction):
+            colour = "color" in {f.name for f in fields(cls.config_type)}
+            for variant in [name, *([name + COLOUR] if colour else [])]:
+                out += [pytest.param(variant, WARMUP, id=f"{variant}-K{WARMUP}"),
+                        pytest.param(variant, None, id=f"{variant}-Kfull")]
         else:
             out.append(pytest.param(name, None, id=name))
     return out
@@ -76,6 +83,9 @@ def _e2vid_checkpoint(path: Path) -> Path:
 def _method(name: str, warmup: int | None, tmp_path: Path) -> Reconstruction:
     """The method ``name`` with what it needs to run here (weights), or a skip."""
     options: dict[str, Any] = {}
+    if name.endswith(COLOUR):
+        name = name.removesuffix(COLOUR)
+        options["color"] = True
     if name == "firenet":
         weights = SHARED / "weights" / "firenet" / "firenet_1000_state_dict.npz"
         if not weights.is_file():

@@ -141,12 +141,15 @@ def ms_per_window(method: Reconstruction, src: ArraySource, table: WindowTable,
 def firenet_ms(engines: list[str], src: ArraySource, table: WindowTable,
                n: int) -> dict[str, float]:
     """Median wall time of a FireNet step per engine, the engines interleaved window by
-    window so that both see the same machine load."""
-    methods = {e: make_reconstruction("firenet", {"weights": str(WEIGHTS), "engine": e,
+    window so that both see the same machine load; ``<engine>_color`` is colour mode (its
+    5 passes) on the last engine."""
+    options = {e: {"engine": e} for e in engines} | {
+        f"{engines[-1]}_color": {"engine": engines[-1], "color": True}}
+    methods = {e: make_reconstruction("firenet", {"weights": str(WEIGHTS), **o,
                                                   "warmup_windows": None}, sensor_size=SENSOR)
-               for e in engines}
+               for e, o in options.items()}
     states = {e: m.initial_state() for e, m in methods.items()}  # type: ignore[attr-defined]
-    times: dict[str, list[float]] = {e: [] for e in engines}
+    times: dict[str, list[float]] = {e: [] for e in methods}
     for i, (_, events) in enumerate(iter_windows(src, table, 0, n)):
         for e, m in methods.items():
             t = time.perf_counter()

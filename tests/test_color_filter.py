@@ -180,3 +180,11 @@ def test_import_takes_the_layout_from_the_user(tmp_path: Path) -> None:
                                    "--color-filter", "RGGB"])
     assert bad.exit_code == 2 and "RGGB" in bad.output and "GRGB" in bad.output
     assert "Traceback" not in bad.output and not (tmp_path / "x.mcap").exists()
+
+
+def test_the_packaged_catalog_names_a_valid_layout() -> None:
+    from evpr_dataset.datasets.catalog import load_catalog
+
+    catalog = load_catalog("brisbane-event-vpr")
+    assert catalog.color_filter is not None
+    assert parse_color_filter(catalog.color_filter) == ColorFilter("RGBG")

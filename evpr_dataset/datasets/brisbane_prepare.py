@@ -230,7 +230,8 @@ def _prepare_traverse(inp: _Inputs, out: Path, work: Path, settings: dict[str, A
 
     imported = work / f"{inp.entry.name}.imported.mcap"
     report = import_bag(inp.bag, imported, min_event_time_us=MIN_EVENT_TIME_S * 1_000_000,
-                        frame_quirks="drop", overwrite=True, show_progress=progress is not False)
+                        frame_quirks="drop", color_filter=settings["color_filter"],
+                        overwrite=True, show_progress=progress is not False)
     options = CleanOptions(hot_pixels_file=str(inp.hot_pixels), bursts=True,
                            burst_bin_us=BURST_BIN_US, burst_k=BURST_K,
                            drop_first_us=round(settings["drop_first_s"] * 1e6))
@@ -337,7 +338,9 @@ def prepare_dataset(
         cat.traverse(n)
     settings = {"min_event_time_s": MIN_EVENT_TIME_S, "frame_quirks": "drop",
                 "burst_bin_us": BURST_BIN_US, "burst_k": BURST_K,
-                "drop_first_s": float(drop_first_s), "gps_rules": fischer_gps.RULES}
+                "drop_first_s": float(drop_first_s), "gps_rules": fischer_gps.RULES,
+                # The camera's colour filter (the catalog's), for colour reconstruction.
+                "color_filter": cat.color_filter}
     # Every input is checked before any work, so a bad one leaves nothing behind.
     cache = Md5Cache(data)
     inputs = {n: _check_inputs(data, cat, n, table, cache) for n in names}

@@ -92,9 +92,11 @@ from evpr_dataset.importers.common import (
     EventOrderer,
     ImporterError,
     ImportReport,
+    check_color_filter,
     check_policy,
     progress,
     staged_output,
+    store_color_filter,
     time_range,
 )
 from evpr_dataset.importers.ros1bag import MAGIC as ROS1_MAGIC
@@ -223,6 +225,7 @@ def import_bag(
     sort_window_us: int = DEFAULT_SORT_WINDOW_US, fast_path: bool = True,
     compression: str = "zstd", overwrite: bool = False, show_progress: bool = False,
     min_event_time_us: int | None = None, frame_quirks: str = "keep",
+    color_filter: str | None = None,
 ) -> ImportReport:
     """Import a ROS 1 bag or a rosbag2 folder into the recording ``target``.
 
@@ -254,6 +257,8 @@ def import_bag(
             comparison only).
         compression: chunk compression of the recording (``zstd``, ``lz4``, ``none``).
         overwrite: replace ``target`` if it exists.
+        color_filter: the camera's colour filter layout (libcaer's name: ``RGBG``, ...,
+            ``mono``), stored in the recording's metadata; None: not known.
         show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
         min_event_time_us: drop (and count) the events and IMU samples stamped before
             this ROS time, µs since the epoch: a camera not yet synchronised to the host
@@ -270,6 +275,7 @@ def import_bag(
     """
     src = Path(source)
     policy = check_policy(unsorted)
+    layout = check_color_filter(color_filter)
     if imu_axes not in IMU_AXES:
         raise ImporterError(f"imu_axes={imu_axes!r} is unknown; use 'as-is' or 'rpg'")
     if frame_quirks not in ("keep", "drop"):
@@ -303,7 +309,8 @@ def import_bag(
             imu=imu, gps=gps, signals=signals, sensor_size=sensor_size, imu_axes=imu_axes,
             policy=policy, sort_window_us=sort_window_us, fast_path=fast_path,
             min_event_time_us=min_event_time_us, drop_odd_frames=frame_quirks == "drop",
-        ).run(overwrite=overwrite, show_progress=show_progress, compression=compression)
+        ).run(overwrite=overwrite, show_progress=show_progress, compression=compression,
+              color_filter=layout)
     finally:
         reader.close()
 
@@ -611,7 +618,8 @@ class _BagImport:
             "topics": topics,
         }
 
-    def run(self, *, overwrite: bool, show_progress: bool, compression: str) -> ImportReport:
+    def run(self, *, overwrite: bool, show_progress: bool, compression: str,
+            color_filter: str | None = None) -> ImportReport:
         t = self.topics
         self.size = self._probe_size()
         wanted = t.all()
@@ -624,6 +632,7 @@ class _BagImport:
             warm_messages=False,
         ) as writer:
             self.writer = writer
+            store_color_filter(writer, color_filter)
             writer.set_metadata("source", self._source_metadata())
             index = 0
             bar = progress(total, f"import {self.src.name}", "msg", enabled=show_progress)

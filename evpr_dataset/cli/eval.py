@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
@@ -19,6 +20,10 @@ from evpr_dataset.vpr.report import (
     text_table,
     write_report,
 )
+from evpr_dataset.vpr.results import EvalResult
+
+if TYPE_CHECKING:
+    from evpr_dataset.datasets.fischer2020 import PresetRun
 
 _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
 
@@ -58,7 +63,7 @@ _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
 @click.option("--no-plots", is_flag=True, help="Skip the plots.")
 @click.option("--quiet", is_flag=True, help="No progress bars or progress lines.")
 @click.option("--json", "as_json", is_flag=True, help="Print report.json instead of tables.")
-def eval_cmd(  # noqa: PLR0913 - one keyword per command-line option
+def eval_cmd(
     reference: Path | None, query: Path | None, gt: Path | None, config_path: Path | None,
     out: Path, cache_dir: Path | None, preset: str | None, data_dir: Path | None,
     firenet_weights: Path | None, netvlad_weights: Path | None, catalog_path: Path | None,
@@ -69,9 +74,10 @@ def eval_cmd(  # noqa: PLR0913 - one keyword per command-line option
     """Run the VPR benchmark and write a report to --out.
 
     Give one traverse pair with --reference, --query and --gt, or list pairs in --config
-    (both together evaluate the command-line pair first).  Prints one results table per
-    pair (individual window sets, ensembles) and, across pairs, mean ± std with paired
-    t-tests.  Distance matrices have rows = reference places, columns = query places.
+    (both together evaluate the command-line pair first), or a published protocol with
+    --preset and --data.  Prints one results table per pair (individual window sets,
+    ensembles) and, across pairs, mean ± std with paired t-tests.  Distance matrices have
+    rows = reference places, columns = query places.
     """
     given = [reference, query, gt]
     if any(given) and not all(given):
@@ -79,36 +85,24 @@ def eval_cmd(  # noqa: PLR0913 - one keyword per command-line option
     shown = not quiet and not as_json
     if not shown:
         configure_progress(enabled=False)  # reading recordings too, not only describing
+    preset_options = _PresetOptions(data_dir, firenet_weights, netvlad_weights, catalog_path,
+                                    queries, offset_table, places, warmup, grey)
     run = None
     if preset is not None:
         if any(given) or config_path is not None:
             raise click.UsageError("--preset builds its own pairs; leave out --reference, "
                                    "--query, --gt and --config")
-        if data_dir is None:
-            raise click.UsageError("--preset needs --data DIR (the folder `dataset fetch` "
-                                   "filled)")
-        from evpr_dataset.datasets.fischer2020 import fischer2020_run
-
-        run = fischer2020_run(
-            data_dir, firenet_weights=firenet_weights, netvlad=netvlad_weights,
-            catalog=catalog_path or "brisbane-event-vpr", queries=queries or None,
-            offset_table=offset_table, places=places, color=not grey, warmup_windows=warmup,
-            progress=shown)
+        run = preset_options.run(progress=shown)
         config = run.config
     else:
-        preset_only = {"--data": data_dir, "--firenet-weights": firenet_weights,
-                       "--netvlad": netvlad_weights, "--catalog": catalog_path,
-                       "--traverse": queries, "--offsets": offset_table, "--places": places,
-                       "--firenet-warmup": warmup, "--grey": grey}
-        used = [k for k, v in preset_only.items() if v]
-        if used:
-            raise click.UsageError(f"{', '.join(used)} go with --preset")
+        preset_options.check_unused()
         extra = [(reference, query, gt)] if reference and query and gt else []
         config = load_config(config_path, extra_pairs=extra)
     if cache_dir is not None:
         config = dataclasses.replace(config, cache_dir=cache_dir)
     result = evaluate(config, progress=shown)
     files = write_report(result, out, plots=not no_plots)
+    reproduction = None
     if run is not None:
         from evpr_dataset.datasets.fischer2020_report import write_reproduction
 
@@ -117,6 +111,20 @@ def eval_cmd(  # noqa: PLR0913 - one keyword per command-line option
     if as_json:
         click.echo(files.json.read_text(encoding="utf-8"), nl=False)
         return
+    _print_tables(result)
+    if reproduction is not None and run is not None:
+        click.echo(f"beside the paper ({run.settings['preset']}):")
+        click.echo(text_table(reproduction.table))
+        for note in reproduction.notes:
+            click.echo(f"note: {note}")
+        click.echo()
+    click.echo(f"report: {files.markdown} ({len(files.plots)} plots)")
+    click.echo("timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.timings_s.items()))
+
+
+def _print_tables(result: EvalResult) -> None:
+    """Print each pair's table and, across pairs, the summary and the gains."""
+    config = result.config
     for p in result.pairs:
         click.echo(f"{p.pair.name}: {p.n_places} places "
                    f"(tolerance {config.tolerance_places} places)")
@@ -134,11 +142,41 @@ def eval_cmd(  # noqa: PLR0913 - one keyword per command-line option
             click.echo("gains over each baseline (mean ± sd over pairs, paired t-test p):")
             click.echo(text_table(stats))
             click.echo()
-    if run is not None:
-        click.echo(f"beside the paper ({run.settings['preset']}):")
-        click.echo(text_table(reproduction.table))
-        for note in run.notes:
-            click.echo(f"note: {note}")
-        click.echo()
-    click.echo(f"report: {files.markdown} ({len(files.plots)} plots)")
-    click.echo("timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.timings_s.items()))
+
+
+@dataclasses.dataclass(frozen=True)
+class _PresetOptions:
+    """The options that only go with --preset."""
+
+    data_dir: Path | None
+    firenet_weights: Path | None
+    netvlad_weights: Path | None
+    catalog_path: Path | None
+    queries: tuple[str, ...]
+    offset_table: str | None
+    places: int | None
+    warmup: int | None
+    grey: bool
+
+    def check_unused(self) -> None:
+        """Refuse preset options given without --preset (a usage error)."""
+        names = {"data_dir": "--data", "firenet_weights": "--firenet-weights",
+                 "netvlad_weights": "--netvlad", "catalog_path": "--catalog",
+                 "queries": "--traverse", "offset_table": "--offsets", "places": "--places",
+                 "warmup": "--firenet-warmup", "grey": "--grey"}
+        used = [flag for attr, flag in names.items() if getattr(self, attr)]
+        if used:
+            raise click.UsageError(f"{', '.join(used)} go with --preset")
+
+    def run(self, *, progress: bool) -> PresetRun:
+        """Build the fischer2020 preset's run (the only preset so far)."""
+        if self.data_dir is None:
+            raise click.UsageError("--preset needs --data DIR (the folder `dataset fetch` "
+                                   "filled)")
+        from evpr_dataset.datasets.fischer2020 import fischer2020_run
+
+        return fischer2020_run(
+            self.data_dir, firenet_weights=self.firenet_weights, netvlad=self.netvlad_weights,
+            catalog=self.catalog_path or "brisbane-event-vpr", queries=self.queries or None,
+            offset_table=self.offset_table, places=self.places, color=not self.grey,
+            warmup_windows=self.warmup, progress=progress)

@@ -120,8 +120,9 @@ def fischer2020_run(
     if prepare:
         report = prepare_dataset(data, cat, traverses=needed, offset_table=offset_table,
                                  progress=progress)
-    notes = [f"data: {prepared_dir(data)} ({cat.title}; offsets "
-             f"{cat.offset_table(offset_table)}: {cat.offset_tables[cat.offset_table(offset_table)]})"]
+    table = cat.offset_table(offset_table)
+    notes = [f"data: {prepared_dir(data)} ({cat.title}; offsets {table}: "
+             f"{cat.offset_tables[table]})"]
     gt_paths = {}
     for ref, qry in pairs:
         path = ground_truth_path(data, ref, qry)

@@ -8,6 +8,7 @@ steps with their sources (from ``prepare_report.json``), and :func:`paper_table`
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,7 @@ class Reproduction:
     json: Path
     markdown: Path
     table: list[list[str]]
+    notes: tuple[str, ...]
 
 
 def _markdown(run: PresetRun, rows: list[list[str]], prepared: Any) -> str:
@@ -45,8 +47,21 @@ def _markdown(run: PresetRun, rows: list[list[str]], prepared: Any) -> str:
 
 
 def write_reproduction(run: PresetRun, result: EvalResult, out_dir: str | Path) -> Reproduction:
-    """Write ``reproduction.json`` and ``reproduction.md`` into ``out_dir``."""
+    """Write ``reproduction.json`` and ``reproduction.md`` into ``out_dir``.
+
+    The notes printed are the returned ones (``Reproduction.notes``): the run's, plus a
+    warning for pairs too short for a match to miss.
+    """
     out = Path(out_dir)
+    notes = list(run.notes)
+    tol = result.config.tolerance_places
+    few = [p.pair.name for p in result.pairs if p.n_places <= 2 * tol + 1]
+    if few:
+        # Every match lies within the tolerance when a pair has this few places.
+        notes.append(f"{', '.join(few)}: {2 * tol + 1} places or fewer with a tolerance of "
+                     f"{tol} places, so no match can miss; these figures test the pipeline, "
+                     "not the method")
+    run = dataclasses.replace(run, notes=tuple(notes))
     table = paper_table(result)
     rows = paper_table_rows(table)
     prepared = None if run.prepared is None else run.prepared.to_dict()
@@ -56,4 +71,4 @@ def write_reproduction(run: PresetRun, result: EvalResult, out_dir: str | Path) 
     md_path = out / "reproduction.md"
     atomic_write_text(json_path, json.dumps(doc, indent=1, default=str) + "\n")
     atomic_write_text(md_path, _markdown(run, rows, prepared))
-    return Reproduction(json=json_path, markdown=md_path, table=rows)
+    return Reproduction(json=json_path, markdown=md_path, table=rows, notes=run.notes)

@@ -132,7 +132,7 @@ def fischer2020_run(
                                       f"{cat.name} {data}` first")
             pair_ground_truth(data, cat, ref, qry, offset_table=offset_table)
         gt_paths[(ref, qry)] = path
-    choice = resolve_netvlad(None if netvlad is None else Path(netvlad))
+    choice = resolve_netvlad(None if netvlad is None else os.fspath(netvlad))
     notes.append(choice.note)
     recon_cfg: dict[str, Any] = {"weights": str(firenet_weights), "voxel_arithmetic": "rpg_e2vid",
                                  "auto_hdr": False}

@@ -265,8 +265,8 @@ def text_cmd(source: Path, target: Path, sensor_size: Any, t0_us: int | None, un
               "0 keeps them as they are.")
 @_common
 def parquet_cmd(source: Path, target: Path, sensor_size: Any, t0_us: int | None,
-                unsorted: str, sort_window_ms: float, compression: str, overwrite: bool,
-                as_json: bool) -> None:
+                unsorted: str, sort_window_ms: float, compression: str,
+                color_filter: str | None, overwrite: bool, as_json: bool) -> None:
     """Import a parquet event table SOURCE (columns t µs, x, y, p) into the recording TARGET.
 
     The layout of Brisbane-Event-VPR's cleaned versions
@@ -278,6 +278,6 @@ def parquet_cmd(source: Path, target: Path, sensor_size: Any, t0_us: int | None,
     report = import_parquet(
         source, target, sensor_size=sensor_size, t0_us=t0_us, unsorted=unsorted,
         sort_window_us=_window_us(sort_window_ms), compression=compression,
-        overwrite=overwrite, show_progress=not as_json,
+        overwrite=overwrite, color_filter=color_filter, show_progress=not as_json,
     )
     _print(report, as_json)

@@ -31,9 +31,11 @@ from evpr_dataset.importers.common import (
     EventOrderer,
     ImporterError,
     ImportReport,
+    check_color_filter,
     check_policy,
     progress,
     staged_output,
+    store_color_filter,
     time_range,
 )
 from evpr_dataset.recording import RecordingWriter
@@ -163,7 +165,7 @@ def import_parquet(
     sensor_size: SensorSize = DAVIS346_SENSOR_SIZE, t0_us: int | None = None,
     unsorted: str = "error", sort_window_us: int = DEFAULT_SORT_WINDOW_US,
     compression: str = "zstd", overwrite: bool = False, show_progress: bool = False,
-    batch_rows: int = BATCH_ROWS,
+    batch_rows: int = BATCH_ROWS, color_filter: str | None = None,
 ) -> ImportReport:
     """Import a parquet event table (``t`` µs, ``x``, ``y``, ``p``) into the recording ``target``.
 
@@ -179,6 +181,8 @@ def import_parquet(
         overwrite: replace ``target`` if it exists.
         show_progress: show progress (a bar on a terminal, a line now and then elsewhere).
         batch_rows: rows per record batch read (memory holds one batch and its row group).
+        color_filter: the camera's colour filter layout (libcaer's name: ``RGBG``, ...,
+            ``mono``), stored in the recording's metadata; None: not known.
 
     Raises:
         ImporterError: pyarrow is missing, the file is not parquet, lacks a column, holds
@@ -188,6 +192,7 @@ def import_parquet(
     """
     src = Path(source)
     policy = check_policy(unsorted)
+    layout = check_color_filter(color_filter)
     if not src.is_file():
         raise ImporterError(f"{src} does not exist or is not a file")
     pf = _open(src)
@@ -212,6 +217,7 @@ def import_parquet(
             "columns": {f.name: str(f.type) for f in pf.schema_arrow},
             "time_unit": "us",
         })
+        store_color_filter(writer, layout)
 
         def write(events: EventArray) -> None:
             nonlocal first, last

@@ -152,3 +152,16 @@ def test_cli_import_parquet(tmp_path: Path) -> None:
     assert small.exit_code == 1 and small.output.startswith("error: ")
     assert "outside the 100x100 sensor" in small.output and small.output.count("\n") == 1
     assert not (tmp_path / "s.mcap").exists()
+
+
+
+def test_cli_stores_the_colour_filter(tmp_path: Path) -> None:
+    ev = random_events(400, seed=7, t0_us=T0_US)
+    src = write_parquet(tmp_path / "ev.parquet", _columns(ev, "signed"))
+    out = tmp_path / "ev.mcap"
+    result = CliRunner().invoke(cli, ["import", "parquet", str(src), str(out),
+                                      "--color-filter", "RGBG"])
+    assert result.exit_code == 0, result.output
+    with RecordingReader(out) as reader:
+        layout = reader.color_filter
+        assert layout is not None and layout.name == "RGBG"

@@ -1,7 +1,9 @@
 """Optional per-pixel noise filters: refractory period and background activity.
 
-Both are stateful (one timestamp per pixel) and are written as exact vectorised passes
-over a batch: the batch is put in pixel order (a stable sort, so each pixel's events stay
+Both are stateful (one timestamp per pixel).  By default they run a compiled
+event-by-event kernel (:mod:`evpr_dataset.cleaning._kernels`, numba), one pass per
+batch.  ``engine="numpy"`` selects the reference implementation, kept for tests: exact
+vectorised passes over a batch: the batch is put in pixel order (a stable sort, so each pixel's events stay
 in stream order) and each event's predecessor at its own or a neighbouring pixel is found
 by binary search, with the state from earlier batches standing in where a pixel has no
 earlier event in the batch.  Feeding a stream batch by batch therefore gives exactly the
@@ -11,7 +13,7 @@ Memory is a few arrays of the batch's length plus one timestamp per pixel.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -25,9 +27,13 @@ from evpr_dataset.cleaning._common import (
     compress,
     flat_pixels,
 )
+from evpr_dataset.cleaning.hotpixels import check_words_inside
 from evpr_dataset.events import EventArray, SensorSize, validate_events
+from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 
 Refresh = Literal["all", "kept"]
+Engine = Literal["compiled", "numpy"]
+ENGINES: tuple[Engine, ...] = ("compiled", "numpy")
 DEFAULT_BA_US = 2000
 """Background-activity window, µs (dv-processing's and libcaer's default)."""
 
@@ -58,15 +64,32 @@ def _group_edges(ps: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.bool_], npt.
     return starts, ends
 
 
+def check_engine(engine: str) -> Engine:
+    """Return ``engine`` if it names an implementation, else raise :class:`CleaningError`."""
+    if engine not in ENGINES:
+        raise CleaningError(
+            f"engine={engine!r} is unknown; use 'compiled' (the numba kernel) or 'numpy' "
+            "(the vectorised reference)"
+        )
+    return cast("Engine", engine)
+
+
+def event_words(events: EventArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]]:
+    """Return the times (contiguous int64) and libcaer data words of an event array."""
+    return np.ascontiguousarray(events["t"], dtype=np.int64), libcaer_data(events)
+
+
 class _PixelTimerFilter:
     """State and plumbing shared by the per-pixel timestamp filters below.
 
-    Both keep the latest relevant time of every pixel across calls and visit a batch
-    sorted by pixel, then by stream position; subclasses decide what is kept.
+    Both keep the latest relevant time of every pixel across calls; the numpy engine
+    visits a batch sorted by pixel, then by stream position; subclasses decide what is
+    kept.
     """
 
-    def __init__(self, sensor_size: SensorSize) -> None:
+    def __init__(self, sensor_size: SensorSize, engine: Engine = "compiled") -> None:
         self.sensor_size = check_sensor_size(sensor_size)
+        self.engine = check_engine(engine)
         width, height = self.sensor_size
         self._last = np.full(width * height, NEVER_US, dtype=np.int64)
 
@@ -86,6 +109,31 @@ class _PixelTimerFilter:
 
     def keep_mask(self, events: EventArray) -> npt.NDArray[np.bool_]:
         """Return, per event, whether it is kept; updates the state."""
+        if self.engine == "numpy":
+            return self._keep_numpy(events)
+        check_inside(events, self.sensor_size, self._what)
+        return self._keep_compiled(*event_words(events))
+
+    def keep_mask_words(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
+        """:meth:`keep_mask` for times and libcaer data words."""
+        # The kernels index the state without bounds checks: a pixel off the sensor
+        # would write into another pixel's (or outside the) state.
+        check_words_inside(data, self.sensor_size)
+        if self.engine == "numpy":
+            return self._keep_numpy(libcaer_events(t, data))
+        return self._keep_compiled(np.ascontiguousarray(t, dtype=np.int64),
+                                   np.ascontiguousarray(data, dtype=np.uint32))
+
+    _what = "noise filter"
+
+    def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:
+        raise NotImplementedError
+
+    def _keep_compiled(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
         raise NotImplementedError
 
     def __call__(self, events: EventArray) -> EventArray:
@@ -115,10 +163,13 @@ class RefractoryFilter(_PixelTimerFilter):
     clears it.
     """
 
+    _what = "refractory filter"
+
     def __init__(
-        self, sensor_size: SensorSize, period_us: int, *, refresh: Refresh = "all"
+        self, sensor_size: SensorSize, period_us: int, *, refresh: Refresh = "all",
+        engine: Engine = "compiled",
     ) -> None:
-        super().__init__(sensor_size)
+        super().__init__(sensor_size, engine)
         check_number("refractory period_us", period_us, unit="µs", minimum=1, strict=False,
                      integer=True)
         if refresh not in ("all", "kept"):
@@ -129,8 +180,17 @@ class RefractoryFilter(_PixelTimerFilter):
         self.period_us = int(period_us)
         self.refresh: Refresh = refresh
 
-    def keep_mask(self, events: EventArray) -> npt.NDArray[np.bool_]:
-        """Return, per event, whether it is kept; updates the state."""
+    def _keep_compiled(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
+        from evpr_dataset.cleaning import _kernels
+
+        keep = np.empty(t.size, dtype=bool)
+        _kernels.refractory(t, data, self._last, self.sensor_size[0], self.period_us,
+                            self.refresh == "all", keep)
+        return keep
+
+    def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:
         n = events.size
         if n == 0:
             return np.zeros(0, dtype=bool)
@@ -222,14 +282,27 @@ class BackgroundActivityFilter(_PixelTimerFilter):
     between calls; :meth:`reset` clears it.
     """
 
-    def __init__(self, sensor_size: SensorSize, duration_us: int = DEFAULT_BA_US) -> None:
-        super().__init__(sensor_size)
+    _what = "background-activity filter"
+
+    def __init__(self, sensor_size: SensorSize, duration_us: int = DEFAULT_BA_US, *,
+                 engine: Engine = "compiled") -> None:
+        super().__init__(sensor_size, engine)
         check_number("background-activity duration_us", duration_us, unit="µs", minimum=1,
                      strict=False, integer=True)
         self.duration_us = int(duration_us)
 
-    def keep_mask(self, events: EventArray) -> npt.NDArray[np.bool_]:
-        """Return, per event, whether it is kept; updates the state."""
+    def _keep_compiled(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
+        from evpr_dataset.cleaning import _kernels
+
+        width, height = self.sensor_size
+        keep = np.empty(t.size, dtype=bool)
+        _kernels.background_activity(t, data, self._last, width, height, self.duration_us,
+                                     keep)
+        return keep
+
+    def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:
         n = events.size
         if n == 0:
             return np.zeros(0, dtype=bool)
@@ -269,16 +342,18 @@ class BackgroundActivityFilter(_PixelTimerFilter):
 
 
 def refractory_filter(
-    events: EventArray, sensor_size: SensorSize, period_us: int, *, refresh: Refresh = "all"
+    events: EventArray, sensor_size: SensorSize, period_us: int, *, refresh: Refresh = "all",
+    engine: Engine = "compiled",
 ) -> EventArray:
     """Apply :class:`RefractoryFilter` to an in-memory array (see it for the semantics)."""
     validate_events(events, check_sensor_size(sensor_size))
-    return RefractoryFilter(sensor_size, period_us, refresh=refresh)(events)
+    return RefractoryFilter(sensor_size, period_us, refresh=refresh, engine=engine)(events)
 
 
 def background_activity_filter(
-    events: EventArray, sensor_size: SensorSize, duration_us: int = DEFAULT_BA_US
+    events: EventArray, sensor_size: SensorSize, duration_us: int = DEFAULT_BA_US, *,
+    engine: Engine = "compiled",
 ) -> EventArray:
     """Apply :class:`BackgroundActivityFilter` to an in-memory array (see it for the semantics)."""
     validate_events(events, check_sensor_size(sensor_size))
-    return BackgroundActivityFilter(sensor_size, duration_us)(events)
+    return BackgroundActivityFilter(sensor_size, duration_us, engine=engine)(events)

@@ -8,10 +8,15 @@ from typing import Any
 
 from evpr_dataset.cleaning._common import CleaningError, check_number
 from evpr_dataset.cleaning.bursts import DEFAULT_BIN_US, DEFAULT_BURST_K, BurstRule
+from evpr_dataset.cleaning.denoisers import DEFAULT_NOISE_THRESHOLD, DEFAULT_SUBDIVISION
 from evpr_dataset.cleaning.filters import Refresh
 from evpr_dataset.cleaning.hotpixels import DEFAULT_HOT_K
 
-STAGES = ("hot_pixels", "bursts", "first_seconds", "refractory", "background_activity")
+STAGES = ("hot_pixels", "bursts", "first_seconds", "refractory", "background_activity",
+          "fast_decay", "knoise")
+"""The stages of cleaning, in the order they run (each sees what the earlier ones kept)."""
+FILTER_STAGES = STAGES[3:]
+"""The optional noise filters among :data:`STAGES`."""
 
 
 @dataclass(frozen=True)
@@ -34,6 +39,10 @@ class CleanOptions:
         refractory_us: refractory period, µs (None: filter off).
         refractory_refresh: ``"all"`` or ``"kept"`` (see :class:`RefractoryFilter`).
         ba_duration_us: background-activity window, µs (None: filter off).
+        fast_decay_us: fast-decay filter's counter half-life, µs (None: filter off).
+        fast_decay_subdivision: its cell side, pixels.
+        fast_decay_threshold: its counter threshold.
+        knoise_us: k-noise filter's window, µs (None: filter off).
 
     """
 
@@ -50,6 +59,10 @@ class CleanOptions:
     refractory_us: int | None = None
     refractory_refresh: Refresh = "all"
     ba_duration_us: int | None = None
+    fast_decay_us: int | None = None
+    fast_decay_subdivision: int = DEFAULT_SUBDIVISION
+    fast_decay_threshold: float = DEFAULT_NOISE_THRESHOLD
+    knoise_us: int | None = None
 
     def __post_init__(self) -> None:
         if self.hot_pixels_file is not None:
@@ -77,9 +90,14 @@ class CleanOptions:
                 f"refractory_refresh={self.refractory_refresh!r} is unknown; use 'all' "
                 "(every event restarts the period) or 'kept' (only kept events do)"
             )
-        if self.ba_duration_us is not None:
-            check_number("ba_duration_us", self.ba_duration_us, unit="µs", minimum=1,
-                         strict=False, integer=True)
+        for name in ("ba_duration_us", "fast_decay_us", "knoise_us"):
+            if getattr(self, name) is not None:
+                check_number(name, getattr(self, name), unit="µs", minimum=1, strict=False,
+                             integer=True)
+        check_number("fast_decay_subdivision", self.fast_decay_subdivision, unit="pixels",
+                     minimum=1, strict=False, integer=True)
+        check_number("fast_decay_threshold", self.fast_decay_threshold, unit="events",
+                     minimum=0.0, strict=False)
 
     @property
     def burst_rule(self) -> BurstRule:

@@ -4,9 +4,9 @@ Pass 1 reads every event once and learns the two global statistics of DESIGN §6
 over the whole input and independently of the other: the per-pixel counts (hot pixels)
 and the 500 µs bin counts (bursts).  Pass 2 reads the events again and removes, in this
 order, events on hot pixels, events in burst bins, events in the first ``drop_first_us``
-after the first event, and then, optionally, what the refractory-period and the
-background-activity filters reject (each filter sees only the events that survived the
-stages before it).  An event removed by several stages is counted for the first.
+after the first event, and then, optionally, what the refractory-period,
+background-activity, fast-decay and k-noise filters reject (each filter sees only the
+events that survived the stages before it).  An event removed by several stages is counted for the first.
 
 Pass 1 also keeps the largest bin count of each block of bins (``BurstStats.block_max``),
 so pass 2 knows which chunks hold no burst: those are cleaned whole on the reader's
@@ -44,6 +44,7 @@ from evpr_dataset.cleaning.bursts import (
     Words,
     bin_counts,
 )
+from evpr_dataset.cleaning.denoisers import FastDecayFilter, KNoiseFilter
 from evpr_dataset.cleaning.filters import (
     BackgroundActivityFilter,
     RefractoryFilter,
@@ -164,6 +165,29 @@ class PreparedChunk:
         return int(self.t.size)
 
 
+NoiseFilter = RefractoryFilter | BackgroundActivityFilter | FastDecayFilter | KNoiseFilter
+
+
+def noise_filters(options: CleanOptions, sensor_size: SensorSize
+                  ) -> list[tuple[str, NoiseFilter]]:
+    """The optional noise filters the options ask for, by stage, in the order they run."""
+    opts = options
+    out: list[tuple[str, NoiseFilter]] = []
+    if opts.refractory_us is not None:
+        out.append(("refractory", RefractoryFilter(sensor_size, opts.refractory_us,
+                                                   refresh=opts.refractory_refresh)))
+    if opts.ba_duration_us is not None:
+        out.append(("background_activity",
+                    BackgroundActivityFilter(sensor_size, opts.ba_duration_us)))
+    if opts.fast_decay_us is not None:
+        out.append(("fast_decay", FastDecayFilter(
+            sensor_size, opts.fast_decay_us, subdivision=opts.fast_decay_subdivision,
+            threshold=opts.fast_decay_threshold)))
+    if opts.knoise_us is not None:
+        out.append(("knoise", KNoiseFilter(sensor_size, opts.knoise_us)))
+    return out
+
+
 class Cleaner:
     """Pass 2: remove what pass 1 found, batch by batch, and account for it.
 
@@ -186,10 +210,7 @@ class Cleaner:
         self._hot_per_plane = not np.array_equal(planes[0], planes[1])
         stats = detection.burst_stats
         self._bursts = BurstRemover(stats) if stats is not None else None
-        self._refractory = (None if self.options.refractory_us is None else RefractoryFilter(
-            size, self.options.refractory_us, refresh=self.options.refractory_refresh))
-        self._ba = (None if self.options.ba_duration_us is None
-                    else BackgroundActivityFilter(size, self.options.ba_duration_us))
+        self._filters = noise_filters(self.options, size)
         self.removed = dict.fromkeys(STAGES, 0)
         self.events_in = 0
         self.events_out = 0
@@ -206,7 +227,7 @@ class Cleaner:
         self._tl_in = np.zeros(n_points + 1, dtype=np.int64)
         self._tl_out = np.zeros(n_points + 1, dtype=np.int64)
         self._drop_until = detection.first_event_us + int(self.options.drop_first_us)
-        self._filtered = self._refractory is not None or self._ba is not None
+        self._filtered = bool(self._filters)
 
     def push(self, events: EventArray) -> list[EventArray]:
         """Clean one batch (batches in time order); return the kept events, in pieces.
@@ -346,10 +367,9 @@ class Cleaner:
         self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
     ) -> Words:
         """Apply the optional noise filters (stateful: batches in time order)."""
-        for stage, filt in (("refractory", self._refractory),
-                            ("background_activity", self._ba)):
-            if filt is not None and t.size:
-                kept = filt.keep_mask(libcaer_events(t, data))
+        for stage, filt in self._filters:
+            if t.size:
+                kept = filt.keep_mask_words(t, data)
                 dropped = int(t.size - np.count_nonzero(kept))
                 if dropped:
                     self.removed[stage] += dropped

@@ -17,6 +17,8 @@ def _options(
     hot_pixels_file: Path | None, no_bursts: bool, burst_bin_us: int, burst_rule: str,
     burst_k: float, burst_active_fraction: float | None, drop_first_s: float,
     refractory_us: int | None, refractory_refresh: str, ba_us: int | None,
+    fast_decay_us: int | None = None, fast_decay_subdivision: int = 4,
+    fast_decay_threshold: float = 6.0, knoise_us: int | None = None,
 ) -> CleanOptions:
     if burst_rule == "count" and burst_active_fraction is not None:
         raise CleaningError(
@@ -42,7 +44,9 @@ def _options(
         burst_active_fraction=None if burst_rule == "count" else burst_active_fraction,
         drop_first_us=round(drop_first_s * 1e6), refractory_us=refractory_us,
         refractory_refresh="kept" if refractory_refresh == "kept" else "all",
-        ba_duration_us=ba_us,
+        ba_duration_us=ba_us, fast_decay_us=fast_decay_us,
+        fast_decay_subdivision=fast_decay_subdivision,
+        fast_decay_threshold=fast_decay_threshold, knoise_us=knoise_us,
     )
 
 
@@ -75,7 +79,8 @@ def _describe(result: CleanResult) -> list[str]:
                      f"{result.options.burst_bin_us} µs, "
                      f"{result.removed['bursts']:,} events removed")
     for stage, label in (("first_seconds", "first seconds"), ("refractory", "refractory"),
-                         ("background_activity", "background activity")):
+                         ("background_activity", "background activity"),
+                         ("fast_decay", "fast decay"), ("knoise", "k-noise")):
         if result.removed[stage]:
             lines.append(f"  {label}: {result.removed[stage]:,} events removed")
     copied = result.copied
@@ -118,6 +123,17 @@ def _describe(result: CleanResult) -> list[str]:
               help="all: every event restarts the period; kept: only kept events do.")
 @click.option("--ba-us", type=click.IntRange(min=1), default=None,
               help="Background-activity filter: window in µs (off by default).")
+@click.option("--fast-decay-us", type=click.IntRange(min=1), default=None,
+              help="Fast-decay filter (dv-processing's): counter half-life in µs, e.g. "
+                   "10000 (off by default).")
+@click.option("--fast-decay-subdivision", type=click.IntRange(min=1), default=4,
+              show_default=True, help="Fast-decay filter: cell side in pixels.")
+@click.option("--fast-decay-threshold", type=FiniteFloatRange(min=0), default=6.0,
+              show_default=True, help="Fast-decay filter: keep when the cell's counter "
+                                      "exceeds this.")
+@click.option("--knoise-us", type=click.IntRange(min=1), default=None,
+              help="K-noise filter (Khodamoradi's, as dv-processing's): window in µs, e.g. "
+                   "1000 (off by default).")
 @click.option("--report", "report_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Write the report (summary.json, hot_pixels.txt, plots) here.")
 @click.option("--overwrite", is_flag=True, help="Replace TARGET if it exists.")
@@ -127,7 +143,9 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
           burst_bin_us: int, burst_rule: str, burst_k: float,
           burst_active_fraction: float | None, no_bursts: bool, drop_first_s: float,
           refractory_us: int | None, refractory_refresh: str, ba_us: int | None,
-          report_dir: Path | None, overwrite: bool, as_json: bool) -> None:
+          fast_decay_us: int | None, fast_decay_subdivision: int, fast_decay_threshold: float,
+          knoise_us: int | None, report_dir: Path | None, overwrite: bool,
+          as_json: bool) -> None:
     """Clean SOURCE of hot pixels and bursts into a new recording TARGET.
 
     Two streaming passes (memory bounded whatever the length): the first learns the
@@ -143,6 +161,8 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
         no_bursts=no_bursts, burst_bin_us=burst_bin_us, burst_rule=burst_rule, burst_k=burst_k,
         burst_active_fraction=burst_active_fraction, drop_first_s=drop_first_s,
         refractory_us=refractory_us, refractory_refresh=refractory_refresh, ba_us=ba_us,
+        fast_decay_us=fast_decay_us, fast_decay_subdivision=fast_decay_subdivision,
+        fast_decay_threshold=fast_decay_threshold, knoise_us=knoise_us,
     )
     result = clean_recording(source, target, options, report_dir=report_dir,
                              overwrite=overwrite)

@@ -40,7 +40,8 @@ def test_planted_hot_pixels_and_bursts_are_removed_exactly() -> None:
     assert result.removed == {
         "hot_pixels": int(data.at_hot.sum()),
         "bursts": int((data.in_burst & ~data.at_hot).sum()),
-        "first_seconds": 0, "refractory": 0, "background_activity": 0,
+        "first_seconds": 0, "refractory": 0, "background_activity": 0, "fast_decay": 0,
+        "knoise": 0,
     }
     assert result.events_in == data.events.size and result.events_out == out.size
     np.testing.assert_array_equal(result.counts_after.sum(axis=0)[data.events["y"][0]],

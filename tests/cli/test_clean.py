@@ -89,14 +89,17 @@ def test_options_reach_the_library(tmp_path: Path, data: Planted) -> None:
         "clean", src, tmp_path / "out.mcap", "--hot-top-n", "2", "--hot-per-polarity",
         "--burst-rule", "either", "--burst-active-fraction", "0.5", "--burst-bin-us", "1000",
         "--drop-first-s", "0.25", "--refractory-us", "800", "--refractory-refresh", "kept",
-        "--ba-us", "4000", "--json")
+        "--ba-us", "4000", "--fast-decay-us", "3000", "--fast-decay-subdivision", "2",
+        "--fast-decay-threshold", "1.5", "--knoise-us", "20000", "--json")
     assert code == 0, err
     summary = json.loads(out)
     opts = summary["options"]
     assert (opts["hot_top_n"], opts["hot_per_polarity"], opts["burst_k"],
             opts["burst_active_fraction"], opts["burst_bin_us"], opts["drop_first_us"],
-            opts["refractory_us"], opts["refractory_refresh"], opts["ba_duration_us"]) == (
-        2, True, 5.0, 0.5, 1000, 250_000, 800, "kept", 4000)
+            opts["refractory_us"], opts["refractory_refresh"], opts["ba_duration_us"],
+            opts["fast_decay_us"], opts["fast_decay_subdivision"], opts["fast_decay_threshold"],
+            opts["knoise_us"]) == (
+        2, True, 5.0, 0.5, 1000, 250_000, 800, "kept", 4000, 3000, 2, 1.5, 20000)
     assert len(summary["hot_pixels"]["pixels"]) == 4  # two per polarity
     assert all(v > 0 for v in summary["removed"].values())
 

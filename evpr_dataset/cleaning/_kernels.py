@@ -1,0 +1,136 @@
+"""Compiled event-by-event kernels of the per-pixel noise filters (numba).
+
+Why compiled: each of these filters reads and writes a per-pixel (or per-row, per-cell)
+state event by event, and an event's decision depends on every earlier event's write,
+so the work is sequential.  numpy can express the background-activity and refractory
+rules only through sorts and binary searches (the reference implementations in
+:mod:`evpr_dataset.cleaning.filters`), which cost several passes over each batch; a
+loop compiled by numba does one pass and touches a few cache lines per event.  numba is
+a pip wheel (with llvmlite) and needs no compiler on the user's machine.
+
+This module is imported only when a filter runs (importing :mod:`evpr_dataset` does not
+load numba), and each kernel is compiled on its first call with ``cache=True``: the
+machine code is kept in numba's cache, so later processes load it instead of compiling.
+Every kernel takes the events as the recording stores them — times (int64) and libcaer
+data words (uint32: ``x << 17 | y << 2 | p << 1 | 1``) — so there is one signature per
+kernel and pass 2 of cleaning never builds event arrays for the filters.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+I64 = npt.NDArray[np.int64]
+U32 = npt.NDArray[np.uint32]
+BOOL = npt.NDArray[np.bool_]
+
+
+@numba.njit(cache=True, nogil=True)
+def background_activity(t: I64, data: U32, last: I64, width: int, height: int,
+                        duration: int, keep: BOOL) -> None:  # pragma: no cover - compiled
+    """Keep an event when one of its 8 neighbours' last time is ``> t - duration``.
+
+    ``last`` (one time per pixel, row-major) is read for the neighbours and then written
+    with the event's own time, kept or not.
+    """
+    for i in range(t.size):
+        w = data[i]
+        x = np.int64(w >> 17)
+        y = np.int64((w >> 2) & 0x7FFF)
+        ti = t[i]
+        ok = False
+        y0 = y - 1 if y > 0 else y
+        y1 = y + 1 if y < height - 1 else y
+        x0 = x - 1 if x > 0 else x
+        x1 = x + 1 if x < width - 1 else x
+        for qy in range(y0, y1 + 1):
+            row = qy * width
+            for qx in range(x0, x1 + 1):
+                if (qx != x or qy != y) and ti - last[row + qx] < duration:
+                    ok = True
+        keep[i] = ok
+        last[y * width + x] = ti
+
+
+@numba.njit(cache=True, nogil=True)
+def refractory(t: I64, data: U32, last: I64, width: int, period: int, refresh_all: bool,
+               keep: BOOL) -> None:  # pragma: no cover - compiled
+    """Keep an event when ``t - last >= period`` at its pixel.
+
+    ``refresh_all``: every event writes its time (libcaer's rule); else only kept ones.
+    """
+    for i in range(t.size):
+        w = data[i]
+        pix = np.int64((w >> 2) & 0x7FFF) * width + np.int64(w >> 17)
+        ti = t[i]
+        ok = ti - last[pix] >= period
+        keep[i] = ok
+        if ok or refresh_all:
+            last[pix] = ti
+
+
+@numba.njit(cache=True, nogil=True)
+def fast_decay(t: I64, data: U32, last: I64, value: npt.NDArray[np.float32], cells_w: int,
+               subdivision: int, half_life: np.float32, threshold: np.float32,
+               keep: BOOL) -> None:  # pragma: no cover - compiled
+    """dv-processing's fast-decay rule on ``subdivision``-pixel square cells.
+
+    Per cell a counter decays by ``2^(-dt / half_life)`` and grows by 1 per event; the
+    event is kept when the counter then exceeds ``threshold``.  float32 arithmetic, as
+    the reference does it, so the decisions agree to the last bit.
+    """
+    for i in range(t.size):
+        w = data[i]
+        cell = (np.int64((w >> 2) & 0x7FFF) // subdivision) * cells_w + (
+            np.int64(w >> 17) // subdivision)
+        ti = t[i]
+        dt = np.float32(ti - last[cell])
+        decay = np.exp2(-dt / half_life)
+        last[cell] = ti
+        v = value[cell] * decay + np.float32(1.0)
+        value[cell] = v
+        keep[i] = v > threshold
+
+
+@numba.njit(cache=True, nogil=True)
+def _k_support(ts: np.int64, other: np.int64, pol: np.int64, t: np.int64, p: np.int64,
+               near: np.int64, delta: np.int64) -> bool:  # pragma: no cover - compiled
+    """Whether one row/column memory supports an event (helper of :func:`knoise`)."""
+    return t - ts <= delta and pol == p and -1 <= other - near <= 1
+
+
+@numba.njit(cache=True, nogil=True)
+def knoise(t: I64, data: U32, col_t: I64, col_y: I64, col_p: I64, row_t: I64, row_x: I64,
+           row_p: I64, width: int, height: int, delta: int,
+           keep: BOOL) -> None:  # pragma: no cover - compiled
+    """Khodamoradi's O(W + H) filter: the last event of each column and of each row.
+
+    An event at ``(x, y)`` is kept when the last event of column ``x - 1``, ``x`` or
+    ``x + 1`` (or of row ``y - 1``, ``y``, ``y + 1``) has the same polarity, happened at
+    most ``delta`` µs before and lies on the event's pixel or a neighbouring one (its
+    3x3 neighbourhood: dv-processing counts the pixel itself too); then the memories of
+    its column and its row are overwritten, kept or not.
+    """
+    for i in range(t.size):
+        w = data[i]
+        x = np.int64(w >> 17)
+        y = np.int64((w >> 2) & 0x7FFF)
+        p = np.int64((w >> 1) & 1)
+        ti = t[i]
+        ok = False
+        for qx in range(max(x - 1, 0), min(x + 1, width - 1) + 1):
+            if _k_support(col_t[qx], col_y[qx], col_p[qx], ti, p, y, delta):
+                ok = True
+        if not ok:
+            for qy in range(max(y - 1, 0), min(y + 1, height - 1) + 1):
+                if _k_support(row_t[qy], row_x[qy], row_p[qy], ti, p, x, delta):
+                    ok = True
+        keep[i] = ok
+        col_t[x] = ti
+        col_y[x] = y
+        col_p[x] = p
+        row_t[y] = ti
+        row_x[y] = x
+        row_p[y] = p

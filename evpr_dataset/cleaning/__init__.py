@@ -8,8 +8,9 @@ Two documented rules (DESIGN §6), each learned over the whole input:
 * **bursts** — 500 µs bins; a bin is a burst when its count is strictly greater than
   mean + 5·std of all bins, or when more than a given fraction of the pixels fired in it.
 
-Optional: drop the first microseconds, a refractory-period filter and a
-background-activity filter (their refresh semantics are in their docstrings).
+Optional: drop the first microseconds and four noise filters — refractory period,
+background activity, and dv-processing's fast-decay and k-noise filters (their
+semantics are in their docstrings; they run as compiled kernels).
 
 Recordings are cleaned in two streaming passes by :func:`clean_recording` (memory bounded
 whatever the length); the same rules run on arrays through :func:`clean_events` and the
@@ -29,6 +30,12 @@ from evpr_dataset.cleaning.bursts import (
     find_bursts,
     remove_bursts,
     scan_bursts,
+)
+from evpr_dataset.cleaning.denoisers import (
+    FastDecayFilter,
+    KNoiseFilter,
+    fast_decay_filter,
+    knoise_filter,
 )
 from evpr_dataset.cleaning.filters import (
     BackgroundActivityFilter,
@@ -73,7 +80,9 @@ __all__ = [
     "CleaningError",
     "CleaningOutputExistsError",
     "Detection",
+    "FastDecayFilter",
     "HotPixels",
+    "KNoiseFilter",
     "PixelCounter",
     "PlaneStats",
     "RefractoryFilter",
@@ -81,9 +90,11 @@ __all__ = [
     "clean_events",
     "clean_recording",
     "detect_hot_pixels",
+    "fast_decay_filter",
     "find_bursts",
     "find_hot_pixels",
     "hot_pixel_mask",
+    "knoise_filter",
     "pixel_counts",
     "read_hot_pixels",
     "refractory_filter",

@@ -15,7 +15,7 @@ from evpr_dataset.cleaning import (
     background_activity_filter,
     refractory_filter,
 )
-from evpr_dataset.cleaning.filters import pixel_order
+from evpr_dataset.cleaning.filters import event_words, pixel_order
 from evpr_dataset.events import EVENT_DTYPE, EventArray
 from tests.conftest import T0_US, random_events
 
@@ -76,25 +76,28 @@ def event_streams(draw: st.DrawFn) -> tuple[EventArray, tuple[int, int], list[in
 
 
 @settings(max_examples=60, deadline=None)
-@given(event_streams(), st.integers(1, 3000), st.sampled_from(["all", "kept"]))
+@given(event_streams(), st.integers(1, 3000), st.sampled_from(["all", "kept"]),
+       st.sampled_from(["compiled", "numpy"]))
 def test_refractory_equals_the_event_loop_in_any_batches(
-    stream: tuple[EventArray, tuple[int, int], list[int]], period: int, refresh: str
+    stream: tuple[EventArray, tuple[int, int], list[int]], period: int, refresh: str,
+    engine: str,
 ) -> None:
     events, size, cuts = stream
     expected = loop_refractory(events, period, refresh)
-    filt = RefractoryFilter(size, period, refresh=refresh)  # type: ignore[arg-type]
+    filt = RefractoryFilter(size, period, refresh=refresh,  # type: ignore[arg-type]
+                            engine=engine)  # type: ignore[arg-type]
     got = np.concatenate([filt.keep_mask(part) for part in _split(events, cuts)])
     np.testing.assert_array_equal(got, expected)
 
 
 @settings(max_examples=60, deadline=None)
-@given(event_streams(), st.integers(1, 3000))
+@given(event_streams(), st.integers(1, 3000), st.sampled_from(["compiled", "numpy"]))
 def test_background_activity_equals_the_event_loop_in_any_batches(
-    stream: tuple[EventArray, tuple[int, int], list[int]], duration: int
+    stream: tuple[EventArray, tuple[int, int], list[int]], duration: int, engine: str
 ) -> None:
     events, size, cuts = stream
     expected = loop_background_activity(events, size, duration)
-    filt = BackgroundActivityFilter(size, duration)
+    filt = BackgroundActivityFilter(size, duration, engine=engine)  # type: ignore[arg-type]
     got = np.concatenate([filt.keep_mask(part) for part in _split(events, cuts)])
     np.testing.assert_array_equal(got, expected)
 
@@ -202,13 +205,21 @@ def test_dv_processing_counts_times_near_zero_as_supported() -> None:
      "refresh='some' is unknown"),
     (lambda: BackgroundActivityFilter((8, 8), -5), "duration_us=-5 is out of range"),
     (lambda: BackgroundActivityFilter((0, 8), 5), "must be positive"),
+    (lambda: BackgroundActivityFilter((8, 8), 5, engine="fast"),  # type: ignore[arg-type]
+     "engine='fast' is unknown"),
 ])
 def test_bad_filter_parameters(make: object, needle: str) -> None:
     with pytest.raises(CleaningError, match=needle):
         make()  # type: ignore[operator]
 
 
-def test_filters_refuse_events_outside_the_sensor() -> None:
+@pytest.mark.parametrize("engine", ["compiled", "numpy"])
+def test_filters_refuse_events_outside_the_sensor(engine: str) -> None:
     events = random_events(10, sensor_size=(20, 20))
-    with pytest.raises(CleaningError, match="outside the 8x8 sensor"):
-        RefractoryFilter((8, 8), 10).keep_mask(events)
+    for filt in (RefractoryFilter((8, 8), 10, engine=engine),  # type: ignore[arg-type]
+                 BackgroundActivityFilter((8, 8), 10, engine=engine)):  # type: ignore[arg-type]
+        with pytest.raises(CleaningError, match="outside the 8x8 sensor"):
+            filt.keep_mask(events)
+        t, data = event_words(events)
+        with pytest.raises(CleaningError, match="outside the 8x8 sensor"):
+            filt.keep_mask_words(t, data)

@@ -1,0 +1,65 @@
+"""The compiled filter kernels against the numpy reference, on random and real events."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evpr_dataset.cleaning import BackgroundActivityFilter, RefractoryFilter
+from evpr_dataset.events import EventArray
+from tests.cleaning.test_real_data import DAVIS346_SIZE, ECD_SIZE, load_davis346_bag, load_ecd
+from tests.conftest import random_events
+
+
+def _both(make: object, events: EventArray, cuts: tuple[int, ...] = ()) -> None:
+    """The two engines, fed the same batches, keep the same events and end in one state."""
+    masks = []
+    filters = []
+    for engine in ("compiled", "numpy"):
+        filt = make(engine)  # type: ignore[operator]
+        parts = np.split(events, list(cuts))
+        masks.append(np.concatenate([filt.keep_mask(p) for p in parts]))
+        filters.append(filt)
+    np.testing.assert_array_equal(masks[0], masks[1])
+    np.testing.assert_array_equal(filters[0]._last, filters[1]._last)
+    assert 0 < masks[0].sum() < events.size
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_engines_agree_on_random_davis346_streams(seed: int) -> None:
+    size = (346, 260)
+    events = random_events(40_000, seed=seed, span_us=30_000, sensor_size=size)
+    cuts = (7_000, 7_001, 25_000)
+    _both(lambda e: BackgroundActivityFilter(size, 2000, engine=e), events, cuts)
+    for refresh in ("all", "kept"):
+        _both(lambda e, r=refresh: RefractoryFilter(size, 1500, refresh=r, engine=e),
+              events, cuts)
+
+
+@pytest.fixture(params=["davis346", "ecd"])
+def real(request: pytest.FixtureRequest, shared_dir: Path) -> tuple[EventArray, tuple[int, int]]:
+    if request.param == "davis346":
+        return load_davis346_bag(shared_dir), DAVIS346_SIZE
+    return load_ecd(shared_dir), ECD_SIZE
+
+
+def test_engines_agree_on_real_recordings(real: tuple[EventArray, tuple[int, int]]) -> None:
+    events, size = real
+    cuts = (events.size // 3, 2 * events.size // 3)
+    for duration in (1000, 10_000):
+        _both(lambda e, d=duration: BackgroundActivityFilter(size, d, engine=e), events, cuts)
+    for refresh in ("all", "kept"):
+        _both(lambda e, r=refresh: RefractoryFilter(size, 1000, refresh=r, engine=e),
+              events, cuts)
+
+
+def test_importing_the_package_loads_no_compiler() -> None:
+    # numba (and its compile cost) is paid by the first filter call, not by an import.
+    code = ("import sys, evpr_dataset.cleaning, evpr_dataset.cli.clean; "
+            "sys.exit('numba' in sys.modules)")
+    subprocess.run([sys.executable, "-c", code], check=True,
+                   cwd=Path(__file__).resolve().parents[2])

@@ -2,12 +2,13 @@
 
 Both are stateful (one timestamp per pixel).  By default they run a compiled
 event-by-event kernel (:mod:`evpr_dataset.cleaning._kernels`, numba), one pass per
-batch.  ``engine="numpy"`` selects the reference implementation, kept for tests: exact
-vectorised passes over a batch: the batch is put in pixel order (a stable sort, so each pixel's events stay
-in stream order) and each event's predecessor at its own or a neighbouring pixel is found
-by binary search, with the state from earlier batches standing in where a pixel has no
-earlier event in the batch.  Feeding a stream batch by batch therefore gives exactly the
-result of filtering the whole array at once, and equals an event-by-event loop.
+batch.  ``engine="numpy"`` selects the reference implementation, kept for tests:
+exact vectorised passes over a batch.  The batch is put in pixel order (a stable sort,
+so each pixel's events stay in stream order) and each event's predecessor at its own or
+a neighbouring pixel is found by binary search, with the state from earlier batches
+standing in where a pixel has no earlier event in the batch.  Feeding a stream batch by
+batch therefore gives exactly the result of filtering the whole array at once, and
+equals an event-by-event loop.
 Memory is a few arrays of the batch's length plus one timestamp per pixel.
 """
 

@@ -6,7 +6,8 @@ and the 500 µs bin counts (bursts).  Pass 2 reads the events again and removes,
 order, events on hot pixels, events in burst bins, events in the first ``drop_first_us``
 after the first event, and then, optionally, what the refractory-period,
 background-activity, fast-decay and k-noise filters reject (each filter sees only the
-events that survived the stages before it).  An event removed by several stages is counted for the first.
+events that survived the stages before it).  An event removed by several stages is
+counted for the first.
 
 Pass 1 also keeps the largest bin count of each block of bins (``BurstStats.block_max``),
 so pass 2 knows which chunks hold no burst: those are cleaned whole on the reader's
@@ -44,11 +45,7 @@ from evpr_dataset.cleaning.bursts import (
     Words,
     bin_counts,
 )
-from evpr_dataset.cleaning.denoisers import FastDecayFilter, KNoiseFilter
-from evpr_dataset.cleaning.filters import (
-    BackgroundActivityFilter,
-    RefractoryFilter,
-)
+from evpr_dataset.cleaning.chain import StageLog, noise_filters
 from evpr_dataset.cleaning.hotpixels import (
     HotPixels,
     PixelCounter,
@@ -60,12 +57,14 @@ from evpr_dataset.cleaning.hotpixels import (
 )
 from evpr_dataset.cleaning.options import STAGES, CleanOptions
 from evpr_dataset.cleaning.result import CleanResult, Detection
+from evpr_dataset.cleaning.scoring import Scorer
 from evpr_dataset.events import (
     EventArray,
     SensorSize,
     join_events,
     validate_events,
 )
+from evpr_dataset.labels import read_labels
 from evpr_dataset.progress import track
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
@@ -147,6 +146,7 @@ class PreparedChunk:
             the events left after hot-pixel removal (else None: the batch takes the
             bin-by-bin path on the calling thread).
         hot_removed: events on hot pixels (with ``kept`` only).
+        hot: which events lie on hot pixels (with ``kept`` only; None when none do).
         timeline_in, timeline_out: ``(first point, counts)`` of the batch and of ``kept``
             on the timeline (with ``kept`` only; ``timeline_out`` only without filters).
 
@@ -156,6 +156,7 @@ class PreparedChunk:
     data: npt.NDArray[np.uint32]
     kept: Words | None = None
     hot_removed: int = 0
+    hot: npt.NDArray[np.bool_] | None = None
     timeline_in: tuple[int, npt.NDArray[np.int64]] | None = None
     timeline_out: tuple[int, npt.NDArray[np.int64]] | None = None
 
@@ -163,29 +164,6 @@ class PreparedChunk:
     def size(self) -> int:
         """Events in the batch."""
         return int(self.t.size)
-
-
-NoiseFilter = RefractoryFilter | BackgroundActivityFilter | FastDecayFilter | KNoiseFilter
-
-
-def noise_filters(options: CleanOptions, sensor_size: SensorSize
-                  ) -> list[tuple[str, NoiseFilter]]:
-    """The optional noise filters the options ask for, by stage, in the order they run."""
-    opts = options
-    out: list[tuple[str, NoiseFilter]] = []
-    if opts.refractory_us is not None:
-        out.append(("refractory", RefractoryFilter(sensor_size, opts.refractory_us,
-                                                   refresh=opts.refractory_refresh)))
-    if opts.ba_duration_us is not None:
-        out.append(("background_activity",
-                    BackgroundActivityFilter(sensor_size, opts.ba_duration_us)))
-    if opts.fast_decay_us is not None:
-        out.append(("fast_decay", FastDecayFilter(
-            sensor_size, opts.fast_decay_us, subdivision=opts.fast_decay_subdivision,
-            threshold=opts.fast_decay_threshold)))
-    if opts.knoise_us is not None:
-        out.append(("knoise", KNoiseFilter(sensor_size, opts.knoise_us)))
-    return out
 
 
 class Cleaner:
@@ -199,7 +177,8 @@ class Cleaner:
     batch are held back until that batch or :meth:`finish` completes it.
     """
 
-    def __init__(self, detection: Detection, options: CleanOptions | None = None) -> None:
+    def __init__(self, detection: Detection, options: CleanOptions | None = None, *,
+                 scorer: Scorer | None = None) -> None:
         self.detection = detection
         self.options = options if options is not None else CleanOptions()
         size = detection.sensor_size
@@ -226,6 +205,9 @@ class Cleaner:
         n_points = (detection.last_event_us - detection.first_event_us) // self.timeline_bin_us
         self._tl_in = np.zeros(n_points + 1, dtype=np.int64)
         self._tl_out = np.zeros(n_points + 1, dtype=np.int64)
+        # ``scorer``: labels of the input's events, to score each stage against.
+        self._log = StageLog(detection.first_event_us, self.timeline_bin_us, n_points + 1,
+                             scorer)
         self._drop_until = detection.first_event_us + int(self.options.drop_first_us)
         self._filtered = bool(self._filters)
 
@@ -283,8 +265,8 @@ class Cleaner:
             keep = ~hot  # np.compress: boolean indexing's result, faster on these sizes
             kept_t, kept_data = np.compress(keep, t), np.compress(keep, data)
         return PreparedChunk(
-            t, data, (kept_t, kept_data), n_hot, self._timeline_counts(t),
-            None if self._filtered else self._timeline_counts(kept_t))
+            t, data, (kept_t, kept_data), n_hot, hot if n_hot else None,
+            self._timeline_counts(t), None if self._filtered else self._timeline_counts(kept_t))
 
     def push_prepared(self, chunk: PreparedChunk) -> list[Words]:
         """Clean a batch made ready by :meth:`prepare` (batches in time order)."""
@@ -296,10 +278,15 @@ class Cleaner:
         # No bin of this batch is a burst, so neither is the held-back bin where it
         # continues into it: release that bin first, with its flags.
         out = self.finish_words() if self._bursts is not None else []
+        start = self.events_in
         self.events_in += chunk.size
         self.removed["hot_pixels"] += chunk.hot_removed
         self._add_timeline(self._tl_in, chunk.timeline_in)
-        t, data = self._filter(*chunk.kept)
+        fate = self._log.fates(chunk.size)
+        if chunk.hot is not None:
+            self._log.removed("hot_pixels", chunk.t[chunk.hot], fate, chunk.hot)
+        t, data = self._filter(*chunk.kept, fate)
+        self._log.score(start, fate)
         if chunk.timeline_out is not None:
             self._add_timeline(self._tl_out, chunk.timeline_out)
         else:
@@ -364,9 +351,15 @@ class Cleaner:
         return hot
 
     def _filter(
-        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32],
+        fate: npt.NDArray[np.uint8] | None = None,
     ) -> Words:
-        """Apply the optional noise filters (stateful: batches in time order)."""
+        """Apply the optional noise filters (stateful: batches in time order).
+
+        ``fate`` (when scoring): the piece's fates so far; the events given are those
+        still marked kept, in order, and the filters' removals are marked in it.
+        """
+        idx = None if fate is None or not self._filters else np.flatnonzero(fate == 0)
         for stage, filt in self._filters:
             if t.size:
                 kept = filt.keep_mask_words(t, data)
@@ -374,7 +367,11 @@ class Cleaner:
                 if dropped:
                     self.removed[stage] += dropped
                     self._subtract(data[~kept])
+                    gone = ~kept
+                    self._log.removed(stage, t[gone], fate, None if idx is None else idx[gone])
                     t, data = t[kept], data[kept]
+                    if idx is not None:
+                        idx = idx[kept]
         return t, data
 
     def _clean(
@@ -384,18 +381,22 @@ class Cleaner:
         """Clean a piece bin by bin (``burst``: its events in burst bins, or None)."""
         if t.size == 0:
             return t, data
+        start = self.events_in
         self.events_in += int(t.size)
         self._add_timeline(self._tl_in, self._timeline_counts(t))
+        fate = self._log.fates(t.size)
         hot = self._hot(data)
         if hot is None:  # the hot-pixel lookup checks pixels; without it, check here
             check_words_inside(data, self._size)
         removed = hot
         if hot is not None:
             self.removed["hot_pixels"] += int(np.count_nonzero(hot))
+            self._log.removed("hot_pixels", t[hot], fate, hot)
         later: npt.NDArray[np.bool_] | None = None  # removed by a later stage, not hot
         if burst is not None:
             later = burst if hot is None else burst & ~hot
             self.removed["bursts"] += int(np.count_nonzero(later))
+            self._log.removed("bursts", t[later], fate, later)
         if self.options.drop_first_us and int(t[0]) < self._drop_until:
             early = t < self._drop_until
             if hot is not None:
@@ -403,6 +404,7 @@ class Cleaner:
             if later is not None:
                 early &= ~later
             self.removed["first_seconds"] += int(np.count_nonzero(early))
+            self._log.removed("first_seconds", t[early], fate, early)
             later = early if later is None else later | early
         if later is not None:
             removed = later if removed is None else removed | later
@@ -410,7 +412,8 @@ class Cleaner:
         if removed is not None and removed.any():
             keep = ~removed
             t, data = t[keep], data[keep]
-        t, data = self._filter(t, data)
+        t, data = self._filter(t, data, fate)
+        self._log.score(start, fate)
         self._add_timeline(self._tl_out, self._timeline_counts(t))
         self.events_out += int(t.size)
         return t, data
@@ -431,8 +434,10 @@ class Cleaner:
             bursts=self._bursts.bursts if self._bursts is not None else (),
             counts_before=det.counts, counts_after=self._after.reshape(2, height, width).copy(),
             timeline_bin_us=self.timeline_bin_us, timeline_in=self._tl_in.copy(),
-            timeline_out=self._tl_out.copy(), copied=dict(copied or {}), source=source,
-            target=target,
+            timeline_out=self._tl_out.copy(),
+            timeline_removed={k: v.copy() for k, v in self._log.timelines.items()},
+            scores=None if self._log.scorer is None else self._log.scorer.table(),
+            copied=dict(copied or {}), source=source, target=target,
         )
 
 
@@ -443,17 +448,23 @@ def _hot_from_file(options: CleanOptions, sensor_size: SensorSize) -> HotPixels 
 
 
 def clean_events(
-    events: EventArray, sensor_size: SensorSize, options: CleanOptions | None = None
+    events: EventArray, sensor_size: SensorSize, options: CleanOptions | None = None, *,
+    labels: npt.NDArray[np.uint8] | None = None,
 ) -> tuple[EventArray, CleanResult]:
     """Clean an in-memory event array with the same rules as :func:`clean_recording`.
 
-    Returns the kept events (in their order) and the account of what was removed.
+    Returns the kept events (in their order) and the account of what was removed;
+    with ``labels`` (one code of :data:`evpr_dataset.labels.LABELS` per event) the
+    account holds the scores of each stage (``result.scores``).
     """
     opts = options if options is not None else CleanOptions()
     size = check_sensor_size(sensor_size)
     validate_events(events, size)
+    if labels is not None and len(labels) != events.size:
+        raise CleaningError(f"{len(labels):,} labels for {events.size:,} events; give one "
+                            "label per event")
     det = scan([events], size, opts, hot_pixels=_hot_from_file(opts, size))
-    cleaner = Cleaner(det, opts)
+    cleaner = Cleaner(det, opts, scorer=None if labels is None else Scorer(labels))
     out = join_events(cleaner.push(events) + cleaner.finish())
     return out, cleaner.result()
 
@@ -524,6 +535,7 @@ def clean_recording(
     source: str | os.PathLike[str], target: str | os.PathLike[str],
     options: CleanOptions | None = None, *, report_dir: str | os.PathLike[str] | None = None,
     overwrite: bool = False, batch_us: int = DEFAULT_BATCH_US, progress: bool | None = None,
+    labels: str | os.PathLike[str] | None = None,
 ) -> CleanResult:
     """Clean a recording into a new one, in two streaming passes.
 
@@ -545,6 +557,9 @@ def clean_recording(
         batch_us: length of the batches read, µs (bounds memory).
         progress: show progress (False: none; otherwise a bar on a terminal, a line now
             and then elsewhere: :mod:`evpr_dataset.progress`).
+        labels: the labels file of ``source`` (``REC.labels.npy``, see
+            :mod:`evpr_dataset.labels`): score every stage against it
+            (``result.scores``).
 
     """
     opts = options if options is not None else CleanOptions()
@@ -579,7 +594,8 @@ def clean_recording(
                 f"remove every event: those of {src} span {span_us / 1e6:.6f} s; give a "
                 "shorter time (nothing was written)"
             )
-        cleaner = Cleaner(det, opts)
+        scorer = None if labels is None else Scorer(read_labels(labels, total))
+        cleaner = Cleaner(det, opts, scorer=scorer)
         meta = reader.metadata
         with staged_path(dst, error=CleaningError) as tmp:
             writer = RecordingWriter(tmp, sensor_size=size, packet_us=reader.packet_us or 1000,

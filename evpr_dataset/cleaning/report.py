@@ -1,4 +1,4 @@
-"""The cleaning report: a JSON summary, ``hot_pixels.txt`` and three pictures.
+"""The cleaning report: a JSON summary, ``hot_pixels.txt``, four pictures and the scores.
 
 Pictures are drawn with matplotlib's Agg canvas directly (no pyplot), so writing a
 report never changes the backend of a program that uses matplotlib itself.
@@ -24,6 +24,8 @@ HOT_PIXELS_FILE = "hot_pixels.txt"
 HOT_PIXEL_MAP_FILE = "hot_pixel_map.png"
 EVENT_RATE_FILE = "event_rate.png"
 HISTOGRAM_FILE = "pixel_count_histograms.png"
+STAGES_FILE = "removed_by_stage.png"
+SCORES_FILE = "scores.txt"
 
 
 def write_report(result: CleanResult, directory: str | os.PathLike[str]) -> dict[str, Path]:
@@ -32,8 +34,11 @@ def write_report(result: CleanResult, directory: str | os.PathLike[str]) -> dict
     Files: ``summary.json`` (:meth:`CleanResult.summary`), ``hot_pixels.txt`` (``x, y``
     per line), ``hot_pixel_map.png`` (hot pixels over the input's event-count image),
     ``event_rate.png`` (input and output event rate over time, bursts marked) and
-    ``pixel_count_histograms.png`` (per-pixel counts before and after).  Returns the
-    paths by kind.
+    ``pixel_count_histograms.png`` (per-pixel counts before and after),
+    ``removed_by_stage.png`` (the rate of events each stage removed over time, with the
+    share of the input each removed) and, when the input was labelled, ``scores.txt``
+    (precision, recall and F1 per stage and noise kind; also in the summary).  Returns
+    the paths by kind.
     """
     out = Path(directory)
     try:
@@ -43,8 +48,10 @@ def write_report(result: CleanResult, directory: str | os.PathLike[str]) -> dict
     paths = {
         "summary": out / SUMMARY_FILE, "hot_pixels": out / HOT_PIXELS_FILE,
         "hot_pixel_map": out / HOT_PIXEL_MAP_FILE, "event_rate": out / EVENT_RATE_FILE,
-        "histograms": out / HISTOGRAM_FILE,
+        "histograms": out / HISTOGRAM_FILE, "removed_by_stage": out / STAGES_FILE,
     }
+    if result.scores is not None:
+        paths["scores"] = out / SCORES_FILE
     summary = result.summary()
     summary["report_files"] = {k: p.name for k, p in paths.items()}
     try:
@@ -55,6 +62,15 @@ def write_report(result: CleanResult, directory: str | os.PathLike[str]) -> dict
     _hot_pixel_map(result, paths["hot_pixel_map"])
     _event_rate(result, paths["event_rate"])
     _histograms(result, paths["histograms"])
+    _removed_by_stage(result, paths["removed_by_stage"])
+    if result.scores is not None:
+        from evpr_dataset.cleaning.scoring import format_scores
+
+        text = "\n".join(format_scores(result.scores)) + "\n"
+        try:
+            paths["scores"].write_text(text, encoding="utf-8")
+        except OSError as exc:
+            raise CleaningError(f"cannot write {paths['scores']}: {exc.strerror}") from exc
     return paths
 
 
@@ -157,4 +173,31 @@ def _histograms(result: CleanResult, path: Path) -> None:
                 ax.axvline(plane.threshold, color="red", ls="--", lw=1.0,
                            label=f"hot threshold {plane.threshold:.1f}")
             axes[0].legend(fontsize="small")
+    _save(fig, path)
+
+
+def _removed_by_stage(result: CleanResult, path: Path) -> None:
+    """Draw the rate of events each stage removed over time, with each one's share."""
+    bin_s = result.timeline_bin_us / 1e6
+    fig = _figure(10.0, 4.0)
+    ax = fig.add_subplot()
+    n_in = max(result.events_in, 1)
+    drawn = 0
+    for stage, counts in result.timeline_removed.items():
+        removed = result.removed.get(stage, 0)
+        if not removed:
+            continue
+        t_s = np.arange(counts.size) * bin_s
+        ax.step(t_s, counts / bin_s, where="post", lw=0.8,
+                label=f"{stage.replace('_', ' ')}: {removed:,} ({100 * removed / n_in:.2f} %)")
+        drawn += 1
+    if not drawn:
+        ax.text(0.5, 0.5, "no stage removed any event", ha="center", va="center",
+                transform=ax.transAxes)
+    else:
+        ax.legend(loc="upper right", fontsize="small")
+    ax.set_xlabel("time since the first event [s]")
+    ax.set_ylabel(f"events removed/s (bins of {result.timeline_bin_us / 1000:g} ms)")
+    ax.set_ylim(bottom=0.0)
+    ax.set_title("What each cleaning stage removed, over time (share of the input)")
     _save(fig, path)

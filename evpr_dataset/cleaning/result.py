@@ -48,6 +48,9 @@ class CleanResult:
         counts_before, counts_after: ``(2, H, W)`` per-pixel counts of input and output.
         timeline_bin_us: bin of the timelines, µs; ``timeline_in``/``timeline_out`` are
             the events per bin from ``first_event_us``.
+        timeline_removed: per stage, the events it removed per timeline bin.
+        scores: precision, recall and F1 per stage and noise kind, when the input was
+            labelled (:func:`evpr_dataset.cleaning.scoring.score_table`), else None.
         copied: messages copied per other channel (recordings only).
         source, target: file paths (recordings only).
 
@@ -68,6 +71,8 @@ class CleanResult:
     timeline_bin_us: int = DEFAULT_BIN_US
     timeline_in: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     timeline_out: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    timeline_removed: dict[str, npt.NDArray[np.int64]] = field(default_factory=dict)
+    scores: dict[str, Any] | None = None
     copied: dict[str, int] = field(default_factory=dict)
     source: str | None = None
     target: str | None = None
@@ -90,6 +95,8 @@ class CleanResult:
             "events_removed": self.events_removed,
             "removed_fraction": self.events_removed / self.events_in if self.events_in else 0.0,
             "removed": dict(self.removed),
+            "removed_share": {stage: n / self.events_in if self.events_in else 0.0
+                              for stage, n in self.removed.items()},
             "options": self.options.to_dict(),
             "hot_pixels": self.hot_pixels.to_dict(),
             "bursts": {
@@ -99,4 +106,5 @@ class CleanResult:
                 "list": [b.to_dict() for b in self.bursts],
             },
             "copied": dict(self.copied),
+            **({} if self.scores is None else {"scores": self.scores}),
         }

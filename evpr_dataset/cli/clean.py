@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from evpr_dataset.cleaning import CleaningError, CleanOptions, CleanResult, clean_recording
+from evpr_dataset.cleaning.scoring import format_scores
 from evpr_dataset.cli.params import FiniteFloatRange
 from evpr_dataset.cli.unfinished import warn_if_unfinished
 
@@ -82,7 +83,8 @@ def _describe(result: CleanResult) -> list[str]:
                          ("background_activity", "background activity"),
                          ("fast_decay", "fast decay"), ("knoise", "k-noise")):
         if result.removed[stage]:
-            lines.append(f"  {label}: {result.removed[stage]:,} events removed")
+            lines.append(f"  {label}: {result.removed[stage]:,} events removed "
+                         f"({100 * result.removed[stage] / n_in:.3f} % of the input)")
     copied = result.copied
     lines.append(f"wrote {result.target} (copied {copied.get('frames', 0):,} frames, "
                  f"{copied.get('imu_samples', 0):,} IMU samples, "
@@ -134,6 +136,10 @@ def _describe(result: CleanResult) -> list[str]:
 @click.option("--knoise-us", type=click.IntRange(min=1), default=None,
               help="K-noise filter (Khodamoradi's, as dv-processing's): window in µs, e.g. "
                    "1000 (off by default).")
+@click.option("--score", "labels", type=click.Path(dir_okay=False, path_type=Path),
+              default=None,
+              help="Score every stage against this labels file (REC.labels.npy of a simulated "
+                   "recording): precision, recall and F1 per noise kind, signal lost.")
 @click.option("--report", "report_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Write the report (summary.json, hot_pixels.txt, plots) here.")
 @click.option("--overwrite", is_flag=True, help="Replace TARGET if it exists.")
@@ -144,8 +150,8 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
           burst_active_fraction: float | None, no_bursts: bool, drop_first_s: float,
           refractory_us: int | None, refractory_refresh: str, ba_us: int | None,
           fast_decay_us: int | None, fast_decay_subdivision: int, fast_decay_threshold: float,
-          knoise_us: int | None, report_dir: Path | None, overwrite: bool,
-          as_json: bool) -> None:
+          knoise_us: int | None, labels: Path | None, report_dir: Path | None,
+          overwrite: bool, as_json: bool) -> None:
     """Clean SOURCE of hot pixels and bursts into a new recording TARGET.
 
     Two streaming passes (memory bounded whatever the length): the first learns the
@@ -153,7 +159,9 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
     removes the events of hot pixels (count > mean + 5·std of the pixels that fired) and
     of burst bins (count > mean + 5·std of all bins).  Every other channel (frames, IMU,
     special events, stats, GPS, calibration, vehicle signals) is copied; TARGET's metadata
-    record `evpr.cleaning` says what was removed.
+    record `evpr.cleaning` says what was removed.  Optional noise filters (refractory,
+    background activity, fast decay, k-noise) run after these, in that order; --score
+    compares what each stage removed with the labels of a simulated recording.
     """
     options = _options(
         no_hot_pixels=no_hot_pixels, hot_k=hot_k, hot_top_n=hot_top_n,
@@ -165,7 +173,7 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
         fast_decay_threshold=fast_decay_threshold, knoise_us=knoise_us,
     )
     result = clean_recording(source, target, options, report_dir=report_dir,
-                             overwrite=overwrite)
+                             overwrite=overwrite, labels=labels)
     warn_if_unfinished([source])
     if as_json:
         summary = result.summary()
@@ -175,5 +183,9 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
         return
     for line in _describe(result):
         click.echo(line)
+    if result.scores is not None:
+        click.echo(f"scores against {labels} (precision / recall / F1, %):")
+        for line in format_scores(result.scores):
+            click.echo(f"  {line}")
     if report_dir is not None:
         click.echo(f"report in {report_dir}")

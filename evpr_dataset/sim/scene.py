@@ -88,7 +88,7 @@ class TraverseScene:
         cam = cfg.camera
         self._shape = (cam.height, cam.width)
         self.renderer = Renderer(traverse.route, traverse.primitives, traverse.condition, cam)
-        self.flaws = make_flaws(cfg.dvs, cam.width * cam.height, cfg.camera_seed)
+        self.flaws = make_flaws(cfg.dvs, cam.width * cam.height, cfg.camera_seed, cam.width)
         cond = traverse.condition
         self.aps = ApsModel(cfg.aps, self._shape, cfg.camera_seed, cond.aps_read_noise)
         self.imu = ImuModel(cfg.imu, traverse.trajectory, cam.mount_pitch_rad, traverse.seed,
@@ -105,7 +105,9 @@ class TraverseScene:
         self._cursor = 0
         self._frame_index = 0
         self._frame_start = 0
-        self._pending: deque[tuple[I64, I64, npt.NDArray[np.uint8]]] = deque()
+        self._pending: deque[tuple[I64, I64, npt.NDArray[np.uint8], npt.NDArray[np.uint8]]] = (
+            deque())
+        self._labels = np.zeros(0, np.uint8)
         self._frame_cache: dict[int, F32] = {}
         self._frame_times = self._frame_sample_times()
         self.step_us = self._schedule_steps()
@@ -135,7 +137,7 @@ class TraverseScene:
         if start_us > self._cursor:
             self._events_until(start_us)
             self._frames_until(start_us)
-        events = self._events_until(end_us)
+        events, self._labels = self._events_until(end_us)
         frames = self._frames_until(end_us)
         imu = (self.imu.samples(start_us, end_us) if self.config.imu.enabled
                else self.imu.samples(0, 0))
@@ -144,6 +146,12 @@ class TraverseScene:
                            imu=imu, special=empty_special())
 
     # -- extras ----------------------------------------------------------------------------
+
+    def labelled_chunk(self, start_us: int, end_us: int
+                       ) -> tuple[SensorChunk, npt.NDArray[np.uint8]]:
+        """:meth:`chunk`, with each event's label (an index into ``sim.dvs.LABELS``)."""
+        chunk = self.chunk(start_us, end_us)
+        return chunk, self._labels
 
     def iter_chunks(self, chunk_us: int = 100_000) -> Iterator[SensorChunk]:
         """Yield consecutive chunks of ``chunk_us`` from the start to the end of the traverse."""
@@ -269,8 +277,11 @@ class TraverseScene:
         np.log(img, out=img)
         return img
 
-    def _events_until(self, end_us: int) -> EventArray:
-        """Run the DVS through every step that starts before ``end_us``; pop events < end."""
+    def _events_until(self, end_us: int) -> tuple[EventArray, npt.NDArray[np.uint8]]:
+        """Run the DVS through every step that starts before ``end_us``; pop events < end.
+
+        Returns the events and their labels.
+        """
         steps = self.step_us
         n_pix = self._shape[0] * self._shape[1]
         frac = self.config.dvs.burst_fraction
@@ -282,19 +293,21 @@ class TraverseScene:
                 bursts.append((int(self.burst_us[self._burst_k]),
                                self._burst_rng.choice(n_pix, n, replace=False).astype(np.int64)))
                 self._burst_k += 1
-            ev = self._dvs.step(self._log_image(t1), t1, bursts)
+            ev = self._dvs.step_labelled(self._log_image(t1), t1, bursts)
             if ev[0].size:
                 self._pending.append(ev)
             self._k += 1
         parts_t: list[I64] = []
         parts_i: list[I64] = []
         parts_p: list[npt.NDArray[np.uint8]] = []
+        parts_l: list[npt.NDArray[np.uint8]] = []
         while self._pending:
-            t, i, p = self._pending[0]
+            t, i, p, lab = self._pending[0]
             if t[-1] < end_us:
                 parts_t.append(t)
                 parts_i.append(i)
                 parts_p.append(p)
+                parts_l.append(lab)
                 self._pending.popleft()
                 continue
             cut = int(np.searchsorted(t, end_us, side="left"))
@@ -302,10 +315,11 @@ class TraverseScene:
                 parts_t.append(t[:cut])
                 parts_i.append(i[:cut])
                 parts_p.append(p[:cut])
-                self._pending[0] = (t[cut:], i[cut:], p[cut:])
+                parts_l.append(lab[:cut])
+                self._pending[0] = (t[cut:], i[cut:], p[cut:], lab[cut:])
             break
         if not parts_t:
-            return empty_events()
+            return empty_events(), np.zeros(0, np.uint8)
         t = np.concatenate(parts_t)
         i = np.concatenate(parts_i)
         w = self._shape[1]
@@ -314,7 +328,7 @@ class TraverseScene:
         out["x"] = i % w
         out["y"] = i // w
         out["p"] = np.concatenate(parts_p)
-        return out
+        return out, np.concatenate(parts_l)
 
     def _frames_until(self, end_us: int) -> tuple[Frame, ...]:
         if not self.config.aps.enabled:

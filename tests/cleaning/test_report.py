@@ -26,7 +26,7 @@ def test_report_files(tmp_path: Path) -> None:
     assert matplotlib.get_backend() == backend  # drawn on an Agg canvas, pyplot untouched
     assert sorted(p.name for p in (tmp_path / "report").iterdir()) == [
         "event_rate.png", "hot_pixel_map.png", "hot_pixels.txt", "pixel_count_histograms.png",
-        "summary.json"]
+        "removed_by_stage.png", "summary.json"]
     summary = json.loads(paths["summary"].read_text())
     assert summary["events_in"] == data.events.size
     assert summary["events_out"] == result.events_out

@@ -171,6 +171,8 @@ def test_options_that_do_not_go_together(tmp_path: Path, data: Planted, args: li
     (["--drop-first-s", "0.25", "--refractory-us", "800", "--ba-us", "4000"],
      "count > mean + 5·std", True, ("first seconds", "refractory", "background activity")),
     (["--report", "REPORT", "--no-bursts"], "count > mean + 5·std", False, ()),
+    (["--no-hot-pixels", "--no-bursts", "--fast-decay-us", "3000", "--knoise-us", "20000"],
+     None, False, ("fast decay", "k-noise")),
 ])
 def test_the_text_summary_says_what_each_option_did(
     tmp_path: Path, data: Planted, args: list[str], hot_rule: str | None, bursts: bool,
@@ -199,9 +201,9 @@ def test_the_text_summary_says_what_each_option_did(
                     f"{summary['options']['burst_bin_us']} µs, "
                     f"{removed['bursts']:,} events removed")
     for stage in stages:
-        n = removed[stage.replace(" ", "_")]
+        n = removed[stage.replace(" ", "_").replace("k-noise", "knoise")]
         assert n > 0
-        want.append(f"  {stage}: {n:,} events removed")
+        want.append(f"  {stage}: {n:,} events removed ({100 * n / n_in:.3f} % of the input)")
     want.append(f"wrote {tmp_path / 'b.mcap'} (copied 1 frames, 0 IMU samples, "
                 "0 special events)")
     if "--report" in args:

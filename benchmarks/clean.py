@@ -17,9 +17,17 @@ What it does:
    peak RSS (VmHWM).  Each process starts as the ``evpr-dataset`` command does
    (``evpr_dataset.runtime``: its environment defaults, glibc's allocator tuned);
    ``--compare-allocator`` also cleans with glibc's default allocator settings;
+   ``--chains`` also cleans with noise filters (``ba``: the background-activity filter
+   after the default rules; ``all``: refractory, background activity, fast decay and
+   k-noise after them);
 3. on one in-memory array: our hot-pixel and burst detection and noise filters next to
    tonic's ``DropPixel``/``RefractoryPeriod`` and dv-processing's ``EventMaskFilter`` /
-   ``BackgroundActivityNoiseFilter``, with the agreement of their outputs.
+   ``BackgroundActivityNoiseFilter``, with the agreement of their outputs;
+4. the noise filters side by side on the same events (``--dv-events`` of them): our
+   compiled kernel, our numpy reference (BA and refractory) and dv-processing's
+   ``BackgroundActivityNoiseFilter`` / ``FastDecayNoiseFilter`` / ``KNoiseFilter``,
+   Mev/s each and whether the kept events are identical.  The kernels are compiled (or
+   loaded from numba's cache) once before timing; that first call is reported apart.
 
 The last line printed is one JSON object with every figure.
 """
@@ -49,6 +57,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.synthetic import T0_US, synthetic_blocks
 from evpr_dataset.cleaning import (
     BackgroundActivityFilter,
+    CleanOptions,
+    FastDecayFilter,
+    KNoiseFilter,
     RefractoryFilter,
     clean_events,
     clean_recording,
@@ -57,6 +68,7 @@ from evpr_dataset.cleaning import (
     remove_hot_pixels,
     write_report,
 )
+from evpr_dataset.cleaning.filters import event_words
 from evpr_dataset.events import (
     EVENT_DTYPE,
     EventArray,
@@ -158,6 +170,14 @@ def write_planted(path: Path, n_total: int, args: argparse.Namespace) -> dict[st
 
 # --- the streaming runs, one process each ------------------------------------------------
 
+CHAINS = {
+    "clean": CleanOptions(),
+    "ba": CleanOptions(ba_duration_us=2000),
+    "all": CleanOptions(refractory_us=1000, ba_duration_us=2000, fast_decay_us=10_000,
+                        knoise_us=1000),
+}
+"""The cleaning runs of the streaming part: the default rules, and with noise filters."""
+
 
 def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
     # As the `evpr-dataset` command does at start (see evpr_dataset.runtime).
@@ -177,8 +197,8 @@ def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
             for t, data in rec.map_event_chunks(lambda t, data: (t, data)):
                 w.write_event_words(t, data)
                 n += t.size
-    elif mode == "clean":
-        result = clean_recording(src, dst, overwrite=True, progress=False)
+    elif mode in CHAINS:
+        result = clean_recording(src, dst, CHAINS[mode], overwrite=True, progress=False)
         n = result.events_in
         elapsed = time.perf_counter() - start
         peak = _peak_rss_mb()  # before the report, which loads matplotlib
@@ -372,9 +392,92 @@ def in_memory(events: EventArray, args: argparse.Namespace) -> dict[str, Any]:
     return res
 
 
+def _dv_store(part: EventArray) -> Any:
+    import dv_processing as dv
+
+    store = dv.EventStore()
+    for t, x, y, p in zip(part["t"].tolist(), part["x"].tolist(), part["y"].tolist(),
+                          part["p"].tolist(), strict=True):
+        store.push_back(t, x, y, bool(p))
+    return store
+
+
+def filters_side_by_side(events: EventArray) -> list[dict[str, Any]]:
+    """Each noise filter: ours (compiled, numpy reference) and dv-processing's, same events."""
+    n = events.size
+    us = datetime.timedelta(microseconds=1)
+    try:
+        import dv_processing as dv
+    except ImportError:
+        dv = None
+    store = None if dv is None else _dv_store(events)
+    t, data = event_words(events)
+    specs: list[tuple[str, Callable[[str], Any], Callable[[], Any] | None]] = [
+        ("background activity 2 ms",
+         lambda e: BackgroundActivityFilter(SENSOR, 2000, engine=e),  # type: ignore[arg-type]
+         None if dv is None else lambda: dv.noise.BackgroundActivityNoiseFilter(
+             SENSOR, backgroundActivityDuration=2000 * us)),
+        ("refractory 1 ms (all)",
+         lambda e: RefractoryFilter(SENSOR, 1000, engine=e),  # type: ignore[arg-type]
+         None),
+        ("refractory 1 ms (kept)",
+         lambda e: RefractoryFilter(SENSOR, 1000, refresh="kept",
+                                    engine=e),  # type: ignore[arg-type]
+         None),
+        ("fast decay 10 ms", lambda e: FastDecayFilter(SENSOR, 10_000),
+         None if dv is None else lambda: dv.noise.FastDecayNoiseFilter(SENSOR, 10_000 * us)),
+        ("k-noise 1 ms", lambda e: KNoiseFilter(SENSOR, 1000),
+         None if dv is None else lambda: dv.noise.KNoiseFilter(SENSOR, 1000 * us)),
+    ]
+    rows = []
+    for name, ours, theirs in specs:
+        first_s, _ = _timed(lambda o=ours: o("compiled").keep_mask(events[:1000]))
+        t_c, mask = _timed(lambda o=ours: o("compiled").keep_mask(events), 3)
+        t_w, mask_w = _timed(lambda o=ours: o("compiled").keep_mask_words(t, data), 3)
+        row: dict[str, Any] = {
+            "filter": name, "events": n, "kept": int(mask.sum()),
+            "ours_first_call_s": first_s, "ours_compiled_mev_s": n / t_c / 1e6,
+            "ours_compiled_words_mev_s": n / t_w / 1e6,
+            "words_same_as_events": bool(np.array_equal(mask, mask_w)),
+        }
+        if name.startswith(("background", "refractory")):
+            t_np, mask_np = _timed(lambda o=ours: o("numpy").keep_mask(events), 3)
+            row["ours_numpy_mev_s"] = n / t_np / 1e6
+            row["compiled_same_as_numpy"] = bool(np.array_equal(mask, mask_np))
+        if theirs is not None and store is not None:
+            def run_dv(make: Callable[[], Any] = theirs) -> Any:
+                f = make()
+                f.accept(store)
+                return f.generateEvents().numpy()
+
+            t_dv, kept = _timed(run_dv, 3)
+            row["dv_mev_s"] = n / t_dv / 1e6
+            row["same_as_dv"] = bool(np.array_equal(
+                _key(kept["timestamp"], kept["x"], kept["y"]),
+                _key(events["t"][mask], events["x"][mask], events["y"][mask])))
+            row["ours_over_dv"] = row["ours_compiled_mev_s"] / row["dv_mev_s"]
+        rows.append(row)
+    return rows
+
+
+def print_side_by_side(rows: list[dict[str, Any]]) -> None:
+    def f(v: float | None) -> str:
+        return "     -" if v is None else f"{v:6.1f}"
+
+    print(f"    {'filter':<26} {'ours':>6} {'words':>6} {'numpy':>6} {'dv':>6}  "
+          f"{'ours/dv':>7}  identical (numpy, dv)   Mev/s on {rows[0]['events']:,} events")
+    for r in rows:
+        same = (f"{r.get('compiled_same_as_numpy', '-')!s:>5}, "
+                f"{r.get('same_as_dv', '-')!s:>5}")
+        ratio = f"{r['ours_over_dv']:6.2f}x" if "ours_over_dv" in r else "     - "
+        print(f"    {r['filter']:<26} {f(r['ours_compiled_mev_s'])} "
+              f"{f(r['ours_compiled_words_mev_s'])} {f(r.get('ours_numpy_mev_s'))} "
+              f"{f(r.get('dv_mev_s'))}  {ratio}  {same}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sizes", nargs="+", type=float, default=[1e7, 1e8])
+    parser.add_argument("--sizes", nargs="*", type=float, default=[1e7, 1e8])
     parser.add_argument("--in-memory", type=float, default=3e6)
     parser.add_argument("--dv-events", type=int, default=1_000_000)
     parser.add_argument("--tonic-refractory-events", type=int, default=200_000)
@@ -382,6 +485,11 @@ def main() -> None:
     parser.add_argument("--burst-events", type=int, default=40_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workdir", type=Path, default=None)
+    parser.add_argument("--chains", nargs="*", choices=sorted(set(CHAINS) - {"clean"}),
+                        default=["ba"],
+                        help="also clean MCAP to MCAP with these noise-filter chains")
+    parser.add_argument("--skip-in-memory", action="store_true",
+                        help="only the streaming runs and the filters side by side")
     parser.add_argument("--compare-allocator", action="store_true",
                         help="also clean with glibc's default allocator settings")
     parser.add_argument("--child", nargs=3, metavar=("MODE", "SRC", "DST"))
@@ -406,11 +514,13 @@ def main() -> None:
             print(f"{size:>11,} events: wrote {planted['bytes'] / 1e6:,.0f} MB in "
                   f"{planted['write_s']:.1f} s", flush=True)
             row: dict[str, Any] = {"events": size, "input_bytes": planted["bytes"]}
-            for mode in ("read", "copy", "clean"):
+            for mode in ("read", "copy", "clean", *args.chains):
                 dst = work / f"{mode}_{size}.mcap"
                 r = run_child(mode, src, dst)
                 row[mode] = {k: r[k] for k in ("wall_s", "mev_s", "peak_rss_mb",
                                                "rss_at_start_mb")}
+                if mode in args.chains:
+                    row[mode].update(events_out=r["events_out"], removed=r["removed"])
                 if mode == "clean":
                     row["clean"].update(events_out=r["events_out"], removed=r["removed"],
                                         report_s=r["report_s"],
@@ -437,14 +547,20 @@ def main() -> None:
             print(f"    planted: {row['planted']}", flush=True)
             results["streaming"].append(row)
             src.unlink()
-        n_mem = int(args.in_memory)
+        n_mem = max(int(args.in_memory), args.dv_events)
         events = join_events([b for b, _w in planted_blocks(
             n_mem, seed=args.seed, hot_rate_hz=args.hot_rate_hz,
             burst_events=args.burst_events)])
-        mem = in_memory(events, args)
-        results["in_memory"] = mem
-        for key, value in mem.items():
-            print(f"    {key}: {value}")
+        print("noise filters side by side (Mev/s; ours: events in, words: the stored "
+              "form pass 2 hands them over in):", flush=True)
+        side = filters_side_by_side(events[: args.dv_events])
+        print_side_by_side(side)
+        results["filters_side_by_side"] = side
+        if not args.skip_in_memory:
+            mem = in_memory(events[: int(args.in_memory)], args)
+            results["in_memory"] = mem
+            for key, value in mem.items():
+                print(f"    {key}: {value}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     results["load_average_at_end"] = os.getloadavg()[0]

@@ -28,30 +28,27 @@ BOOL = npt.NDArray[np.bool_]
 
 
 @numba.njit(cache=True, nogil=True)
-def background_activity(t: I64, data: U32, last: I64, width: int, height: int,
-                        duration: int, keep: BOOL) -> None:  # pragma: no cover - compiled
+def background_activity(t: I64, data: U32, surface: I64, width: int, duration: int,
+                        keep: BOOL) -> None:  # pragma: no cover - compiled
     """Keep an event when one of its 8 neighbours' last time is ``> t - duration``.
 
-    ``last`` (one time per pixel, row-major) is read for the neighbours and then written
-    with the event's own time, kept or not.
+    ``surface`` is the time surface with a border of one pixel that never fires, row
+    length ``width + 2``: every event has 8 neighbours there, so the loop needs no edge
+    tests.  The neighbours are read, then the event's own time is written, kept or not.
     """
+    row = width + 2
     for i in range(t.size):
         w = data[i]
-        x = np.int64(w >> 17)
-        y = np.int64((w >> 2) & 0x7FFF)
+        c = (np.int64((w >> 2) & 0x7FFF) + 1) * row + np.int64(w >> 17) + 1
         ti = t[i]
-        ok = False
-        y0 = y - 1 if y > 0 else y
-        y1 = y + 1 if y < height - 1 else y
-        x0 = x - 1 if x > 0 else x
-        x1 = x + 1 if x < width - 1 else x
-        for qy in range(y0, y1 + 1):
-            row = qy * width
-            for qx in range(x0, x1 + 1):
-                if (qx != x or qy != y) and ti - last[row + qx] < duration:
-                    ok = True
-        keep[i] = ok
-        last[y * width + x] = ti
+        since = ti - duration  # supported by a neighbour that fired after this
+        up = c - row
+        down = c + row
+        keep[i] = (surface[up - 1] > since or surface[up] > since or surface[up + 1] > since
+                   or surface[c - 1] > since or surface[c + 1] > since
+                   or surface[down - 1] > since or surface[down] > since
+                   or surface[down + 1] > since)
+        surface[c] = ti
 
 
 @numba.njit(cache=True, nogil=True)
@@ -95,15 +92,7 @@ def fast_decay(t: I64, data: U32, last: I64, value: npt.NDArray[np.float32], cel
 
 
 @numba.njit(cache=True, nogil=True)
-def _k_support(ts: np.int64, other: np.int64, pol: np.int64, t: np.int64, p: np.int64,
-               near: np.int64, delta: np.int64) -> bool:  # pragma: no cover - compiled
-    """Whether one row/column memory supports an event (helper of :func:`knoise`)."""
-    return t - ts <= delta and pol == p and -1 <= other - near <= 1
-
-
-@numba.njit(cache=True, nogil=True)
-def knoise(t: I64, data: U32, col_t: I64, col_y: I64, col_p: I64, row_t: I64, row_x: I64,
-           row_p: I64, width: int, height: int, delta: int,
+def knoise(t: I64, data: U32, col_t: I64, col_a: I64, row_t: I64, row_a: I64, delta: int,
            keep: BOOL) -> None:  # pragma: no cover - compiled
     """Khodamoradi's O(W + H) filter: the last event of each column and of each row.
 
@@ -112,25 +101,33 @@ def knoise(t: I64, data: U32, col_t: I64, col_y: I64, col_p: I64, row_t: I64, ro
     most ``delta`` µs before and lies on the event's pixel or a neighbouring one (its
     3x3 neighbourhood: dv-processing counts the pixel itself too); then the memories of
     its column and its row are overwritten, kept or not.
+
+    Memories are indexed ``x + 1`` and ``y + 1``, with a border entry at each end that
+    never fired (no edge tests).  A memory's address word is ``2 * other + polarity``
+    (the row of a column's event, the column of a row's), so "same polarity, at most one
+    pixel away" is one test: the difference from ``2 * near + p`` is -2, 0 or 2.
     """
     for i in range(t.size):
         w = data[i]
-        x = np.int64(w >> 17)
-        y = np.int64((w >> 2) & 0x7FFF)
+        x = np.int64(w >> 17) + 1
+        y = np.int64((w >> 2) & 0x7FFF) + 1
         p = np.int64((w >> 1) & 1)
         ti = t[i]
+        since = ti - delta  # at most delta before: a memory at or after this
+        col_want = 2 * (y - 1) + p
+        row_want = 2 * (x - 1) + p
         ok = False
-        for qx in range(max(x - 1, 0), min(x + 1, width - 1) + 1):
-            if _k_support(col_t[qx], col_y[qx], col_p[qx], ti, p, y, delta):
+        for q in range(x - 1, x + 2):
+            d = col_a[q] - col_want
+            if col_t[q] >= since and (d == 0 or d == 2 or d == -2):
                 ok = True
         if not ok:
-            for qy in range(max(y - 1, 0), min(y + 1, height - 1) + 1):
-                if _k_support(row_t[qy], row_x[qy], row_p[qy], ti, p, x, delta):
+            for q in range(y - 1, y + 2):
+                d = row_a[q] - row_want
+                if row_t[q] >= since and (d == 0 or d == 2 or d == -2):
                     ok = True
         keep[i] = ok
         col_t[x] = ti
-        col_y[x] = y
-        col_p[x] = p
+        col_a[x] = col_want
         row_t[y] = ti
-        row_x[y] = x
-        row_p[y] = p
+        row_a[y] = row_want

@@ -146,8 +146,10 @@ class KNoiseFilter(_WordFilter):
                      integer=True)
         self.delta_us = int(delta_us)
         width, height = self.sensor_size
-        self._col = np.zeros((3, width), dtype=np.int64)  # time, row, polarity
-        self._row = np.zeros((3, height), dtype=np.int64)  # time, column, polarity
+        # Time and address word (2·other coordinate + polarity) per column and per row,
+        # with a border entry at each end that never fires (see the kernel).
+        self._col = np.zeros((2, width + 2), dtype=np.int64)
+        self._row = np.zeros((2, height + 2), dtype=np.int64)
         self.reset()
 
     def reset(self) -> None:
@@ -161,11 +163,9 @@ class KNoiseFilter(_WordFilter):
     ) -> npt.NDArray[np.bool_]:
         from evpr_dataset.cleaning import _kernels
 
-        width, height = self.sensor_size
         keep = np.empty(t.size, dtype=bool)
         col, row = self._col, self._row
-        _kernels.knoise(t, data, col[0], col[1], col[2], row[0], row[1], row[2], width, height,
-                        self.delta_us, keep)
+        _kernels.knoise(t, data, col[0], col[1], row[0], row[1], self.delta_us, keep)
         return keep
 
 

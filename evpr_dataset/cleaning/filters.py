@@ -98,6 +98,11 @@ class _PixelTimerFilter:
         """Forget every pixel's timestamp."""
         self._last.fill(NEVER_US)
 
+    def time_surface(self) -> npt.NDArray[np.int64]:
+        """Return each pixel's latest relevant time, ``(height, width)`` (a copy)."""
+        width, height = self.sensor_size
+        return self._last.reshape(height, width).copy()
+
     def _by_pixel(
         self, events: EventArray, what: str
     ) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
@@ -292,15 +297,31 @@ class BackgroundActivityFilter(_PixelTimerFilter):
                      strict=False, integer=True)
         self.duration_us = int(duration_us)
 
+        width, height = self.sensor_size
+        # The compiled kernel's time surface has a border that never fires (no edge
+        # tests); the numpy engine uses the plain one of the base class.
+        self._padded = np.full((height + 2) * (width + 2), NEVER_US, dtype=np.int64)
+
+    def reset(self) -> None:
+        """Forget every pixel's timestamp."""
+        super().reset()
+        self._padded.fill(NEVER_US)
+
+    def time_surface(self) -> npt.NDArray[np.int64]:
+        """Return each pixel's latest time, ``(height, width)`` (a copy; never: very low)."""
+        if self.engine == "numpy":
+            return super().time_surface()
+        width, height = self.sensor_size
+        return self._padded.reshape(height + 2, width + 2)[1:-1, 1:-1].copy()
+
     def _keep_compiled(
         self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
     ) -> npt.NDArray[np.bool_]:
         from evpr_dataset.cleaning import _kernels
 
-        width, height = self.sensor_size
         keep = np.empty(t.size, dtype=bool)
-        _kernels.background_activity(t, data, self._last, width, height, self.duration_us,
-                                     keep)
+        _kernels.background_activity(t, data, self._padded, self.sensor_size[0],
+                                     self.duration_us, keep)
         return keep
 
     def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:

@@ -25,7 +25,7 @@ def _both(make: object, events: EventArray, cuts: tuple[int, ...] = ()) -> None:
         masks.append(np.concatenate([filt.keep_mask(p) for p in parts]))
         filters.append(filt)
     np.testing.assert_array_equal(masks[0], masks[1])
-    np.testing.assert_array_equal(filters[0]._last, filters[1]._last)
+    np.testing.assert_array_equal(filters[0].time_surface(), filters[1].time_surface())
     assert 0 < masks[0].sum() < events.size
 
 

@@ -8,6 +8,8 @@ labelled, hands each event's fate to a :class:`~evpr_dataset.cleaning.scoring.Sc
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import numpy.typing as npt
 
@@ -39,6 +41,27 @@ def noise_filters(options: CleanOptions, sensor_size: SensorSize
     if opts.knoise_us is not None:
         out.append(("knoise", KNoiseFilter(sensor_size, opts.knoise_us)))
     return out
+
+
+def warm_up(options: CleanOptions, sensor_size: SensorSize) -> threading.Thread | None:
+    """Load the kernels the options need on a thread of its own; join it before using them.
+
+    Importing numba and loading the compiled kernels from its cache (or compiling them
+    the first time) takes a second or two; a recording's pass 1 does not need them, so
+    that time overlaps with it.  Returns None when no filter is asked for.
+    """
+    filters = noise_filters(options, sensor_size)
+    if not filters:
+        return None
+
+    def run() -> None:
+        t, data = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint32)
+        for _stage, filt in filters:
+            filt.keep_mask_words(t, data)
+
+    thread = threading.Thread(target=run, name="evpr-kernels", daemon=True)
+    thread.start()
+    return thread
 
 
 class StageLog:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,7 +46,7 @@ from evpr_dataset.cleaning.bursts import (
     Words,
     bin_counts,
 )
-from evpr_dataset.cleaning.chain import StageLog, noise_filters
+from evpr_dataset.cleaning.chain import StageLog, noise_filters, warm_up
 from evpr_dataset.cleaning.hotpixels import (
     HotPixels,
     PixelCounter,
@@ -528,6 +529,11 @@ def _scan_recording(
     return _detection(size, opts, counter, bursts, n, first, last, hot_pixels)
 
 
+def _join(thread: threading.Thread | None) -> None:
+    if thread is not None:
+        thread.join()
+
+
 _RESERVED = (ch.RECORDING_METADATA, ch.ROSBAG2_METADATA, ch.SUMMARY_METADATA)
 
 
@@ -585,8 +591,10 @@ def clean_recording(
                 f"{src} holds no events; there is nothing to clean and no statistics to learn"
             )
         size = reader.sensor_size
+        warming = warm_up(opts, size)  # the filters' kernels load during pass 1
         det = _scan_recording(reader, opts, _hot_from_file(opts, size), total, progress,
                               batch_us)
+        _join(warming)
         span_us = det.last_event_us - det.first_event_us
         if opts.drop_first_us > span_us:
             raise CleaningError(

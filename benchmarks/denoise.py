@@ -1,0 +1,164 @@
+"""Benchmark of the noise filters against labelled noise, on a simulated drive.
+
+    python benchmarks/denoise.py                         # 20 s of a day drive
+    python benchmarks/denoise.py --condition night --seconds 10
+    python benchmarks/denoise.py --vpr                   # also the VPR effect (slow)
+
+What it does:
+
+1. simulates a drive (``--condition``, ``--seconds``; route seed 0, traverse seed 1) with
+   every noise source of the simulator switched on — background activity, hot pixels,
+   bursts (``--burst-rate-hz``) and a flickering lamp (``--flicker-pixels`` at 100 Hz) —
+   and writes it with the label of every event (``drive.mcap`` + ``drive.labels.npy``);
+2. cleans it with each chain of :data:`CHAINS` — the default rules (hot pixels and
+   bursts), each noise filter on its own, each after the default rules, and everything —
+   and prints, per chain, precision / recall / F1 per noise kind for each stage and the
+   whole chain, and the share of the signal lost (``evpr-dataset clean --score`` prints
+   the same table);
+3. with ``--vpr``: runs the demo's two simulated traverses (reference and query, through
+   the mocked camera), cleans both raw recordings with each chain and runs the benchmark
+   on them (the nine window sets, highpass reconstruction, SAD), printing the P@100R of
+   the mean ensemble per chain.  Minutes per chain.
+
+The last line printed is one JSON object with every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from evpr_dataset.cleaning import CleanOptions, clean_events, clean_recording
+from evpr_dataset.cleaning.scoring import format_scores
+from evpr_dataset.labels import labels_path, read_labels
+from evpr_dataset.recording import RecordingReader
+from evpr_dataset.sim import DvsConfig, SensorConfig, Traverse, TraverseScene, make_route
+from evpr_dataset.sim.record import write_labelled_recording
+
+_OFF = {"hot_pixels": False, "bursts": False}
+_FILTERS: dict[str, dict[str, Any]] = {
+    "refractory 1 ms": {"refractory_us": 1000},
+    "background activity 2 ms": {"ba_duration_us": 2000},
+    "fast decay 10 ms": {"fast_decay_us": 10_000},
+    "k-noise 1 ms": {"knoise_us": 1000},
+}
+CHAINS: dict[str, CleanOptions] = {
+    "default (hot pixels, bursts)": CleanOptions(),
+    **{f"{name} alone": CleanOptions(**_OFF, **kw) for name, kw in _FILTERS.items()},
+    **{f"default + {name}": CleanOptions(**kw) for name, kw in _FILTERS.items()},
+    "default + all four": CleanOptions(**{k: v for kw in _FILTERS.values()
+                                          for k, v in kw.items()}),
+}
+"""The cleaning chains scored, by name."""
+
+
+def simulate(path: Path, args: argparse.Namespace) -> dict[str, int]:
+    dvs = DvsConfig(burst_rate_hz=args.burst_rate_hz, flicker_pixels=args.flicker_pixels)
+    scene = TraverseScene(Traverse(make_route(args.route_m, 0), args.condition, 1),
+                          SensorConfig(dvs=dvs))
+    return write_labelled_recording(scene, path, seconds=args.seconds, overwrite=True)
+
+
+def score_chains(path: Path) -> dict[str, Any]:
+    with RecordingReader(path) as rec:
+        events, size = rec.read_events(), rec.sensor_size
+    labels = read_labels(labels_path(path), events.size)
+    out: dict[str, Any] = {}
+    for name, opts in CHAINS.items():
+        start = time.perf_counter()
+        _kept, result = clean_events(events, size, opts, labels=labels)
+        seconds = time.perf_counter() - start
+        assert result.scores is not None
+        out[name] = {"options": opts.to_dict(), "seconds": seconds, "scores": result.scores}
+        print(f"\n== {name}: {result.events_removed:,} of {result.events_in:,} events removed "
+              f"({seconds:.1f} s)", flush=True)
+        for line in format_scores(result.scores):
+            print(f"  {line}")
+    return out
+
+
+def vpr_effect(work: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """P@100R of the demo's mean ensemble with each chain cleaning both recordings."""
+    from evpr_dataset.demo.pipeline import (
+        DemoOptions,
+        run_benchmark,
+        run_demo,
+        write_eval_config,
+    )
+    from evpr_dataset.demo.report import compare_ensemble
+
+    out = work / "demo"
+    demo = run_demo(DemoOptions(out_dir=out, route_m=args.vpr_route_m, keep_raw=True,
+                                plots=False), progress=False)
+    results: dict[str, Any] = {}
+    for name, opts in CHAINS.items():
+        start = time.perf_counter()
+        tag = "".join(c if c.isalnum() else "_" for c in name)
+        cleaned = []
+        for t in (demo.reference, demo.query):
+            assert t.raw_path is not None
+            dst = out / f"{t.spec.name}.{tag}.mcap"
+            clean_recording(t.raw_path, dst, opts, overwrite=True, progress=False)
+            cleaned.append(dataclasses.replace(t, path=dst))
+        config = write_eval_config(out / f"eval_{tag}.yaml", cleaned[0], cleaned[1],
+                                   demo.gt_path)
+        result, _files = run_benchmark(config, out / f"eval_{tag}", plots=False,
+                                       progress=False)
+        ens = compare_ensemble(result.pairs[0], result.config.tolerance_places)
+        results[name] = {"ensemble_p_at_100r": ens.ensemble_score,
+                         "best_window": ens.best_window, "best_window_p_at_100r":
+                         ens.best_window_score, "places": ens.places,
+                         "seconds": time.perf_counter() - start}
+        print(f"  VPR {name:<36} ensemble P@100R {ens.ensemble_score:.3f} "
+              f"(best window {ens.best_window} {ens.best_window_score:.3f}, "
+              f"{ens.places} places)", flush=True)
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--condition", default="day")
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--route-m", type=float, default=600.0)
+    parser.add_argument("--burst-rate-hz", type=float, default=0.5)
+    parser.add_argument("--flicker-pixels", type=int, default=36)
+    parser.add_argument("--vpr", action="store_true",
+                        help="also the P@100R of the demo's ensemble per chain (slow)")
+    parser.add_argument("--vpr-route-m", type=float, default=400.0)
+    parser.add_argument("--workdir", type=Path, default=None)
+    args = parser.parse_args()
+    results: dict[str, Any] = {
+        "benchmark": "denoise", "python": platform.python_version(), "cpus": os.cpu_count(),
+        "load_average_at_start": os.getloadavg()[0], "args": {
+            k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+    }
+    with tempfile.TemporaryDirectory(prefix="evpr_denoise_", dir=args.workdir) as tmp:
+        work = Path(tmp)
+        path = work / "drive.mcap"
+        start = time.perf_counter()
+        counts = simulate(path, args)
+        results["labelled_events"] = counts
+        print(f"simulated {args.seconds:g} s of a {args.condition} drive in "
+              f"{time.perf_counter() - start:.0f} s: "
+              + ", ".join(f"{k.replace('_', ' ')} {v:,}" for k, v in counts.items()),
+              flush=True)
+        results["chains"] = score_chains(path)
+        if args.vpr:
+            print("\nVPR effect (the demo's two traverses, each chain on both):", flush=True)
+            results["vpr"] = vpr_effect(work, args)
+    results["load_average_at_end"] = os.getloadavg()[0]
+    print(json.dumps(results))
+
+
+if __name__ == "__main__":
+    main()

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import json
 import os
 import platform
@@ -402,6 +403,15 @@ def _dv_store(part: EventArray) -> Any:
     return store
 
 
+def _run_ours(make: Callable[[str], Any], engine: str,
+              events: EventArray | tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]]
+              ) -> Any:
+    """A fresh filter of ``make`` on an event array or on (times, words)."""
+    if isinstance(events, tuple):
+        return make(engine).keep_mask_words(*events)
+    return make(engine).keep_mask(events)
+
+
 def filters_side_by_side(events: EventArray) -> list[dict[str, Any]]:
     """Each noise filter: ours (compiled, numpy reference) and dv-processing's, same events."""
     n = events.size
@@ -431,9 +441,9 @@ def filters_side_by_side(events: EventArray) -> list[dict[str, Any]]:
     ]
     rows = []
     for name, ours, theirs in specs:
-        first_s, _ = _timed(lambda o=ours: o("compiled").keep_mask(events[:1000]))
-        t_c, mask = _timed(lambda o=ours: o("compiled").keep_mask(events), 3)
-        t_w, mask_w = _timed(lambda o=ours: o("compiled").keep_mask_words(t, data), 3)
+        first_s, _ = _timed(functools.partial(_run_ours, ours, "compiled", events[:1000]))
+        t_c, mask = _timed(functools.partial(_run_ours, ours, "compiled", events), 3)
+        t_w, mask_w = _timed(functools.partial(_run_ours, ours, "compiled", (t, data)), 3)
         row: dict[str, Any] = {
             "filter": name, "events": n, "kept": int(mask.sum()),
             "ours_first_call_s": first_s, "ours_compiled_mev_s": n / t_c / 1e6,
@@ -441,7 +451,7 @@ def filters_side_by_side(events: EventArray) -> list[dict[str, Any]]:
             "words_same_as_events": bool(np.array_equal(mask, mask_w)),
         }
         if name.startswith(("background", "refractory")):
-            t_np, mask_np = _timed(lambda o=ours: o("numpy").keep_mask(events), 3)
+            t_np, mask_np = _timed(functools.partial(_run_ours, ours, "numpy", events), 3)
             row["ours_numpy_mev_s"] = n / t_np / 1e6
             row["compiled_same_as_numpy"] = bool(np.array_equal(mask, mask_np))
         if theirs is not None and store is not None:

@@ -45,7 +45,7 @@ from evpr_dataset.recording import RecordingReader
 from evpr_dataset.sim import DvsConfig, SensorConfig, Traverse, TraverseScene, make_route
 from evpr_dataset.sim.record import write_labelled_recording
 
-_OFF = {"hot_pixels": False, "bursts": False}
+_OFF: dict[str, Any] = {"hot_pixels": False, "bursts": False}
 _FILTERS: dict[str, dict[str, Any]] = {
     "refractory 1 ms": {"refractory_us": 1000},
     "background activity 2 ms": {"ba_duration_us": 2000},

@@ -18,16 +18,41 @@ kernel and pass 2 of cleaning never builds event arrays for the filters.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
 import numba
 import numpy as np
 import numpy.typing as npt
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _compiled(func: _F) -> _F:
+    """Compile ``func`` with numba on its first call, kept in numba's cache; GIL released."""
+    return cast("_F", numba.njit(cache=True, nogil=True)(func))
+
 
 I64 = npt.NDArray[np.int64]
 U32 = npt.NDArray[np.uint32]
 BOOL = npt.NDArray[np.bool_]
 
 
-@numba.njit(cache=True, nogil=True)
+@_compiled
+def pack_words(t_in: npt.NDArray[np.int64], x: npt.NDArray[np.uint16],
+               y: npt.NDArray[np.uint16], p: npt.NDArray[np.uint8], t: I64,
+               data: U32) -> None:  # pragma: no cover - compiled
+    """Copy an event array's fields (strided views) into times and libcaer data words.
+
+    One pass; numpy needs one per field and operation on the packed 13-byte records.
+    """
+    for i in range(t.size):
+        t[i] = t_in[i]
+        data[i] = (np.uint32(x[i]) << 17) | (np.uint32(y[i]) << 2) | (
+            np.uint32(p[i] & 1) << 1) | np.uint32(1)
+
+
+@_compiled
 def background_activity(t: I64, data: U32, surface: I64, width: int, duration: int,
                         keep: BOOL) -> None:  # pragma: no cover - compiled
     """Keep an event when one of its 8 neighbours' last time is ``> t - duration``.
@@ -51,7 +76,7 @@ def background_activity(t: I64, data: U32, surface: I64, width: int, duration: i
         surface[c] = ti
 
 
-@numba.njit(cache=True, nogil=True)
+@_compiled
 def refractory(t: I64, data: U32, last: I64, width: int, period: int, refresh_all: bool,
                keep: BOOL) -> None:  # pragma: no cover - compiled
     """Keep an event when ``t - last >= period`` at its pixel.
@@ -68,7 +93,7 @@ def refractory(t: I64, data: U32, last: I64, width: int, period: int, refresh_al
             last[pix] = ti
 
 
-@numba.njit(cache=True, nogil=True)
+@_compiled
 def fast_decay(t: I64, data: U32, last: I64, value: npt.NDArray[np.float32], cells_w: int,
                subdivision: int, half_life: np.float32, threshold: np.float32,
                keep: BOOL) -> None:  # pragma: no cover - compiled
@@ -91,7 +116,7 @@ def fast_decay(t: I64, data: U32, last: I64, value: npt.NDArray[np.float32], cel
         keep[i] = v > threshold
 
 
-@numba.njit(cache=True, nogil=True)
+@_compiled
 def knoise(t: I64, data: U32, col_t: I64, col_a: I64, row_t: I64, row_a: I64, delta: int,
            keep: BOOL) -> None:  # pragma: no cover - compiled
     """Khodamoradi's O(W + H) filter: the last event of each column and of each row.

@@ -14,7 +14,7 @@ Memory is a few arrays of the batch's length plus one timestamp per pixel.
 
 from __future__ import annotations
 
-from typing import Literal, cast
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -29,7 +29,7 @@ from evpr_dataset.cleaning._common import (
     flat_pixels,
 )
 from evpr_dataset.cleaning.hotpixels import check_words_inside
-from evpr_dataset.events import EventArray, SensorSize, validate_events
+from evpr_dataset.events import EVENT_DTYPE, EventArray, SensorSize, validate_events
 from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 
 Refresh = Literal["all", "kept"]
@@ -72,12 +72,23 @@ def check_engine(engine: str) -> Engine:
             f"engine={engine!r} is unknown; use 'compiled' (the numba kernel) or 'numpy' "
             "(the vectorised reference)"
         )
-    return cast("Engine", engine)
+    return engine
 
 
 def event_words(events: EventArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]]:
-    """Return the times (contiguous int64) and libcaer data words of an event array."""
-    return np.ascontiguousarray(events["t"], dtype=np.int64), libcaer_data(events)
+    """Return the times (contiguous int64) and libcaer data words of an event array.
+
+    In one compiled pass over the records (the kernels' input form; the filters that
+    take an event array run compiled anyway).
+    """
+    if events.dtype != EVENT_DTYPE or events.ndim != 1:
+        return np.ascontiguousarray(events["t"], dtype=np.int64), libcaer_data(events)
+    from evpr_dataset.cleaning import _kernels
+
+    t = np.empty(events.size, dtype=np.int64)
+    data = np.empty(events.size, dtype=np.uint32)
+    _kernels.pack_words(events["t"], events["x"], events["y"], events["p"], t, data)
+    return t, data
 
 
 class _PixelTimerFilter:

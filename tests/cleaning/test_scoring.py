@@ -106,6 +106,7 @@ def test_streaming_scores_equal_in_memory_and_reach_the_command(tmp_path: Path) 
     got = clean_recording(src, tmp_path / "a.mcap", OPTS, labels=labels_path(src),
                           batch_us=50_000, progress=False)
     assert got.scores == expected.scores and got.removed == expected.removed
+    assert got.scores is not None
     paths = write_report(got, tmp_path / "rep")
     assert paths["scores"].read_text().splitlines() == format_scores(got.scores)
     assert json.loads(paths["summary"].read_text())["scores"] == json.loads(

@@ -16,9 +16,10 @@ What it does:
    whole chain, and the share of the signal lost (``evpr-dataset clean --score`` prints
    the same table);
 3. with ``--vpr``: runs the demo's two simulated traverses (reference and query, through
-   the mocked camera), cleans both raw recordings with each chain and runs the benchmark
-   on them (the nine window sets, highpass reconstruction, SAD), printing the P@100R of
-   the mean ensemble per chain.  Minutes per chain.
+   the mocked camera), cleans both raw recordings with each chain of ``--vpr-chains``
+   and runs the benchmark on them and on the raw recordings ("no cleaning"): the nine
+   window sets, highpass reconstruction, SAD; it prints the P@100R of the mean ensemble
+   per chain.  Minutes per chain.
 
 The last line printed is one JSON object with every figure.
 """
@@ -101,14 +102,17 @@ def vpr_effect(work: Path, args: argparse.Namespace) -> dict[str, Any]:
     demo = run_demo(DemoOptions(out_dir=out, route_m=args.vpr_route_m, keep_raw=True,
                                 plots=False), progress=False)
     results: dict[str, Any] = {}
-    for name, opts in CHAINS.items():
+    for name in ["no cleaning", *args.vpr_chains]:
         start = time.perf_counter()
         tag = "".join(c if c.isalnum() else "_" for c in name)
         cleaned = []
         for t in (demo.reference, demo.query):
             assert t.raw_path is not None
+            if name == "no cleaning":  # the recordings as the camera gave them
+                cleaned.append(dataclasses.replace(t, path=t.raw_path))
+                continue
             dst = out / f"{t.spec.name}.{tag}.mcap"
-            clean_recording(t.raw_path, dst, opts, overwrite=True, progress=False)
+            clean_recording(t.raw_path, dst, CHAINS[name], overwrite=True, progress=False)
             cleaned.append(dataclasses.replace(t, path=dst))
         config = write_eval_config(out / f"eval_{tag}.yaml", cleaned[0], cleaned[1],
                                    demo.gt_path)
@@ -134,7 +138,12 @@ def main() -> None:
     parser.add_argument("--flicker-pixels", type=int, default=36)
     parser.add_argument("--vpr", action="store_true",
                         help="also the P@100R of the demo's ensemble per chain (slow)")
+    parser.add_argument("--only-vpr", action="store_true", help="skip the scoring part")
     parser.add_argument("--vpr-route-m", type=float, default=400.0)
+    parser.add_argument("--vpr-chains", nargs="+", choices=list(CHAINS), default=[
+        "default (hot pixels, bursts)", "default + background activity 2 ms",
+        "default + fast decay 10 ms", "default + k-noise 1 ms"],
+        help="the chains whose VPR effect is measured (each costs a benchmark run)")
     parser.add_argument("--workdir", type=Path, default=None)
     args = parser.parse_args()
     results: dict[str, Any] = {
@@ -146,13 +155,15 @@ def main() -> None:
         work = Path(tmp)
         path = work / "drive.mcap"
         start = time.perf_counter()
-        counts = simulate(path, args)
-        results["labelled_events"] = counts
-        print(f"simulated {args.seconds:g} s of a {args.condition} drive in "
-              f"{time.perf_counter() - start:.0f} s: "
-              + ", ".join(f"{k.replace('_', ' ')} {v:,}" for k, v in counts.items()),
-              flush=True)
-        results["chains"] = score_chains(path)
+        if not args.only_vpr:
+            counts = simulate(path, args)
+            results["labelled_events"] = counts
+            print(f"simulated {args.seconds:g} s of a {args.condition} drive in "
+                  f"{time.perf_counter() - start:.0f} s: "
+                  + ", ".join(f"{k.replace('_', ' ')} {v:,}" for k, v in counts.items()),
+                  flush=True)
+        if not args.only_vpr:
+            results["chains"] = score_chains(path)
         if args.vpr:
             print("\nVPR effect (the demo's two traverses, each chain on both):", flush=True)
             results["vpr"] = vpr_effect(work, args)

@@ -41,10 +41,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from evpr_dataset.cleaning import CleanOptions, clean_events, clean_recording
 from evpr_dataset.cleaning.scoring import format_scores
+from evpr_dataset.demo.labelled import write_labelled_recording
 from evpr_dataset.labels import labels_path, read_labels
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.sim import DvsConfig, SensorConfig, Traverse, TraverseScene, make_route
-from evpr_dataset.sim.record import write_labelled_recording
 
 _OFF: dict[str, Any] = {"hot_pixels": False, "bursts": False}
 _FILTERS: dict[str, dict[str, Any]] = {

@@ -12,7 +12,7 @@ PKG = ROOT / "evpr_dataset"
 # Which package areas may import which (DESIGN §2); base modules are importable by all.
 # Data flows in through the importers and out through the exporters, both over recording:
 # importers → recording → events, exporters → recording → events; neither knows the other.
-BASE = {"events", "samples", "errors", "_version", "runtime", "atomic", "progress"}
+BASE = {"events", "samples", "errors", "_version", "runtime", "atomic", "progress", "labels"}
 ALLOWED: dict[str, set[str]] = {
     "recording": set(),
     "davis": set(),

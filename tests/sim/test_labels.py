@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from evpr_dataset.demo.labelled import DEFAULT_START_US, write_labelled_recording
 from evpr_dataset.labels import LABELS, labels_path, read_labels
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.sim import DvsConfig, SensorConfig, SimError, Traverse, TraverseScene
-from evpr_dataset.sim.record import DEFAULT_START_US, write_labelled_recording
 
 NOISY = DvsConfig(burst_rate_hz=4.0, flicker_pixels=20, flicker_hz=100.0)
 

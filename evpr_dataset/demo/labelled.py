@@ -1,11 +1,11 @@
 """Write a simulated traverse straight to a recording, with the label of every event.
 
-The demo records through the mocked camera and the real driver (as ``record`` does);
-scoring noise filters needs the truth of each event instead, which only the simulator
-has.  :func:`write_labelled_recording` writes the scene's events (and IMU samples) to
-an MCAP recording and their labels to the sidecar ``REC.labels.npy``
-(:mod:`evpr_dataset.labels`), chunk by chunk, so memory stays bounded whatever the
-length.
+The demo's traverses are recorded through the mocked camera and the real driver (as
+``record`` does); scoring noise filters needs the truth of each event instead, which
+only the simulator has.  :func:`write_labelled_recording` writes the scene's events
+(and IMU samples) to an MCAP recording and their labels to the sidecar
+``REC.labels.npy`` (:mod:`evpr_dataset.labels`), chunk by chunk, so memory stays
+bounded whatever the length.
 """
 
 from __future__ import annotations
@@ -17,8 +17,7 @@ import numpy as np
 
 from evpr_dataset.labels import LABELS, LabelWriter, labels_path
 from evpr_dataset.recording import RecordingWriter
-from evpr_dataset.sim._errors import SimError
-from evpr_dataset.sim.scene import TraverseScene
+from evpr_dataset.sim import SimError, TraverseScene
 
 DEFAULT_START_US = 1_700_000_000_000_000
 """Where the recording's clock starts (µs since the Unix epoch, as a camera's)."""

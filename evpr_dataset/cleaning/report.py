@@ -198,6 +198,9 @@ def _removed_by_stage(result: CleanResult, path: Path) -> None:
         ax.legend(loc="upper right", fontsize="small")
     ax.set_xlabel("time since the first event [s]")
     ax.set_ylabel(f"events removed/s (bins of {result.timeline_bin_us / 1000:g} ms)")
-    ax.set_ylim(bottom=0.0)
+    if drawn:
+        # A burst removes in one bin a thousand times what a filter removes per bin.
+        ax.set_yscale("log", nonpositive="mask")
+        ax.set_ylim(bottom=0.5 / bin_s)
     ax.set_title("What each cleaning stage removed, over time (share of the input)")
     _save(fig, path)

@@ -13,7 +13,7 @@ PKG = ROOT / "evpr_dataset"
 # Data flows in through the importers and out through the exporters, both over recording:
 # importers → recording → events, exporters → recording → events; neither knows the other.
 BASE = {"events", "samples", "errors", "_version", "runtime", "atomic", "progress",
-        "color_filter"}
+        "color_filter", "labels"}
 ALLOWED: dict[str, set[str]] = {
     "recording": set(),
     "davis": set(),

@@ -1,11 +1,14 @@
 """Optional per-pixel noise filters: refractory period and background activity.
 
-Both are stateful (one timestamp per pixel) and are written as exact vectorised passes
-over a batch: the batch is put in pixel order (a stable sort, so each pixel's events stay
-in stream order) and each event's predecessor at its own or a neighbouring pixel is found
-by binary search, with the state from earlier batches standing in where a pixel has no
-earlier event in the batch.  Feeding a stream batch by batch therefore gives exactly the
-result of filtering the whole array at once, and equals an event-by-event loop.
+Both are stateful (one timestamp per pixel).  By default they run a compiled
+event-by-event kernel (:mod:`evpr_dataset.cleaning._kernels`, numba), one pass per
+batch.  ``engine="numpy"`` selects the reference implementation, kept for tests:
+exact vectorised passes over a batch.  The batch is put in pixel order (a stable sort,
+so each pixel's events stay in stream order) and each event's predecessor at its own or
+a neighbouring pixel is found by binary search, with the state from earlier batches
+standing in where a pixel has no earlier event in the batch.  Feeding a stream batch by
+batch therefore gives exactly the result of filtering the whole array at once, and
+equals an event-by-event loop.
 Memory is a few arrays of the batch's length plus one timestamp per pixel.
 """
 
@@ -25,9 +28,13 @@ from evpr_dataset.cleaning._common import (
     compress,
     flat_pixels,
 )
-from evpr_dataset.events import EventArray, SensorSize, validate_events
+from evpr_dataset.cleaning.hotpixels import check_words_inside
+from evpr_dataset.events import EVENT_DTYPE, EventArray, SensorSize, validate_events
+from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 
 Refresh = Literal["all", "kept"]
+Engine = Literal["compiled", "numpy"]
+ENGINES: tuple[Engine, ...] = ("compiled", "numpy")
 DEFAULT_BA_US = 2000
 """Background-activity window, µs (dv-processing's and libcaer's default)."""
 
@@ -58,21 +65,54 @@ def _group_edges(ps: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.bool_], npt.
     return starts, ends
 
 
+def check_engine(engine: str) -> Engine:
+    """Return ``engine`` if it names an implementation, else raise :class:`CleaningError`."""
+    if engine not in ENGINES:
+        raise CleaningError(
+            f"engine={engine!r} is unknown; use 'compiled' (the numba kernel) or 'numpy' "
+            "(the vectorised reference)"
+        )
+    return engine
+
+
+def event_words(events: EventArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]]:
+    """Return the times (contiguous int64) and libcaer data words of an event array.
+
+    In one compiled pass over the records (the kernels' input form; the filters that
+    take an event array run compiled anyway).
+    """
+    if events.dtype != EVENT_DTYPE or events.ndim != 1:
+        return np.ascontiguousarray(events["t"], dtype=np.int64), libcaer_data(events)
+    from evpr_dataset.cleaning import _kernels
+
+    t = np.empty(events.size, dtype=np.int64)
+    data = np.empty(events.size, dtype=np.uint32)
+    _kernels.pack_words(events["t"], events["x"], events["y"], events["p"], t, data)
+    return t, data
+
+
 class _PixelTimerFilter:
     """State and plumbing shared by the per-pixel timestamp filters below.
 
-    Both keep the latest relevant time of every pixel across calls and visit a batch
-    sorted by pixel, then by stream position; subclasses decide what is kept.
+    Both keep the latest relevant time of every pixel across calls; the numpy engine
+    visits a batch sorted by pixel, then by stream position; subclasses decide what is
+    kept.
     """
 
-    def __init__(self, sensor_size: SensorSize) -> None:
+    def __init__(self, sensor_size: SensorSize, engine: Engine = "compiled") -> None:
         self.sensor_size = check_sensor_size(sensor_size)
+        self.engine = check_engine(engine)
         width, height = self.sensor_size
         self._last = np.full(width * height, NEVER_US, dtype=np.int64)
 
     def reset(self) -> None:
         """Forget every pixel's timestamp."""
         self._last.fill(NEVER_US)
+
+    def time_surface(self) -> npt.NDArray[np.int64]:
+        """Return each pixel's latest relevant time, ``(height, width)`` (a copy)."""
+        width, height = self.sensor_size
+        return self._last.reshape(height, width).copy()
 
     def _by_pixel(
         self, events: EventArray, what: str
@@ -86,6 +126,31 @@ class _PixelTimerFilter:
 
     def keep_mask(self, events: EventArray) -> npt.NDArray[np.bool_]:
         """Return, per event, whether it is kept; updates the state."""
+        if self.engine == "numpy":
+            return self._keep_numpy(events)
+        check_inside(events, self.sensor_size, self._what)
+        return self._keep_compiled(*event_words(events))
+
+    def keep_mask_words(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
+        """:meth:`keep_mask` for times and libcaer data words."""
+        # The kernels index the state without bounds checks: a pixel off the sensor
+        # would write into another pixel's (or outside the) state.
+        check_words_inside(data, self.sensor_size)
+        if self.engine == "numpy":
+            return self._keep_numpy(libcaer_events(t, data))
+        return self._keep_compiled(np.ascontiguousarray(t, dtype=np.int64),
+                                   np.ascontiguousarray(data, dtype=np.uint32))
+
+    _what = "noise filter"
+
+    def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:
+        raise NotImplementedError
+
+    def _keep_compiled(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
         raise NotImplementedError
 
     def __call__(self, events: EventArray) -> EventArray:
@@ -115,10 +180,13 @@ class RefractoryFilter(_PixelTimerFilter):
     clears it.
     """
 
+    _what = "refractory filter"
+
     def __init__(
-        self, sensor_size: SensorSize, period_us: int, *, refresh: Refresh = "all"
+        self, sensor_size: SensorSize, period_us: int, *, refresh: Refresh = "all",
+        engine: Engine = "compiled",
     ) -> None:
-        super().__init__(sensor_size)
+        super().__init__(sensor_size, engine)
         check_number("refractory period_us", period_us, unit="µs", minimum=1, strict=False,
                      integer=True)
         if refresh not in ("all", "kept"):
@@ -129,8 +197,17 @@ class RefractoryFilter(_PixelTimerFilter):
         self.period_us = int(period_us)
         self.refresh: Refresh = refresh
 
-    def keep_mask(self, events: EventArray) -> npt.NDArray[np.bool_]:
-        """Return, per event, whether it is kept; updates the state."""
+    def _keep_compiled(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
+        from evpr_dataset.cleaning import _kernels
+
+        keep = np.empty(t.size, dtype=bool)
+        _kernels.refractory(t, data, self._last, self.sensor_size[0], self.period_us,
+                            self.refresh == "all", keep)
+        return keep
+
+    def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:
         n = events.size
         if n == 0:
             return np.zeros(0, dtype=bool)
@@ -222,14 +299,43 @@ class BackgroundActivityFilter(_PixelTimerFilter):
     between calls; :meth:`reset` clears it.
     """
 
-    def __init__(self, sensor_size: SensorSize, duration_us: int = DEFAULT_BA_US) -> None:
-        super().__init__(sensor_size)
+    _what = "background-activity filter"
+
+    def __init__(self, sensor_size: SensorSize, duration_us: int = DEFAULT_BA_US, *,
+                 engine: Engine = "compiled") -> None:
+        super().__init__(sensor_size, engine)
         check_number("background-activity duration_us", duration_us, unit="µs", minimum=1,
                      strict=False, integer=True)
         self.duration_us = int(duration_us)
 
-    def keep_mask(self, events: EventArray) -> npt.NDArray[np.bool_]:
-        """Return, per event, whether it is kept; updates the state."""
+        width, height = self.sensor_size
+        # The compiled kernel's time surface has a border that never fires (no edge
+        # tests); the numpy engine uses the plain one of the base class.
+        self._padded = np.full((height + 2) * (width + 2), NEVER_US, dtype=np.int64)
+
+    def reset(self) -> None:
+        """Forget every pixel's timestamp."""
+        super().reset()
+        self._padded.fill(NEVER_US)
+
+    def time_surface(self) -> npt.NDArray[np.int64]:
+        """Return each pixel's latest time, ``(height, width)`` (a copy; never: very low)."""
+        if self.engine == "numpy":
+            return super().time_surface()
+        width, height = self.sensor_size
+        return self._padded.reshape(height + 2, width + 2)[1:-1, 1:-1].copy()
+
+    def _keep_compiled(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
+        from evpr_dataset.cleaning import _kernels
+
+        keep = np.empty(t.size, dtype=bool)
+        _kernels.background_activity(t, data, self._padded, self.sensor_size[0],
+                                     self.duration_us, keep)
+        return keep
+
+    def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:
         n = events.size
         if n == 0:
             return np.zeros(0, dtype=bool)
@@ -269,16 +375,18 @@ class BackgroundActivityFilter(_PixelTimerFilter):
 
 
 def refractory_filter(
-    events: EventArray, sensor_size: SensorSize, period_us: int, *, refresh: Refresh = "all"
+    events: EventArray, sensor_size: SensorSize, period_us: int, *, refresh: Refresh = "all",
+    engine: Engine = "compiled",
 ) -> EventArray:
     """Apply :class:`RefractoryFilter` to an in-memory array (see it for the semantics)."""
     validate_events(events, check_sensor_size(sensor_size))
-    return RefractoryFilter(sensor_size, period_us, refresh=refresh)(events)
+    return RefractoryFilter(sensor_size, period_us, refresh=refresh, engine=engine)(events)
 
 
 def background_activity_filter(
-    events: EventArray, sensor_size: SensorSize, duration_us: int = DEFAULT_BA_US
+    events: EventArray, sensor_size: SensorSize, duration_us: int = DEFAULT_BA_US, *,
+    engine: Engine = "compiled",
 ) -> EventArray:
     """Apply :class:`BackgroundActivityFilter` to an in-memory array (see it for the semantics)."""
     validate_events(events, check_sensor_size(sensor_size))
-    return BackgroundActivityFilter(sensor_size, duration_us)(events)
+    return BackgroundActivityFilter(sensor_size, duration_us, engine=engine)(events)

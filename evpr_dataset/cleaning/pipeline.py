@@ -4,9 +4,10 @@ Pass 1 reads every event once and learns the two global statistics of DESIGN §6
 over the whole input and independently of the other: the per-pixel counts (hot pixels)
 and the 500 µs bin counts (bursts).  Pass 2 reads the events again and removes, in this
 order, events on hot pixels, events in burst bins, events in the first ``drop_first_us``
-after the first event, and then, optionally, what the refractory-period and the
-background-activity filters reject (each filter sees only the events that survived the
-stages before it).  An event removed by several stages is counted for the first.
+after the first event, and then, optionally, what the refractory-period,
+background-activity, fast-decay and k-noise filters reject (each filter sees only the
+events that survived the stages before it).  An event removed by several stages is
+counted for the first.
 
 Pass 1 also keeps the largest bin count of each block of bins (``BurstStats.block_max``),
 so pass 2 knows which chunks hold no burst: those are cleaned whole on the reader's
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,10 +46,7 @@ from evpr_dataset.cleaning.bursts import (
     Words,
     bin_counts,
 )
-from evpr_dataset.cleaning.filters import (
-    BackgroundActivityFilter,
-    RefractoryFilter,
-)
+from evpr_dataset.cleaning.chain import StageLog, noise_filters, warm_up
 from evpr_dataset.cleaning.hotpixels import (
     HotPixels,
     PixelCounter,
@@ -59,12 +58,14 @@ from evpr_dataset.cleaning.hotpixels import (
 )
 from evpr_dataset.cleaning.options import STAGES, CleanOptions
 from evpr_dataset.cleaning.result import CleanResult, Detection
+from evpr_dataset.cleaning.scoring import Scorer
 from evpr_dataset.events import (
     EventArray,
     SensorSize,
     join_events,
     validate_events,
 )
+from evpr_dataset.labels import read_labels
 from evpr_dataset.progress import track
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
@@ -146,6 +147,7 @@ class PreparedChunk:
             the events left after hot-pixel removal (else None: the batch takes the
             bin-by-bin path on the calling thread).
         hot_removed: events on hot pixels (with ``kept`` only).
+        hot: which events lie on hot pixels (with ``kept`` only; None when none do).
         timeline_in, timeline_out: ``(first point, counts)`` of the batch and of ``kept``
             on the timeline (with ``kept`` only; ``timeline_out`` only without filters).
 
@@ -155,6 +157,7 @@ class PreparedChunk:
     data: npt.NDArray[np.uint32]
     kept: Words | None = None
     hot_removed: int = 0
+    hot: npt.NDArray[np.bool_] | None = None
     timeline_in: tuple[int, npt.NDArray[np.int64]] | None = None
     timeline_out: tuple[int, npt.NDArray[np.int64]] | None = None
 
@@ -175,7 +178,8 @@ class Cleaner:
     batch are held back until that batch or :meth:`finish` completes it.
     """
 
-    def __init__(self, detection: Detection, options: CleanOptions | None = None) -> None:
+    def __init__(self, detection: Detection, options: CleanOptions | None = None, *,
+                 scorer: Scorer | None = None) -> None:
         self.detection = detection
         self.options = options if options is not None else CleanOptions()
         size = detection.sensor_size
@@ -186,10 +190,7 @@ class Cleaner:
         self._hot_per_plane = not np.array_equal(planes[0], planes[1])
         stats = detection.burst_stats
         self._bursts = BurstRemover(stats) if stats is not None else None
-        self._refractory = (None if self.options.refractory_us is None else RefractoryFilter(
-            size, self.options.refractory_us, refresh=self.options.refractory_refresh))
-        self._ba = (None if self.options.ba_duration_us is None
-                    else BackgroundActivityFilter(size, self.options.ba_duration_us))
+        self._filters = noise_filters(self.options, size)
         self.removed = dict.fromkeys(STAGES, 0)
         self.events_in = 0
         self.events_out = 0
@@ -205,8 +206,11 @@ class Cleaner:
         n_points = (detection.last_event_us - detection.first_event_us) // self.timeline_bin_us
         self._tl_in = np.zeros(n_points + 1, dtype=np.int64)
         self._tl_out = np.zeros(n_points + 1, dtype=np.int64)
+        # ``scorer``: labels of the input's events, to score each stage against.
+        self._log = StageLog(detection.first_event_us, self.timeline_bin_us, n_points + 1,
+                             scorer)
         self._drop_until = detection.first_event_us + int(self.options.drop_first_us)
-        self._filtered = self._refractory is not None or self._ba is not None
+        self._filtered = bool(self._filters)
 
     def push(self, events: EventArray) -> list[EventArray]:
         """Clean one batch (batches in time order); return the kept events, in pieces.
@@ -262,8 +266,8 @@ class Cleaner:
             keep = ~hot  # np.compress: boolean indexing's result, faster on these sizes
             kept_t, kept_data = np.compress(keep, t), np.compress(keep, data)
         return PreparedChunk(
-            t, data, (kept_t, kept_data), n_hot, self._timeline_counts(t),
-            None if self._filtered else self._timeline_counts(kept_t))
+            t, data, (kept_t, kept_data), n_hot, hot if n_hot else None,
+            self._timeline_counts(t), None if self._filtered else self._timeline_counts(kept_t))
 
     def push_prepared(self, chunk: PreparedChunk) -> list[Words]:
         """Clean a batch made ready by :meth:`prepare` (batches in time order)."""
@@ -275,10 +279,15 @@ class Cleaner:
         # No bin of this batch is a burst, so neither is the held-back bin where it
         # continues into it: release that bin first, with its flags.
         out = self.finish_words() if self._bursts is not None else []
+        start = self.events_in
         self.events_in += chunk.size
         self.removed["hot_pixels"] += chunk.hot_removed
         self._add_timeline(self._tl_in, chunk.timeline_in)
-        t, data = self._filter(*chunk.kept)
+        fate = self._log.fates(chunk.size)
+        if chunk.hot is not None:
+            self._log.removed("hot_pixels", chunk.t[chunk.hot], fate, chunk.hot)
+        t, data = self._filter(*chunk.kept, fate)
+        self._log.score(start, fate)
         if chunk.timeline_out is not None:
             self._add_timeline(self._tl_out, chunk.timeline_out)
         else:
@@ -343,18 +352,27 @@ class Cleaner:
         return hot
 
     def _filter(
-        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32],
+        fate: npt.NDArray[np.uint8] | None = None,
     ) -> Words:
-        """Apply the optional noise filters (stateful: batches in time order)."""
-        for stage, filt in (("refractory", self._refractory),
-                            ("background_activity", self._ba)):
-            if filt is not None and t.size:
-                kept = filt.keep_mask(libcaer_events(t, data))
+        """Apply the optional noise filters (stateful: batches in time order).
+
+        ``fate`` (when scoring): the piece's fates so far; the events given are those
+        still marked kept, in order, and the filters' removals are marked in it.
+        """
+        idx = None if fate is None or not self._filters else np.flatnonzero(fate == 0)
+        for stage, filt in self._filters:
+            if t.size:
+                kept = filt.keep_mask_words(t, data)
                 dropped = int(t.size - np.count_nonzero(kept))
                 if dropped:
                     self.removed[stage] += dropped
                     self._subtract(data[~kept])
+                    gone = ~kept
+                    self._log.removed(stage, t[gone], fate, None if idx is None else idx[gone])
                     t, data = t[kept], data[kept]
+                    if idx is not None:
+                        idx = idx[kept]
         return t, data
 
     def _clean(
@@ -364,18 +382,22 @@ class Cleaner:
         """Clean a piece bin by bin (``burst``: its events in burst bins, or None)."""
         if t.size == 0:
             return t, data
+        start = self.events_in
         self.events_in += int(t.size)
         self._add_timeline(self._tl_in, self._timeline_counts(t))
+        fate = self._log.fates(t.size)
         hot = self._hot(data)
         if hot is None:  # the hot-pixel lookup checks pixels; without it, check here
             check_words_inside(data, self._size)
         removed = hot
         if hot is not None:
             self.removed["hot_pixels"] += int(np.count_nonzero(hot))
+            self._log.removed("hot_pixels", t[hot], fate, hot)
         later: npt.NDArray[np.bool_] | None = None  # removed by a later stage, not hot
         if burst is not None:
             later = burst if hot is None else burst & ~hot
             self.removed["bursts"] += int(np.count_nonzero(later))
+            self._log.removed("bursts", t[later], fate, later)
         if self.options.drop_first_us and int(t[0]) < self._drop_until:
             early = t < self._drop_until
             if hot is not None:
@@ -383,6 +405,7 @@ class Cleaner:
             if later is not None:
                 early &= ~later
             self.removed["first_seconds"] += int(np.count_nonzero(early))
+            self._log.removed("first_seconds", t[early], fate, early)
             later = early if later is None else later | early
         if later is not None:
             removed = later if removed is None else removed | later
@@ -390,7 +413,8 @@ class Cleaner:
         if removed is not None and removed.any():
             keep = ~removed
             t, data = t[keep], data[keep]
-        t, data = self._filter(t, data)
+        t, data = self._filter(t, data, fate)
+        self._log.score(start, fate)
         self._add_timeline(self._tl_out, self._timeline_counts(t))
         self.events_out += int(t.size)
         return t, data
@@ -411,8 +435,10 @@ class Cleaner:
             bursts=self._bursts.bursts if self._bursts is not None else (),
             counts_before=det.counts, counts_after=self._after.reshape(2, height, width).copy(),
             timeline_bin_us=self.timeline_bin_us, timeline_in=self._tl_in.copy(),
-            timeline_out=self._tl_out.copy(), copied=dict(copied or {}), source=source,
-            target=target,
+            timeline_out=self._tl_out.copy(),
+            timeline_removed={k: v.copy() for k, v in self._log.timelines.items()},
+            scores=None if self._log.scorer is None else self._log.scorer.table(),
+            copied=dict(copied or {}), source=source, target=target,
         )
 
 
@@ -423,17 +449,23 @@ def _hot_from_file(options: CleanOptions, sensor_size: SensorSize) -> HotPixels 
 
 
 def clean_events(
-    events: EventArray, sensor_size: SensorSize, options: CleanOptions | None = None
+    events: EventArray, sensor_size: SensorSize, options: CleanOptions | None = None, *,
+    labels: npt.NDArray[np.uint8] | None = None,
 ) -> tuple[EventArray, CleanResult]:
     """Clean an in-memory event array with the same rules as :func:`clean_recording`.
 
-    Returns the kept events (in their order) and the account of what was removed.
+    Returns the kept events (in their order) and the account of what was removed;
+    with ``labels`` (one code of :data:`evpr_dataset.labels.LABELS` per event) the
+    account holds the scores of each stage (``result.scores``).
     """
     opts = options if options is not None else CleanOptions()
     size = check_sensor_size(sensor_size)
     validate_events(events, size)
+    if labels is not None and len(labels) != events.size:
+        raise CleaningError(f"{len(labels):,} labels for {events.size:,} events; give one "
+                            "label per event")
     det = scan([events], size, opts, hot_pixels=_hot_from_file(opts, size))
-    cleaner = Cleaner(det, opts)
+    cleaner = Cleaner(det, opts, scorer=None if labels is None else Scorer(labels))
     out = join_events(cleaner.push(events) + cleaner.finish())
     return out, cleaner.result()
 
@@ -497,6 +529,11 @@ def _scan_recording(
     return _detection(size, opts, counter, bursts, n, first, last, hot_pixels)
 
 
+def _join(thread: threading.Thread | None) -> None:
+    if thread is not None:
+        thread.join()
+
+
 _RESERVED = (ch.RECORDING_METADATA, ch.ROSBAG2_METADATA, ch.SUMMARY_METADATA)
 
 
@@ -504,6 +541,7 @@ def clean_recording(
     source: str | os.PathLike[str], target: str | os.PathLike[str],
     options: CleanOptions | None = None, *, report_dir: str | os.PathLike[str] | None = None,
     overwrite: bool = False, batch_us: int = DEFAULT_BATCH_US, progress: bool | None = None,
+    labels: str | os.PathLike[str] | None = None,
 ) -> CleanResult:
     """Clean a recording into a new one, in two streaming passes.
 
@@ -525,6 +563,9 @@ def clean_recording(
         batch_us: length of the batches read, µs (bounds memory).
         progress: show progress (False: none; otherwise a bar on a terminal, a line now
             and then elsewhere: :mod:`evpr_dataset.progress`).
+        labels: the labels file of ``source`` (``REC.labels.npy``, see
+            :mod:`evpr_dataset.labels`): score every stage against it
+            (``result.scores``).
 
     """
     opts = options if options is not None else CleanOptions()
@@ -550,8 +591,10 @@ def clean_recording(
                 f"{src} holds no events; there is nothing to clean and no statistics to learn"
             )
         size = reader.sensor_size
+        warming = warm_up(opts, size)  # the filters' kernels load during pass 1
         det = _scan_recording(reader, opts, _hot_from_file(opts, size), total, progress,
                               batch_us)
+        _join(warming)
         span_us = det.last_event_us - det.first_event_us
         if opts.drop_first_us > span_us:
             raise CleaningError(
@@ -559,7 +602,8 @@ def clean_recording(
                 f"remove every event: those of {src} span {span_us / 1e6:.6f} s; give a "
                 "shorter time (nothing was written)"
             )
-        cleaner = Cleaner(det, opts)
+        scorer = None if labels is None else Scorer(read_labels(labels, total))
+        cleaner = Cleaner(det, opts, scorer=scorer)
         meta = reader.metadata
         with staged_path(dst, error=CleaningError) as tmp:
             writer = RecordingWriter(tmp, sensor_size=size, packet_us=reader.packet_us or 1000,

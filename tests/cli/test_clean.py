@@ -89,14 +89,17 @@ def test_options_reach_the_library(tmp_path: Path, data: Planted) -> None:
         "clean", src, tmp_path / "out.mcap", "--hot-top-n", "2", "--hot-per-polarity",
         "--burst-rule", "either", "--burst-active-fraction", "0.5", "--burst-bin-us", "1000",
         "--drop-first-s", "0.25", "--refractory-us", "800", "--refractory-refresh", "kept",
-        "--ba-us", "4000", "--json")
+        "--ba-us", "4000", "--fast-decay-us", "3000", "--fast-decay-subdivision", "2",
+        "--fast-decay-threshold", "1.5", "--knoise-us", "20000", "--json")
     assert code == 0, err
     summary = json.loads(out)
     opts = summary["options"]
     assert (opts["hot_top_n"], opts["hot_per_polarity"], opts["burst_k"],
             opts["burst_active_fraction"], opts["burst_bin_us"], opts["drop_first_us"],
-            opts["refractory_us"], opts["refractory_refresh"], opts["ba_duration_us"]) == (
-        2, True, 5.0, 0.5, 1000, 250_000, 800, "kept", 4000)
+            opts["refractory_us"], opts["refractory_refresh"], opts["ba_duration_us"],
+            opts["fast_decay_us"], opts["fast_decay_subdivision"], opts["fast_decay_threshold"],
+            opts["knoise_us"]) == (
+        2, True, 5.0, 0.5, 1000, 250_000, 800, "kept", 4000, 3000, 2, 1.5, 20000)
     assert len(summary["hot_pixels"]["pixels"]) == 4  # two per polarity
     assert all(v > 0 for v in summary["removed"].values())
 
@@ -168,6 +171,8 @@ def test_options_that_do_not_go_together(tmp_path: Path, data: Planted, args: li
     (["--drop-first-s", "0.25", "--refractory-us", "800", "--ba-us", "4000"],
      "count > mean + 5·std", True, ("first seconds", "refractory", "background activity")),
     (["--report", "REPORT", "--no-bursts"], "count > mean + 5·std", False, ()),
+    (["--no-hot-pixels", "--no-bursts", "--fast-decay-us", "3000", "--knoise-us", "20000"],
+     None, False, ("fast decay", "k-noise")),
 ])
 def test_the_text_summary_says_what_each_option_did(
     tmp_path: Path, data: Planted, args: list[str], hot_rule: str | None, bursts: bool,
@@ -196,9 +201,9 @@ def test_the_text_summary_says_what_each_option_did(
                     f"{summary['options']['burst_bin_us']} µs, "
                     f"{removed['bursts']:,} events removed")
     for stage in stages:
-        n = removed[stage.replace(" ", "_")]
+        n = removed[stage.replace(" ", "_").replace("k-noise", "knoise")]
         assert n > 0
-        want.append(f"  {stage}: {n:,} events removed")
+        want.append(f"  {stage}: {n:,} events removed ({100 * n / n_in:.3f} % of the input)")
     want.append(f"wrote {tmp_path / 'b.mcap'} (copied 1 frames, 0 IMU samples, "
                 "0 special events)")
     if "--report" in args:

@@ -1,7 +1,8 @@
 """One traverse as the workbench shows it: frame times, an event-rate timeline, images.
 
-A :class:`Traverse` opens a recording once, indexes it in one streaming pass (frame
-times, events per timeline bin) and then renders the image at any time: the APS frame
+A :class:`Traverse` opens a recording once, takes its index (frame times, events per
+timeline bin, thumbnails, detected stops: :mod:`evpr_dataset.annotation.index`, built on
+the first start and stored beside the recording) and then renders the image at any time: the APS frame
 shown at that time, or, for recordings without frames, a polarity image of the events
 around it.  Images are PNG bytes, ready to send to the browser.
 """
@@ -20,9 +21,16 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from evpr_dataset.annotation.index import (
+    RecordingIndex,
+    build_index,
+    load_index,
+    recording_key,
+    save_index,
+)
 from evpr_dataset.errors import AnnotationError, RecordingError
+from evpr_dataset.groundtruth import StationaryPeriod
 from evpr_dataset.events import EventArray, SensorSize
-from evpr_dataset.progress import Progress
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.samples import Frame
 
@@ -105,6 +113,11 @@ def _bin_width_us(span_us: int) -> int:
     return 10 * scale  # pragma: no cover - the loop always returns
 
 
+def _n_bins(start_us: int, end_us: int) -> int:
+    span = end_us - start_us + 1
+    return -(-span // _bin_width_us(span))
+
+
 def _to_uint8(frame: Frame) -> npt.NDArray[np.uint8]:
     """Turn a frame's image into 8-bit grey or BGR for display."""
     img = np.asarray(frame.image)
@@ -168,6 +181,9 @@ class Traverse:
         window_us: span of events drawn around the current time when there are no frames.
         progress: progress while indexing (False: none; otherwise a bar on a terminal, a
             line now and then elsewhere: :mod:`evpr_dataset.progress`).
+        use_index: load the index stored beside the recording (:mod:`.index`), building
+            and storing it when there is none or the recording changed; False indexes the
+            recording now and stores nothing.
 
     Raises:
         AnnotationError: the recording cannot be read, or has neither frames nor events.
@@ -181,6 +197,7 @@ class Traverse:
         role: str,
         window_us: int = DEFAULT_WINDOW_US,
         progress: bool | None = None,
+        use_index: bool = True,
     ) -> None:
         self.path = Path(path)
         self.role = role
@@ -206,10 +223,12 @@ class Traverse:
             self.start_us = int(summary.start_us)
             self.end_us = int(summary.end_us)
             self.event_count = int(summary.events)
-            self.frame_times = self._index_frames(summary.frames, progress)
-            self.timeline = self._index_events(progress)
             self.sensor_size: SensorSize = self._reader.sensor_size
-            self.frame_shape = self._first_frame_shape()
+            self.index = self._load_index(progress, use_index)
+            self.frame_times = self.index.frame_times
+            self.timeline = Timeline(self.start_us, self.end_us, self.index.bin_us,
+                                     tuple(int(c) for c in self.index.counts))
+            self.frame_shape = self.index.frame_shape
         except RecordingError as exc:
             self._reader.close()
             raise AnnotationError(f"cannot read the {role} recording: {exc}") from exc
@@ -219,40 +238,36 @@ class Traverse:
 
     # --- indexing -------------------------------------------------------------------
 
-    def _index_frames(self, count: int, progress: bool | None) -> npt.NDArray[np.int64]:
-        if count == 0:
-            return np.empty(0, dtype=np.int64)
-        times: list[int] = []
-        with Progress(f"indexing the {self.role}'s frames ({self.path.name})", total=count,
-                      unit="frames", enabled=progress) as bar:
-            for frame in self._reader.iter_frames():
-                times.append(frame.t_us)
-                bar.update(1)
-        out = np.asarray(times, dtype=np.int64)
-        out.sort(kind="stable")
-        return out
-
-    def _index_events(self, progress: bool | None) -> Timeline:
+    def _load_index(self, progress: bool | None, use_index: bool) -> RecordingIndex:
+        """The stored index when it matches the recording, else one built now (and stored)."""
+        key = recording_key(self.path)
+        if use_index:
+            found = load_index(self.path, key)
+            if found is not None and found.counts.size == _n_bins(self.start_us, self.end_us):
+                return found
         span = self.end_us - self.start_us + 1
-        bin_us = _bin_width_us(span)
-        n_bins = -(-span // bin_us)
-        counts = np.zeros(n_bins, dtype=np.int64)
-        if self.event_count:
-            with Progress(f"indexing the {self.role}'s events ({self.path.name})",
-                          total=self.event_count, unit="ev", unit_scale=True,
-                          enabled=progress) as bar:
-                for batch in self._reader.iter_events(batch_us=max(bin_us, 1_000_000)):
-                    idx = (batch["t"] - self.start_us) // bin_us
-                    np.clip(idx, 0, n_bins - 1, out=idx)
-                    counts += np.bincount(idx, minlength=n_bins)
-                    bar.update(int(batch.size))
-        return Timeline(self.start_us, self.end_us, bin_us, tuple(int(c) for c in counts))
+        idx, _meta = build_index(self._reader, self.path, role=self.role,
+                                 bin_us=_bin_width_us(span), to_uint8=_to_uint8,
+                                 progress=progress)
+        if use_index:
+            save_index(idx, key, self.path)
+        return idx
 
-    def _first_frame_shape(self) -> tuple[int, int] | None:
-        if self.frame_times.size == 0:
-            return None
-        frame = self._read_frame(int(self.frame_times[0]))
-        return None if frame is None else (int(frame.image.shape[0]), int(frame.image.shape[1]))
+    def thumbnails(self) -> dict[str, Any]:
+        """JSON-ready times of the thumbnails (fetch each with :meth:`thumbnail_png`)."""
+        return {"t_us": [int(t) for t in self.index.thumb_times]}
+
+    def thumbnail_png(self, i: int) -> bytes:
+        """Thumbnail ``i`` as a PNG."""
+        return encode_png(self.index.thumbnail(i))
+
+    def detected_stationary(self) -> tuple[tuple[StationaryPeriod, ...], str]:
+        """Stationary periods detected in the recording, and why none could be ('' if they could)."""
+        return self.index.stationary, self.index.stationary_note
+
+    def gps_fixes(self) -> npt.NDArray[np.float64]:
+        """``(n, 3)`` GPS fixes of the recording: time (µs), latitude, longitude (degrees)."""
+        return self.index.gps
 
     # --- queries --------------------------------------------------------------------
 

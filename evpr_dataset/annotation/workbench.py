@@ -102,7 +102,8 @@ class Workbench:
             lf, identity, existed = lio.load_or_create(path, traverse.path, role)
             self._sides[role] = _Side(traverse, path, identity, lf, existed, digest)
         self._problems = self._check()
-        self._detected = {role: lio.detect_stationary(side.traverse.path)
+        # From the traverse's stored index: detection reads every event, once per recording.
+        self._detected = {role: side.traverse.detected_stationary()
                           for role, side in self._sides.items()}
 
     # --- reading --------------------------------------------------------------------

@@ -1,0 +1,103 @@
+"""Annotating two long drives in the browser: start-up time and key presses per landmark.
+
+    python benchmarks/annotate.py [--cache annotate-cache] [--minutes 20] [--landmarks 50]
+    python benchmarks/annotate.py --build-only      # simulate the drives, nothing else
+
+1. **Drives.** Two traverses of one simulated route (:mod:`evpr_dataset.sim`), a day and a
+   sunset drive of about ``--minutes`` each, recorded through the mocked camera as the demo
+   records them (:func:`evpr_dataset.demo.pipeline.record_traverse`).  Simulating is slow
+   (some 1.5 simulated seconds per second on a quiet core), so the recordings are built
+   once into ``--cache`` and reused; how long that took is printed, and kept in
+   ``CACHE/build.json``.
+2. **Start-up.** ``evpr-dataset annotate`` on the pair, twice: the first run builds the
+   index of each recording (frame times, event-rate timeline, thumbnails) beside it, the
+   second loads it.  The time to a usable page (both images shown) is measured in
+   Debian's Chromium through Playwright.
+3. **Marking.** ``--landmarks`` landmarks, the simulator's own (the places it knows both
+   drives pass), are marked in both drives through the keyboard only, as an annotator
+   would: the first and the last landmark first, as the annotation guide says, then the
+   rest front to back, each found in the query by typing a time into the seek box and in
+   the reference by G (the predicted place) plus arrow presses to the exact frame.  Every
+   key press is counted; the presses per landmark and the wall time are printed.
+
+The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+from evpr_dataset.demo.pipeline import TraverseSpec, record_traverse
+
+ROUTE_SEED = 3
+SECONDS_PER_KM = {"day": 183.0, "sunset": 169.0}
+"""Roughly how long a drive of one km of the simulator's route takes (for the route length)."""
+
+
+def drive_specs(minutes: float) -> tuple[TraverseSpec, TraverseSpec]:
+    """The reference (day) and query (sunset) drives of a route about ``minutes`` long."""
+    route_m = min(10_000.0, max(100.0, minutes * 60.0 / SECONDS_PER_KM["day"] * 1000.0))
+    route_m = float(round(route_m))
+    return (TraverseSpec("reference", "day", "day", 11, route_m, ROUTE_SEED),
+            TraverseSpec("query", "sunset", "sunset", 12, route_m, ROUTE_SEED))
+
+
+def build_drives(cache: Path, minutes: float) -> dict[str, Any]:
+    """Record the two drives into ``cache`` unless they are there already; what it took."""
+    cache.mkdir(parents=True, exist_ok=True)
+    done = cache / "build.json"
+    specs = drive_specs(minutes)
+    if done.is_file():
+        info: dict[str, Any] = json.loads(done.read_text())
+        if info.get("minutes") == minutes and all(
+                (cache / f"{s.name}.mcap").is_file() for s in specs):
+            info["reused"] = True
+            return info
+    info = {"minutes": minutes, "route_m": specs[0].route_m, "drives": {}}
+    for spec in specs:
+        path = cache / f"{spec.name}.mcap"
+        t0 = time.monotonic()
+        rec = record_traverse(spec, path, overwrite=True, progress=False)
+        info["drives"][spec.role] = {
+            "file": path.name, "wall_s": round(time.monotonic() - t0, 1),
+            "duration_s": rec.capture.get("duration_s"), "frames": rec.capture.get("frames"),
+            "events": rec.capture.get("events"), "origin_us": rec.origin_us,
+            "size_mib": round(path.stat().st_size / 2**20, 1),
+        }
+        print(f"built {path} in {info['drives'][spec.role]['wall_s']} s", flush=True)
+    info["reused"] = False
+    done.write_text(json.dumps(info, indent=2))
+    return info
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; print one JSON object last."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cache", type=Path, default=Path("annotate-cache"))
+    ap.add_argument("--minutes", type=float, default=20.0)
+    ap.add_argument("--landmarks", type=int, default=50)
+    ap.add_argument("--build-only", action="store_true")
+    ap.add_argument("--fresh-index", action="store_true",
+                    help="delete the stored indexes first, so the first run builds them")
+    args = ap.parse_args(argv)
+    build = build_drives(args.cache, args.minutes)
+    print(f"drives: {json.dumps(build)}", flush=True)
+    result: dict[str, Any] = {"build": build}
+    if not args.build_only:
+        from benchmarks.annotate_browser import run_browser  # noqa: PLC0415 - needs Playwright
+
+        if args.fresh_index:
+            for spec in drive_specs(args.minutes):
+                shutil.rmtree(args.cache / f"{spec.name}.mcap.annotate", ignore_errors=True)
+        result |= run_browser(args.cache, drive_specs(args.minutes), build, args.landmarks)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from evpr_dataset.annotation import predict as predict_mod
 from evpr_dataset.annotation.workbench import Workbench
 from evpr_dataset.errors import AnnotationError
 from evpr_dataset.groundtruth import LandmarkMap, StationaryPeriod
@@ -32,13 +33,51 @@ def stationary_periods(bench: Workbench, role: str) -> list[dict[str, Any]]:
     ]
 
 
+def _pairs(bench: Workbench) -> list[tuple[str, int, int]]:
+    query = bench.landmark_file("query")
+    ref = {lm.id: lm.t_us for lm in bench.landmark_file("reference").landmarks}
+    return [(lm.id, lm.t_us, ref[lm.id]) for lm in query.landmarks if lm.id in ref]
+
+
+def predict(bench: Workbench, query_t_us: int) -> dict[str, Any]:
+    """The predicted reference time at ``query_t_us`` beyond (or without) the paired stretch.
+
+    ``{"predicted_t_us", "uncertainty_us", "method", "anchor_id"}``; ``predicted_t_us``
+    is None when nothing is paired and there is no GPS (:mod:`.predict`).
+    """
+    stops = {role: stationary_of(bench, role) for role in ("query", "reference")}
+    by_pairs = predict_mod.extrapolate(int(query_t_us), _pairs(bench), stops["query"],
+                                       stops["reference"])
+    by_gps = predict_mod.from_gps(int(query_t_us), bench.traverse("query").gps_fixes(),
+                                  bench.traverse("reference").gps_fixes(), by_pairs)
+    best = by_gps if by_gps is not None and (
+        by_pairs is None or by_gps.uncertainty_us < by_pairs.uncertainty_us) else by_pairs
+    if best is None:
+        return {"predicted_t_us": None, "uncertainty_us": None, "method": "", "anchor_id": None}
+    t = bench.traverse("reference").clamp(best.reference_t_us)
+    return {"predicted_t_us": t, "uncertainty_us": best.uncertainty_us,
+            "method": best.method, "anchor_id": best.anchor_id}
+
+
 def preview(bench: Workbench, query_t_us: int) -> dict[str, Any]:
     """Where the landmarks marked so far put the reference at query time ``query_t_us``.
 
-    Returns ``{"query_t_us", "reference_t_us", "from_id", "to_id", "matched", "reason"}``;
-    ``reference_t_us`` is None (and ``reason`` says why) while fewer than two landmarks
-    are paired, outside the paired stretch, or while the pairs contradict each other.
+    Returns ``{"query_t_us", "reference_t_us", "from_id", "to_id", "matched", "reason"}``
+    and the prediction of :func:`predict`; ``reference_t_us`` (the interpolated match) is
+    None (and ``reason`` says why) while fewer than two landmarks are paired, outside the
+    paired stretch, or while the pairs contradict each other — the prediction is then
+    where G goes.
     """
+    out = _preview(bench, query_t_us)
+    if out["reference_t_us"] is None:
+        out |= predict(bench, query_t_us)
+    else:
+        out |= {"predicted_t_us": out["reference_t_us"], "uncertainty_us": 0,
+                "method": "interpolated", "anchor_id": None}
+    return out
+
+
+def _preview(bench: Workbench, query_t_us: int) -> dict[str, Any]:
     query = bench.landmark_file("query")
     reference = bench.landmark_file("reference")
     rids = set(reference.ids)
@@ -61,7 +100,7 @@ def preview(bench: Workbench, query_t_us: int) -> dict[str, Any]:
     if not lmap.covers(int(query_t_us)):
         lo, _hi = lmap.query_range_us
         side = "before the first" if query_t_us < lo else "after the last"
-        out["reason"] = f"the query is {side} paired landmark; the match is not extrapolated"
+        out["reason"] = f"the query is {side} paired landmark"
         return out
     out["reference_t_us"] = int(lmap.reference_time(int(query_t_us))[0])
     for iv in lmap.intervals:

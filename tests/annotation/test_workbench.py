@@ -209,7 +209,11 @@ def test_preview_follows_the_paired_landmarks(
     mid = preview(s, Q0 + 2_000_000)["reference_t_us"]
     assert R0 + 500_000 < mid < R0 + 4_500_000
     outside = preview(s, Q0 + 3_200_000)  # past L002: L003 is marked in the query only
-    assert outside["reference_t_us"] is None and "not extrapolated" in outside["reason"]
+    assert outside["reference_t_us"] is None and "after the last" in outside["reason"]
+    # ...but predicted from the last pair, a little after it, with an uncertainty.
+    assert outside["method"] == "pairs" and outside["anchor_id"] == "L002"
+    assert R0 + 4_500_000 < outside["predicted_t_us"] <= R0 + 4_500_000 + 2 * 200_000
+    assert outside["uncertainty_us"] > 0
 
 
 def gt_check_lines(pair: Pair) -> list[str]:

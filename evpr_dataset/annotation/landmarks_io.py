@@ -38,7 +38,9 @@ __all__ = [
     "StationaryPeriod",
     "detect_stationary",
     "load_or_create",
+    "meta_of",
     "pair_check",
+    "parse_meta",
     "parse_rows",
     "problem_rows",
     "recording_identity",
@@ -128,6 +130,64 @@ def parse_rows(rows: Any, role: str) -> tuple[Landmark, ...]:
         out.append(Landmark(lid, t_us, _field(row, "label", where), _field(row, "note", where)))
     out.sort(key=lambda lm: lm.t_us)
     return tuple(out)
+
+
+_META_KEYS = frozenset({"traverse", "annotator", "stationary"})
+
+
+def meta_of(lf: LandmarkFile) -> dict[str, Any]:
+    """The file's header fields the page edits: traverse, annotator, stationary periods.
+
+    ``stationary`` is None when the file lists none (they are then detected), else rows
+    ``{start_us, end_us, note}``.
+    """
+    return {"traverse": lf.traverse, "annotator": lf.annotator,
+            "stationary": None if lf.stationary is None else [
+                {"start_us": p.start_us, "end_us": p.end_us, "note": p.note}
+                for p in lf.stationary]}
+
+
+def parse_meta(meta: Any, role: str, lf: LandmarkFile) -> LandmarkFile:
+    """``lf`` with the header fields the page sent (absent keys are kept).
+
+    Raises:
+        AnnotationError: ``meta`` is not ``{traverse?, annotator?, stationary?}`` with the
+            right types (the message names the field).
+
+    """
+    if meta is None:
+        return lf
+    if not isinstance(meta, Mapping):
+        raise AnnotationError(f"{role} details must be an object, got {meta!r}")
+    unknown = set(meta) - _META_KEYS
+    if unknown:
+        raise AnnotationError(f"{role} details: unknown keys {sorted(unknown)}; use traverse, "
+                              "annotator and stationary")
+    out = lf
+    for key in ("traverse", "annotator"):
+        if key in meta:
+            value = meta[key]
+            if not isinstance(value, str) or "\n" in value or "\r" in value:
+                raise AnnotationError(f"{role} {key} must be one line of text, got {value!r}")
+            out = out.replace(**{key: value.strip()})
+    if "stationary" in meta:
+        rows = meta["stationary"]
+        if rows is None:
+            return out.replace(stationary=None)
+        if not isinstance(rows, Sequence) or isinstance(rows, str | bytes):
+            raise AnnotationError(f"{role} stationary periods must be a list, got {rows!r}")
+        periods: list[StationaryPeriod] = []
+        for i, row in enumerate(rows):
+            where = f"{role} stationary period {i + 1}"
+            if not isinstance(row, Mapping):
+                raise AnnotationError(f"{where}: expected an object, got {row!r}")
+            a, b = row.get("start_us"), row.get("end_us")
+            if any(isinstance(v, bool) or not isinstance(v, int) for v in (a, b)):
+                raise AnnotationError(f"{where}: start_us and end_us must be integer µs")
+            assert isinstance(a, int) and isinstance(b, int)
+            periods.append(StationaryPeriod(a, b, _field(row, "note", where)))
+        out = out.replace(stationary=tuple(sorted(periods, key=lambda p: p.start_us)))
+    return out
 
 
 def save(lf: LandmarkFile, landmarks: tuple[Landmark, ...], path: Path,

@@ -203,6 +203,8 @@ class _Handler(BaseHTTPRequestHandler):
                 "reference": bench.traverse("reference").describe(),
                 "query_file": str(bench.landmarks_path("query").name),
                 "reference_file": str(bench.landmarks_path("reference").name),
+                "query_folder": str(bench.landmarks_path("query").resolve().parent),
+                "reference_folder": str(bench.landmarks_path("reference").resolve().parent),
                 "step_us": self.server.options.step_us,
             })
         elif path == "/api/landmarks":
@@ -231,6 +233,12 @@ class _Handler(BaseHTTPRequestHandler):
                 "X-Evpr-Events": str(img.events),
                 "X-Evpr-Frame-Index": str(img.frame_index),
             })
+        elif path == "/api/thumbs":
+            self._json(HTTPStatus.OK, bench.traverse(_role(q)).thumbnails())
+        elif path == "/api/thumb":
+            png = bench.traverse(_role(q)).thumbnail_png(_int(q, "i"))
+            # Thumbnails of one index never change: the browser may keep them.
+            self._send(HTTPStatus.OK, png, "image/png", {"Cache-Control": "private, max-age=3600"})
         elif path == "/api/match":
             self._json(HTTPStatus.OK, match_mod.preview(bench, _int(q, "t_us")))
         else:
@@ -261,7 +269,11 @@ class _Handler(BaseHTTPRequestHandler):
         if isinstance(base, bool) or not isinstance(base, int):
             raise _HttpError(HTTPStatus.BAD_REQUEST,
                              f"base_revision must be an integer, got {base!r}")
-        snapshot = self.server.bench.update(base, {r: body.get(r) for r in ROLES if r in body})
+        meta = body.get("meta")
+        if meta is not None and not isinstance(meta, dict):
+            raise _HttpError(HTTPStatus.BAD_REQUEST, "meta must be a JSON object")
+        snapshot = self.server.bench.update(base, {r: body.get(r) for r in ROLES if r in body},
+                                            meta)
         self._json(HTTPStatus.OK, snapshot)
 
 

@@ -157,6 +157,8 @@ class Workbench:
             out[role] = lio.rows_of(side.file)
             out[f"{role}_file"] = side.path.name
             out[f"{role}_saved"] = side.disk_digest is not None
+            out[f"{role}_meta"] = lio.meta_of(side.file)
+            out[f"{role}_folder"] = str(side.path.resolve().parent)
         out["problems"] = self._problems
         return out
 
@@ -167,13 +169,16 @@ class Workbench:
 
     # --- writing --------------------------------------------------------------------
 
-    def update(self, base_revision: int, rows: dict[str, Any]) -> dict[str, Any]:
+    def update(self, base_revision: int, rows: dict[str, Any],
+               meta: dict[str, Any] | None = None) -> dict[str, Any]:
         """Replace the landmarks with ``rows`` (both traverses) and save them.
 
         Args:
             base_revision: the revision the page's rows were edited from.
             rows: ``{"query": [...], "reference": [...]}``, each row
                 ``{"id", "t_us", "label", "note"}``.
+            meta: the header fields to change, per traverse (``{"query": {"traverse",
+                "annotator", "stationary"}}``, any of them; :func:`landmarks_io.parse_meta`).
 
         Returns:
             the new snapshot (revision incremented when anything changed); its
@@ -199,7 +204,10 @@ class Workbench:
             if missing:
                 raise AnnotationError(f"the change lacks the rows of {', '.join(missing)}")
             new = {role: lio.parse_rows(rows[role], role) for role in ROLES}
-            changed = [r for r in ROLES if new[r] != self._sides[r].file.landmarks]
+            heads = {role: lio.parse_meta((meta or {}).get(role), role, self._sides[role].file)
+                     for role in ROLES}
+            changed = [r for r in ROLES if new[r] != self._sides[r].file.landmarks
+                       or heads[r] != self._sides[r].file.replace(landmarks=heads[r].landmarks)]
             if not changed:
                 return self._snapshot()
             for role in changed:
@@ -213,14 +221,14 @@ class Workbench:
             # Validate both before writing either, so a bad row never saves half a change.
             for role in changed:
                 side = self._sides[role]
-                candidate = side.file.replace(landmarks=new[role], source=str(side.path))
+                candidate = heads[role].replace(landmarks=new[role], source=str(side.path))
                 try:
                     lio.validate_landmarks(candidate, recording=side.identity)
                 except AnnotationError as exc:
                     raise AnnotationError(f"{role} landmarks: {exc}") from exc
             for role in changed:
                 side = self._sides[role]
-                side.file = lio.save(side.file, new[role], side.path, side.identity)
+                side.file = lio.save(heads[role], new[role], side.path, side.identity)
                 side.disk_digest = _digest(side.path)
             self.revision += 1
             # Saved even when the pair now has errors (see the module notes): the snapshot

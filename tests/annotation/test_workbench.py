@@ -287,3 +287,29 @@ def test_implausible_speed_ratios_are_shown_as_gt_check_shows_them(
     warned = [p for p in snap["problems"] if "implied speed ratio" in p["message"]]
     assert [p["landmark_id"] for p in warned] == ["B", "C"]
     assert {f"warning: {p['text']}" for p in warned} <= set(gt_check_lines(pair))
+
+
+def test_traverse_annotator_and_stationary_periods_are_saved_from_the_page(
+    traverses: tuple[Traverse, Traverse], pair: Pair
+) -> None:
+    s = bench_of(traverses, pair)
+    snap = s.update(0, {"query": [row("L001", Q0 + 500_000)], "reference": []}, {
+        "query": {"traverse": "sunset 2026-06-01", "annotator": "A. Annotator",
+                  "stationary": [{"start_us": Q0 + 1_000_000, "end_us": Q0 + 2_000_000,
+                                  "note": "red light"}]},
+    })
+    assert snap["query_meta"]["traverse"] == "sunset 2026-06-01"
+    assert snap["query_folder"] == str(pair.query_landmarks.parent.resolve())
+    lf = read_landmarks(pair.query_landmarks)
+    assert (lf.traverse, lf.annotator) == ("sunset 2026-06-01", "A. Annotator")
+    assert lf.stationary is not None
+    assert [(p.start_us, p.end_us, p.note) for p in lf.stationary] == [
+        (Q0 + 1_000_000, Q0 + 2_000_000, "red light")]
+    # A change of the header alone is a change; None goes back to detected periods.
+    snap = s.update(1, {"query": [row("L001", Q0 + 500_000)], "reference": []},
+                    {"query": {"stationary": None}})
+    assert snap["revision"] == 2 and read_landmarks(pair.query_landmarks).stationary is None
+    with pytest.raises(AnnotationError, match="query annotator must be one line"):
+        s.update(2, {"query": [], "reference": []}, {"query": {"annotator": "a\nb"}})
+    with pytest.raises(AnnotationError, match="unknown keys"):
+        s.update(2, {"query": [], "reference": []}, {"query": {"serial": "x"}})

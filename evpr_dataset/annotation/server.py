@@ -42,6 +42,7 @@ MAX_BODY_BYTES = 4 << 20
 _STATIC = {
     "app.js": "text/javascript; charset=utf-8",
     "pairing.js": "text/javascript; charset=utf-8",
+    "timeline.js": "text/javascript; charset=utf-8",
     "app.css": "text/css; charset=utf-8",
 }
 _SECURITY_HEADERS = {
@@ -221,6 +222,8 @@ class _Handler(BaseHTTPRequestHandler):
                 "rates_hz": tl.rates_hz(),
                 "stationary": match_mod.stationary_periods(bench, role),
                 "stationary_note": bench.detection_note(role),
+                "detected": [{"start_us": p.start_us, "end_us": p.end_us, "source": p.source,
+                              "note": p.note} for p in bench.detected_stationary(role)],
             })
         elif path == "/api/image":
             traverse = bench.traverse(_role(q))

@@ -66,11 +66,10 @@ def main(out: Path) -> None:
                 page = ctx.new_page()
                 page.goto(server.url)
                 page.wait_for_selector("body[data-ready='1']")
-                for _ in range(4):
+                for _ in range(8):
                     page.keyboard.press("Shift+ArrowRight")
                 page.locator("#preview-text", has_text="query 4.000 s").wait_for()
-                page.keyboard.press("g")
-                page.keyboard.press("Tab")
+                page.keyboard.press("g")  # the reference is active after G
                 page.locator("#viewer-reference .status .time", has_text="6.0").wait_for()
                 page.locator("#pairing", has_text="pair with L003").wait_for()
                 page.wait_for_timeout(400)

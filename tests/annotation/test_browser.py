@@ -6,6 +6,7 @@ missing; CI installs both (see ``.ci/run``).
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import numpy as np
@@ -57,6 +58,12 @@ def row_of(page: Page, lid: str) -> Any:
     return page.locator(f"#landmark-rows tr[data-id='{lid}']")
 
 
+def one_second(page: Page) -> None:
+    """Shift+→ steps 10 frames (10 steps without frames): twice is 1 s in these drives."""
+    page.keyboard.press("Shift+ArrowRight")
+    page.keyboard.press("Shift+ArrowRight")
+
+
 def reload(page: Page) -> None:
     page.reload()
     page.wait_for_selector("body[data-ready='1']")
@@ -93,11 +100,11 @@ def test_open_step_mark_both_reload_and_find_them_saved(
     expect(rows(page).first).to_have_class("paired selected")
     saved(page, 2)
 
-    page.keyboard.press("Shift+ArrowRight")
+    one_second(page)
     shows(page, "reference", ref.start_us + 4 * STEP_US + 1_000_000)
     page.keyboard.press("Tab")
-    page.keyboard.press("Shift+ArrowRight")
-    page.keyboard.press("Shift+ArrowRight")
+    one_second(page)
+    one_second(page)
     q2 = frame_at(running, int(frames[5]) + 2_000_000)
     shows(page, "query", q2)
     page.keyboard.press("p")  # one landmark in both traverses, here
@@ -154,7 +161,10 @@ def test_an_invalid_change_is_refused_and_shown(browser: BrowserContext, running
     saved(page, 1)
     before = running.pair.query_landmarks.read_bytes()
     page.keyboard.press("m")  # a second landmark on the same frame: not after the first
-    expect(page.locator("#banner")).to_contain_text("not after the previous landmark")
+    # Said in the annotator's words; the format's own message stays in the tooltip.
+    expect(page.locator("#banner")).to_contain_text("a landmark (L001) is already on this frame")
+    expect(page.locator("#banner")).to_have_attribute(
+        "title", re.compile("not after the previous landmark"))
     expect(page.locator("#save-status")).to_have_attribute("data-state", "error")
     expect(rows(page)).to_have_count(1)
     assert running.pair.query_landmarks.read_bytes() == before
@@ -221,10 +231,13 @@ def test_timeline_preview_go_and_sync(browser: BrowserContext, running: Running)
                                                            str(match["reference_t_us"]))
     page.keyboard.press("g")
     shows(page, "reference", match["reference_t_us"])
+    # G makes the reference the active traverse (M there would pair and come back).
+    expect(page.locator("#viewer-reference")).to_have_class("viewer active")
+    page.keyboard.press("Tab")
 
     page.keyboard.press("s")
     expect(page.locator("#sync")).to_be_checked()
-    page.keyboard.press("Shift+ArrowRight")
+    one_second(page)
     later = frame_at(running, shown + 1_000_000)
     shows(page, "query", later)
     shows(page, "reference", int(preview(running.bench, later)["reference_t_us"]))
@@ -337,8 +350,8 @@ def test_leaving_a_landmark_out_pairs_the_next_mark_with_the_chosen_id(
     page = open_page(browser, running)
     saved(page, 1)
     page.keyboard.press("Tab")
-    page.keyboard.press("Shift+ArrowRight")
-    page.keyboard.press("Shift+ArrowRight")
+    one_second(page)
+    one_second(page)
     for _ in range(6):
         page.keyboard.press("ArrowRight")
     start = running.bench.traverse("reference").start_us

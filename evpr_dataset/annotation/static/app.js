@@ -27,7 +27,19 @@
     saving: false,
     match: null,
     labelTimer: null,
+    redo: [],
+    view: { query: null, reference: null },     // the timelines' zoom windows [v0, v1] (µs)
+    thumbs: { query: [], reference: [] },
+    speed: 1,
+    playing: null,      // {role, timer, from_t, from_wall} while playing
+    returnTo: null,     // the traverse M goes back to after a mark that G led to
+    imgZoom: 1,
+    guide: true,
+    metaDesired: null,  // header fields not yet saved: {query: {...}, reference: {...}}
+    stopStart: { query: null, reference: null },
   };
+  const SPEEDS = [0.25, 0.5, 1, 2, 4, 8, 16];
+  const Timeline = window.EvprTimeline;
 
   const $ = (sel, root) => (root || document).querySelector(sel);
   const Pairing = window.EvprPairing;
@@ -89,10 +101,32 @@
 
   function banner(kind, text) {
     const el = $("#banner");
+    el.title = "";
     if (!text) { el.hidden = true; el.textContent = ""; return; }
     el.dataset.kind = kind;
     el.textContent = text;
     el.hidden = false;
+  }
+
+  // The format's messages, in the annotator's words (the original stays in the tooltip).
+  function plain(msg) {
+    if (!msg) return msg;
+    let m;
+    if ((m = /landmark '([^']+)'\)?.*is not after the previous landmark '([^']+)'/.exec(msg)) ||
+        /is not after the previous landmark '([^']+)'/.test(msg)) {
+      const prev = /previous landmark '([^']+)'/.exec(msg)[1];
+      return `a landmark (${prev}) is already on this frame: step to another frame, or delete ${prev} first`;
+    }
+    if ((m = /landmark id '([^']+)' is duplicated/.exec(msg))) {
+      return `the id ${m[1]} is already taken by another landmark: choose another`;
+    }
+    if ((m = /landmark id '([^']*)' is not valid/.exec(msg))) {
+      return `"${m[1]}" cannot be a landmark id: use up to 64 letters, digits and _ . : -`;
+    }
+    if (/is outside/.test(msg)) return "that time is outside the recording";
+    if (/overlaps or precedes/.test(msg)) return "this stop overlaps the one before it: end that one first";
+    if (/ends before it starts/.test(msg)) return "a stop must end after it starts";
+    return msg;
   }
 
   // --- saving ---------------------------------------------------------------------
@@ -104,23 +138,57 @@
     next.query.sort(byTime);
     next.reference.sort(byTime);
     st.undo.push(clone(before));
+    st.redo = [];
     st.desired = next;
     renderAll();
     flush();
   }
 
   function undo() {
-    if (!st.undo.length) { banner("info", "nothing to undo"); return; }
+    if (!st.undo.length) { banner("info", "Nothing to undo."); return; }
+    st.redo.push(clone(current()));
     st.desired = st.undo.pop();
     st.pick = undefined;
     renderAll();
     flush();
   }
 
+  function redo() {
+    if (!st.redo.length) { banner("info", "Nothing to redo."); return; }
+    st.undo.push(clone(current()));
+    st.desired = st.redo.pop();
+    st.pick = undefined;
+    renderAll();
+    flush();
+  }
+
+  // Undo and redo survive a reload: kept with the revision they lead from, and used only
+  // when the files are still at that revision (nothing else changed them meanwhile).
+  const UNDO_KEPT = 200;
+  function keepHistory() {
+    try {
+      localStorage.setItem(storageKey() + ":history", JSON.stringify({
+        revision: st.saved.revision, undo: st.undo.slice(-UNDO_KEPT), redo: st.redo.slice(-UNDO_KEPT),
+      }));
+    } catch (err) { /* storage disabled or full: the history lasts until a reload */ }
+  }
+
+  function restoreHistory() {
+    try {
+      const kept = JSON.parse(localStorage.getItem(storageKey() + ":history") || "null");
+      if (kept && kept.revision === st.saved.revision) {
+        st.undo = kept.undo || [];
+        st.redo = kept.redo || [];
+      }
+    } catch (err) { /* a damaged history is dropped */ }
+  }
+
   async function flush() {
-    if (st.saving || !st.desired) return;
+    if (st.saving || (!st.desired && !st.metaDesired)) return;
     st.saving = true;
-    const sending = st.desired;
+    const sentRows = !!st.desired;
+    const sending = st.desired || current();
+    const sendingMeta = st.metaDesired;
     setStatus("saving", "saving…");
     let retry = false;
     try {
@@ -131,22 +199,30 @@
           base_revision: st.saved.revision,
           query: sending.query,
           reference: sending.reference,
+          meta: sendingMeta || undefined,
         }),
       });
       const body = await res.json();
       if (res.ok) {
         st.saved = body;
         if (st.desired === sending) st.desired = null;
+        if (st.metaDesired === sendingMeta) st.metaDesired = null;
+        keepHistory();
         banner(null, "");
       } else if (res.status === 409) {
         st.saved = body.current;
         st.desired = null;
+        st.metaDesired = null;
         st.undo = [];
-        banner("error", "Not saved: " + body.error);
+        st.redo = [];
+        keepHistory();
+        banner("error", "Not saved: " + plain(body.error));
       } else {
         if (st.desired === sending) st.desired = null;
-        st.undo.pop();
-        banner("error", "Not saved: " + body.error);
+        if (st.metaDesired === sendingMeta) st.metaDesired = null;
+        if (sentRows) st.undo.pop();
+        banner("error", "Not saved: " + plain(body.error));
+        $("#banner").title = body.error;
       }
     } catch (err) {
       retry = true;
@@ -157,12 +233,12 @@
     }
     renderAll();
     if (retry) setTimeout(flush, 2000);
-    else if (st.desired) flush();
+    else if (st.desired || st.metaDesired) flush();
   }
 
   function statusFromState() {
     if (st.saving) return;
-    if (st.desired) { setStatus("unsaved", "unsaved"); return; }
+    if (st.desired || st.metaDesired) { setStatus("unsaved", "unsaved"); return; }
     const b = $("#banner");
     if (!b.hidden && b.dataset.kind === "error" && b.textContent.startsWith("Not saved")) {
       const conflict = b.textContent.includes("another tab") || b.textContent.includes("on disk");
@@ -187,6 +263,7 @@
       if (snap.revision !== st.saved.revision) {
         st.saved = snap;
         st.undo = [];
+        st.redo = [];
         banner("info", `Landmarks updated from another tab (revision ${snap.revision}).`);
         renderAll();
       }
@@ -212,7 +289,35 @@
     });
     st.pick = undefined;
     select(choice.id);
+    // After G led from the query to the reference, the mark there completes the pair:
+    // back to the query for the next landmark.
+    if (st.returnTo && st.returnTo !== choice.role && other) {
+      setActive(st.returnTo);
+      remember();
+    }
+    st.returnTo = null;
     renderAll();
+  }
+
+  // G: the reference to the interpolated match, or to the prediction beyond the pairs,
+  // and the reference is where the keys act (M there pairs and comes back).
+  async function goToMatch() {
+    stopPlaying();
+    const m = await requestMatch();
+    const t = m && m.reference_t_us !== null ? m.reference_t_us : m ? m.predicted_t_us : null;
+    if (st.active === "query") st.returnTo = "query";
+    setActive("reference");
+    if (t === null || t === undefined) {
+      // Still to the reference (M there comes back), but where it was: nothing to go by.
+      banner("info", "No prediction yet: find this landmark in the reference by hand; once " +
+        "it is marked in both, G finds the next ones (mark the first and the last landmark first).");
+    } else {
+      let target = t;
+      if (usesFrames("reference")) target = st.frames.reference[Math.max(frameIndexAt("reference", t), 0)];
+      moveTo("reference", target);
+    }
+    remember();
+    document.body.dataset.went = String(Number(document.body.dataset.went || 0) + 1);
   }
 
   // N: the next pairing choice (Shift+N the previous one).
@@ -248,6 +353,43 @@
     renderAll();
   }
 
+  // R or a double click: the id cell becomes a text field; Enter renames, Escape keeps it.
+  function startRename(id) {
+    const td = $(`#landmark-rows tr[data-id="${CSS.escape(id)}"] td.id`);
+    if (!td) return;
+    const input = document.createElement("input");
+    input.type = "text";
+    input.className = "id-edit";
+    input.value = id;
+    input.dataset.idFor = id;
+    let done = false;
+    input.addEventListener("keydown", (e) => { if (e.key === "Escape") { done = true; renderRows(); } });
+    input.addEventListener("change", () => { if (!done) { done = true; renameLandmark(id, input.value.trim()); } });
+    td.textContent = "";
+    td.append(input);
+    input.focus();
+    input.select();
+  }
+
+  function renameLandmark(id, to) {
+    if (!to || to === id) { renderRows(); return; }
+    const rows = current();
+    if (ROLES.some((r) => rows[r].some((x) => x.id === to))) {
+      banner("error", `The id ${to} is already taken by another landmark: choose another.`);
+      renderRows();
+      return;
+    }
+    if (!/^[A-Za-z0-9_.:-]{1,64}$/.test(to)) {
+      banner("error", `"${to}" cannot be a landmark id: use up to 64 letters, digits and _ . : -`);
+      renderRows();
+      return;
+    }
+    change((next) => { for (const r of ROLES) for (const x of next[r]) if (x.id === id) x.id = to; });
+    if (st.selected === id) select(to);
+    banner(null, "");
+    renderRows();
+  }
+
   function removeLandmark(id, role) {
     change((rows) => {
       for (const r of role ? [role] : ROLES) rows[r] = rows[r].filter((x) => x.id !== id);
@@ -255,11 +397,11 @@
     if (!role && st.selected === id) select(null);
   }
 
-  function setLabel(id, label) {
-    if (!st.desired) st.undo.push(clone(current()));
+  function setLabel(id, label, field) {
+    if (!st.desired) { st.undo.push(clone(current())); st.redo = []; }
     const next = clone(current());
     for (const role of ROLES) {
-      for (const r of next[role]) if (r.id === id) r.label = label;
+      for (const r of next[role]) if (r.id === id) r[field || "label"] = label;
     }
     st.desired = next;
     statusFromState();
@@ -282,6 +424,10 @@
     const before = st.t[role];
     st.t[role] = clampT(role, t);
     const delta = st.t[role] - before;
+    const s = info(role);
+    st.view[role] = Timeline.follow(viewOf(role), st.t[role], s.start_us, Math.max(s.end_us, s.start_us + 1));
+    viewer(role).dataset.tUs = String(st.t[role]);  // the current time, for scripts and tests
+    renderThumbs(role);
     requestImage(role);
     drawTimeline(role);
     renderTimes(role);
@@ -301,7 +447,7 @@
     if (usesFrames(role)) {
       const fr = st.frames[role];
       const i = frameIndexAt(role, st.t[role]);
-      const j = Math.min(Math.max(i < 0 ? 0 : i + dir, 0), fr.length - 1);
+      const j = Math.min(Math.max(i < 0 ? Math.max(dir - 1, 0) : i + dir, 0), fr.length - 1);
       moveTo(role, fr[j]);
     } else {
       moveTo(role, st.t[role] + dir * st.setup.step_us);
@@ -327,6 +473,7 @@
 
   function setActive(role) {
     st.active = role;
+    document.body.dataset.active = role;
     for (const r of ROLES) viewer(r).classList.toggle("active", r === role);
     renderPairing();
   }
@@ -445,80 +592,73 @@
     const text = $("#preview-text");
     text.textContent = "";
     const img = $("#preview-img");
-    if (!m || m.reference_t_us === null) {
-      text.textContent = m ? m.reason : "—";
+    const has = (v) => v !== null && v !== undefined;
+    if (!m || (!has(m.reference_t_us) && !has(m.predicted_t_us))) {
+      text.textContent = m ? (m.reason || "—") : "—";
       img.removeAttribute("src");
       img.dataset.tUs = "";
       return;
     }
     const strong = document.createElement("strong");
-    strong.textContent = `query ${fmt("query", m.query_t_us)} → reference ${fmt("reference", m.reference_t_us)}`;
-    text.append(strong, ` between ${m.from_id} and ${m.to_id}; G moves the reference there.`);
-    wantImage("preview", "reference", m.reference_t_us);
+    if (has(m.reference_t_us)) {
+      strong.textContent = `query ${fmt("query", m.query_t_us)} → reference ${fmt("reference", m.reference_t_us)}`;
+      text.append(strong, ` between ${m.from_id} and ${m.to_id}; G moves the reference there.`);
+      wantImage("preview", "reference", m.reference_t_us);
+      return;
+    }
+    const sigma = (m.uncertainty_us / 1e6).toFixed(1);
+    strong.textContent = `query ${fmt("query", m.query_t_us)} → reference ≈ ` +
+      `${fmt("reference", m.predicted_t_us)} ± ${sigma} s`;
+    const how = m.method === "gps" ? "from GPS"
+      : `extrapolated from ${m.anchor_id}, stops left out`;
+    text.append(strong, ` (predicted ${how}; ${m.reason}). G goes there.`);
+    text.dataset.predicted = String(m.predicted_t_us);
+    wantImage("preview", "reference", m.predicted_t_us);
   }
 
   // --- drawing --------------------------------------------------------------------
 
-  function xOf(role, t, width) {
+  function viewOf(role) {
     const s = info(role);
-    const span = Math.max(s.end_us - s.start_us, 1);
-    return ((t - s.start_us) / span) * width;
+    if (!st.view[role]) st.view[role] = [s.start_us, Math.max(s.end_us, s.start_us + 1)];
+    return st.view[role];
   }
 
   function drawTimeline(role) {
     const canvas = $("canvas.timeline", viewer(role));
     const tl = st.timeline[role];
     if (!tl) return;
-    const dpr = window.devicePixelRatio || 1;
-    const w = Math.max(canvas.clientWidth, 10);
-    const h = canvas.clientHeight || 72;
-    if (canvas.width !== Math.round(w * dpr)) canvas.width = Math.round(w * dpr);
-    canvas.height = Math.round(h * dpr);
-    const g = canvas.getContext("2d");
-    g.setTransform(dpr, 0, 0, dpr, 0, 0);
-    g.clearRect(0, 0, w, h);
-    const top = 14;
-    const base = h - 2;
-    // stationary periods
-    g.fillStyle = "rgba(240, 160, 48, 0.22)";
-    for (const p of tl.stationary) {
-      const x0 = xOf(role, p.start_us, w), x1 = xOf(role, p.end_us, w);
-      g.fillRect(x0, 0, Math.max(x1 - x0, 1), h);
-    }
-    // event rate
-    const rates = tl.rates_hz;
-    const peak = Math.max(1, ...rates);
-    g.fillStyle = "#5b6b86";
-    const bw = w / Math.max(rates.length, 1);
-    for (let i = 0; i < rates.length; i++) {
-      const bh = (rates[i] / peak) * (base - top);
-      if (bh > 0) g.fillRect(i * bw, base - bh, Math.max(bw, 1), bh);
-    }
-    g.fillStyle = "#9aa1ad";
-    g.font = "10px sans-serif";
-    g.fillText(`${(peak / 1e6).toFixed(2)} Mev/s`, 4, 10);
-    // landmarks
     const rows = current();
     const otherIds = new Set(rows[OTHER[role]].map((r) => r.id));
     const found = problemsByRow();
-    for (const r of rows[role]) {
-      const x = xOf(role, r.t_us, w);
+    const marks = rows[role].map((r) => {
       const bad = (found.get(r.id) || []).some((p) => p.severity === "error");
-      g.strokeStyle = bad ? "#ff6b6b" : otherIds.has(r.id) ? "#42c77a" : "#f0a030";
-      g.lineWidth = r.id === st.selected ? 3 : 1.5;
-      g.beginPath(); g.moveTo(x, top - 2); g.lineTo(x, h); g.stroke();
+      return { t_us: r.t_us, id: r.id, width: r.id === st.selected ? 3 : 1.5,
+        color: bad ? "#ff6b6b" : otherIds.has(r.id) ? "#42c77a" : "#f0a030" };
+    });
+    const m = st.match;
+    const ref = role === "reference" && m;
+    Timeline.draw(canvas, {
+      start_us: tl.start_us, view: viewOf(role), rates: tl.rates_hz, bin_us: tl.bin_us,
+      stationary: stopsOf(role), marks, cursor: st.t[role],
+      match_us: ref && m.reference_t_us !== null ? m.reference_t_us : null,
+      prediction: ref && m.reference_t_us === null && m.predicted_t_us !== null &&
+        m.predicted_t_us !== undefined ? { t_us: m.predicted_t_us, sigma_us: m.uncertainty_us } : null,
+    });
+    const z = $(".zoom", viewer(role));
+    if (z) {
+      const s = info(role);
+      const v = viewOf(role);
+      const f = (s.end_us - s.start_us) / Math.max(v[1] - v[0], 1);
+      z.textContent = f > 1.05 ? `timeline ×${f.toFixed(f < 10 ? 1 : 0)}` : "";
     }
-    // interpolated match on the reference
-    if (role === "reference" && st.match && st.match.reference_t_us !== null) {
-      const x = xOf(role, st.match.reference_t_us, w);
-      g.strokeStyle = "#4da3ff"; g.lineWidth = 2; g.setLineDash([4, 3]);
-      g.beginPath(); g.moveTo(x, 0); g.lineTo(x, h); g.stroke();
-      g.setLineDash([]);
-    }
-    // cursor
-    const x = xOf(role, st.t[role], w);
-    g.strokeStyle = "#ff5a5a"; g.lineWidth = 2;
-    g.beginPath(); g.moveTo(x, 0); g.lineTo(x, h); g.stroke();
+  }
+
+  function zoomTimeline(role, factor, at) {
+    const s = info(role);
+    st.view[role] = Timeline.zoom(viewOf(role), factor, at === undefined ? st.t[role] : at,
+      s.start_us, Math.max(s.end_us, s.start_us + 1), 200000);
+    drawTimeline(role);
   }
 
   function renderTimes(role) {
@@ -568,8 +708,10 @@
       return ta - tb;
     });
     const tbody = $("#landmark-rows");
-    const focused = document.activeElement && document.activeElement.dataset
-      ? document.activeElement.dataset.labelFor : undefined;
+    const ae = document.activeElement;
+    const focused = ae && ae.dataset ? ae.dataset.labelFor : undefined;
+    const focusedNote = ae && ae.dataset ? ae.dataset.noteFor : undefined;
+    const hits = searchMatches();
     const found = problemsByRow();
     tbody.textContent = "";
     let paired = 0;
@@ -594,6 +736,8 @@
       const tdId = document.createElement("td");
       tdId.className = "id";
       tdId.textContent = item.id;
+      tdId.title = "double-click (or R) to rename";
+      tdId.addEventListener("dblclick", () => startRename(item.id));
       // On a row marked in one traverse only the one warning is that it is unpaired,
       // which "not marked" says already; paired rows get the others (speed ratio).
       if (warnings.length && isPaired) {
@@ -614,7 +758,16 @@
       input.addEventListener("focus", () => { st.selected = item.id; tr.classList.add("selected"); });
       input.addEventListener("input", () => setLabel(item.id, input.value));
       input.addEventListener("change", () => { clearTimeout(st.labelTimer); flush(); });
-      tdLabel.append(input);
+      const note = document.createElement("input");
+      note.type = "text";
+      note.className = "note";
+      note.dataset.noteFor = item.id;
+      note.value = (item.query || item.reference).note || "";
+      note.placeholder = "note";
+      note.addEventListener("focus", () => { st.selected = item.id; tr.classList.add("selected"); });
+      note.addEventListener("input", () => setLabel(item.id, note.value, "note"));
+      note.addEventListener("change", () => { clearTimeout(st.labelTimer); flush(); });
+      tdLabel.append(input, note);
       const tdDel = document.createElement("td");
       tdDel.className = "del";
       const del = document.createElement("button");
@@ -632,11 +785,15 @@
         ptr.dataset.problemFor = item.id;
         const td = document.createElement("td");
         td.colSpan = 5;
-        td.textContent = `${p.severity}: ${p.text}`;
+        const said = plain(p.message);
+        td.textContent = `${p.severity}: ${said !== p.message ? said : p.text}`;
+        td.title = p.text;
         ptr.append(td);
         tbody.append(ptr);
       }
       if (focused === item.id) { input.focus(); input.setSelectionRange(input.value.length, input.value.length); }
+      if (focusedNote === item.id) { note.focus(); note.setSelectionRange(note.value.length, note.value.length); }
+      if (hits && !hits.has(item.id)) tr.hidden = true;
     }
     $("#counts").textContent = `${list.length} · ${paired} paired`;
     // Problems of the pair as a whole (no row to show them on).
@@ -692,6 +849,7 @@
   function renderAll() {
     if (!st.saved) return;
     renderRows();
+    renderStops();
     for (const role of ROLES) { drawTimeline(role); renderTimes(role); }
     statusFromState();
     requestMatch();
@@ -711,7 +869,7 @@
 
   // L: the label of the selected landmark, else of the one nearest the cursor, so that
   // what is typed next goes into a text field even when nothing was selected (a reload).
-  function editLabel() {
+  function editLabel(kind) {
     const rows = current();
     const role = st.active;
     const all = ROLES.flatMap((r) => rows[r]);
@@ -723,7 +881,9 @@
       for (const r of pool) if (best === null || Math.abs(r.t_us - t) < Math.abs(best.t_us - t)) best = r;
       if (best) { id = best.id; select(id); renderRows(); }
     }
-    const input = id && $(`input[data-label-for="${CSS.escape(id)}"]`);
+    if (id && kind === "id") { startRename(id); return; }
+    const attr = kind === "note" ? "data-note-for" : "data-label-for";
+    const input = id && $(`input[${attr}="${CSS.escape(id)}"]`);
     if (input) { input.focus(); return; }
     banner("info", "No landmark to label yet: mark one first (M).");
   }
@@ -732,37 +892,57 @@
     const target = e.target;
     if (e.isComposing) return;
     if (isTextField(target)) {
+      if (target.id === "search" && e.key === "Enter") { goToSearch(); target.blur(); e.preventDefault(); return; }
       if (e.key === "Enter" || e.key === "Escape") { target.blur(); e.preventDefault(); }
       return;
     }
-    if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === "z") { undo(); e.preventDefault(); return; }
-    if (e.ctrlKey || e.metaKey || e.altKey) return;
+    if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === "z") {
+      if (e.shiftKey) redo(); else undo();
+      e.preventDefault(); return;
+    }
+    if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === "y") { redo(); e.preventDefault(); return; }
+    const arrow = e.key === "ArrowLeft" || e.key === "ArrowRight";
+    if (e.altKey || ((e.ctrlKey || e.metaKey) && !arrow)) return;
     const role = st.active;
     let handled = true;
+    const n = e.ctrlKey || e.metaKey ? 100 : e.shiftKey ? 10 : 1;
     switch (e.key) {
-      case "ArrowRight": if (e.shiftKey) jump(role, JUMP_US); else step(role, +1); break;
-      case "ArrowLeft": if (e.shiftKey) jump(role, -JUMP_US); else step(role, -1); break;
+      case "ArrowRight": step(role, +n); break;
+      case "ArrowLeft": step(role, -n); break;
       case "PageDown": jump(role, BIG_JUMP_US); break;
       case "PageUp": jump(role, -BIG_JUMP_US); break;
       case "Home": moveTo(role, info(role).start_us); break;
       case "End": moveTo(role, info(role).end_us); break;
-      case "Tab": setActive(OTHER[role]); remember(); break;
+      case "Tab": stopPlaying(); st.returnTo = null; setActive(OTHER[role]); remember(); break;
+      case " ": play(role); break;
+      case ",": case "<": changeSpeed(-1); break;
+      case ".": case ">": changeSpeed(+1); break;
+      // M while playing marks the frame shown and plays on (marking on the fly).
       case "m": case "M": mark(); break;
       case "n": case "N": cyclePick(e.shiftKey ? -1 : 1); break;
       case "Escape":
-        if (st.pick === undefined) { handled = false; break; }
+        if (st.pick === undefined && st.stopStart[role] === null) { handled = false; break; }
+        if (st.stopStart[role] !== null) { st.stopStart[role] = null; banner(null, ""); renderStops(); break; }
         st.pick = undefined; renderRows(); for (const r of ROLES) drawTimeline(r);
         break;
       case "p": case "P": pair(); break;
       case "z": case "Z": undo(); break;
+      case "y": case "Y": redo(); break;
       case "s": case "S": st.sync = !st.sync; $("#sync").checked = st.sync; break;
-      case "g": case "G":
-        if (st.match && st.match.reference_t_us !== null) moveTo("reference", st.match.reference_t_us);
-        break;
-      case "l": case "L": editLabel(); break;
+      case "g": case "G": goToMatch(); break;
+      case "l": case "L": editLabel("label"); break;
+      case "t": case "T": editLabel("note"); break;
+      case "r": case "R": editLabel("id"); break;
+      case "/": $("#search").focus(); break;
       case "Delete": case "Backspace": if (st.selected) removeLandmark(st.selected, null); break;
       case "[": jumpToLandmark(-1); break;
       case "]": jumpToLandmark(+1); break;
+      case "+": case "=": zoomTimeline(role, 1 / 2); break;
+      case "-": case "_": zoomTimeline(role, 2); break;
+      case "0": st.view[role] = null; drawTimeline(role); break;
+      case "x": case "X": setImageZoom(st.imgZoom >= 4 ? 1 : st.imgZoom * 2, 50, 50); break;
+      case "h": case "H": st.guide = !st.guide; renderGuide(); break;
+      case "k": case "K": markStop(role); break;
       case "v": case "V":
         if (info(role).has_frames && info(role).has_events) {
           st.source[role] = usesFrames(role) ? "events" : "frame";
@@ -778,11 +958,14 @@
   function timelineInput(role) {
     const canvas = $("canvas.timeline", viewer(role));
     let dragging = false;
-    const at = (e) => {
+    const timeAt = (e) => {
       const r = canvas.getBoundingClientRect();
-      const s = info(role);
+      const v = viewOf(role);
       const u = Math.min(Math.max((e.clientX - r.left) / r.width, 0), 1);
-      let t = s.start_us + u * (s.end_us - s.start_us);
+      return v[0] + u * (v[1] - v[0]);
+    };
+    const at = (e) => {
+      let t = timeAt(e);
       if (usesFrames(role)) t = st.frames[role][Math.max(frameIndexAt(role, t), 0)];
       setActive(role);
       moveTo(role, t);
@@ -790,7 +973,249 @@
     canvas.addEventListener("mousedown", (e) => { dragging = true; at(e); });
     window.addEventListener("mousemove", (e) => { if (dragging) at(e); });
     window.addEventListener("mouseup", () => { dragging = false; });
+    // The wheel zooms the timeline around the pointer.
+    canvas.addEventListener("wheel", (e) => {
+      e.preventDefault();
+      zoomTimeline(role, e.deltaY > 0 ? 1.5 : 1 / 1.5, timeAt(e));
+    }, { passive: false });
     viewer(role).addEventListener("mousedown", () => setActive(role));
+    // The wheel over the image zooms it around the pointer; a double click resets.
+    const frame = $(".frame", viewer(role));
+    frame.addEventListener("wheel", (e) => {
+      e.preventDefault();
+      const r = frame.getBoundingClientRect();
+      setImageZoom(st.imgZoom * (e.deltaY > 0 ? 1 / 1.25 : 1.25),
+        ((e.clientX - r.left) / r.width) * 100, ((e.clientY - r.top) / r.height) * 100);
+    }, { passive: false });
+    frame.addEventListener("dblclick", () => setImageZoom(1));
+  }
+
+  function setImageZoom(z, ox, oy) {
+    st.imgZoom = Math.min(Math.max(z, 1), 8);
+    for (const r of ROLES) {
+      const img = $(".frame img", viewer(r));
+      img.style.transform = st.imgZoom > 1 ? `scale(${st.imgZoom})` : "";
+      if (ox !== undefined) img.style.transformOrigin = `${ox}% ${oy}%`;
+    }
+    $("#zoom-state").textContent = st.imgZoom > 1 ? `image ×${st.imgZoom.toFixed(1)}` : "";
+  }
+
+  // --- the rest of the landmark file: traverse, annotator, stops ----------------
+
+  function metaOf(role) {
+    const saved = (st.saved && st.saved[`${role}_meta`]) ||
+      { traverse: "", annotator: "", stationary: null };
+    const want = (st.metaDesired && st.metaDesired[role]) || {};
+    return Object.assign({}, saved, want);
+  }
+
+  // The stops shown and used: those the file lists, else those detected in the recording.
+  function stopsOf(role) {
+    const m = metaOf(role);
+    if (m.stationary) return m.stationary.map((p) => Object.assign({ source: "file" }, p));
+    return (st.timeline[role] && st.timeline[role].detected) || [];
+  }
+
+  function setMeta(role, key, value) {
+    st.metaDesired = st.metaDesired || {};
+    st.metaDesired[role] = Object.assign({}, st.metaDesired[role] || {}, { [key]: value });
+    statusFromState();
+    renderStops();
+    for (const r of ROLES) drawTimeline(r);
+    requestMatch();
+  }
+
+  // K: a stop starts here; K again (later) ends it and writes it to the file.
+  function markStop(role) {
+    const t = shownTime(role);
+    const start = st.stopStart[role];
+    if (start === null) {
+      st.stopStart[role] = t;
+      banner("info", `Stop in the ${role} starts at ${fmt(role, t)}: move to where it ends and press K again (Esc cancels).`);
+      renderStops();
+      return;
+    }
+    st.stopStart[role] = null;
+    const a = Math.min(start, t), b = Math.max(start, t);
+    if (b <= a) { banner("error", "A stop must end after it starts: move on, then press K."); return; }
+    const list = (metaOf(role).stationary || stopsOf(role)).map((p) =>
+      ({ start_us: p.start_us, end_us: p.end_us, note: p.note || "" }));
+    list.push({ start_us: a, end_us: b, note: "" });
+    list.sort((x, y) => x.start_us - y.start_us);
+    banner(null, "");
+    setMeta(role, "stationary", list);
+    flush();
+  }
+
+  function renderStops() {
+    for (const role of ROLES) {
+      const ul = $(`#stops-${role}`);
+      if (!ul) continue;
+      const m = metaOf(role);
+      const list = stopsOf(role);
+      ul.textContent = "";
+      for (const [i, p] of list.entries()) {
+        const li = document.createElement("li");
+        const go = document.createElement("button");
+        go.type = "button";
+        go.className = "go";
+        go.textContent = `${fmt(role, p.start_us)} – ${fmt(role, p.end_us)}`;
+        go.addEventListener("click", () => { setActive(role); moveTo(role, p.start_us, { noSync: true }); });
+        li.append(go, ` ${p.source === "file" ? "" : "detected"}`);
+        if (m.stationary) {
+          const del = document.createElement("button");
+          del.type = "button";
+          del.className = "unmark";
+          del.textContent = "×";
+          del.title = "remove this stop from the file";
+          del.addEventListener("click", () => {
+            setMeta(role, "stationary", m.stationary.filter((_p, j) => j !== i));
+            flush();
+          });
+          li.append(del);
+        }
+        ul.append(li);
+      }
+      const state = $(`#stops-state-${role}`);
+      state.textContent = m.stationary ? `${list.length} in the file`
+        : `${list.length} detected, not in the file`;
+      if (st.stopStart[role] !== null) state.textContent += ` · stop from ${fmt(role, st.stopStart[role])}…`;
+      $(`#confirm-${role}`).hidden = !!m.stationary;
+      $(`#redetect-${role}`).hidden = !m.stationary;
+    }
+  }
+
+  function metaInputs() {
+    for (const role of ROLES) {
+      for (const key of ["traverse", "annotator"]) {
+        const input = $(`#${key}-${role}`);
+        input.value = metaOf(role)[key] || "";
+        input.addEventListener("change", () => { setMeta(role, key, input.value.trim()); flush(); });
+      }
+      $(`#confirm-${role}`).addEventListener("click", () => {
+        setMeta(role, "stationary", stopsOf(role).map((p) =>
+          ({ start_us: p.start_us, end_us: p.end_us, note: p.note || "" })));
+        flush();
+      });
+      $(`#redetect-${role}`).addEventListener("click", () => { setMeta(role, "stationary", null); flush(); });
+      $(`#folder-${role}`).textContent = `${st.setup[`${role}_folder`]}/${st.setup[`${role}_file`]}`;
+    }
+  }
+
+  function renderGuide() {
+    for (const r of ROLES) $(".guide", viewer(r)).hidden = !st.guide;
+  }
+
+  // --- the thumbnail strip --------------------------------------------------------
+
+  const THUMBS_SHOWN = 9;
+
+  function renderThumbs(role) {
+    const strip = $(".thumbs", viewer(role));
+    const times = st.thumbs[role];
+    if (!strip || !times.length) return;
+    // The thumbnail at the cursor in the middle, its neighbours either side.
+    let k = 0;
+    while (k + 1 < times.length && times[k + 1] <= st.t[role]) k++;
+    const first = Math.min(Math.max(k - (THUMBS_SHOWN >> 1), 0), Math.max(times.length - THUMBS_SHOWN, 0));
+    if (strip.dataset.first === String(first) && strip.dataset.here === String(k)) return;
+    strip.dataset.first = String(first);
+    strip.dataset.here = String(k);
+    strip.textContent = "";
+    for (let i = first; i < Math.min(first + THUMBS_SHOWN, times.length); i++) {
+      const img = document.createElement("img");
+      img.alt = `${role} at ${fmt(role, times[i])}`;
+      img.title = fmt(role, times[i]);
+      img.dataset.tUs = String(times[i]);
+      if (i === k) img.className = "here";
+      loadThumb(img, role, i);
+      img.addEventListener("click", () => { setActive(role); jump(role, times[i] - st.t[role]); });
+      strip.append(img);
+    }
+  }
+
+  const thumbUrls = {};
+  async function loadThumb(img, role, i) {
+    const key = `${role}:${i}`;
+    if (!thumbUrls[key]) {
+      thumbUrls[key] = api(`/api/thumb?traverse=${role}&i=${i}`)
+        .then((res) => (res.ok ? res.blob() : null))
+        .then((b) => (b ? URL.createObjectURL(b) : null))
+        .catch(() => null);
+    }
+    const url = await thumbUrls[key];
+    if (url) img.src = url;
+  }
+
+  // --- playback -------------------------------------------------------------------
+
+  function play(role) {
+    if (st.playing) { stopPlaying(); return; }
+    const startWall = performance.now();
+    const from = st.t[role];
+    const tick = () => {
+      if (!st.playing) return;
+      const t = from + (performance.now() - startWall) * 1000 * st.playing.speed;
+      const end = info(role).end_us;
+      if (usesFrames(role)) {
+        const fr = st.frames[role];
+        moveTo(role, fr[Math.max(frameIndexAt(role, Math.min(t, end)), 0)]);
+      } else {
+        moveTo(role, Math.min(t, end));
+      }
+      if (t >= end) { stopPlaying(); return; }
+      st.playing.timer = setTimeout(tick, 40);
+    };
+    st.playing = { role, speed: st.speed, timer: null };
+    renderSpeed();
+    tick();
+  }
+
+  function stopPlaying() {
+    if (!st.playing) return;
+    clearTimeout(st.playing.timer);
+    st.playing = null;
+    renderSpeed();
+  }
+
+  function changeSpeed(dir) {
+    const i = SPEEDS.indexOf(st.speed);
+    st.speed = SPEEDS[Math.min(Math.max(i + dir, 0), SPEEDS.length - 1)];
+    if (st.playing) { const role = st.playing.role; stopPlaying(); play(role); }
+    renderSpeed();
+  }
+
+  function renderSpeed() {
+    const el = $("#speed");
+    el.textContent = `${st.playing ? "▶ playing" : "paused"} · ${st.speed}×`;
+    el.dataset.playing = st.playing ? "1" : "0";
+  }
+
+  // --- search ---------------------------------------------------------------------
+
+  function searchMatches() {
+    const q = $("#search").value.trim().toLowerCase();
+    if (!q) return null;
+    const rows = current();
+    const ids = new Set();
+    for (const role of ROLES) {
+      for (const r of rows[role]) {
+        if (r.id.toLowerCase().includes(q) || (r.label || "").toLowerCase().includes(q) ||
+            (r.note || "").toLowerCase().includes(q)) ids.add(r.id);
+      }
+    }
+    return ids;
+  }
+
+  function goToSearch() {
+    const ids = searchMatches();
+    if (!ids || !ids.size) { banner("info", "No landmark has that id, label or note."); return; }
+    const role = st.active;
+    const rows = current()[role].filter((r) => ids.has(r.id));
+    const t = shownTime(role);
+    const next = rows.find((r) => r.t_us > t) || rows[0];
+    if (next) { select(next.id); moveTo(role, next.t_us); renderRows(); }
+    else banner("info", `The landmarks found are not marked in the ${role} yet.`);
   }
 
   // --- start ----------------------------------------------------------------------
@@ -799,18 +1224,21 @@
     try {
       st.setup = await getJson("/api/setup");
       for (const role of ROLES) {
-        const [frames, timeline] = await Promise.all([
+        const [frames, timeline, thumbs] = await Promise.all([
           getJson(`/api/frames?traverse=${role}`),
           getJson(`/api/timeline?traverse=${role}`),
+          getJson(`/api/thumbs?traverse=${role}`),
         ]);
         st.frames[role] = frames.t_us;
         st.timeline[role] = timeline;
+        st.thumbs[role] = thumbs.t_us;
         $("h2 .name", viewer(role)).textContent = info(role).name;
         st.t[role] = st.frames[role].length ? st.frames[role][0] : info(role).start_us;
       }
       $("#files").textContent =
         `landmarks → ${st.setup.query_file} · ${st.setup.reference_file}`;
       st.saved = await getJson("/api/landmarks");
+      restoreHistory();
     } catch (err) {
       setStatus("error", "cannot start");
       banner("error", `Cannot load the workbench: ${err.message}`);
@@ -828,6 +1256,10 @@
     pipeline("reference", $("img", viewer("reference")), (m) => showMeta("reference", m));
     pipeline("preview", $("#preview-img"), () => {});
     for (const role of ROLES) timelineInput(role);
+    metaInputs();
+    renderSpeed();
+    renderGuide();
+    $("#search").addEventListener("input", () => renderRows());
     setActive(st.active);
     document.addEventListener("keydown", onKey);
     $("#sync").addEventListener("change", (e) => { st.sync = e.target.checked; });
@@ -835,6 +1267,7 @@
     window.addEventListener("focus", refreshFromServer);
     document.addEventListener("visibilitychange", () => { if (!document.hidden) refreshFromServer(); });
     window.addEventListener("beforeunload", (e) => {
+      keepHistory();
       if (!st.desired) return;
       // Last chance for a change still in the air: keepalive outlives the page.
       api("/api/landmarks", {
@@ -845,8 +1278,10 @@
       e.preventDefault();
       e.returnValue = "";
     });
-    for (const role of ROLES) { requestImage(role); }
+    for (const role of ROLES) { requestImage(role); renderThumbs(role); viewer(role).dataset.tUs = String(st.t[role]); }
     renderAll();
+    // Read-only views for scripts driving the page (tests, benchmarks).
+    window.EvprDebug = { rows: () => clone(current()) };
     document.body.dataset.ready = "1";
   }
 

@@ -1,0 +1,277 @@
+"""A keyboard-only annotator driving the annotation page in Chromium, counting every press.
+
+:class:`KeyboardAnnotator` marks landmarks whose true times it is given, through the
+page's keys only, the way the annotation guide describes: the first and the last
+landmark first, then the rest front to back.  For each landmark it
+
+1. reaches the landmark's frame in the query, either by stepping (the fewest presses of
+   ← → with Shift (10) and Ctrl (100), PgUp/PgDn, found by a breadth-first search over
+   what each key does in the page) or, with ``play_speed``, by playing the query and
+   pressing M as the frame goes by (the page marks the frame shown and plays on);
+2. presses G: the reference goes to the interpolated match or, beyond the pairs, to the
+   prediction, and the keys act on it;
+3. steps the reference to the landmark's frame (the same search), and presses M, which
+   pairs the mark and returns to the query.
+
+The search knows where the target is, as an annotator who sees the landmark does; the
+count is therefore what the keys cost, not the time spent looking.  Used by
+``benchmarks/annotate.py`` (two long drives) and by the browser tests (short ones).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+BIG_JUMP_US = 10_000_000
+"""PgUp / PgDn in the page."""
+
+
+@dataclass
+class Side:
+    """What the annotator knows of one traverse: its frames (or its step without them)."""
+
+    start_us: int
+    end_us: int
+    frames: npt.NDArray[np.int64]
+    step_us: int
+
+    def _at(self, t: int) -> int:
+        i = int(np.searchsorted(self.frames, t, side="right")) - 1
+        return max(i, 0)
+
+    def moves(self, t: int) -> list[tuple[str, int]]:
+        """Each key and where it takes the page from time ``t`` (as app.js moves)."""
+        out: list[tuple[str, int]] = []
+        clamp = lambda v: min(max(int(v), self.start_us), self.end_us)  # noqa: E731
+        if self.frames.size:
+            i = self._at(t)
+            last = self.frames.size - 1
+            for key, n in (("ArrowRight", 1), ("Shift+ArrowRight", 10), ("Control+ArrowRight", 100)):
+                out.append((key, int(self.frames[min(i + n, last)])))
+                out.append((key.replace("Right", "Left"), int(self.frames[max(i - n, 0)])))
+            for key, d in (("PageDown", BIG_JUMP_US), ("PageUp", -BIG_JUMP_US)):
+                out.append((key, int(self.frames[self._at(clamp(t + d))])))
+        else:
+            for key, n in (("ArrowRight", 1), ("Shift+ArrowRight", 10), ("Control+ArrowRight", 100)):
+                out.append((key, clamp(t + n * self.step_us)))
+                out.append((key.replace("Right", "Left"), clamp(t - n * self.step_us)))
+            out.append(("PageDown", clamp(t + BIG_JUMP_US)))
+            out.append(("PageUp", clamp(t - BIG_JUMP_US)))
+        return out
+
+    def target(self, t_us: int) -> int:
+        """The time the page can show nearest to ``t_us``: its nearest frame (or step)."""
+        if self.frames.size:
+            j = int(np.searchsorted(self.frames, t_us))
+            near = [k for k in (j - 1, j) if 0 <= k < self.frames.size]
+            return int(min((int(self.frames[k]) for k in near), key=lambda f: abs(f - t_us)))
+        k = round((t_us - self.start_us) / self.step_us)
+        return min(self.start_us + k * self.step_us, self.end_us)
+
+    def path(self, start: int, goal: int, limit: int = 400_000) -> list[str]:
+        """The fewest keys from ``start`` to ``goal`` (breadth-first over the key moves)."""
+        if start == goal:
+            return []
+        prev: dict[int, tuple[int, str]] = {start: (start, "")}
+        todo: deque[int] = deque([start])
+        while todo and len(prev) < limit:
+            t = todo.popleft()
+            for key, u in self.moves(t):
+                if u in prev:
+                    continue
+                prev[u] = (t, key)
+                if u == goal:
+                    keys: list[str] = []
+                    while u != start:
+                        u, k = prev[u]
+                        keys.append(k)
+                    return keys[::-1]
+                todo.append(u)
+        raise RuntimeError(f"cannot reach {goal} from {start} with the page's keys")
+
+
+@dataclass
+class Tally:
+    """Key presses, per landmark and in all."""
+
+    presses: int = 0
+    by_id: dict[str, int] = field(default_factory=dict)
+    reference_steps: list[int] = field(default_factory=list)
+    query_error_us: list[int] = field(default_factory=list)
+    keys: dict[str, int] = field(default_factory=dict)
+
+    def add(self, key: str) -> None:
+        """Count one press of ``key``."""
+        self.presses += 1
+        self.keys[key] = self.keys.get(key, 0) + 1
+
+    def charge(self, lid: str, n: int) -> None:
+        """Count ``n`` presses (already added) against landmark ``lid``."""
+        self.by_id[lid] = self.by_id.get(lid, 0) + n
+
+    @property
+    def per_landmark(self) -> list[int]:
+        """Presses spent on each landmark (those between landmarks: speed, Space, excluded)."""
+        return list(self.by_id.values())
+
+
+class KeyboardAnnotator:
+    """Drive ``page`` (a Playwright page showing the workbench) with keys only.
+
+    Args:
+        page: the open page (ready).
+        query, reference: what the annotator knows of each traverse.
+        wait_ms: how long to wait for the page to show a state (a hang guard).
+
+    """
+
+    def __init__(self, page: Any, query: Side, reference: Side, *, wait_ms: int = 120_000):
+        self.page = page
+        self.side = {"query": query, "reference": reference}
+        self.wait_ms = wait_ms
+        self.tally = Tally()
+        self.ids: dict[str, str] = {}
+        """The page's id of each landmark, by the caller's name."""
+
+    def next_id(self) -> str:
+        """The id the page says M will give (its pairing line)."""
+        return str(self.page.locator("#pairing").get_attribute("data-id"))
+
+    def press(self, key: str) -> None:
+        """Press ``key`` once, counted."""
+        self.tally.add(key)
+        self.page.keyboard.press(key)
+
+    def now(self, role: str) -> int:
+        """The page's current time in ``role``."""
+        return int(self.page.locator(f"#viewer-{role}").get_attribute("data-t-us"))
+
+    def _wait(self, predicate: str, arg: Any) -> None:
+        self.page.wait_for_function(predicate, arg=arg, timeout=self.wait_ms)
+
+    def wait_time(self, role: str, t: int) -> None:
+        """Wait until the page is at ``t`` in ``role``."""
+        self._wait("([r, t]) => document.querySelector(`#viewer-${r}`).dataset.tUs === t",
+                   [role, str(t)])
+
+    def wait_active(self, role: str) -> None:
+        """Wait until the keys act on ``role``."""
+        self._wait("(r) => document.body.dataset.active === r", role)
+
+    def wait_rows(self, role: str, lid: str) -> None:
+        """Wait until landmark ``lid`` is marked in ``role`` and saved."""
+        cell = 2 if role == "query" else 3
+        self._wait(
+            "([id, c]) => { const tr = document.querySelector(`#landmark-rows tr[data-id='${id}']`);"
+            " return !!tr && !tr.children[c - 1].querySelector('.missing') &&"
+            " document.querySelector('#save-status').dataset.state !== 'saving' &&"
+            " document.querySelector('#save-status').dataset.state !== 'unsaved'; }",
+            [lid, cell])
+
+    def step_to(self, role: str, t_us: int) -> int:
+        """Step ``role`` to the frame nearest ``t_us``; returns the presses it took."""
+        side = self.side[role]
+        goal = side.target(t_us)
+        keys = side.path(self.now(role), goal)
+        for k in keys:
+            self.press(k)
+        self.wait_time(role, goal)
+        return len(keys)
+
+    def mark_query_by_playing(self, landmarks: Sequence[tuple[str, int, int]], speeds_up: int,
+                              poll_s: float = 0.005) -> dict[str, int]:
+        """Play the query and press M as each landmark goes by: one press each, plus Space.
+
+        Returns the time each landmark was marked at (the frame shown when M went).
+        """
+        marked: dict[str, int] = {}
+        for _ in range(speeds_up):
+            self.press(".")
+        self.press(" ")
+        for lid, q_t, _r in sorted(landmarks, key=lambda x: x[1]):
+            while self.now("query") < q_t:
+                time.sleep(poll_s)
+            page_id = self.next_id()
+            self.press("m")
+            self.tally.charge(lid, 1)
+            self.ids[lid] = page_id
+            self.wait_rows("query", page_id)
+            t = self._marked_at("query", page_id)
+            marked[lid] = t
+            self.tally.query_error_us.append(t - q_t)
+        self.press(" ")
+        return marked
+
+    def _marked_at(self, role: str, lid: str) -> int:
+        return int(self.page.evaluate(
+            "([r, id]) => window.EvprDebug.rows()[r].find((x) => x.id === id).t_us", [role, lid]))
+
+    def select_marked(self, t_marked: int, marked: Sequence[int]) -> int:
+        """Move the query to its landmark at ``t_marked`` with [ ] (and Home, End); presses."""
+        times = sorted(marked)
+        here = self.now("query")
+        options = [([], here)]
+        options.append((["Home"], self.side["query"].start_us))
+        options.append((["End"], self.side["query"].end_us))
+        best: list[str] | None = None
+        for prefix, at in options:
+            ahead = [x for x in times if x > at]
+            behind = [x for x in times if x < at]
+            if t_marked in ahead:
+                keys = prefix + ["]"] * (ahead.index(t_marked) + 1)
+            elif t_marked in behind:
+                keys = prefix + ["["] * (len(behind) - behind.index(t_marked))
+            else:
+                keys = prefix
+            if best is None or len(keys) < len(best):
+                best = keys
+        assert best is not None
+        for k in best:
+            self.press(k)
+        self.wait_time("query", t_marked)
+        return len(best)
+
+    def pair(self, lid: str, q_t: int, r_t: int, *, marked: dict[str, int] | None = None) -> None:
+        """Mark ``lid`` in the query (unless ``marked`` has it) and in the reference.
+
+        The reference is reached by G (match or prediction) and steps from there; M there
+        pairs the mark and hands the keys back to the query.
+        """
+        before = self.tally.presses
+        self.wait_active("query")
+        if marked is not None and lid in marked:
+            self.select_marked(marked[lid], list(marked.values()))
+        else:
+            self.step_to("query", q_t)
+            self.ids[lid] = self.next_id()
+            self.press("m")
+            self.wait_rows("query", self.ids[lid])
+        page_id = self.ids[lid]
+        went = self.page.evaluate("Number(document.body.dataset.went || 0)")
+        self.press("g")
+        self._wait("(n) => Number(document.body.dataset.went || 0) > n", went)
+        self.wait_active("reference")
+        self.tally.reference_steps.append(self.step_to("reference", r_t))
+        # The pairing line says which landmark M pairs with; N cycles when it is another.
+        for _ in range(len(self.ids) + 1):
+            if self.next_id() == page_id:
+                break
+            self.press("n")
+        self.press("m")
+        self.wait_rows("reference", page_id)
+        self.wait_active("query")
+        self.tally.charge(lid, self.tally.presses - before)
+
+
+def guide_order(landmarks: Sequence[tuple[str, int, int]]) -> list[tuple[str, int, int]]:
+    """The order the guide asks for: the first, the last, then the rest front to back."""
+    if len(landmarks) <= 2:
+        return list(landmarks)
+    return [landmarks[0], landmarks[-1], *landmarks[1:-1]]

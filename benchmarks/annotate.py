@@ -82,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=20.0)
     ap.add_argument("--landmarks", type=int, default=50)
     ap.add_argument("--build-only", action="store_true")
+    ap.add_argument("--play", type=int, default=0, metavar="N",
+                    help="mark the query by playing it, N speed-ups above 1x (e.g. 2: 4x)")
     ap.add_argument("--fresh-index", action="store_true",
                     help="delete the stored indexes first, so the first run builds them")
     args = ap.parse_args(argv)
@@ -89,12 +91,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"drives: {json.dumps(build)}", flush=True)
     result: dict[str, Any] = {"build": build}
     if not args.build_only:
-        from benchmarks.annotate_browser import run_browser  # noqa: PLC0415 - needs Playwright
+        from benchmarks.annotate_browser import run_browser
 
         if args.fresh_index:
             for spec in drive_specs(args.minutes):
                 shutil.rmtree(args.cache / f"{spec.name}.mcap.annotate", ignore_errors=True)
-        result |= run_browser(args.cache, drive_specs(args.minutes), build, args.landmarks)
+        result |= run_browser(args.cache, drive_specs(args.minutes), build, args.landmarks,
+                              play_speeds_up=args.play)
     print(json.dumps(result))
     return 0
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,6 +31,7 @@ import numpy.typing as npt
 
 BIG_JUMP_US = 10_000_000
 """PgUp / PgDn in the page."""
+_STEPS = (("ArrowRight", 1), ("Shift+ArrowRight", 10), ("Control+ArrowRight", 100))
 
 
 @dataclass
@@ -49,17 +50,20 @@ class Side:
     def moves(self, t: int) -> list[tuple[str, int]]:
         """Each key and where it takes the page from time ``t`` (as app.js moves)."""
         out: list[tuple[str, int]] = []
-        clamp = lambda v: min(max(int(v), self.start_us), self.end_us)  # noqa: E731
+
+        def clamp(v: int) -> int:
+            return min(max(int(v), self.start_us), self.end_us)
+
         if self.frames.size:
             i = self._at(t)
             last = self.frames.size - 1
-            for key, n in (("ArrowRight", 1), ("Shift+ArrowRight", 10), ("Control+ArrowRight", 100)):
+            for key, n in _STEPS:
                 out.append((key, int(self.frames[min(i + n, last)])))
                 out.append((key.replace("Right", "Left"), int(self.frames[max(i - n, 0)])))
             for key, d in (("PageDown", BIG_JUMP_US), ("PageUp", -BIG_JUMP_US)):
                 out.append((key, int(self.frames[self._at(clamp(t + d))])))
         else:
-            for key, n in (("ArrowRight", 1), ("Shift+ArrowRight", 10), ("Control+ArrowRight", 100)):
+            for key, n in _STEPS:
                 out.append((key, clamp(t + n * self.step_us)))
                 out.append((key.replace("Right", "Left"), clamp(t - n * self.step_us)))
             out.append(("PageDown", clamp(t + BIG_JUMP_US)))
@@ -169,7 +173,8 @@ class KeyboardAnnotator:
         """Wait until landmark ``lid`` is marked in ``role`` and saved."""
         cell = 2 if role == "query" else 3
         self._wait(
-            "([id, c]) => { const tr = document.querySelector(`#landmark-rows tr[data-id='${id}']`);"
+            "([id, c]) => {"
+            " const tr = document.querySelector(`#landmark-rows tr[data-id='${id}']`);"
             " return !!tr && !tr.children[c - 1].querySelector('.missing') &&"
             " document.querySelector('#save-status').dataset.state !== 'saving' &&"
             " document.querySelector('#save-status').dataset.state !== 'unsaved'; }",
@@ -217,7 +222,7 @@ class KeyboardAnnotator:
         """Move the query to its landmark at ``t_marked`` with [ ] (and Home, End); presses."""
         times = sorted(marked)
         here = self.now("query")
-        options = [([], here)]
+        options: list[tuple[list[str], int]] = [([], here)]
         options.append((["Home"], self.side["query"].start_us))
         options.append((["End"], self.side["query"].end_us))
         best: list[str] | None = None
@@ -275,3 +280,127 @@ def guide_order(landmarks: Sequence[tuple[str, int, int]]) -> list[tuple[str, in
     if len(landmarks) <= 2:
         return list(landmarks)
     return [landmarks[0], landmarks[-1], *landmarks[1:-1]]
+
+
+# --- the benchmark's browser part -------------------------------------------------------
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update"]
+
+
+def _truth(specs: Sequence[Any], build: dict[str, Any], n: int) -> list[tuple[str, int, int]]:
+    """``n`` landmarks both drives pass, evenly along the route: (name, query µs, reference µs)."""
+    drives = build["drives"]
+    passes = {}
+    for spec in specs:
+        origin = int(drives[spec.role]["origin_us"])
+        passes[spec.role] = {p.landmark_id: origin + p.t_us
+                             for p in spec.traverse().landmark_passes()}
+    common = sorted(set(passes["query"]) & set(passes["reference"]),
+                    key=lambda i: passes["query"][i])
+    # Not in the first or last seconds (before the first frame, after the last).
+    common = common[1:-1]
+    pick = np.unique(np.linspace(0, len(common) - 1, min(n, len(common))).round().astype(int))
+    return [(f"S{common[i]}", passes["query"][common[i]], passes["reference"][common[i]])
+            for i in pick]
+
+
+def _start_page(pw: Any, cmd: list[str], profile: str) -> tuple[Any, Any, Any, float, list[str]]:
+    """Start ``evpr-dataset annotate``; open its page; time until both images are shown."""
+    import subprocess
+
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    url = None
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        lines.append(line.rstrip())
+        if line.startswith("open "):
+            url = line.split(" ", 1)[1].strip()
+            break
+    if url is None:
+        raise RuntimeError("annotate did not start:\n" + "\n".join(lines[-20:]))
+    ctx = pw.chromium.launch_persistent_context(
+        profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
+        viewport={"width": 1600, "height": 1000})
+    page = ctx.new_page()
+    page.goto(url)
+    page.wait_for_selector("body[data-ready='1']", timeout=600_000)
+    page.wait_for_function(
+        "['query', 'reference'].every((r) => document.querySelector(`#viewer-${r} .frame img`)"
+        ".dataset.tUs)", timeout=600_000)
+    return proc, ctx, page, time.monotonic() - t0, lines
+
+
+def _stop(proc: Any, ctx: Any) -> None:
+    import signal
+
+    ctx.close()
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=30)
+    except Exception:
+        proc.kill()
+
+
+def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int, *,
+                play_speeds_up: int = 0) -> dict[str, Any]:
+    """Start-up twice, then mark ``n`` landmarks by keyboard; the figures as a dict."""
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from playwright.sync_api import sync_playwright
+
+    from evpr_dataset.annotation import Traverse
+
+    cache = Path(cache)
+    by_role = {s.role: cache / f"{s.name}.mcap" for s in specs}
+    for role in by_role:
+        for f in cache.glob(f"{by_role[role].stem}.landmarks.csv"):
+            f.unlink()
+    cmd = [sys.executable, "-c", "from evpr_dataset.cli import main; main()", "annotate",
+           "--query", str(by_role["query"]), "--reference", str(by_role["reference"])]
+    out: dict[str, Any] = {"startup_s": []}
+    with sync_playwright() as pw:
+        for run in ("first", "second"):
+            profile = tempfile.mkdtemp(prefix="evpr-bench-")
+            proc, ctx, page, took, lines = _start_page(pw, cmd, profile)
+            out["startup_s"].append({"run": run, "s": round(took, 2),
+                                     "built_index": any("once" in ln for ln in lines)})
+            print(f"start-up ({run} run): {took:.1f} s to a usable page", flush=True)
+            if run == "first":
+                _stop(proc, ctx)
+        truth = _truth(specs, build, n)
+        with Traverse(by_role["query"], role="query") as q, \
+                Traverse(by_role["reference"], role="reference") as r:
+            sides = [Side(t.start_us, t.end_us, np.asarray(t.frame_times), 50_000) for t in (q, r)]
+        bot = KeyboardAnnotator(page, sides[0], sides[1], wait_ms=600_000)
+        t0 = time.monotonic()
+        marked = None
+        if play_speeds_up:
+            marked = bot.mark_query_by_playing(truth, play_speeds_up)
+        for name, q_t, r_t in guide_order(truth):
+            bot.pair(name, q_t, r_t, marked=marked)
+        wall = time.monotonic() - t0
+        _stop(proc, ctx)
+    per = bot.tally.per_landmark
+    out |= {
+        "landmarks": len(per), "presses": bot.tally.presses,
+        "presses_per_landmark": round(bot.tally.presses / max(len(per), 1), 2),
+        "presses_per_landmark_after_first_two":
+            round(float(np.mean(per[2:])), 2) if len(per) > 2 else None,
+        "reference_steps_after_g_mean": round(float(np.mean(bot.tally.reference_steps)), 2),
+        "marking_wall_s": round(wall, 1), "keys": bot.tally.keys,
+        "mode": f"query by playing ({play_speeds_up} speed-ups)" if play_speeds_up
+                else "query by stepping",
+    }
+    if bot.tally.query_error_us:
+        err = np.abs(np.asarray(bot.tally.query_error_us)) / 1e3
+        out["query_mark_error_ms"] = {"median": round(float(np.median(err)), 1),
+                                      "max": round(float(err.max()), 1)}
+    print(f"{out['landmarks']} landmarks: {out['presses']} presses, "
+          f"{out['presses_per_landmark']} per landmark, {wall:.0f} s", flush=True)
+    return out

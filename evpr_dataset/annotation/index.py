@@ -60,7 +60,7 @@ def fallback_folder(recording: Path) -> Path:
 
 
 def recording_key(recording: Path) -> dict[str, Any]:
-    """What the index is keyed by: the recording's identity, size and modification time."""
+    """Return what the index is keyed by: the recording's identity, size and mtime."""
     ident = recording_identity(recording)
     st = recording.stat()
     return {"version": INDEX_VERSION, "identity": ident.to_dict(), "size": st.st_size,
@@ -284,7 +284,7 @@ def save_index(idx: RecordingIndex, key: dict[str, Any], recording: Path) -> Pat
 
 
 def load_index(recording: Path, key: dict[str, Any]) -> RecordingIndex | None:
-    """The stored index of ``recording`` if one matches ``key``, else None (rebuild it)."""
+    """Return the stored index of ``recording`` if one matches ``key``, else None."""
     for folder in (index_folder(recording), fallback_folder(recording)):
         try:
             meta = json.loads((folder / "index.json").read_text())

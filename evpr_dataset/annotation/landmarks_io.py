@@ -136,7 +136,7 @@ _META_KEYS = frozenset({"traverse", "annotator", "stationary"})
 
 
 def meta_of(lf: LandmarkFile) -> dict[str, Any]:
-    """The file's header fields the page edits: traverse, annotator, stationary periods.
+    """Return the header fields of ``lf`` the page edits: traverse, annotator, stops.
 
     ``stationary`` is None when the file lists none (they are then detected), else rows
     ``{start_us, end_us, note}``.

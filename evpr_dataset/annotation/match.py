@@ -40,7 +40,7 @@ def _pairs(bench: Workbench) -> list[tuple[str, int, int]]:
 
 
 def predict(bench: Workbench, query_t_us: int) -> dict[str, Any]:
-    """The predicted reference time at ``query_t_us`` beyond (or without) the paired stretch.
+    """Return the predicted reference time at ``query_t_us`` beyond the paired stretch.
 
     ``{"predicted_t_us", "uncertainty_us", "method", "anchor_id"}``; ``predicted_t_us``
     is None when nothing is paired and there is no GPS (:mod:`.predict`).

@@ -5,8 +5,9 @@ Between two paired landmarks the workbench uses the ground-truth map itself
 front to back, it predicts instead, with an uncertainty the page shows around the mark:
 
 * **pairs and stops**: the drive is extrapolated from the nearest paired landmark in
-  *moving* time (clock time less the stops, :class:`~evpr_dataset.groundtruth.interpolate.MovingClock`,
-  from the stationary periods of both recordings), at the reference/query speed ratio of
+  *moving* time (clock time less the stops:
+  :class:`~evpr_dataset.groundtruth.interpolate.MovingClock`, from the stationary periods
+  of both recordings), at the reference/query speed ratio of
   the pairs so far (1 with one pair).  The uncertainty grows with the distance from that
   pair, by how much the ratio varies between the pairs (at least 5 %, 15 % with one pair).
 * **GPS**, when both recordings hold fixes: the reference time of the fix nearest to the

@@ -1,10 +1,10 @@
 """One traverse as the workbench shows it: frame times, an event-rate timeline, images.
 
 A :class:`Traverse` opens a recording once, takes its index (frame times, events per
-timeline bin, thumbnails, detected stops: :mod:`evpr_dataset.annotation.index`, built on
-the first start and stored beside the recording) and then renders the image at any time: the APS frame
-shown at that time, or, for recordings without frames, a polarity image of the events
-around it.  Images are PNG bytes, ready to send to the browser.
+timeline bin, thumbnails, detected stops: :mod:`evpr_dataset.annotation.index`, built
+on the first start and stored beside the recording) and then renders the image at any
+time: the APS frame shown at that time, or, for recordings without frames, a polarity
+image of the events around it.  Images are PNG bytes, ready to send to the browser.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from evpr_dataset.annotation.index import (
     save_index,
 )
 from evpr_dataset.errors import AnnotationError, RecordingError
-from evpr_dataset.groundtruth import StationaryPeriod
 from evpr_dataset.events import EventArray, SensorSize
+from evpr_dataset.groundtruth import StationaryPeriod
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.samples import Frame
 
@@ -239,7 +239,7 @@ class Traverse:
     # --- indexing -------------------------------------------------------------------
 
     def _load_index(self, progress: bool | None, use_index: bool) -> RecordingIndex:
-        """The stored index when it matches the recording, else one built now (and stored)."""
+        """Return the stored index if it matches the recording, else build (and store) one."""
         key = recording_key(self.path)
         if use_index:
             found = load_index(self.path, key)
@@ -262,7 +262,7 @@ class Traverse:
         return encode_png(self.index.thumbnail(i))
 
     def detected_stationary(self) -> tuple[tuple[StationaryPeriod, ...], str]:
-        """Stationary periods detected in the recording, and why none could be ('' if they could)."""
+        """Return the stops detected in the recording, and why none could be ('' if they could)."""
         return self.index.stationary, self.index.stationary_note
 
     def gps_fixes(self) -> npt.NDArray[np.float64]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -71,16 +72,14 @@ def test_an_unwritable_folder_stores_the_index_in_the_user_cache(
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     # A file where the index folder's parent would need a temporary folder: the beside
     # location fails, as in a read-only folder (chmod does not stop root).
-    import evpr_dataset.annotation.index as index_mod
-
-    real = index_mod.tempfile.mkdtemp
+    real = tempfile.mkdtemp
 
     def refuse_beside(prefix: str = "", dir: str | os.PathLike[str] | None = None) -> str:
         if dir is not None and Path(dir) == pair.query.parent:
             raise PermissionError("read-only")
-        return real(prefix=prefix, dir=dir)
+        return str(real(prefix=prefix, dir=dir))
 
-    monkeypatch.setattr(index_mod.tempfile, "mkdtemp", refuse_beside)
+    monkeypatch.setattr(tempfile, "mkdtemp", refuse_beside)
     with Traverse(pair.query, role="query") as t:
         assert t.index.built
         assert str(t.index.folder).startswith(str(tmp_path / "cache"))

@@ -26,7 +26,6 @@ from evpr_dataset.annotation import AnnotationServer, Traverse, Workbench
 from evpr_dataset.groundtruth import check_files, read_landmarks
 from tests.annotation.conftest import HANG_GUARD_MS
 from tests.annotation.scenes import write_traverse
-from tests.conftest import T0_US
 
 Q_SPEED, R_SPEED = 60.0, 45.0
 R_STOP = (3.0, 5.0)
@@ -91,8 +90,9 @@ def test_five_landmarks_marked_by_keyboard_in_two_drives(
 
     ids = [bot.ids[name] for name, _q, _r in order]
     assert ids == [f"L{i + 1:03d}" for i in range(len(order))]  # numbered as marked
-    want_q = {lid: bot.side["query"].target(qt) for lid, (_n, qt, _r) in zip(ids, order, strict=True)}
-    want_r = {lid: bot.side["reference"].target(rt) for lid, (_n, _q, rt) in zip(ids, order, strict=True)}
+    pairs = list(zip(ids, order, strict=True))
+    want_q = {lid: bot.side["query"].target(qt) for lid, (_n, qt, _r) in pairs}
+    want_r = {lid: bot.side["reference"].target(rt) for lid, (_n, _q, rt) in pairs}
     got_q = {lm.id: lm.t_us for lm in read_landmarks(bench.landmarks_path("query")).landmarks}
     got_r = {lm.id: lm.t_us for lm in read_landmarks(bench.landmarks_path("reference")).landmarks}
     assert got_q == want_q
@@ -113,6 +113,8 @@ def test_past_the_last_pair_g_goes_to_the_prediction_and_says_so(
     q0, r0 = int(q.frame_times[20]), int(r.frame_times[26])
     bench.update(0, {"query": [{"id": "A", "t_us": q0}], "reference": [{"id": "A", "t_us": r0}]})
     page = open_page(browser, url)
+    page.keyboard.press("]")  # to A
+    expect(page.locator("#viewer-query")).to_have_attribute("data-t-us", str(q0))
     for _ in range(3):
         page.keyboard.press("Shift+ArrowRight")  # 30 frames past A in the query
     text = page.locator("#preview-text")

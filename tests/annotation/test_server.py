@@ -226,7 +226,7 @@ def test_thumbnails_are_listed_and_served(running: Running) -> None:
     status, _h, data = call(running, "GET", "/api/thumbs?traverse=query")
     times = json.loads(data)["t_us"]
     assert status == 200 and len(times) == 4 and times[0] == T0_US
-    status, headers, png = call(running, "GET", "/api/thumb?traverse=query&i=1")
+    status, _headers, png = call(running, "GET", "/api/thumb?traverse=query&i=1")
     assert status == 200 and png.startswith(b"\x89PNG")
     assert call(running, "GET", "/api/thumb?traverse=query&i=99")[0] == 400
     assert call(running, "GET", "/api/thumb?traverse=query&i=1", token=False)[0] == 403

@@ -24,8 +24,10 @@ def _describe(traverse: Traverse, path: Path, existed: bool) -> str:
     span = (d["end_us"] - d["start_us"]) / 1e6
     shows = f"{d['frames']:,} frames" if d["has_frames"] else "no frames: event images"
     state = "loaded" if existed else "new, written on the first mark"
+    index = "built now, stored" if traverse.index.built else "loaded from"
     return (f"{traverse.role:9s} {d['name']}: {span:.1f} s, {shows}, {d['events']:,} events\n"
-            f"{'':9s} landmarks {path} ({state})")
+            f"{'':9s} landmarks {path} ({state})\n"
+            f"{'':9s} index {index} {traverse.index.folder}")
 
 
 @click.command("annotate")

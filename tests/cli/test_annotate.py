@@ -117,3 +117,16 @@ def test_usage_errors(pair: tuple[Path, Path], tmp_path: Path) -> None:
                                "--query-landmarks", str(tmp_path / "a.csv"),
                                "--reference-landmarks", str(tmp_path / "a.csv")])
     assert same.exit_code == 1 and "a landmark file each" in same.output
+
+
+def test_the_index_is_built_on_the_first_start_and_loaded_on_the_second(
+        pair: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(AnnotationServer, "serve_forever", lambda self: None)
+    args = ["annotate", "--query", str(pair[0]), "--reference", str(pair[1])]
+    first = CliRunner().invoke(cli, args)
+    assert first.exit_code == 0, first.output
+    folder = pair[0].with_name(pair[0].name + ".annotate")
+    assert f"index built now, stored {folder}" in first.output
+    second = CliRunner().invoke(cli, args)
+    assert second.exit_code == 0, second.output
+    assert f"index loaded from {folder}" in second.output

@@ -8,7 +8,7 @@
    records them (:func:`evpr_dataset.demo.pipeline.record_traverse`).  Simulating is slow
    (some 1.5 simulated seconds per second on a quiet core), so the recordings are built
    once into ``--cache`` and reused; how long that took is printed, and kept in
-   ``CACHE/build.json``.
+   ``CACHE/NAME.json``.
 2. **Start-up.** ``evpr-dataset annotate`` on the pair, twice: the first run builds the
    index of each recording (frame times, event-rate timeline, thumbnails) beside it, the
    second loads it.  The time to a usable page (both images shown) is measured in
@@ -47,31 +47,61 @@ def drive_specs(minutes: float) -> tuple[TraverseSpec, TraverseSpec]:
             TraverseSpec("query", "sunset", "sunset", 12, route_m, ROUTE_SEED))
 
 
-def build_drives(cache: Path, minutes: float) -> dict[str, Any]:
-    """Record the two drives into ``cache`` unless they are there already; what it took."""
+def _recorded(path: Path) -> dict[str, Any] | None:
+    """What a finished recording of the cache holds (None when absent or unfinished)."""
+    from evpr_dataset.demo.truth import simulated_traverse
+    from evpr_dataset.recording import RecordingReader
+
+    if not path.is_file():
+        return None
+    try:
+        traverse, origin = simulated_traverse(path)
+        with RecordingReader(path) as reader:
+            s = reader.summary()
+    except Exception:
+        return None
+    if s.end_us is None or s.end_us - origin < traverse.duration_us - 500_000:
+        return None
+    return {"file": path.name, "duration_s": round((s.end_us - origin) / 1e6, 1),
+            "frames": s.frames, "events": s.events, "origin_us": origin,
+            "size_mib": round(path.stat().st_size / 2**20, 1)}
+
+
+def build_drives(cache: Path, minutes: float, only: str | None = None) -> dict[str, Any]:
+    """Record the drives into ``cache`` unless they are there already; what it took.
+
+    Each drive is recorded under a temporary name and renamed when whole, with its figures
+    in ``NAME.json``; ``only`` records one role (run two processes to build both at once).
+    """
     cache.mkdir(parents=True, exist_ok=True)
-    done = cache / "build.json"
     specs = drive_specs(minutes)
-    if done.is_file():
-        info: dict[str, Any] = json.loads(done.read_text())
-        if info.get("minutes") == minutes and all(
-                (cache / f"{s.name}.mcap").is_file() for s in specs):
-            info["reused"] = True
-            return info
-    info = {"minutes": minutes, "route_m": specs[0].route_m, "drives": {}}
+    info: dict[str, Any] = {"minutes": minutes, "route_m": specs[0].route_m, "drives": {}}
     for spec in specs:
+        if only is not None and spec.role != only:
+            continue
         path = cache / f"{spec.name}.mcap"
+        note = cache / f"{spec.name}.json"
+        kept = json.loads(note.read_text()) if note.is_file() else None
+        if kept is not None and kept.get("minutes") == minutes and path.is_file():
+            info["drives"][spec.role] = kept | {"reused": True}
+            continue
+        found = _recorded(path)
+        if found is not None:  # recorded, figures lost: the build time is unknown
+            info["drives"][spec.role] = found | {"wall_s": None, "reused": True}
+            continue
+        part = cache / f"{spec.name}.building.mcap"
         t0 = time.monotonic()
-        rec = record_traverse(spec, path, overwrite=True, progress=False)
-        info["drives"][spec.role] = {
-            "file": path.name, "wall_s": round(time.monotonic() - t0, 1),
+        rec = record_traverse(spec, part, overwrite=True, progress=False)
+        part.rename(path)
+        drive = {
+            "minutes": minutes, "file": path.name, "wall_s": round(time.monotonic() - t0, 1),
             "duration_s": rec.capture.get("duration_s"), "frames": rec.capture.get("frames"),
             "events": rec.capture.get("events"), "origin_us": rec.origin_us,
             "size_mib": round(path.stat().st_size / 2**20, 1),
         }
-        print(f"built {path} in {info['drives'][spec.role]['wall_s']} s", flush=True)
-    info["reused"] = False
-    done.write_text(json.dumps(info, indent=2))
+        note.write_text(json.dumps(drive, indent=2))
+        info["drives"][spec.role] = drive | {"reused": False}
+        print(f"built {path} in {drive['wall_s']} s", flush=True)
     return info
 
 
@@ -82,12 +112,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=20.0)
     ap.add_argument("--landmarks", type=int, default=50)
     ap.add_argument("--build-only", action="store_true")
+    ap.add_argument("--only", choices=("query", "reference"), default=None,
+                    help="build only this drive (two processes build both at once)")
     ap.add_argument("--play", type=int, default=0, metavar="N",
                     help="mark the query by playing it, N speed-ups above 1x (e.g. 2: 4x)")
     ap.add_argument("--fresh-index", action="store_true",
                     help="delete the stored indexes first, so the first run builds them")
     args = ap.parse_args(argv)
-    build = build_drives(args.cache, args.minutes)
+    build = build_drives(args.cache, args.minutes, args.only)
     print(f"drives: {json.dumps(build)}", flush=True)
     result: dict[str, Any] = {"build": build}
     if not args.build_only:

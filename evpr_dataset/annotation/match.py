@@ -72,8 +72,12 @@ def preview(bench: Workbench, query_t_us: int) -> dict[str, Any]:
     if out["reference_t_us"] is None:
         out |= predict(bench, query_t_us)
     else:
-        out |= {"predicted_t_us": out["reference_t_us"], "uncertainty_us": 0,
-                "method": "interpolated", "anchor_id": None}
+        # Between two pairs the error grows with the distance from the nearer one, as it
+        # does beyond them: the same estimate, from the speed ratios' spread.
+        near = predict(bench, query_t_us)
+        out |= {"predicted_t_us": out["reference_t_us"],
+                "uncertainty_us": near["uncertainty_us"] or 0,
+                "method": "interpolated", "anchor_id": near["anchor_id"]}
     return out
 
 

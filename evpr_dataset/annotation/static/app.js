@@ -602,7 +602,8 @@
     const strong = document.createElement("strong");
     if (has(m.reference_t_us)) {
       strong.textContent = `query ${fmt("query", m.query_t_us)} → reference ${fmt("reference", m.reference_t_us)}`;
-      text.append(strong, ` between ${m.from_id} and ${m.to_id}; G moves the reference there.`);
+      const pm = m.uncertainty_us ? ` (± ${(m.uncertainty_us / 1e6).toFixed(1)} s)` : "";
+      text.append(strong, `${pm} between ${m.from_id} and ${m.to_id}; G moves the reference there.`);
       wantImage("preview", "reference", m.reference_t_us);
       return;
     }

@@ -123,8 +123,7 @@ def test_past_the_last_pair_g_goes_to_the_prediction_and_says_so(
     page.keyboard.press("g")
     expect(page.locator("body")).to_have_attribute("data-active", "reference")
     predicted = int(page.locator("#preview-text").get_attribute("data-predicted") or 0)
-    frames = r.frame_times
-    shown = int(frames[max(int(np.searchsorted(frames, predicted, side="right")) - 1, 0)])
+    shown = side(r).target(predicted)  # G goes to the frame nearest the prediction
     expect(page.locator("#viewer-reference")).to_have_attribute("data-t-us", str(shown))
     # One pair: the same speed is assumed, 1.5 s on from A.
     assert abs(predicted - (r0 + 1_500_000)) <= 50_000

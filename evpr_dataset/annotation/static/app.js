@@ -88,6 +88,14 @@
     return lo - 1;
   }
 
+  // The frame nearest t (t itself without frames): where G puts a predicted time.
+  function nearestFrame(role, t) {
+    if (!usesFrames(role)) return t;
+    const fr = st.frames[role];
+    const i = Math.max(frameIndexAt(role, t), 0);
+    return i + 1 < fr.length && fr[i + 1] - t < t - fr[i] ? fr[i + 1] : fr[i];
+  }
+
   const usesFrames = (role) =>
     st.frames[role].length > 0 && st.source[role] !== "events";
 
@@ -312,9 +320,7 @@
       banner("info", "No prediction yet: find this landmark in the reference by hand; once " +
         "it is marked in both, G finds the next ones (mark the first and the last landmark first).");
     } else {
-      let target = t;
-      if (usesFrames("reference")) target = st.frames.reference[Math.max(frameIndexAt("reference", t), 0)];
-      moveTo("reference", target);
+      moveTo("reference", nearestFrame("reference", t));
     }
     remember();
     document.body.dataset.went = String(Number(document.body.dataset.went || 0) + 1);

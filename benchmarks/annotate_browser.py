@@ -306,8 +306,13 @@ def _truth(specs: Sequence[Any], build: dict[str, Any], n: int) -> list[tuple[st
             for i in pick]
 
 
-def _start_page(pw: Any, cmd: list[str], profile: str) -> tuple[Any, Any, Any, float, list[str]]:
-    """Start ``evpr-dataset annotate``; open its page; time until both images are shown."""
+def _start_page(pw: Any, cmd: list[str], profile: str
+                ) -> tuple[Any, Any, Any, dict[str, float], list[str]]:
+    """Start ``evpr-dataset annotate``; open its page; time until both images are shown.
+
+    Times: ``server_s`` to the printed URL, ``browser_s`` to start Chromium (an annotator
+    has one open already), ``page_s`` from opening the URL to both images shown, ``s`` all.
+    """
     import subprocess
 
     t0 = time.monotonic()
@@ -322,16 +327,21 @@ def _start_page(pw: Any, cmd: list[str], profile: str) -> tuple[Any, Any, Any, f
             break
     if url is None:
         raise RuntimeError("annotate did not start:\n" + "\n".join(lines[-20:]))
+    t_server = time.monotonic()
     ctx = pw.chromium.launch_persistent_context(
         profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
         viewport={"width": 1600, "height": 1000})
     page = ctx.new_page()
+    t_browser = time.monotonic()
     page.goto(url)
     page.wait_for_selector("body[data-ready='1']", timeout=600_000)
     page.wait_for_function(
         "['query', 'reference'].every((r) => document.querySelector(`#viewer-${r} .frame img`)"
         ".dataset.tUs)", timeout=600_000)
-    return proc, ctx, page, time.monotonic() - t0, lines
+    end = time.monotonic()
+    took = {"s": end - t0, "server_s": t_server - t0, "browser_s": t_browser - t_server,
+            "page_s": end - t_browser}
+    return proc, ctx, page, {k: round(v, 2) for k, v in took.items()}, lines
 
 
 def _stop(proc: Any, ctx: Any) -> None:
@@ -368,9 +378,11 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
         for run in ("first", "second"):
             profile = tempfile.mkdtemp(prefix="evpr-bench-")
             proc, ctx, page, took, lines = _start_page(pw, cmd, profile)
-            out["startup_s"].append({"run": run, "s": round(took, 2),
+            out["startup_s"].append({"run": run, **took,
                                      "built_index": any("once" in ln for ln in lines)})
-            print(f"start-up ({run} run): {took:.1f} s to a usable page", flush=True)
+            print(f"start-up ({run} run): {took['s']:.1f} s to a usable page (server "
+                  f"{took['server_s']:.1f} s, Chromium {took['browser_s']:.1f} s, page "
+                  f"{took['page_s']:.1f} s)", flush=True)
             if run == "first":
                 _stop(proc, ctx)
         truth = _truth(specs, build, n)

@@ -1230,12 +1230,14 @@
   async function start() {
     try {
       st.setup = await getJson("/api/setup");
-      for (const role of ROLES) {
-        const [frames, timeline, thumbs] = await Promise.all([
-          getJson(`/api/frames?traverse=${role}`),
-          getJson(`/api/timeline?traverse=${role}`),
-          getJson(`/api/thumbs?traverse=${role}`),
-        ]);
+      // Everything at once: on a long drive each answer is a moment, but they add up.
+      const all = await Promise.all(ROLES.flatMap((role) => [
+        getJson(`/api/frames?traverse=${role}`),
+        getJson(`/api/timeline?traverse=${role}`),
+        getJson(`/api/thumbs?traverse=${role}`),
+      ]).concat([getJson("/api/landmarks")]));
+      for (const [k, role] of ROLES.entries()) {
+        const [frames, timeline, thumbs] = all.slice(3 * k, 3 * k + 3);
         st.frames[role] = frames.t_us;
         st.timeline[role] = timeline;
         st.thumbs[role] = thumbs.t_us;
@@ -1244,7 +1246,7 @@
       }
       $("#files").textContent =
         `landmarks → ${st.setup.query_file} · ${st.setup.reference_file}`;
-      st.saved = await getJson("/api/landmarks");
+      st.saved = all[all.length - 1];
       restoreHistory();
     } catch (err) {
       setStatus("error", "cannot start");

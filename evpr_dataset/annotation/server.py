@@ -42,6 +42,7 @@ MAX_BODY_BYTES = 4 << 20
 _STATIC = {
     "app.js": "text/javascript; charset=utf-8",
     "pairing.js": "text/javascript; charset=utf-8",
+    "timeline.js": "text/javascript; charset=utf-8",
     "app.css": "text/css; charset=utf-8",
 }
 _SECURITY_HEADERS = {
@@ -203,6 +204,8 @@ class _Handler(BaseHTTPRequestHandler):
                 "reference": bench.traverse("reference").describe(),
                 "query_file": str(bench.landmarks_path("query").name),
                 "reference_file": str(bench.landmarks_path("reference").name),
+                "query_folder": str(bench.landmarks_path("query").resolve().parent),
+                "reference_folder": str(bench.landmarks_path("reference").resolve().parent),
                 "step_us": self.server.options.step_us,
             })
         elif path == "/api/landmarks":
@@ -219,6 +222,8 @@ class _Handler(BaseHTTPRequestHandler):
                 "rates_hz": tl.rates_hz(),
                 "stationary": match_mod.stationary_periods(bench, role),
                 "stationary_note": bench.detection_note(role),
+                "detected": [{"start_us": p.start_us, "end_us": p.end_us, "source": p.source,
+                              "note": p.note} for p in bench.detected_stationary(role)],
             })
         elif path == "/api/image":
             traverse = bench.traverse(_role(q))
@@ -231,6 +236,12 @@ class _Handler(BaseHTTPRequestHandler):
                 "X-Evpr-Events": str(img.events),
                 "X-Evpr-Frame-Index": str(img.frame_index),
             })
+        elif path == "/api/thumbs":
+            self._json(HTTPStatus.OK, bench.traverse(_role(q)).thumbnails())
+        elif path == "/api/thumb":
+            png = bench.traverse(_role(q)).thumbnail_png(_int(q, "i"))
+            # Thumbnails of one index never change: the browser may keep them.
+            self._send(HTTPStatus.OK, png, "image/png", {"Cache-Control": "private, max-age=3600"})
         elif path == "/api/match":
             self._json(HTTPStatus.OK, match_mod.preview(bench, _int(q, "t_us")))
         else:
@@ -261,7 +272,11 @@ class _Handler(BaseHTTPRequestHandler):
         if isinstance(base, bool) or not isinstance(base, int):
             raise _HttpError(HTTPStatus.BAD_REQUEST,
                              f"base_revision must be an integer, got {base!r}")
-        snapshot = self.server.bench.update(base, {r: body.get(r) for r in ROLES if r in body})
+        meta = body.get("meta")
+        if meta is not None and not isinstance(meta, dict):
+            raise _HttpError(HTTPStatus.BAD_REQUEST, "meta must be a JSON object")
+        snapshot = self.server.bench.update(base, {r: body.get(r) for r in ROLES if r in body},
+                                            meta)
         self._json(HTTPStatus.OK, snapshot)
 
 

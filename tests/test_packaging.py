@@ -25,6 +25,9 @@ ALLOWED: dict[str, set[str]] = {
     "groundtruth": {"recording"},
     "vpr": {"recording", "groundtruth"},
     "annotation": {"recording", "groundtruth", "vpr"},
+    # Published datasets: fetched, imported, cleaned, given ground truth and evaluated;
+    # the miniature copy for the tests is simulated.  Nothing below imports it.
+    "datasets": {"recording", "importers", "cleaning", "groundtruth", "vpr", "sim"},
 }
 # Which driver modules the mock may use (DESIGN §2: mock → davis constants and encoder):
 # the word formats and the encoder it streams with, the driver errors it raises, and what

@@ -28,9 +28,14 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any
+
+# Run as `python benchmarks/annotate.py` from a checkout: the browser half is imported
+# as `benchmarks.annotate_browser`.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from evpr_dataset.demo.pipeline import TraverseSpec, record_traverse
 

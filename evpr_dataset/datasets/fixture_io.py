@@ -15,11 +15,11 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.events import EventArray
+from evpr_dataset.groundtruth.nmea import KNOT_MPS
+from evpr_dataset.importers.bag_messages import ROS1_EVENT
 
 _EVENT_MSG = "uint16 x\nuint16 y\ntime ts\nbool polarity\n"
 _EVENT_ARRAY_MSG = "std_msgs/Header header\nuint32 height\nuint32 width\ndvs_msgs/Event[] events\n"
-_ROS1_EVENT = np.dtype([("x", "<u2"), ("y", "<u2"), ("sec", "<u4"), ("nsec", "<u4"),
-                        ("p", "u1")])
 
 
 # -- NMEA -------------------------------------------------------------------------------------
@@ -44,20 +44,20 @@ def nmea_lines(utc_s: int, lat: float | None, lon: float | None, speed_mps: floa
     """Return the lines a dash camera logs in one second (RMC, GGA, maybe GSV/VTG/GSA)."""
     when = _dt.datetime.fromtimestamp(utc_s, _dt.UTC)
     hms, dmy = when.strftime("%H%M%S") + ".000", when.strftime("%d%m%y")
+    knots = speed_mps / KNOT_MPS
     if lat is None or lon is None:
         rmc = f"GPRMC,{hms},V,,,,,,,{dmy},,,N"
         gga = f"GPGGA,{hms},,,,,0,00,99.9,,M,,M,,"
     else:
         la, ns = _dm(lat, 2, "NS")
         lo, ew = _dm(lon, 3, "EW")
-        knots = speed_mps / (1852.0 / 3600.0)
         rmc = f"GPRMC,{hms},A,{la},{ns},{lo},{ew},{knots:.2f},0.00,{dmy},,,A"
         gga = f"GPGGA,{hms},{la},{ns},{lo},{ew},1,09,0.9,25.0,M,39.5,M,,"
     out = [nmea_sentence(rmc), nmea_sentence(gga)]
     if extra:
         out += [nmea_sentence("GPGSA,A,3,02,05,06,12,18,21,24,,,,,,1.6,0.9,1.3"),
                 nmea_sentence("GPGSV,2,1,08,02,15,123,40,05,45,347,45,06,58,198,38,12,39,002,45"),
-                nmea_sentence(f"GPVTG,0.00,T,,M,{speed_mps / 0.514444:.2f},N,"
+                nmea_sentence(f"GPVTG,0.00,T,,M,{knots:.2f},N,"
                               f"{speed_mps * 3.6:.2f},K,A")]
     return out
 
@@ -91,7 +91,7 @@ def event_array_bytes(store: Any, events: EventArray, seq: int,
     msg = store.types["dvs_msgs/msg/EventArray"](
         header=_header(store, t0, seq), height=height, width=width, events=[])
     head = bytes(store.serialize_ros1(msg, "dvs_msgs/msg/EventArray"))[:-4]
-    rec = np.empty(events.size, dtype=_ROS1_EVENT)
+    rec = np.empty(events.size, dtype=ROS1_EVENT)  # what the importer reads back
     t = events["t"].astype(np.int64)
     rec["x"], rec["y"], rec["p"] = events["x"], events["y"], events["p"]
     rec["sec"], rec["nsec"] = t // 1_000_000, (t % 1_000_000) * 1000

@@ -47,7 +47,6 @@ import datetime as _dt
 import math
 import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -57,6 +56,7 @@ import pynmea2
 from evpr_dataset.errors import AnnotationError
 from evpr_dataset.groundtruth.geo import haversine_m
 from evpr_dataset.groundtruth.identity import RecordingIdentity
+from evpr_dataset.groundtruth.nmea import read_nmea_text
 from evpr_dataset.groundtruth.table import GroundTruth
 
 RULES = "fischer2020"
@@ -171,13 +171,7 @@ def read_fischer_gps(path: str | os.PathLike[str]) -> FischerFixes:
 
     Raises :class:`AnnotationError` naming the file when it cannot be read or gives no fix.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise AnnotationError(f"NMEA log {p} does not exist or is not a file")
-    try:
-        text = p.read_text(encoding="ascii", errors="replace")
-    except OSError as exc:
-        raise AnnotationError(f"cannot read {p}: {exc.strerror or exc}") from exc
+    p, text = read_nmea_text(path)
     fixes = parse_fischer_gps(text, source=str(p))
     if len(fixes) == 0:
         raise AnnotationError(

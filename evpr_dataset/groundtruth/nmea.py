@@ -318,6 +318,20 @@ def parse_nmea(
     return parser.result(offset_s, first_fix_us, source)
 
 
+def read_nmea_text(path: str | os.PathLike[str]) -> tuple[Path, str]:
+    """Return an NMEA log's path and text (bytes that are not ASCII replaced).
+
+    Raises :class:`AnnotationError` naming the file when it is missing or unreadable.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise AnnotationError(f"NMEA log {p} does not exist or is not a file")
+    try:
+        return p, p.read_text(encoding="ascii", errors="replace")
+    except OSError as exc:
+        raise AnnotationError(f"cannot read {p}: {exc.strerror or exc}") from exc
+
+
 def read_nmea(
     path: str | os.PathLike[str], *, offset_s: float = 0.0, first_fix_us: int | None = None,
     date: _dt.date | None = None,
@@ -328,13 +342,7 @@ def read_nmea(
         AnnotationError: unreadable file, or a log without any valid fix.
 
     """
-    p = Path(path)
-    if not p.is_file():
-        raise AnnotationError(f"NMEA log {p} does not exist or is not a file")
-    try:
-        text = p.read_text(encoding="ascii", errors="replace")
-    except OSError as exc:
-        raise AnnotationError(f"cannot read {p}: {exc.strerror or exc}") from exc
+    p, text = read_nmea_text(path)
     track, report = parse_nmea(text, offset_s=offset_s, first_fix_us=first_fix_us, date=date,
                                source=str(p))
     if len(track) == 0:

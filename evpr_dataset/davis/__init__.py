@@ -29,7 +29,13 @@ from evpr_dataset.davis.biases import (
     available_presets,
     load_preset,
 )
-from evpr_dataset.davis.capture import CaptureResult, CaptureStatus, RecordingSink, capture
+from evpr_dataset.davis.capture import (
+    CaptureObserver,
+    CaptureResult,
+    CaptureStatus,
+    RecordingSink,
+    capture,
+)
 from evpr_dataset.davis.config import ClockAnchor, DeviceConfig, DeviceInfo
 from evpr_dataset.davis.decoder import Decoder, DecoderStats
 from evpr_dataset.davis.device import Davis346, DeviceBatch
@@ -55,7 +61,8 @@ from evpr_dataset.davis.urls import open_device, parse_device_url, register_url_
 from evpr_dataset.davis.words import StreamLayout
 
 __all__ = [
-    "DAVIS346_BIASES", "BiasError", "BiasSet", "CameraError", "CameraInfo", "CaptureResult",
+    "DAVIS346_BIASES", "BiasError", "BiasSet", "CameraError", "CameraInfo", "CaptureObserver",
+    "CaptureResult",
     "CaptureStatus", "ClockAnchor", "CoarseFineBias", "Davis346", "Decoder", "DecoderStats",
     "DeviceBatch", "DeviceBusyError", "DeviceConfig", "DeviceConfigError",
     "DeviceDisconnectedError", "DeviceInfo", "DeviceNotFoundError", "DevicePermissionError",

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -62,6 +62,32 @@ class RecordingSink(Protocol):
 
     def set_metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """Store a named metadata record."""
+        ...
+
+
+class CaptureObserver(Protocol):
+    """Something that rides along a capture: a GPS logger, a live view, auto-exposure.
+
+    :func:`capture` calls every observer from its own thread, in this order: ``on_batch``
+    after each batch is written (with exactly what was written, after the duration
+    limit), ``poll`` once per loop turn (also when no batch came, at least every 0.5 s)
+    so an observer can write data of its own into the sink from the capture thread (the
+    sink is not thread-safe), and ``finish`` once at the end, before the last metadata.
+    Observers must return quickly and must not raise: a slow or broken observer would
+    slow or end the recording, so each one absorbs its own errors and counts them.
+    """
+
+    def on_batch(self, device: Davis346, events: EventArray, frames: tuple[Frame, ...],
+                 imu: npt.NDArray[np.void]) -> None:
+        """See what was just written (events in time order)."""
+        ...
+
+    def poll(self, sink: RecordingSink) -> None:
+        """Write side data (e.g. GPS sentences received since the last call)."""
+        ...
+
+    def finish(self, sink: RecordingSink) -> None:
+        """Write what is left and any metadata of the observer's own."""
         ...
 
 
@@ -133,6 +159,7 @@ def capture(
     monotonic: Callable[[], float] = time.monotonic,
     extra_metadata: Mapping[str, Any] | None = None,
     stop_requested: Callable[[], bool] | None = None,
+    observers: Sequence[CaptureObserver] = (),
 ) -> CaptureResult:
     """Start ``device`` (if needed) and record it into ``sink`` until a stop condition.
 
@@ -140,7 +167,8 @@ def capture(
     not written), on Ctrl-C (``KeyboardInterrupt``), or when the camera disconnects or
     its stream ends, or when ``stop_requested()`` turns true (a signal handler's flag:
     safer than an exception arriving in the middle of a write); the camera is stopped and
-    everything already received is written in every case.  Exceptions other than camera
+    everything already received is written in every case.  ``observers`` ride along (see
+    :class:`CaptureObserver`).  Exceptions other than camera
     errors propagate after the camera is stopped.  A ``duration_s`` that is not a positive
     number of seconds raises :class:`~evpr_dataset.davis.errors.DeviceConfigError`.
     """
@@ -151,7 +179,8 @@ def capture(
         device.start()
     return _Capture(device, sink, duration_s=duration_s, on_status=on_status,
                     status_interval_s=status_interval_s, monotonic=monotonic,
-                    extra_metadata=extra_metadata, stop_requested=stop_requested).run()
+                    extra_metadata=extra_metadata, stop_requested=stop_requested,
+                    observers=observers).run()
 
 
 class _Capture:
@@ -160,7 +189,8 @@ class _Capture:
     def __init__(self, device: Davis346, sink: RecordingSink, *, duration_s: float | None,
                  on_status: Callable[[CaptureStatus], None] | None, status_interval_s: float,
                  monotonic: Callable[[], float], extra_metadata: Mapping[str, Any] | None,
-                 stop_requested: Callable[[], bool] | None) -> None:
+                 stop_requested: Callable[[], bool] | None,
+                 observers: Sequence[CaptureObserver] = ()) -> None:
         if device.anchor is None:
             raise DeviceStateError("the camera streams without a clock anchor (its start() "
                                    "sets one); stop it and start it again")
@@ -171,6 +201,7 @@ class _Capture:
         self.monotonic = monotonic
         self.extra_metadata = extra_metadata
         self.stop_requested = stop_requested
+        self.observers = tuple(observers)
         self.t0 = device.anchor.host_time_us
         self.limit = None if duration_s is None else self.t0 + round(duration_s * 1e6)
         self.events = self.frames = self.imu = self.special = self.bytes = 0
@@ -202,6 +233,9 @@ class _Capture:
             end_us = self.limit
         if last is not None and end_us > self.second.start_us:
             self._flush_second(end_us, last)
+        for observer in self.observers:
+            observer.poll(self.sink)
+            observer.finish(self.sink)
         result = self._result(end_us)
         self.sink.set_metadata(DEVICE_METADATA, self._metadata())
         self.sink.set_metadata(CAPTURE_METADATA, result.to_dict())
@@ -218,6 +252,8 @@ class _Capture:
         """Write batches until the duration, a stop request, a camera error or the end."""
         while True:
             batch = self._read(timeout_s=0.5)
+            for observer in self.observers:
+                observer.poll(self.sink)
             if self.error is not None:
                 return
             if batch is not None and self._write(batch):
@@ -269,6 +305,8 @@ class _Capture:
             self.sink.write_imu(imu)
         if special.size:
             self.sink.write_special(special)
+        for observer in self.observers:
+            observer.on_batch(self.device, events, frames, imu)
         self.events += int(events.size)
         self.frames += len(frames)
         self.imu += int(imu.size)

@@ -130,3 +130,42 @@ def test_camera_side_drops_are_reported(tmp_path: Path) -> None:
         meta = r.metadata[DEVICE_METADATA]
         assert meta["device_statistics"]["dvs_dropped"] == result.device_dropped_events
         assert r.metadata[CAPTURE_METADATA]["device_dropped_events"] > 0
+
+
+class _Tally:
+    """An observer that counts what it sees and writes one metadata record at the end."""
+
+    def __init__(self) -> None:
+        self.events = self.frames = self.imu = self.polls = 0
+        self.last_t = -1
+        self.finished = 0
+
+    def on_batch(self, device: object, events: np.ndarray, frames: tuple[object, ...],
+                 imu: np.ndarray) -> None:
+        if events.size:
+            assert int(events["t"][0]) >= self.last_t  # batches arrive in time order
+            self.last_t = int(events["t"][-1])
+        self.events += int(events.size)
+        self.frames += len(frames)
+        self.imu += int(imu.size)
+
+    def poll(self, sink: RecordingWriter) -> None:
+        self.polls += 1
+
+    def finish(self, sink: RecordingWriter) -> None:
+        self.finished += 1
+        sink.set_metadata("test.tally", {"events": self.events})
+
+
+def test_observers_see_exactly_what_was_written(tmp_path: Path) -> None:
+    out = tmp_path / "run.mcap"
+    tally = _Tally()
+    with device() as cam:
+        cam.configure(DeviceConfig(biases=load_preset("ddd17")))
+        with RecordingWriter(out) as rec:
+            result = capture(cam, rec, duration_s=1.5, observers=[tally])
+    assert tally.finished == 1 and tally.polls > 0
+    assert (tally.events, tally.frames, tally.imu) == (
+        result.events, result.frames, result.imu_samples)
+    with RecordingReader(out) as r:
+        assert r.metadata["test.tally"] == {"events": result.events}

@@ -4,14 +4,23 @@ import math
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from evpr_dataset.davis import DeviceConfig, capture, load_preset
-from evpr_dataset.davis.capture import CAPTURE_METADATA, DEVICE_METADATA, CaptureStatus
+from evpr_dataset.davis.capture import (
+    CAPTURE_METADATA,
+    DEVICE_METADATA,
+    CaptureStatus,
+    RecordingSink,
+)
+from evpr_dataset.davis.device import Davis346
 from evpr_dataset.davis.errors import DeviceConfigError, DeviceStateError
 from evpr_dataset.errors import EvprError
+from evpr_dataset.events import EventArray
 from evpr_dataset.mock import Faults, MockCamera
 from evpr_dataset.recording import RecordingReader, RecordingWriter
+from evpr_dataset.samples import Frame
 from tests.davis.mockutil import camera, device, scene
 
 
@@ -140,8 +149,8 @@ class _Tally:
         self.last_t = -1
         self.finished = 0
 
-    def on_batch(self, device: object, events: np.ndarray, frames: tuple[object, ...],
-                 imu: np.ndarray) -> None:
+    def on_batch(self, device: Davis346, events: EventArray, frames: tuple[Frame, ...],
+                 imu: npt.NDArray[np.void]) -> None:
         if events.size:
             assert int(events["t"][0]) >= self.last_t  # batches arrive in time order
             self.last_t = int(events["t"][-1])
@@ -149,10 +158,10 @@ class _Tally:
         self.frames += len(frames)
         self.imu += int(imu.size)
 
-    def poll(self, sink: RecordingWriter) -> None:
+    def poll(self, sink: RecordingSink) -> None:
         self.polls += 1
 
-    def finish(self, sink: RecordingWriter) -> None:
+    def finish(self, sink: RecordingSink) -> None:
         self.finished += 1
         sink.set_metadata("test.tally", {"events": self.events})
 

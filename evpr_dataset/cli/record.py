@@ -14,6 +14,7 @@ from typing import Any
 import click
 
 import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
+from evpr_dataset.cli.camera_control import pixel_mask_from_file
 from evpr_dataset.cli.unfinished import recover_command
 from evpr_dataset.color_filter import COLOR_FILTER_CODES, set_color_filter
 from evpr_dataset.davis import (
@@ -23,6 +24,7 @@ from evpr_dataset.davis import (
     load_preset,
     open_device,
 )
+from evpr_dataset.davis.autoexposure import AutoExposure
 from evpr_dataset.davis.config import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
 from evpr_dataset.recording import RecordingWriter, recording_is_finished
@@ -168,6 +170,12 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
               callback=_frame_interval,
               help="APS frame interval: µs from one frame's start to the next (40000 = 25 "
                    "fps); frames come no faster than exposure and readout allow.")
+@click.option("--auto-exposure", is_flag=True,
+              help="Steer the APS exposure towards a mid-grey mean, a bounded step a frame "
+                   "(starting from --exposure-us); the changes go into the metadata.")
+@click.option("--mask-hot-pixels", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Silence the pixels of this hot_pixels.txt (as `clean` "
+                                 "writes it) in the camera's pixel filter (up to 8).")
 @click.option("--realtime/--no-realtime", default=True, show_default=True,
               help="mock:// only: stream in real time, or as fast as the file is written.")
 @click.option("--overwrite", is_flag=True, help="Replace OUT if it exists.")
@@ -177,6 +185,7 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
 @click.pass_context
 def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float | None,
            no_aps: bool, no_imu: bool, exposure_us: int, frame_interval_us: int,
+           auto_exposure: bool, mask_hot_pixels: Path | None,
            realtime: bool, overwrite: bool, progress: bool | None, as_json: bool) -> None:
     """Record a camera into OUT.mcap: events, frames, IMU, health, configuration.
 
@@ -189,8 +198,12 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     """
     if out.exists() and not overwrite:
         raise RecordingExistsError(out)  # bad input like any other: exit 1, one line
+    if auto_exposure and no_aps:
+        raise click.UsageError("--auto-exposure steers the APS frames; drop --no-aps")
+    mask = () if mask_hot_pixels is None else pixel_mask_from_file(mask_hot_pixels)
     config = DeviceConfig(biases=load_preset(biases), aps=not no_aps, imu=not no_imu,
-                          exposure_us=exposure_us, frame_interval_us=frame_interval_us)
+                          exposure_us=exposure_us, frame_interval_us=frame_interval_us,
+                          pixel_mask=mask)
     show = progress if progress is not None else sys.stderr.isatty()
     stops = _StopSignals(out, status_line=show)
     try:
@@ -205,7 +218,8 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
             try:
                 result = capture(cam, rec, duration_s=duration,
                                  on_status=_status_line(out) if show else None,
-                                 stop_requested=stops.requested)
+                                 stop_requested=stops.requested,
+                                 observers=[AutoExposure(cam)] if auto_exposure else [])
             except _InterruptedAgain:
                 raise  # quit at once: the file stays as it is
             except BaseException:

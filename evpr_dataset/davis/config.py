@@ -89,6 +89,14 @@ EXPOSURE_US_RANGE = (1, 4_194_303)
 """The APS exposures :class:`DeviceConfig` accepts, µs (the command line's range too)."""
 FRAME_INTERVAL_US_MAX = 8_388_607
 """The longest APS frame interval :class:`DeviceConfig` accepts, µs."""
+PIXEL_MASK_SLOTS = 8
+"""Pixels the camera's pixel filter can silence (DVS params 11..26)."""
+_DAVIS346_SIZE = (k.DAVIS346_ROWS, k.DAVIS346_COLUMNS)
+"""Output ``(width, height)``: the chip's 346 rows are x, its 260 columns y (invert XY)."""
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -96,6 +104,9 @@ class DeviceConfig:
     """How to set the camera up.  Defaults are libcaer's (reference §3), except where noted.
 
     Ranges are checked here, with a message naming the value, its unit and the range.
+    ``pixel_mask`` lists up to :data:`PIXEL_MASK_SLOTS` ``(x, y)`` pixels the camera's
+    pixel filter silences; ``dvs_roi`` is ``(x0, y0, x1, y1)``, inclusive: only events
+    inside pass the camera's ROI filter (None: the whole array).
     """
 
     biases: BiasSet = field(default_factory=BiasSet.defaults)
@@ -115,6 +126,8 @@ class DeviceConfig:
     refractory_filter: bool = False
     refractory_us: int = 250
     early_packet_delay_us: int = 1000
+    pixel_mask: tuple[tuple[int, int], ...] = ()
+    dvs_roi: tuple[int, int, int, int] | None = None
 
     def __post_init__(self) -> None:
         checks = (
@@ -132,12 +145,37 @@ class DeviceConfig:
             if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
                 raise DeviceConfigError(
                     f"{name} = {value!r} {unit} is out of range; use {lo}..{hi}")
+        self._check_dvs_filters()
         if not isinstance(self.biases, BiasSet):
             raise DeviceConfigError("DeviceConfig.biases must be a BiasSet (see load_preset)")
+
+    def _check_dvs_filters(self) -> None:
+        width, height = _DAVIS346_SIZE
+        mask = self.pixel_mask
+        if len(mask) > PIXEL_MASK_SLOTS:
+            raise DeviceConfigError(
+                f"pixel_mask lists {len(mask)} pixels; the camera's pixel filter holds "
+                f"{PIXEL_MASK_SLOTS}: mask the hottest {PIXEL_MASK_SLOTS} and remove the "
+                "rest afterwards (evpr-dataset clean)")
+        for pixel in mask:
+            if (len(pixel) != 2 or not all(_is_int(v) for v in pixel)
+                    or not (0 <= pixel[0] < width and 0 <= pixel[1] < height)):
+                raise DeviceConfigError(
+                    f"pixel_mask pixel {pixel!r} is not an (x, y) pixel of the {width}x"
+                    f"{height} sensor; use x 0..{width - 1}, y 0..{height - 1}")
+        roi = self.dvs_roi
+        if roi is not None and (
+                len(roi) != 4 or not all(_is_int(v) for v in roi)
+                or not (0 <= roi[0] <= roi[2] < width and 0 <= roi[1] <= roi[3] < height)):
+            raise DeviceConfigError(
+                f"dvs_roi = {roi!r} is not a box (x0, y0, x1, y1) of the {width}x{height} "
+                f"sensor; use 0 <= x0 <= x1 <= {width - 1} and 0 <= y0 <= y1 <= {height - 1}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-compatible form, biases as preset keys."""
         d = {f: getattr(self, f) for f in self.__dataclass_fields__ if f != "biases"}
+        d["pixel_mask"] = [list(p) for p in self.pixel_mask]
+        d["dvs_roi"] = None if self.dvs_roi is None else list(self.dvs_roi)
         d["biases"] = self.biases.to_mapping()
         d["bias_preset"] = self.biases.name
         d["bias_source"] = self.biases.source
@@ -176,10 +214,13 @@ def fpga_registers(info: DeviceInfo, config: DeviceConfig) -> list[tuple[int, in
         (M.DVS, k.Dvs.EXTERNAL_AER_CONTROL, 0),
     ]
     width, height = info.sensor_size
+    _check_filters_exist(info, config)
     if f.get("pixel_filter"):
-        for n in range(8):  # in user coordinates: a value equal to the size disables
-            out += [(M.DVS, k.Dvs.FILTER_PIXEL_0_ROW + 2 * n, height),
-                    (M.DVS, k.Dvs.FILTER_PIXEL_0_ROW + 2 * n + 1, width)]
+        mask = list(config.pixel_mask)
+        for n in range(PIXEL_MASK_SLOTS):  # user coordinates: a value equal to the size disables
+            x, y = mask[n] if n < len(mask) else (width, height)
+            out += [(M.DVS, k.Dvs.FILTER_PIXEL_0_ROW + 2 * n, y),
+                    (M.DVS, k.Dvs.FILTER_PIXEL_0_ROW + 2 * n + 1, x)]
     if f.get("background_activity_filter"):
         out += [
             (M.DVS, k.Dvs.FILTER_BACKGROUND_ACTIVITY, int(config.background_activity_filter)),
@@ -189,10 +230,11 @@ def fpga_registers(info: DeviceInfo, config: DeviceConfig) -> list[tuple[int, in
             (M.DVS, k.Dvs.FILTER_REFRACTORY_PERIOD_TIME, round(config.refractory_us / 250)),
         ]
     if f.get("roi_filter"):
-        out += [(M.DVS, k.Dvs.FILTER_ROI_START_COLUMN, 0),
-                (M.DVS, k.Dvs.FILTER_ROI_START_ROW, 0),
-                (M.DVS, k.Dvs.FILTER_ROI_END_COLUMN, width - 1),
-                (M.DVS, k.Dvs.FILTER_ROI_END_ROW, height - 1)]
+        x0, y0, x1, y1 = config.dvs_roi or (0, 0, width - 1, height - 1)
+        out += [(M.DVS, k.Dvs.FILTER_ROI_START_COLUMN, x0),
+                (M.DVS, k.Dvs.FILTER_ROI_START_ROW, y0),
+                (M.DVS, k.Dvs.FILTER_ROI_END_COLUMN, x1),
+                (M.DVS, k.Dvs.FILTER_ROI_END_ROW, y1)]
     if f.get("skip_filter"):
         out += [(M.DVS, k.Dvs.FILTER_SKIP_EVENTS, 0),
                 (M.DVS, k.Dvs.FILTER_SKIP_EVENTS_EVERY, 5)]
@@ -231,10 +273,29 @@ def fpga_registers(info: DeviceInfo, config: DeviceConfig) -> list[tuple[int, in
     return out
 
 
+def _check_filters_exist(info: DeviceInfo, config: DeviceConfig) -> None:
+    """Refuse a mask or ROI the camera's logic cannot apply (its HAS_* flags say)."""
+    f = info.features
+    if config.pixel_mask and not f.get("pixel_filter"):
+        raise DeviceConfigError(
+            f"camera {info.serial}'s logic has no pixel filter (DVS HAS_PIXEL_FILTER is 0), "
+            "so it cannot mask pixels; record without the mask and remove them afterwards "
+            "(evpr-dataset clean --hot-pixels-file)")
+    if config.dvs_roi is not None and not f.get("roi_filter"):
+        raise DeviceConfigError(
+            f"camera {info.serial}'s logic has no DVS ROI filter (DVS HAS_ROI_FILTER is 0); "
+            "record the whole array and crop afterwards")
+    width, height = info.sensor_size
+    outside = [p for p in config.pixel_mask if p[0] >= width or p[1] >= height]
+    if outside:
+        raise DeviceConfigError(f"pixel_mask pixel {outside[0]} lies outside camera "
+                                f"{info.serial}'s {width}x{height} sensor")
+
+
 def with_config(config: DeviceConfig, **changes: Any) -> DeviceConfig:
     """Return a copy of ``config`` with fields changed (validated again)."""
     return replace(config, **changes)
 
 
-__all__ = ["ClockAnchor", "DeviceConfig", "DeviceInfo", "bias_registers", "fpga_registers",
-           "with_config"]
+__all__ = ["PIXEL_MASK_SLOTS", "ClockAnchor", "DeviceConfig", "DeviceInfo", "bias_registers",
+           "fpga_registers", "with_config"]

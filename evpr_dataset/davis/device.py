@@ -40,6 +40,7 @@ import numpy.typing as npt
 from evpr_dataset.davis import constants as k
 from evpr_dataset.davis.biases import BiasSet
 from evpr_dataset.davis.config import (
+    EXPOSURE_US_RANGE,
     ClockAnchor,
     DeviceConfig,
     DeviceInfo,
@@ -345,6 +346,25 @@ class Davis346:
         regs = {s.address: self.transport.read_register(M.BIAS, s.address)
                 for s in DAVIS346_BIASES}
         return BiasSet.from_registers(regs)
+
+    def set_exposure(self, exposure_us: int) -> int:
+        """Set the APS exposure now, also while streaming; return the µs the camera will use.
+
+        The register counts ADC-clock cycles (reference §2.4); the FPGA takes it up
+        between frames, so the frame being exposed keeps the old value.  Out of range
+        (:data:`~evpr_dataset.davis.config.EXPOSURE_US_RANGE`) raises
+        :class:`~evpr_dataset.davis.errors.DeviceConfigError`.
+        """
+        self._check_open()
+        lo, hi = EXPOSURE_US_RANGE
+        if isinstance(exposure_us, bool) or not isinstance(exposure_us, int) or not (
+                lo <= exposure_us <= hi):
+            raise DeviceConfigError(f"exposure {exposure_us!r} µs is out of range; use "
+                                    f"{lo}..{hi}")
+        adc = self.info.clock_mhz("adc")
+        cycles = round(exposure_us * adc)
+        self.transport.write_register(M.APS, k.Aps.EXPOSURE, cycles)
+        return round(cycles / adc)
 
     # -- start / stop ----------------------------------------------------------------------
 

@@ -48,6 +48,10 @@ _IDLE_WAIT_S = 0.1
 """How long a read without a timeout waits at a time for something to change."""
 
 _DEBUG_MESSAGE = b"System started."
+
+_FILTER_STATISTICS = {87: "pixel", 88: "pixel", 89: "background_activity",
+                      90: "background_activity", 91: "refractory", 92: "refractory"}
+"""DVS statistics registers (upper, lower 32 bits) of the events each filter dropped."""
 """What the FX3 says on its debug endpoint after power-on."""
 
 
@@ -216,6 +220,9 @@ class MockCamera:
                 return (self.dvs_dropped >> 32) & 0xFF
             if (module, param) == (k.Module.MUX, k.Mux.STATISTICS_DVS_DROPPED + 1):
                 return self.dvs_dropped & 0xFFFFFFFF
+            if module == k.Module.DVS and param in _FILTER_STATISTICS:
+                count = self.source.dvs_filters.filtered[_FILTER_STATISTICS[param]]
+                return (count >> 32) & 0xFF if param % 2 else count & 0xFFFFFFFF
             return self.registers.read(module, param)
 
     def _write(self, module: int, param: int, value: int) -> None:

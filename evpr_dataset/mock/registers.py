@@ -22,6 +22,12 @@ class MockIdentity:
 
     Clocks are UNCONFIRMED for a real FX3 DAVIS346; distinct values are used so that a
     host converting µs to cycles with the wrong clock is caught.
+
+    ``activity_filter``: the DVS stream goes through the background-activity and
+    refractory filters as their registers set them (the pixel and ROI filters always
+    apply).  Off by default: the driver turns the background-activity filter on, as
+    libcaer does, and the events of existing mock URLs must stay as they were (their
+    streams are compared across versions); ``mock://?...&ba_filter=1`` turns it on.
     """
 
     serial: str = "00000001"
@@ -45,6 +51,7 @@ class MockIdentity:
     superspeed: bool = True
     manufacturer: str = "iniVation"
     product: str = "DAVIS FX3"
+    activity_filter: bool = False
 
     @property
     def adc_mhz(self) -> float:

@@ -14,6 +14,7 @@ chunks, with no wall clock inside.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import statistics
 from dataclasses import dataclass
@@ -45,7 +46,14 @@ _FLIP_OF_256 = 13
 
 @dataclass(frozen=True)
 class SyntheticConfig:
-    """Parameters of a :class:`SyntheticScene` (rates in events per second)."""
+    """Parameters of a :class:`SyntheticScene` (rates in events per second).
+
+    APS frames integrate the scene's light over the camera's exposure: the pattern's
+    values are what a pixel reads at ``exposure_us`` with ``brightness`` 1; twice the
+    exposure or twice the brightness doubles them, up to the ADC's top (1023), and too
+    little light reads black.  ``brightness_changes`` holds ``(t_us, brightness)`` pairs
+    in time order: from ``t_us`` on the scene has that brightness (dusk, a tunnel).
+    """
 
     sensor_size: tuple[int, int] = (346, 260)
     edge_rate_hz: float = 1e6
@@ -64,6 +72,8 @@ class SyntheticConfig:
     imu_rate_hz: float = 1000.0
     duration_us: int | None = None
     block_us: int = 10_000
+    brightness: float = 1.0
+    brightness_changes: tuple[tuple[int, float], ...] = ()
 
 
 @functools.cache
@@ -88,6 +98,13 @@ class SyntheticScene:
                               rng.integers(0, height, cfg.hot_pixels)], axis=1)
         self._frame_interval = cfg.frame_interval_us
         self._exposure = cfg.exposure_us
+        changes = cfg.brightness_changes
+        if cfg.brightness < 0 or any(b < 0 for _, b in changes):
+            raise MockError("scene brightness must be >= 0 (1 = the pattern as drawn)")
+        if any(b[0] <= a[0] for a, b in itertools.pairwise(changes)):
+            raise MockError("brightness_changes must be in time order, one per time")
+        self._light_t = np.array([t for t, _ in changes], dtype=np.int64)
+        self._light = np.array([cfg.brightness, *(b for _, b in changes)], dtype=np.float64)
         self._cache: tuple[int, EventArray] | None = None
         self._noise_cache: tuple[int, npt.NDArray[np.float64]] | None = None
 
@@ -231,8 +248,16 @@ class SyntheticScene:
 
     # -- frames and IMU ------------------------------------------------------------------
 
+    def brightness_at(self, t_us: int) -> float:
+        """Return the scene's brightness at ``t_us`` (1 = the pattern as drawn)."""
+        return float(self._light[np.searchsorted(self._light_t, t_us, side="right")])
+
     def render(self, t_us: int) -> npt.NDArray[np.uint16]:
-        """Render the APS image at ``t_us`` (10-bit values in uint16, height x width)."""
+        """Render the APS image at ``t_us`` (10-bit values in uint16, height x width).
+
+        The light gathered scales with the brightness and the exposure the camera set
+        (:meth:`set_aps_timing`); read noise is added after, then the ADC clips.
+        """
         width, height = self.sensor_size
         xs = np.arange(width, dtype=np.float64)
         ys = np.arange(height, dtype=np.float64)
@@ -250,8 +275,13 @@ class SyntheticScene:
             img = 200.0 + 600.0 * cell
         else:  # gradient
             img = np.broadcast_to(1023.0 * xs / max(1, width - 1), (height, width))
+        gain = self.brightness_at(t_us) * self._exposure / self.config.exposure_us
+        if gain != 1.0:  # exactly the drawn pattern otherwise (pinned streams keep it)
+            img = img * gain
         rng = np.random.default_rng([self.seed, 0xF4A3E, int(t_us)])
-        vals = np.rint(img).astype(np.int16) + rng.integers(-6, 7, (height, width), dtype=np.int16)
+        # Bounded first: a bright scene's values must not wrap around in int16.
+        vals = np.rint(np.minimum(img, 4096.0)).astype(np.int16)
+        vals += rng.integers(-6, 7, (height, width), dtype=np.int16)
         np.clip(vals, 0, 1023, out=vals)
         out: npt.NDArray[np.uint16] = vals.astype(np.uint16)
         out <<= 6
@@ -434,6 +464,8 @@ def _synthetic(opts: SceneOptions, *, moving: bool, rate: float, pattern: str
         pattern=opts.get_choice("pattern", ("bars", "checker", "gradient"), pattern),
         imu_rate_hz=opts.get_float("imu_rate", 1000.0, unit="Hz", minimum=0, maximum=8000),
         duration_us=int(duration_s * 1e6) if duration_s else None,
+        brightness=opts.get_float("brightness", 1.0, unit="x the drawn light",
+                                  minimum=0, maximum=1000),
     )
     return SyntheticScene(cfg, seed=opts.seed)
 

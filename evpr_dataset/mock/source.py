@@ -23,6 +23,7 @@ from evpr_dataset.davis.encoder import Encoder, FrameToEncode
 from evpr_dataset.davis.words import StreamLayout
 from evpr_dataset.events import empty_events
 from evpr_dataset.mock.clock import DeviceClock
+from evpr_dataset.mock.dvs_filters import DvsFilters
 from evpr_dataset.mock.faults import FaultTable
 from evpr_dataset.mock.fifo import Fifo
 from evpr_dataset.mock.registers import MockIdentity, RegisterFile
@@ -47,6 +48,7 @@ class StreamSource:
         step_us: device time per step, µs.
 
     Attributes:
+        dvs_filters: the on-camera DVS filters (:mod:`evpr_dataset.mock.dvs_filters`).
         dvs_dropped: DVS events dropped because the host read too late (the MUX
             statistics registers 83/84 report it; the camera clears it).
 
@@ -65,6 +67,8 @@ class StreamSource:
                                    imu_type=identity.imu_type,
                                    imu_orientation=identity.imu_orientation)
         self.encoder = Encoder(self.layout)
+        self.dvs_filters = DvsFilters(self.layout.sensor_size,
+                                      activity=identity.activity_filter)
         self.dvs_dropped = 0
         self._pending: list[tuple[int, int, U16]] = []
         self._seq = 0
@@ -107,10 +111,12 @@ class StreamSource:
         shift = origin - c.ts_base_us
         events = empty_events()
         if chip and regs.on(k.Module.DVS, k.Dvs.RUN) and chunk.events.size:
+            # The FPGA filters events on their way to its FIFO, where a stall drops them.
+            passed = self.dvs_filters.apply(chunk.events, regs)
             if drop_dvs and regs.on(k.Module.MUX, k.Mux.DROP_DVS_ON_TRANSFER_STALL):
-                self.dvs_dropped += int(chunk.events.size)
+                self.dvs_dropped += int(passed.size)
             else:
-                events = chunk.events
+                events = passed
         if chip and regs.on(k.Module.APS, k.Aps.RUN):
             for frame in chunk.frames:
                 self._queue_frame(frame, origin)

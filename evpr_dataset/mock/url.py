@@ -15,7 +15,9 @@ Device options (everything else goes to the scene):
   almost nothing (throughput tests of the host side; the content repeats);
 * identity: ``serial``, ``firmware``, ``logic``, ``patch``, ``chip``, ``imu_type``,
   ``color`` (colour filter), ``aps_orientation``, ``imu_orientation``, ``usb2`` (1 =
-  high speed), ``fx2`` (1 = the FX2 product ID 0x841B), ``master``;
+  high speed), ``fx2`` (1 = the FX2 product ID 0x841B), ``master``, ``ba_filter`` (1 =
+  apply the background-activity and refractory filters the host configures; the pixel
+  mask and ROI always apply);
 * faults: ``access_denied``, ``busy``, ``disconnect_after`` (bulk reads), ``stall_every``,
   ``timeout_every``, ``short_reads``, ``odd_reads``, ``garbage`` (random words per
   second), ``wrap_storm`` (extra wrap words per second), ``reset_storm`` (device-side
@@ -90,6 +92,7 @@ def _camera_and_mode(url: DeviceUrl, *, realtime: bool | None,
         imu_orientation=opts.get_int("imu_orientation", 0, minimum=0, maximum=7),
         superspeed=not opts.get_bool("usb2", False),
         is_master=opts.get_bool("master", True),
+        activity_filter=opts.get_bool("ba_filter", False),
     )
     if identity.firmware < 0:
         identity = dataclasses.replace(identity,

@@ -6,6 +6,10 @@ code does.  Each case drives a camera over pyusb with a fixed script of register
 and read sizes and compares the SHA-256 of the first bytes read with the value the
 stream had when it was pinned.  A change that alters the stream on purpose must say so
 and pin the new values.
+
+Changed on purpose: the synthetic scenes' frames follow the exposure register (light
+gathered grows with the exposure), so the ``bars`` and ``loop`` cases, which write it,
+were pinned again; every stream with the power-on exposure is as it was.
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ CASES = {
         writes={10: ((M.MUX, k.Mux.TIMESTAMP_RESET, 1),),
                 20: ((M.APS, k.Aps.EXPOSURE, 9000), (M.IMU, k.Imu.ACCEL_FULL_SCALE, 3)),
                 30: ((M.APS, k.Aps.START_COLUMN_0, 40), (M.APS, k.Aps.END_ROW_0, 120))},
-        sha256="a3544ea668f17733e7415bdf6c27c529ed57ff55d71cecd68fc813f8b5c3f00e",
+        sha256="42c608b0a7f6a9e913759dcc3ab5fcc5b2c1e784fdbd32b5ada98038448342b4",
     ),
     "route": Case(
         "mock://?scene=route&route_m=150&route_seed=2&condition=sunset&seed=3&speed=0",
@@ -81,7 +85,7 @@ CASES = {
         "mock://?scene=bars&seed=7&rate=5e5&speed=0&loop_s=0.1&garbage=1000&reset_storm=5",
         3_000_000, reads=(65536,),
         writes={30: ((M.APS, k.Aps.EXPOSURE, 12000),)},
-        sha256="ecabffb1a64f6b28eb47f98fdc3f150ad96e41e56d8076b9eeaabc020ee7e83f",
+        sha256="0bbb3e67b43c9df5534069ce1979973b47d7b7bfa87a34ee420b393257fac476",
     ),
     "real_time_late_host": Case(
         "mock://?scene=bars&seed=8&rate=2e6&speed=1&process=0", 3_000_000,

@@ -126,3 +126,17 @@ def test_roi_and_pixel_mask_through_the_driver() -> None:
         assert ev.size > 1000
         assert ev["x"].min() >= 40 and ev["x"].max() <= 139
         assert ev["y"].min() >= 30 and ev["y"].max() <= 99
+
+
+def test_ba_filter_url_option_applies_the_drivers_default_filter() -> None:
+    from evpr_dataset.davis import open_device
+
+    counts = []
+    for flag in ("0", "1"):
+        with open_device(f"mock://?scene=noise&seed=5&rate=2e4&frames=0&speed=0&process=0"
+                         f"&ba_filter={flag}") as cam:
+            cam.configure(DeviceConfig())  # background-activity filter on, 2 ms
+            sink = ListSink()
+            capture(cam, sink, duration_s=0.3)
+            counts.append(sink.all_events().size)
+    assert counts[0] > 5000 and counts[1] < 0.05 * counts[0]  # isolated noise is gone

@@ -40,6 +40,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "gt": ("evpr_dataset.cli.gt:gt", "Ground truth: landmark files, interpolation, GPS."),
     "eval": ("evpr_dataset.cli.eval:eval_cmd", "Run the ensemble VPR benchmark."),
+    "localize": (
+        "evpr_dataset.cli.localize:localize",
+        "Live place recognition against a prior traverse.",
+    ),
     "import": (
         "evpr_dataset.cli.importing:import_group",
         "Import ROS1 bags, DDD-17, AEDAT4, E2VID text, parquet.",

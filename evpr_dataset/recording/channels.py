@@ -95,6 +95,10 @@ GPS = ChannelDef("gps", "/gps/fix", "sensor_msgs/msg/NavSatFix", "GNSS fixes (WG
 CAMERA_INFO = ChannelDef(
     "camera_info", "/dvs/camera_info", "sensor_msgs/msg/CameraInfo", "camera calibration"
 )
+LOCALIZATION = ChannelDef(
+    "localization", "/evpr/localization", "evpr_msgs/msg/PlaceMatch",
+    "live place recognition: the best reference place of each query place",
+)
 
 ALL_CHANNELS: tuple[ChannelDef, ...] = (
     EVENTS,
@@ -106,6 +110,7 @@ ALL_CHANNELS: tuple[ChannelDef, ...] = (
     STATS,
     GPS,
     CAMERA_INFO,
+    LOCALIZATION,
 )
 
 SIGNAL_TYPE = "evpr_msgs/msg/VehicleSignal"

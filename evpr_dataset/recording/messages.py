@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -602,3 +603,22 @@ def unpack_signal(data: bytes | memoryview) -> tuple[int, float, str]:
     """Return ``(t_us, value, unit)``."""
     m = deserialize(ch.SIGNAL_TYPE, data)
     return stamp_us(m), float(m.value), str(m.unit)
+
+
+def pack_place_match(t_us: int, fields: Mapping[str, Any], frame_id: str) -> bytes:
+    """Serialise one live localisation answer (``evpr_msgs/PlaceMatch``) stamped ``t_us``."""
+    return serialize(
+        ch.LOCALIZATION.msgtype, header=header(t_us, frame_id), place=int(fields["place"]),
+        reference_place=int(fields["reference_place"]),
+        reference_t_us=int(fields["reference_t_us"]), distance=float(fields["distance"]),
+        margin=float(fields["margin"]), latency_ms=float(fields["latency_ms"]),
+        method=str(fields["method"]))
+
+
+def unpack_place_match(data: bytes | memoryview) -> dict[str, Any]:
+    """Return one answer as a dict (``t_us`` and the message's fields)."""
+    m = deserialize(ch.LOCALIZATION.msgtype, data)
+    return {"t_us": stamp_us(m), "place": int(m.place),
+            "reference_place": int(m.reference_place), "reference_t_us": int(m.reference_t_us),
+            "distance": float(m.distance), "margin": float(m.margin),
+            "latency_ms": float(m.latency_ms), "method": str(m.method)}

@@ -756,6 +756,12 @@ class RecordingReader:
         ]
         return sorted(items, key=lambda item: item[0])
 
+    def read_localization(self) -> list[dict[str, Any]]:
+        """Return the live localisation answers (``/evpr/localization``) in time order."""
+        rows = [msgs.unpack_place_match(p) for _k, _t, p in
+                self._payloads(["localization"], None, None)]
+        return sorted(rows, key=lambda r: (r["t_us"], r["method"]))
+
     def signal_names(self) -> list[str]:
         """Names of the vehicle signals in the file (channels ``/vehicle/<name>``)."""
         return sorted(k.removeprefix("signal:") for k in self._topic_ids if k.startswith("signal:"))

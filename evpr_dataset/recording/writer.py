@@ -472,6 +472,11 @@ class RecordingWriter:
         for fix in fixes:
             self._add("gps", int(fix["t"]), msgs.pack_gps(fix, self.frame_id))
 
+    def write_localization(self, t_us: int, answer: Mapping[str, Any]) -> None:
+        """Write one live localisation answer to ``/evpr/localization`` (``PlaceMatch``)."""
+        self._check_open()
+        self._add("localization", t_us, msgs.pack_place_match(t_us, answer, self.frame_id))
+
     def write_camera_info(self, info: CameraInfo, *, t_us: int) -> None:
         """Write the camera calibration valid from ``t_us`` to ``/dvs/camera_info``."""
         self._check_open()

@@ -122,7 +122,7 @@ def describe_traverse(
             stem = Path(recording).stem
             cache_path = Path(cache_dir) / f"{stem}-{stable_hash(fingerprint, 12)}.h5"
         name = Path(recording).name
-        reconstruction_config = _with_color_filter(reconstruction_config, reader)
+        reconstruction_config = color_filter_config(reconstruction_config, reader)
         with Progress(f"describing {name}: {len(windows)} window sets at "
                       f"{np.asarray(place_times_us).size} places", enabled=progress,
                       announce=True):
@@ -134,7 +134,7 @@ def describe_traverse(
             )
 
 
-def _with_color_filter(config: Mapping[str, Any] | None, reader: RecordingReader
+def color_filter_config(config: Mapping[str, Any] | None, reader: RecordingReader
                        ) -> Mapping[str, Any] | None:
     """Fill a colour reconstruction's unset ``color_filter`` from the recording's metadata."""
     if not config or not config.get("color") or config.get("color_filter") is not None:

@@ -196,6 +196,10 @@ class _Indexer(Protocol):
 
     def finish(self, total: int) -> WindowTable: ...
 
+    def complete(self, total: int) -> WindowTable: ...
+
+    def last_closed_us(self) -> int: ...
+
 
 def _lead(t: Int64Array, i: Int64Array, run_t: int, run_len: int) -> Int64Array:
     """Events before local index ``i`` with the same time as ``t[i]`` (``t`` sorted)."""
@@ -246,6 +250,16 @@ class _CountIndexer:
         return WindowTable(self.spec, start, stop, _cat(self.t_first), t_last,
                            _cat(self.leads), total)
 
+    def last_closed_us(self) -> int:
+        return int(self.t_last[-1][-1]) if self.t_last else -(1 << 62)
+
+    def complete(self, total: int) -> WindowTable:
+        t_last = _cat(self.t_last)
+        m = t_last.size
+        start = _cat(self.starts)[:m]
+        return WindowTable(self.spec, start, start + self.n, _cat(self.t_first)[:m], t_last,
+                           _cat(self.leads)[:m], total)
+
 
 class _DurationIndexer:
     def __init__(self, spec: WindowSpec) -> None:
@@ -289,6 +303,14 @@ class _DurationIndexer:
         return WindowTable(self.spec, a[:, 0].copy(), a[:, 1].copy(), a[:, 2].copy(),
                            a[:, 3].copy(), a[:, 4].copy(), total,
                            dropped_events=total - int(a[-1, 1]))
+
+    def last_closed_us(self) -> int:
+        return self.rows[-1][3] if self.rows else -(1 << 62)
+
+    def complete(self, total: int) -> WindowTable:
+        a = np.array(self.rows, dtype=np.int64).reshape(-1, 5)
+        return WindowTable(self.spec, a[:, 0].copy(), a[:, 1].copy(), a[:, 2].copy(),
+                           a[:, 3].copy(), a[:, 4].copy(), total)
 
 
 def _cat(parts: list[Int64Array]) -> Int64Array:
@@ -348,6 +370,52 @@ class ArraySource:
                 prev = c
 
 
+class WindowIndexer:
+    """Index the windows of several specs as event batches arrive (one streaming pass).
+
+    :func:`build_window_tables` feeds it a recording; a live stream feeds it as events
+    come, and :meth:`complete` gives the windows closed so far: every row of it is
+    final, the same row the table of the whole stream will have.
+    """
+
+    def __init__(self, specs: Sequence[WindowSpec], sensor_size: SensorSize) -> None:
+        self._indexers: dict[str, _Indexer] = {}
+        for spec in specs:
+            if spec.kind == "count":
+                n = spec.events_per_window(sensor_size)
+                self._indexers[spec.name] = _CountIndexer(spec, n)
+            else:
+                self._indexers[spec.name] = _DurationIndexer(spec)
+        self.total = 0  # events fed so far
+        self._run_t, self._run_len = -(1 << 62), 0
+
+    def feed(self, t: Int64Array) -> None:
+        """Add the times of the next sorted batch of events."""
+        if not t.size:
+            return
+        t = np.ascontiguousarray(t, dtype=np.int64)
+        for ix in self._indexers.values():
+            ix.feed(t, self.total, self._run_t, self._run_len)
+        last = int(t[-1])
+        same = t.size - int(np.searchsorted(t, last, side="left"))
+        self._run_len = self._run_len + same if (same == t.size and last == self._run_t) \
+            else same
+        self._run_t = last
+        self.total += int(t.size)
+
+    def complete(self, name: str) -> WindowTable:
+        """The windows of window set ``name`` closed so far (rows final)."""
+        return self._indexers[name].complete(self.total)
+
+    def last_closed_us(self, name: str) -> int:
+        """Time of the last event of window set ``name``'s last closed window (-2⁶² if none)."""
+        return self._indexers[name].last_closed_us()
+
+    def finish(self) -> dict[str, WindowTable]:
+        """The tables of the whole stream (the final partial count window included)."""
+        return {name: ix.finish(self.total) for name, ix in self._indexers.items()}
+
+
 def build_window_tables(
     source: EventSource, specs: Sequence[WindowSpec], *, batch_us: int = 500_000,
     progress: object | None = None,
@@ -368,30 +436,15 @@ def build_window_tables(
         EvalError: the stream is shorter than one window of some spec.
 
     """
-    sensor = source.sensor_size
-    indexers: dict[str, _Indexer] = {}
-    for spec in specs:
-        if spec.kind == "count":
-            indexers[spec.name] = _CountIndexer(spec, spec.events_per_window(sensor))
-        else:
-            indexers[spec.name] = _DurationIndexer(spec)
-    g0 = 0
-    run_t, run_len = -(1 << 62), 0
+    indexer = WindowIndexer(specs, source.sensor_size)
     for batch in source.iter_events(batch_us=batch_us):
         if not batch.size:
             continue
-        t = np.ascontiguousarray(batch["t"])
-        for ix in indexers.values():
-            ix.feed(t, g0, run_t, run_len)
-        last = int(t[-1])
-        same = t.size - int(np.searchsorted(t, last, side="left"))
-        run_len = run_len + same if (same == t.size and last == run_t) else same
-        run_t = last
-        g0 += t.size
+        indexer.feed(batch["t"])
         update = getattr(progress, "update", None)
         if update is not None:
-            update(t.size)
-    return {name: ix.finish(g0) for name, ix in indexers.items()}
+            update(batch.size)
+    return indexer.finish()
 
 
 def build_window_table(source: EventSource, spec: WindowSpec) -> WindowTable:

@@ -177,6 +177,9 @@ _FRAMES = [_frame("mono16", (6, 5), np.uint16), _frame("mono8", (3, 7), np.uint8
 _EXPOSED = _frame("mono8", (1, 1), np.uint8)
 
 # msgtype, packer (of a frame_id), what our reader returns, and the same from a decoded message
+_MATCH = {"place": 7, "reference_place": 5, "reference_t_us": T0_US - 3_600_000_000,
+          "distance": 0.25, "margin": 0.125, "latency_ms": 12.5, "method": "ensemble_mean"}
+
 COLD: list[tuple[str, Callable[[str], bytes], Any, Callable[[Any], Any]]] = [
     *[
         ("sensor_msgs/msg/Image", lambda fid, f=frame: msgs.pack_image(f, fid),
@@ -203,6 +206,12 @@ COLD: list[tuple[str, Callable[[str], bytes], Any, Callable[[Any], Any]]] = [
     ("sensor_msgs/msg/Temperature",
      lambda fid: msgs.pack_temperature_batch(np.array([T0_US + 9]), np.array([31.5]), fid)[0],
      (T0_US + 9, 31.5), lambda m: (msgs.stamp_us(m), m.temperature)),
+    ("evpr_msgs/msg/PlaceMatch", lambda fid: msgs.pack_place_match(T0_US + 5, _MATCH, fid),
+     {"t_us": T0_US + 5, **_MATCH},
+     lambda m: {"t_us": msgs.stamp_us(m), "place": m.place,
+                "reference_place": m.reference_place, "reference_t_us": m.reference_t_us,
+                "distance": m.distance, "margin": m.margin, "latency_ms": m.latency_ms,
+                "method": m.method}),
 ]
 
 OURS: dict[str, Callable[[bytes], Any]] = {
@@ -214,6 +223,7 @@ OURS: dict[str, Callable[[bytes], Any]] = {
     "sensor_msgs/msg/CameraInfo": msgs.unpack_camera_info,
     "evpr_msgs/msg/VehicleSignal": msgs.unpack_signal,
     "sensor_msgs/msg/Temperature": msgs.unpack_temperature,
+    "evpr_msgs/msg/PlaceMatch": msgs.unpack_place_match,
 }
 
 

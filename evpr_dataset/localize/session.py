@@ -1,0 +1,113 @@
+"""Setting up one localisation run: the configuration, the reference, the place times.
+
+Shared by ``evpr-dataset localize`` and ``benchmarks/localize.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from evpr_dataset.errors import EvalError
+from evpr_dataset.events import SensorSize
+from evpr_dataset.localize.core import (
+    Localizer,
+    LocalizeSpec,
+    PlaceClock,
+    Reference,
+    load_reference,
+)
+from evpr_dataset.recording import RecordingReader
+from evpr_dataset.samples import RecordingStats
+from evpr_dataset.vpr.config import EvalConfig, TraversePair, load_config
+from evpr_dataset.vpr.places import pair_place_times
+from evpr_dataset.vpr.windows import regular_place_times
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a run needs before the stream starts."""
+
+    spec: LocalizeSpec
+    reference: Reference
+    query_times_us: npt.NDArray[np.int64] | None
+    truth: npt.NDArray[np.int64] | None
+    period_us: int
+
+    def localizer(self, sensor_size: SensorSize, *,
+                  reconstruction_config: dict[str, Any] | None = None) -> Localizer:
+        """A fresh :class:`Localizer` for a stream of ``sensor_size``."""
+        places = PlaceClock(self.query_times_us, period_us=self.period_us)
+        return Localizer(self.spec, self.reference, sensor_size, places=places,
+                         truth=self.truth, reconstruction_config=reconstruction_config)
+
+
+def plan(reference: Path, *, config_path: Path | None = None, gt: Path | None = None,
+         query: Path | None = None, cache_dir: Path | None = None, mode: str = "full",
+         rule: str = "mean", approximate_window: str | None = None,
+         period_s: float = 1.0, overrides: Mapping[str, Any] | None = None,
+         progress: bool = False) -> Plan:
+    """Read the configuration, describe the reference once (cached) and fix the places.
+
+    With ``gt`` (and the ``query`` recording it belongs to) the places are the ground
+    truth's, as ``eval`` takes them; without, the reference is described every
+    ``period_s`` along its recording and the query answered every ``period_s`` from its
+    first event.
+    """
+    if not period_s > 0:
+        raise EvalError(f"place period {period_s} s must be positive")
+    config: EvalConfig = load_config(config_path)
+    if cache_dir is not None:
+        config = dataclasses.replace(config, cache_dir=cache_dir)
+    if approximate_window is not None:
+        config = dataclasses.replace(config, approximate_window=approximate_window)
+    if overrides:
+        config = dataclasses.replace(config, **overrides)
+    if approximate_window is not None and approximate_window not in config.windows:
+        raise EvalError(f"approximate window {approximate_window} is not one of the window "
+                        f"sets {list(config.windows)}")
+    spec = LocalizeSpec(config, mode=mode, rule=rule)
+    period_us = round(period_s * 1e6)
+    if gt is not None:
+        if query is None:
+            raise EvalError("a ground truth needs the query recording it belongs to (--replay)")
+        q_t, r_t = pair_place_times(TraversePair("localize", reference, query, gt, key="gt"))
+        truth: npt.NDArray[np.int64] | None = np.arange(q_t.size, dtype=np.int64)
+        query_times: npt.NDArray[np.int64] | None = q_t
+    else:
+        with RecordingReader(reference) as reader:
+            s = reader.summary()
+            if not s.events:
+                raise EvalError(f"reference {reference} has no events")
+            r_t = regular_place_times(int(s.start_us), int(s.end_us), period_us=period_us)
+        truth, query_times = None, None
+    ref = load_reference(config, reference, r_t, progress=progress)
+    return Plan(spec, ref, query_times, truth, period_us)
+
+
+class NullSink:
+    """A capture sink that keeps nothing (localising without recording)."""
+
+    def write_events(self, events: Any) -> None:
+        """Drop events."""
+
+    def write_frame(self, image: Any) -> None:
+        """Drop a frame."""
+
+    def write_imu(self, samples: Any) -> None:
+        """Drop IMU samples."""
+
+    def write_special(self, specials: Any) -> None:
+        """Drop special events."""
+
+    def write_stats(self, stats: RecordingStats) -> None:
+        """Drop health records."""
+
+    def set_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """Drop metadata."""

@@ -133,9 +133,9 @@ def _device(p: Plan, url: str, bus: AnswerBus, tally: Tally, record_to: Path | N
     with open_device(url) as cam:
         cam.configure(DeviceConfig(biases=load_preset("libcaer")))
         sensor = cam.info.sensor_size
-        loc = p.localizer(sensor)
-        loc.wall_of = lambda t: t / 1e6  # device times are host µs since the Unix epoch
-        observer = LocalizeObserver(loc, bus=bus, tally=tally, record=record_to is not None)
+        # Device times are host µs since the Unix epoch: the latency runs from them.
+        observer = LocalizeObserver(p, sensor, bus=bus, tally=tally,
+                                    record=record_to is not None)
         sink: Any = (RecordingWriter(record_to, sensor_size=sensor, overwrite=overwrite)
                      if record_to is not None else NullSink())
         try:

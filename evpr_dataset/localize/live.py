@@ -1,13 +1,15 @@
 """Running a :class:`~evpr_dataset.localize.core.Localizer` beside a recording or a replay.
 
 :class:`LocalizeObserver` rides along :func:`evpr_dataset.davis.capture` as a
-:class:`~evpr_dataset.davis.capture.CaptureObserver`: ``on_batch`` only appends the
-batch to a bounded hand-over queue; a worker thread feeds the localizer (windows, images,
-descriptors, matches) and publishes each answer on an :class:`AnswerBus`; ``poll``
-writes the answers into the recording from the capture thread (``/evpr/localization``).
-The recording never waits for the worker: when the worker falls more than
-``max_backlog_events`` behind, the oldest batches go from the hand-over queue (never from
-the recording), the places they held are counted as dropped and the windows start afresh.
+:class:`~evpr_dataset.davis.capture.CaptureObserver`: ``on_batch`` only puts the batch
+on a queue to the worker, a child process (by default; its numpy work would otherwise
+hold the interpreter lock the camera's reader thread needs, and the camera would drop
+events) that feeds the localizer (windows, images, descriptors, matches) and sends the
+answers back; a thread publishes each on an :class:`AnswerBus` as it comes, and ``poll``
+writes them into the recording from the capture thread (``/evpr/localization``).  The
+recording never waits for the worker: while the worker is more than
+``max_backlog_events`` behind, batches are not handed over (they are still recorded),
+the places they held are counted as dropped and the windows start afresh after them.
 
 :func:`replay` feeds a recording at ``speed`` times real time (0: as fast as possible,
 on the calling thread, so nothing is ever dropped and the answers are those of ``eval``).
@@ -15,20 +17,24 @@ on the calling thread, so nothing is ever dropped and the answers are those of `
 
 from __future__ import annotations
 
+import contextlib
+import multiprocessing as mp
 import queue
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
-from evpr_dataset.events import EventArray
+from evpr_dataset.events import EventArray, SensorSize
 from evpr_dataset.localize.answers import Answer, AnswerBus, Tally
 from evpr_dataset.localize.core import Localizer
+
+if TYPE_CHECKING:
+    from evpr_dataset.localize.session import Plan
 
 LOCALIZATION_METADATA = "evpr.localization"
 """Metadata record with the run's summary, written at the end of a recording."""
@@ -38,51 +44,71 @@ class LocalizeObserver:
     """Live localisation beside a capture (see the module docstring).
 
     Args:
-        localizer: answers the places; used by the worker thread only.
+        plan: what to localise against (the localiser is built by the worker).
+        sensor_size: ``(width, height)`` of the stream.
         bus: where answers go as they come.
         tally: counts them (latencies, late, P@100R).
         record: write the answers into the recording (``sink.write_localization``).
-        max_backlog_events: events the worker may fall behind before batches are dropped
-            from the hand-over queue.
+        process: run the worker in a child process (the default), so that its numpy work
+            never holds the capture's interpreter lock; False: a thread of this process.
+        unix_clock: stream times are µs since the Unix epoch (a camera's): the latency
+            runs from them; False: no latency.
+        max_backlog_events: events the worker may fall behind before batches are no
+            longer handed over (they are still recorded).
 
     """
 
-    def __init__(self, localizer: Localizer, *, bus: AnswerBus | None = None,
-                 tally: Tally | None = None, record: bool = False,
-                 max_backlog_events: int = 20_000_000) -> None:
-        self.localizer = localizer
+    def __init__(self, plan: Plan, sensor_size: SensorSize, *, bus: AnswerBus | None = None,
+                 tally: Tally | None = None, record: bool = False, process: bool = True,
+                 unix_clock: bool = True, max_backlog_events: int = 4_000_000) -> None:
         self.bus = bus or AnswerBus()
         self.tally = tally or Tally()
         self.record = record
         self.max_backlog_events = max_backlog_events
-        self.skipped_events = 0  # handed-over events the worker never saw (all recorded)
+        self.skipped_events = 0  # events the worker was not handed (all recorded)
         self.errors = 0
-        self.error: str | None = None
-        self._pending: deque[EventArray] = deque()
-        self._backlog = 0
+        self.worker: dict[str, Any] = {}  # the worker's own figures, when it is done
+        self._sent = 0
         self._gap_to_us: int | None = None
-        self._cond = threading.Condition()
-        self._stop = False
         self._out: queue.SimpleQueue[Answer] = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._work, name="evpr-localize", daemon=True)
-        self._thread.start()
+        self._closed = False
+        ctx = mp.get_context("spawn")
+        if process:
+            self._consumed: Any = ctx.Value("q", 0)
+            self._in: Any = ctx.Queue()
+            self._results: Any = ctx.Queue()
+            self._proc: Any = ctx.Process(
+                target=_work, name="evpr-localize", daemon=True,
+                args=(plan, sensor_size, unix_clock, self._in, self._results, self._consumed))
+            self._proc.start()
+        else:
+            self._consumed = _Counter()
+            self._in = queue.SimpleQueue()
+            self._results = queue.SimpleQueue()
+            self._proc = threading.Thread(
+                target=_work, name="evpr-localize", daemon=True,
+                args=(plan, sensor_size, unix_clock, self._in, self._results, self._consumed))
+            self._proc.start()
+        self._receiver = threading.Thread(target=self._receive, name="evpr-localize-answers",
+                                          daemon=True)
+        self._receiver.start()
 
     # --- the capture thread -------------------------------------------------------------
 
     def on_batch(self, device: object, events: EventArray, frames: tuple[Any, ...],
                  imu: npt.NDArray[np.void]) -> None:
-        """Hand the batch's events to the worker (O(1); the oldest go when it lags)."""
-        if not events.size:
+        """Hand the batch's events to the worker, unless it is too far behind."""
+        if not events.size or self._closed:
             return
-        with self._cond:
-            self._pending.append(events)
-            self._backlog += int(events.size)
-            while self._backlog > self.max_backlog_events and len(self._pending) > 1:
-                gone = self._pending.popleft()
-                self._backlog -= int(gone.size)
-                self.skipped_events += int(gone.size)
-                self._gap_to_us = int(gone["t"][-1])
-            self._cond.notify()
+        if self._sent - self._consumed.value > self.max_backlog_events:
+            self.skipped_events += int(events.size)
+            self._gap_to_us = int(events["t"][-1])
+            return
+        if self._gap_to_us is not None:
+            self._in.put(("gap", self._gap_to_us))
+            self._gap_to_us = None
+        self._in.put(("events", events))
+        self._sent += int(events.size)
 
     def poll(self, sink: object) -> None:
         """Write the answers made since the last call into the recording."""
@@ -115,51 +141,86 @@ class LocalizeObserver:
 
     def close(self, timeout_s: float | None = None) -> None:
         """Stop the worker after it has answered every event handed over."""
-        with self._cond:
-            self._stop = True
-            self._cond.notify()
-        self._thread.join(timeout_s)
+        if not self._closed:
+            self._closed = True
+            self._in.put(None)
+        self._receiver.join(timeout_s)
+        self._proc.join(timeout_s)
 
-    def _work(self) -> None:
-        loc = self.localizer
+    def _receive(self) -> None:
         while True:
-            with self._cond:
-                while not self._pending and not self._stop:
-                    self._cond.wait()
-                batches = list(self._pending)
-                self._pending.clear()
-                self._backlog = 0
-                gap, self._gap_to_us = self._gap_to_us, None
-                stop = self._stop
-            try:
-                if gap is not None:
-                    loc.restart()
-                    loc.skip_to(gap)
-                for events in batches:
-                    self._emit(loc.feed(events))
-                if stop:
-                    self._emit(loc.finish())
-                    return
-            except Exception as exc:  # noqa: BLE001 - a failing worker must not end the capture
-                self.errors += 1
-                self.error = f"{type(exc).__name__}: {exc}"
-                if stop:
-                    return
-
-    def _emit(self, answers: list[Answer]) -> None:
-        for a in answers:
-            self.tally.add(a)
-            self.bus.publish(a)
-            self._out.put(a)
+            kind, payload = self._results.get()
+            if kind == "done":
+                self.worker = payload
+                return
+            for a in payload:
+                self.tally.add(a)
+                self.bus.publish(a)
+                self._out.put(a)
 
     def summary(self) -> dict[str, Any]:
         """The run's figures: answers, drops, latency percentiles, P@100R."""
-        loc = self.localizer
+        w = self.worker
+        errors = self.errors + self.bus.errors + int(w.get("errors", 0))
         return self.tally.summary(
-            dropped=loc.dropped, places=loc.places.total,
-            extra={"skipped_events": self.skipped_events, "restarts": loc.restarts,
-                   "errors": self.errors + self.bus.errors,
-                   **({"error": self.error} if self.error else {})})
+            dropped=int(w.get("dropped", 0)), places=w.get("places"),
+            extra={"skipped_events": self.skipped_events, "restarts": w.get("restarts", 0),
+                   "errors": errors, **({"error": w["error"]} if w.get("error") else {})})
+
+
+class _Counter:
+    """What a worker thread counts into (a process gets a shared ``Value``)."""
+
+    def __init__(self) -> None:
+        self.value = 0
+
+    def get_lock(self) -> contextlib.nullcontext[None]:
+        return contextlib.nullcontext()
+
+
+def _unix_seconds(t_us: int) -> float:
+    return t_us / 1e6
+
+
+def _work(plan: Plan, sensor_size: SensorSize, unix_clock: bool, inbox: Any, results: Any,
+          consumed: Any) -> None:
+    """The worker: feed the localiser what comes in, send the answers back."""
+    stats: dict[str, Any] = {"errors": 0}
+    loc: Localizer | None = None
+    try:
+        loc = plan.localizer(sensor_size)
+        if unix_clock:
+            loc.wall_of = _unix_seconds
+    except Exception as exc:  # noqa: BLE001 - said in the summary; the recording goes on
+        stats.update(errors=1, error=f"{type(exc).__name__}: {exc}")
+    while True:
+        item = inbox.get()
+        if loc is None:
+            if item is None:
+                break
+            continue
+        try:
+            if item is None:
+                results.put(("answers", loc.finish()))
+                break
+            kind, payload = item
+            if kind == "gap":
+                loc.restart()
+                loc.skip_to(payload)
+                continue
+            answers = loc.feed(payload)
+            with consumed.get_lock():
+                consumed.value += int(payload.size)
+            if answers:
+                results.put(("answers", answers))
+        except Exception as exc:  # noqa: BLE001 - a failing worker must not end the capture
+            stats["errors"] += 1
+            stats["error"] = f"{type(exc).__name__}: {exc}"
+            if item is None:
+                break
+    if loc is not None:
+        stats.update(dropped=loc.dropped, restarts=loc.restarts, places=loc.places.total)
+    results.put(("done", stats))
 
 
 def replay(localizer: Localizer, path: Path, *, speed: float = 0.0,

@@ -142,8 +142,8 @@ def test_live_beside_a_mock_capture(pair: TraversePairFiles, tmp_path: Path) -> 
         start_us = r.summary().start_us
     assert start_us == int(events["t"][0])  # places k s after the first event on both sides
     cam = MockCamera(ReplayScene(events, sensor_size=sensor), speed=0.0)
-    loc = p.localizer(sensor)
-    observer = LocalizeObserver(loc, record=True)
+    # A free-running mock runs ahead of the wall clock: no latency to measure.
+    observer = LocalizeObserver(p, sensor, record=True, unix_clock=False)
     got = _answers(observer.bus)
     out = tmp_path / "query.mcap"
     with open_mock(cam) as dev:
@@ -163,6 +163,7 @@ def test_live_beside_a_mock_capture(pair: TraversePairFiles, tmp_path: Path) -> 
     assert summary["answered"] == len(got) and summary["dropped"] == 0
 
 
+@pytest.mark.slow
 def test_a_lagging_worker_drops_answers_never_events(pair: TraversePairFiles,
                                                       tmp_path: Path) -> None:
     cfg = tmp_path / "lag.yaml"
@@ -171,16 +172,22 @@ def test_a_lagging_worker_drops_answers_never_events(pair: TraversePairFiles,
     with RecordingReader(pair.reference) as r:
         batches = list(r.iter_events(batch_us=50_000))
         sensor = r.sensor_size
-    observer = LocalizeObserver(p.localizer(sensor), max_backlog_events=1)
-    gate = observer._cond  # hold the worker off while the batches pile up
-    with gate:
-        for b in batches:
-            observer.on_batch(None, b, (), np.zeros(0))
+    # The child process is still starting while the batches come: all but the first wait
+    # beyond the backlog allowed, and are not handed over.
+    observer = LocalizeObserver(p, sensor, max_backlog_events=1, unix_clock=False)
+    got = _answers(observer.bus)
+    for b in batches[:-1]:
+        observer.on_batch(None, b, (), np.zeros(0))
+    assert observer.skipped_events > 0
+    deadline = time.monotonic() + 60
+    while observer._consumed.value < observer._sent and time.monotonic() < deadline:
+        time.sleep(0.05)
+    observer.on_batch(None, batches[-1], (), np.zeros(0))  # after the gap: afresh
     observer.close(timeout_s=60)
     s = observer.summary()
-    assert observer.skipped_events > 0  # the recording itself kept them: only handed over
-    assert s["answered"] + s["dropped"] <= p.reference.place_times_us.size + 1
-    assert s["restarts"] >= 1 and s["errors"] == 0
+    assert s["restarts"] == 1 and s["errors"] == 0
+    assert s["dropped"] > 0 and s["answered"] == len(got)
+    assert s["skipped_events"] == sum(b.size for b in batches[1:-1])
 
 
 def test_cli_replay_prints_answers_and_summary(pair: TraversePairFiles, config_file: Path,

@@ -36,7 +36,8 @@ from evpr_dataset.recording import RecordingWriter
 from evpr_dataset.vpr.config import ModelSpec
 from evpr_dataset.vpr.windows import PAPER_WINDOWS
 
-_FIRENET = Path(__file__).resolve().parents[1] / "shared/weights/firenet/" \
+# The checkout's ../shared folder, where the project keeps the weights it may use.
+_FIRENET = Path(__file__).resolve().parents[2] / "shared/weights/firenet/" \
     "firenet_1000_state_dict.npz"
 
 
@@ -98,6 +99,35 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def compare_modes(args: argparse.Namespace) -> dict[str, Any]:
+    """Compute per place of the full and the approximate ensemble on one replayed stream.
+
+    Both replay the same query recording as fast as possible (no capture beside it), one
+    after the other in this process, so the figures compare the two modes on equal terms.
+    """
+    from evpr_dataset.localize.live import replay
+
+    windows = tuple(args.windows.split(",")) if args.windows else \
+        tuple(s.name for s in PAPER_WINDOWS)
+    scene = f"mock://?scene=bars&rate={args.rate:.0f}&seed=1"
+    out: dict[str, Any] = {"load_1min_before": round(os.getloadavg()[0], 2)}
+    with tempfile.TemporaryDirectory(prefix="evpr-localize-") as tmp:
+        folder = Path(tmp)
+        ref, qry = folder / "reference.mcap", folder / "query.mcap"
+        _record(scene, ref, args.ref_s, realtime=False)
+        _record(scene.replace("seed=1", "seed=2"), qry, args.seconds, realtime=False)
+        approx = args.approximate_window or windows[0]
+        for mode in ("full", "approximate"):
+            p = plan(ref, cache_dir=folder / "cache", mode=mode, approximate_window=approx,
+                     overrides={"windows": windows, "model": _model(args)})
+            tally = replay(p.localizer((346, 260)), qry, speed=0)
+            out[mode] = {"places": tally.answered, "compute_ms": tally.summary(
+                dropped=0)["compute_ms"]}
+    out["approximate_window"] = approx
+    out["load_1min_after"] = round(os.getloadavg()[0], 2)
+    return out
+
+
 def main() -> None:
     """Parse the options, run, print the figures."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -116,7 +146,20 @@ def main() -> None:
                          "of a child process")
     ap.add_argument("--baseline", action="store_true",
                     help="first record the same stream without the localiser (its losses)")
+    ap.add_argument("--compare-modes", action="store_true",
+                    help="only the compute per place of the full and the approximate "
+                         "ensemble, replaying a recorded stream as fast as possible")
     args = ap.parse_args()
+    if args.compare_modes:
+        cmp = compare_modes(args)
+        for mode in ("full", "approximate"):
+            c = cmp[mode]["compute_ms"]
+            print(f"{mode}: {cmp[mode]['places']} places, compute ms p50 {c['p50']} "
+                  f"p90 {c['p90']} max {c['max']}")
+        print(f"load average (1 min): {cmp['load_1min_before']} before, "
+              f"{cmp['load_1min_after']} after")
+        print(json.dumps(cmp))
+        return
     out = run(args)
     lat, comp = out["latency_ms"], out["compute_ms"]
     print(f"{out['events']:,} events recorded at {args.rate:g}/s, {out['events_lost']} lost, "

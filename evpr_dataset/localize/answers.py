@@ -126,12 +126,12 @@ class AnswerBus:
         for s in subscribers:
             try:
                 s(answer)
-            except Exception:  # noqa: BLE001 - one broken listener must not stop the rest
+            except Exception:
                 self.errors += 1
 
 
 def json_lines(stream: IO[str]) -> Subscriber:
-    """A subscriber writing each answer as one JSON line to ``stream``."""
+    """Return a subscriber that writes each answer as one JSON line to ``stream``."""
     def write(answer: Answer) -> None:
         stream.write(json.dumps(answer.to_dict()) + "\n")
         stream.flush()
@@ -184,7 +184,7 @@ class Tally:
 
     def summary(self, *, dropped: int, places: int | None = None,
                 extra: dict[str, Any] | None = None) -> dict[str, Any]:
-        """The figures of the run, JSON-ready."""
+        """Return the figures of the run, JSON-ready."""
         out: dict[str, Any] = {
             "answered": self.answered, "dropped": dropped, "late": self.late,
             "budget_ms": self.budget_ms,

@@ -68,7 +68,7 @@ MODES = ("full", "approximate", "both")
 approximate ensemble); ``both``: every window set, answering with both."""
 
 
-class LostEvents(EvalError):
+class LostEventsError(EvalError):
     """A place's windows reach back before the oldest event the ring still holds."""
 
 
@@ -149,7 +149,7 @@ class EventRing:
     """The recent events of a live stream, as an :class:`~evpr_dataset.vpr.windows.EventSource`.
 
     Holds whole batches in arrival order; :meth:`trim` lets go of batches that end before
-    a time.  Reading from before the oldest event held raises :class:`LostEvents`.
+    a time.  Reading from before the oldest event held raises :class:`LostEventsError`.
     """
 
     def __init__(self, sensor_size: SensorSize) -> None:
@@ -193,7 +193,7 @@ class EventRing:
                     batch_us: int = 0) -> Iterator[EventArray]:
         """Yield the held events with ``start_us <= t < end_us``, batch by batch."""
         if start_us is None or start_us <= self.trimmed_to_us:
-            raise LostEvents(f"events from {start_us} µs are no longer held (the ring "
+            raise LostEventsError(f"events from {start_us} µs are no longer held (the ring "
                              f"keeps those after {self.trimmed_to_us} µs)")
         for chunk in self._chunks:
             t = chunk["t"]
@@ -327,7 +327,7 @@ class Localizer:
         return out
 
     def finish(self) -> list[Answer]:
-        """The stream ended: answer the places it covers that are still open."""
+        """Answer the places the stream covers that are still open (it has ended)."""
         if self.indexer.total == 0:
             return []
         try:
@@ -368,7 +368,7 @@ class Localizer:
             tables = final or {s.name: self.indexer.complete(s.name) for s in self.specs}
             try:
                 out.append(self._answer(i, t, tables))
-            except LostEvents:
+            except LostEventsError:
                 self.dropped += 1
             self.places.pop()
         return out

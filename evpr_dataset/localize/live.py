@@ -23,6 +23,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -55,12 +56,16 @@ class LocalizeObserver:
             runs from them; False: no latency.
         max_backlog_events: events the worker may fall behind before batches are no
             longer handed over (they are still recorded).
+        ready_timeout_s: how long to wait for the worker to start (a child process
+            imports and builds its localiser first: seconds), so that the first places of
+            the stream do not wait for it.
 
     """
 
     def __init__(self, plan: Plan, sensor_size: SensorSize, *, bus: AnswerBus | None = None,
                  tally: Tally | None = None, record: bool = False, process: bool = True,
-                 unix_clock: bool = True, max_backlog_events: int = 4_000_000) -> None:
+                 unix_clock: bool = True, max_backlog_events: int = 4_000_000,
+                 ready_timeout_s: float = 600.0) -> None:
         self.bus = bus or AnswerBus()
         self.tally = tally or Tally()
         self.record = record
@@ -71,7 +76,7 @@ class LocalizeObserver:
         self._sent = 0
         self._gap_to_us: int | None = None
         self._out: queue.SimpleQueue[Answer] = queue.SimpleQueue()
-        self._closed = False
+        self._closed = self._failed = False
         ctx = mp.get_context("spawn")
         if process:
             self._consumed: Any = ctx.Value("q", 0)
@@ -89,6 +94,7 @@ class LocalizeObserver:
                 target=_work, name="evpr-localize", daemon=True,
                 args=(plan, sensor_size, unix_clock, self._in, self._results, self._consumed))
             self._proc.start()
+        self._wait_ready(ready_timeout_s)
         self._receiver = threading.Thread(target=self._receive, name="evpr-localize-answers",
                                           daemon=True)
         self._receiver.start()
@@ -123,7 +129,7 @@ class LocalizeObserver:
             try:
                 for rec in answer.records():
                     write(answer.t_us, rec)
-            except Exception:  # noqa: BLE001 - the recording goes on without this answer
+            except Exception:
                 self.errors += 1
 
     def finish(self, sink: object) -> None:
@@ -134,7 +140,7 @@ class LocalizeObserver:
         if self.record and setter is not None:
             try:
                 setter(LOCALIZATION_METADATA, self.summary())
-            except Exception:  # noqa: BLE001 - never end a recording over its summary
+            except Exception:
                 self.errors += 1
 
     # --- the worker ---------------------------------------------------------------------
@@ -145,7 +151,21 @@ class LocalizeObserver:
             self._closed = True
             self._in.put(None)
         self._receiver.join(timeout_s)
+        if self._failed:  # a worker that never started waits for nothing
+            if isinstance(self._proc, BaseProcess) and self._proc.is_alive():
+                self._proc.terminate()
+            return
         self._proc.join(timeout_s)
+
+    def _wait_ready(self, timeout_s: float) -> None:
+        try:
+            kind, payload = self._results.get(timeout=timeout_s)
+        except queue.Empty:
+            kind, payload = "done", {"errors": 1, "error": "the worker did not start"}
+        if kind == "done":  # it could not build its localiser
+            self._closed = self._failed = True
+            self.worker = payload
+            self._results.put(("done", payload))
 
     def _receive(self) -> None:
         while True:
@@ -159,7 +179,7 @@ class LocalizeObserver:
                 self._out.put(a)
 
     def summary(self) -> dict[str, Any]:
-        """The run's figures: answers, drops, latency percentiles, P@100R."""
+        """Return the run's figures: answers, drops, latency percentiles, P@100R."""
         w = self.worker
         errors = self.errors + self.bus.errors + int(w.get("errors", 0))
         return self.tally.summary(
@@ -184,21 +204,19 @@ def _unix_seconds(t_us: int) -> float:
 
 def _work(plan: Plan, sensor_size: SensorSize, unix_clock: bool, inbox: Any, results: Any,
           consumed: Any) -> None:
-    """The worker: feed the localiser what comes in, send the answers back."""
+    """Feed the localiser what comes in and send the answers back (the worker)."""
     stats: dict[str, Any] = {"errors": 0}
-    loc: Localizer | None = None
     try:
         loc = plan.localizer(sensor_size)
         if unix_clock:
             loc.wall_of = _unix_seconds
-    except Exception as exc:  # noqa: BLE001 - said in the summary; the recording goes on
+    except Exception as exc:  # said in the summary; the recording goes on without it
         stats.update(errors=1, error=f"{type(exc).__name__}: {exc}")
+        results.put(("done", stats))
+        return
+    results.put(("ready", None))
     while True:
         item = inbox.get()
-        if loc is None:
-            if item is None:
-                break
-            continue
         try:
             if item is None:
                 results.put(("answers", loc.finish()))
@@ -213,13 +231,12 @@ def _work(plan: Plan, sensor_size: SensorSize, unix_clock: bool, inbox: Any, res
                 consumed.value += int(payload.size)
             if answers:
                 results.put(("answers", answers))
-        except Exception as exc:  # noqa: BLE001 - a failing worker must not end the capture
+        except Exception as exc:
             stats["errors"] += 1
             stats["error"] = f"{type(exc).__name__}: {exc}"
             if item is None:
                 break
-    if loc is not None:
-        stats.update(dropped=loc.dropped, restarts=loc.restarts, places=loc.places.total)
+    stats.update(dropped=loc.dropped, restarts=loc.restarts, places=loc.places.total)
     results.put(("done", stats))
 
 
@@ -254,8 +271,7 @@ def replay(localizer: Localizer, path: Path, *, speed: float = 0.0,
             if speed > 0:
                 if wall0 is None:
                     wall0, t_start = time.time(), int(batch["t"][0])
-                    origin, w0 = t_start, wall0
-                    localizer.wall_of = lambda t: w0 + (t - origin) / (speed * 1e6)
+                    localizer.wall_of = _replay_clock(wall0, t_start, speed)
                 assert t_start is not None
                 due = wall0 + (int(batch["t"][-1]) - t_start) / (speed * 1e6)
                 delay = due - time.time()
@@ -264,3 +280,10 @@ def replay(localizer: Localizer, path: Path, *, speed: float = 0.0,
             emit(localizer.feed(batch))
         emit(localizer.finish())
     return tally
+
+
+def _replay_clock(wall0: float, t0_us: int, speed: float) -> Callable[[int], float]:
+    """Return when a replayed stream time is due on the wall clock (s)."""
+    def wall_of(t_us: int) -> float:
+        return wall0 + (t_us - t0_us) / (speed * 1e6)
+    return wall_of

@@ -42,7 +42,7 @@ class Plan:
 
     def localizer(self, sensor_size: SensorSize, *,
                   reconstruction_config: dict[str, Any] | None = None) -> Localizer:
-        """A fresh :class:`Localizer` for a stream of ``sensor_size``."""
+        """Build a fresh :class:`Localizer` for a stream of ``sensor_size``."""
         places = PlaceClock(self.query_times_us, period_us=self.period_us)
         return Localizer(self.spec, self.reference, sensor_size, places=places,
                          truth=self.truth, reconstruction_config=reconstruction_config)
@@ -83,9 +83,11 @@ def plan(reference: Path, *, config_path: Path | None = None, gt: Path | None = 
     else:
         with RecordingReader(reference) as reader:
             s = reader.summary()
-            if not s.events:
+            first = next(reader.iter_events(batch_us=1000), None) if s.events else None
+            if first is None or s.end_us is None:
                 raise EvalError(f"reference {reference} has no events")
-            r_t = regular_place_times(int(s.start_us), int(s.end_us), period_us=period_us)
+            # From the first event, as the live side counts its places.
+            r_t = regular_place_times(int(first["t"][0]), s.end_us, period_us=period_us)
         truth, query_times = None, None
     ref = load_reference(config, reference, r_t, progress=progress)
     return Plan(spec, ref, query_times, truth, period_us)

@@ -9,6 +9,8 @@ Messages are written in log-time order whatever order the channels are written i
 a reorder window (:data:`~evpr_dataset.recording.mcap_writer.REORDER_WINDOW_NS`); a
 channel is declared (schema and channel records) when its first message comes, so a file
 lists only the channels it has data on.
+
+Long because :class:`RecordingWriter` is the one writer of the format: a method per channel.
 """
 
 from __future__ import annotations

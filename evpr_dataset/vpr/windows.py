@@ -404,7 +404,7 @@ class WindowIndexer:
         self.total += int(t.size)
 
     def complete(self, name: str) -> WindowTable:
-        """The windows of window set ``name`` closed so far (rows final)."""
+        """Return the windows of window set ``name`` closed so far (rows final)."""
         return self._indexers[name].complete(self.total)
 
     def last_closed_us(self, name: str) -> int:
@@ -412,7 +412,7 @@ class WindowIndexer:
         return self._indexers[name].last_closed_us()
 
     def finish(self) -> dict[str, WindowTable]:
-        """The tables of the whole stream (the final partial count window included)."""
+        """Return the tables of the whole stream (the final partial count window included)."""
         return {name: ix.finish(self.total) for name, ix in self._indexers.items()}
 
 

@@ -14,12 +14,13 @@ from evpr_dataset.cli.main import cli
 from evpr_dataset.davis import DeviceConfig, capture, load_preset
 from evpr_dataset.errors import EvalError
 from evpr_dataset.localize.answers import Answer, AnswerBus, Tally
-from evpr_dataset.localize.core import EventRing, LostEvents
+from evpr_dataset.localize.core import EventRing, LostEventsError
 from evpr_dataset.localize.live import LOCALIZATION_METADATA, LocalizeObserver, replay
 from evpr_dataset.localize.session import plan
 from evpr_dataset.mock import MockCamera, open_mock
 from evpr_dataset.mock.scenes import ReplayScene
 from evpr_dataset.recording import RecordingReader, RecordingWriter
+from evpr_dataset.samples import empty_imu
 from evpr_dataset.vpr.config import load_config
 from evpr_dataset.vpr.evaluate import evaluate
 from evpr_dataset.vpr.windows import (
@@ -30,6 +31,7 @@ from evpr_dataset.vpr.windows import (
 )
 
 WINDOWS = ("N0.1", "T44ms", "T88ms")
+NO_IMU = empty_imu()
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +121,7 @@ def test_the_ring_refuses_events_it_let_go() -> None:
     ring.trim(15)  # the first batch ends at 9: gone
     assert ring.events == 20
     assert int(next(ring.iter_events(start_us=12))["t"][0]) == 12
-    with pytest.raises(LostEvents):
+    with pytest.raises(LostEventsError):
         list(ring.iter_events(start_us=5))
 
 
@@ -131,7 +133,9 @@ def test_a_stream_filter_cannot_answer_live(pair: TraversePairFiles, tmp_path: P
         p.localizer((64, 48))
 
 
-def test_live_beside_a_mock_capture(pair: TraversePairFiles, tmp_path: Path) -> None:
+@pytest.mark.parametrize("process", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_live_beside_a_mock_capture(pair: TraversePairFiles, tmp_path: Path, process: bool
+                                    ) -> None:
     """A mocked camera replays the reference; every place comes back as itself, recorded."""
     cfg = tmp_path / "live.yaml"
     cfg.write_text("windows: [T44ms, T88ms]\n")
@@ -143,7 +147,7 @@ def test_live_beside_a_mock_capture(pair: TraversePairFiles, tmp_path: Path) -> 
     assert start_us == int(events["t"][0])  # places k s after the first event on both sides
     cam = MockCamera(ReplayScene(events, sensor_size=sensor), speed=0.0)
     # A free-running mock runs ahead of the wall clock: no latency to measure.
-    observer = LocalizeObserver(p, sensor, record=True, unix_clock=False)
+    observer = LocalizeObserver(p, sensor, record=True, unix_clock=False, process=process)
     got = _answers(observer.bus)
     out = tmp_path / "query.mcap"
     with open_mock(cam) as dev:
@@ -177,17 +181,31 @@ def test_a_lagging_worker_drops_answers_never_events(pair: TraversePairFiles,
     observer = LocalizeObserver(p, sensor, max_backlog_events=1, unix_clock=False)
     got = _answers(observer.bus)
     for b in batches[:-1]:
-        observer.on_batch(None, b, (), np.zeros(0))
+        observer.on_batch(None, b, (), NO_IMU)
     assert observer.skipped_events > 0
     deadline = time.monotonic() + 60
     while observer._consumed.value < observer._sent and time.monotonic() < deadline:
         time.sleep(0.05)
-    observer.on_batch(None, batches[-1], (), np.zeros(0))  # after the gap: afresh
+    observer.on_batch(None, batches[-1], (), NO_IMU)  # after the gap: afresh
     observer.close(timeout_s=60)
     s = observer.summary()
     assert s["restarts"] == 1 and s["errors"] == 0
     assert s["dropped"] > 0 and s["answered"] == len(got)
     assert s["skipped_events"] == sum(b.size for b in batches[1:-1])
+
+
+def test_a_worker_that_cannot_start_leaves_the_capture_alone(pair: TraversePairFiles,
+                                                              tmp_path: Path) -> None:
+    cfg = tmp_path / "stream.yaml"
+    cfg.write_text("windows: [T44ms]\nreconstruction: highpass_stream\n")
+    p = plan(pair.reference, config_path=cfg, cache_dir=tmp_path / "cache")
+    observer = LocalizeObserver(p, (64, 48), process=False)
+    with RecordingReader(pair.reference) as r:
+        batch = next(r.iter_events())
+    observer.on_batch(None, batch, (), NO_IMU)  # ignored, without raising
+    observer.close(timeout_s=60)
+    s = observer.summary()
+    assert s["errors"] == 1 and "whole stream" in s["error"] and s["answered"] == 0
 
 
 def test_cli_replay_prints_answers_and_summary(pair: TraversePairFiles, config_file: Path,

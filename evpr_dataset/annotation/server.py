@@ -1,41 +1,37 @@
 """The workbench's web server: the page, its images and the landmark API, on 127.0.0.1.
 
-Security model (the server holds a recording pair and writes two landmark files):
+Security model (the server holds a recording pair and writes two landmark files): that of
+:mod:`evpr_dataset.localweb` (127.0.0.1 only, ``Host`` and ``Origin`` checks, the access
+token on every request but the static assets, headers that forbid framing, sniffing,
+caching and cross-origin embedding), and:
 
-* It listens on ``127.0.0.1`` only, and answers only requests whose ``Host`` is that
-  address (or ``localhost``) with its own port, so a web page elsewhere cannot reach it
-  through a rebound DNS name.
-* Every request but the page's static assets needs the access token, a random string
-  made at start and printed with the URL: the page itself takes it from ``?token=``,
-  the API from the ``X-Evpr-Token`` header.  A custom header cannot be sent
-  cross-origin without a CORS preflight, which this server never grants; writes also
-  refuse any ``Origin`` but its own and ``Sec-Fetch-Site`` other than ``same-origin``.
 * No request names a file: the server reads the two recordings and the landmark files
   it was started with and its own packaged assets (a fixed list), nothing else.
-* Responses forbid framing, sniffing, caching and cross-origin embedding.
+* Writes (``PUT``) also refuse any ``Origin`` but the server's own.
 """
 
 from __future__ import annotations
 
-import hmac
 import json
-import secrets
-import threading
 from dataclasses import dataclass
 from http import HTTPStatus
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
-from types import TracebackType
-from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 from evpr_dataset.annotation import match as match_mod
 from evpr_dataset.annotation.traverse import DEFAULT_STEP_US
 from evpr_dataset.annotation.workbench import ROLES, ConflictError, Workbench
 from evpr_dataset.errors import AnnotationError
+from evpr_dataset.localweb import (
+    HOST,
+    TOKEN_HEADER,
+    HttpError,
+    LocalHandler,
+    LocalHTTPServer,
+    LocalService,
+)
 
-HOST = "127.0.0.1"
-TOKEN_HEADER = "X-Evpr-Token"
+__all__ = ["HOST", "TOKEN_HEADER", "AnnotationServer", "ServerOptions"]
+
 MAX_BODY_BYTES = 4 << 20
 """Largest accepted request body: some 30,000 landmarks, far more than a traverse has."""
 
@@ -44,18 +40,6 @@ _STATIC = {
     "pairing.js": "text/javascript; charset=utf-8",
     "timeline.js": "text/javascript; charset=utf-8",
     "app.css": "text/css; charset=utf-8",
-}
-_SECURITY_HEADERS = {
-    "Content-Security-Policy": (
-        "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' blob:; "
-        "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
-    ),
-    "X-Content-Type-Options": "nosniff",
-    "X-Frame-Options": "DENY",
-    "Referrer-Policy": "no-referrer",
-    "Cross-Origin-Resource-Policy": "same-origin",
-    "Cross-Origin-Opener-Policy": "same-origin",
-    "Cache-Control": "no-store",
 }
 
 
@@ -71,73 +55,12 @@ class ServerOptions:
     log_requests: bool = False
 
 
-class _HttpError(Exception):
-    def __init__(self, status: HTTPStatus, message: str, body: dict[str, Any] | None = None):
-        super().__init__(message)
-        self.status = status
-        self.body = body
-
-
-class _Handler(BaseHTTPRequestHandler):
+class _Handler(LocalHandler):
     server: _Server
-    protocol_version = "HTTP/1.1"
     server_version = "evpr-annotate"
-    sys_version = ""
 
-    # --- plumbing -------------------------------------------------------------------
-
-    def log_message(self, format: str, *args: Any) -> None:
-        """Log to stderr only when asked (the default log is one line per image)."""
-        if self.server.options.log_requests:
-            super().log_message(format, *args)
-
-    def _send(self, status: HTTPStatus, body: bytes, content_type: str,
-              headers: dict[str, str] | None = None) -> None:
-        self.send_response(status)
-        self.send_header("Content-Type", content_type)
-        self.send_header("Content-Length", str(len(body)))
-        for key, value in (_SECURITY_HEADERS | (headers or {})).items():
-            self.send_header(key, value)
-        self.end_headers()
-        if self.command != "HEAD":
-            self.wfile.write(body)
-
-    def _json(self, status: HTTPStatus, obj: Any) -> None:
-        self._send(status, json.dumps(obj).encode("utf-8"), "application/json")
-
-    def _error(self, status: HTTPStatus, message: str, extra: dict[str, Any] | None = None) -> None:
-        self._json(status, {"error": message, **(extra or {})})
-
-    def _check_host(self) -> None:
-        port = self.server.server_address[1]
-        host = self.headers.get("Host", "")
-        if host not in (f"{HOST}:{port}", f"localhost:{port}"):
-            raise _HttpError(HTTPStatus.MISDIRECTED_REQUEST,
-                             f"this server answers only http://{HOST}:{port}/, not {host!r}")
-
-    def _check_token(self, given: str | None) -> None:
-        if given is None or not hmac.compare_digest(given.encode(), self.server.token.encode()):
-            raise _HttpError(HTTPStatus.FORBIDDEN, (
-                "missing or wrong access token: open the URL that `evpr-dataset annotate` "
-                "printed (it carries ?token=...)"))
-
-    def _check_same_origin(self) -> None:
-        port = self.server.server_address[1]
-        origin = self.headers.get("Origin")
-        if origin is not None and origin not in (f"http://{HOST}:{port}", f"http://localhost:{port}"):
-            raise _HttpError(HTTPStatus.FORBIDDEN, f"cross-origin request from {origin} refused")
-        site = self.headers.get("Sec-Fetch-Site")
-        if site is not None and site not in ("same-origin", "none"):
-            raise _HttpError(HTTPStatus.FORBIDDEN, f"{site} request refused")
-
-    def _query(self) -> dict[str, str]:
-        parsed = parse_qs(urlsplit(self.path).query, keep_blank_values=True)
-        return {k: v[-1] for k, v in parsed.items()}
-
-    def _dispatch(self, method: str) -> None:
+    def _route(self, method: str, path: str) -> None:
         try:
-            self._check_host()
-            path = urlsplit(self.path).path
             if method in ("GET", "HEAD"):
                 self._get(path)
             elif method == "PUT":
@@ -145,37 +68,11 @@ class _Handler(BaseHTTPRequestHandler):
                 self._check_token(self.headers.get(TOKEN_HEADER))
                 self._put(path)
             else:
-                raise _HttpError(HTTPStatus.METHOD_NOT_ALLOWED, f"{method} is not supported")
-        except _HttpError as exc:
-            self._error(exc.status, str(exc), exc.body)
+                raise HttpError(HTTPStatus.METHOD_NOT_ALLOWED, f"{method} is not supported")
         except ConflictError as exc:
             self._error(HTTPStatus.CONFLICT, str(exc), {"current": exc.current})
         except AnnotationError as exc:
             self._error(HTTPStatus.BAD_REQUEST, str(exc))
-
-    def do_GET(self) -> None:
-        """Serve the page, its assets and the read-only API."""
-        self._dispatch("GET")
-
-    def do_HEAD(self) -> None:
-        """Like GET, without a body."""
-        self._dispatch("HEAD")
-
-    def do_PUT(self) -> None:
-        """Save landmarks."""
-        self._dispatch("PUT")
-
-    def do_POST(self) -> None:
-        """Refused: nothing is created by POST."""
-        self._dispatch("POST")
-
-    def do_DELETE(self) -> None:
-        """Refused."""
-        self._dispatch("DELETE")
-
-    def do_OPTIONS(self) -> None:
-        """Refused: no CORS preflight is ever granted."""
-        self._dispatch("OPTIONS")
 
     # --- routes ---------------------------------------------------------------------
 
@@ -191,11 +88,11 @@ class _Handler(BaseHTTPRequestHandler):
         if path.startswith("/static/"):
             name = path.removeprefix("/static/")
             if name not in _STATIC:
-                raise _HttpError(HTTPStatus.NOT_FOUND, f"no asset {name!r}")
+                raise HttpError(HTTPStatus.NOT_FOUND, f"no asset {name!r}")
             self._send(HTTPStatus.OK, _asset(name), _STATIC[name])
             return
         if not path.startswith("/api/"):
-            raise _HttpError(HTTPStatus.NOT_FOUND, f"nothing at {path}")
+            raise HttpError(HTTPStatus.NOT_FOUND, f"nothing at {path}")
         self._check_token(self.headers.get(TOKEN_HEADER))
         q = self._query()
         if path == "/api/setup":
@@ -245,36 +142,36 @@ class _Handler(BaseHTTPRequestHandler):
         elif path == "/api/match":
             self._json(HTTPStatus.OK, match_mod.preview(bench, _int(q, "t_us")))
         else:
-            raise _HttpError(HTTPStatus.NOT_FOUND, f"nothing at {path}")
+            raise HttpError(HTTPStatus.NOT_FOUND, f"nothing at {path}")
 
     def _put(self, path: str) -> None:
         if path != "/api/landmarks":
-            raise _HttpError(HTTPStatus.NOT_FOUND, f"nothing to write at {path}")
+            raise HttpError(HTTPStatus.NOT_FOUND, f"nothing to write at {path}")
         ctype = self.headers.get("Content-Type", "").split(";")[0].strip()
         if ctype != "application/json":
-            raise _HttpError(HTTPStatus.UNSUPPORTED_MEDIA_TYPE,
+            raise HttpError(HTTPStatus.UNSUPPORTED_MEDIA_TYPE,
                              f"send application/json, not {ctype or 'no content type'}")
         try:
             length = int(self.headers.get("Content-Length", ""))
         except ValueError:
-            raise _HttpError(HTTPStatus.LENGTH_REQUIRED, "Content-Length is required") from None
+            raise HttpError(HTTPStatus.LENGTH_REQUIRED, "Content-Length is required") from None
         if length < 0 or length > MAX_BODY_BYTES:
-            raise _HttpError(HTTPStatus.REQUEST_ENTITY_TOO_LARGE,
+            raise HttpError(HTTPStatus.REQUEST_ENTITY_TOO_LARGE,
                              f"body of {length} bytes exceeds {MAX_BODY_BYTES} bytes")
         raw = self.rfile.read(length)
         try:
             body = json.loads(raw)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise _HttpError(HTTPStatus.BAD_REQUEST, f"body is not JSON: {exc}") from None
+            raise HttpError(HTTPStatus.BAD_REQUEST, f"body is not JSON: {exc}") from None
         if not isinstance(body, dict):
-            raise _HttpError(HTTPStatus.BAD_REQUEST, "body must be a JSON object")
+            raise HttpError(HTTPStatus.BAD_REQUEST, "body must be a JSON object")
         base = body.get("base_revision")
         if isinstance(base, bool) or not isinstance(base, int):
-            raise _HttpError(HTTPStatus.BAD_REQUEST,
+            raise HttpError(HTTPStatus.BAD_REQUEST,
                              f"base_revision must be an integer, got {base!r}")
         meta = body.get("meta")
         if meta is not None and not isinstance(meta, dict):
-            raise _HttpError(HTTPStatus.BAD_REQUEST, "meta must be a JSON object")
+            raise HttpError(HTTPStatus.BAD_REQUEST, "meta must be a JSON object")
         snapshot = self.server.bench.update(base, {r: body.get(r) for r in ROLES if r in body},
                                             meta)
         self._json(HTTPStatus.OK, snapshot)
@@ -283,7 +180,7 @@ class _Handler(BaseHTTPRequestHandler):
 def _role(q: dict[str, str]) -> str:
     role = q.get("traverse", "")
     if role not in ROLES:
-        raise _HttpError(HTTPStatus.BAD_REQUEST, f"traverse={role!r}: use query or reference")
+        raise HttpError(HTTPStatus.BAD_REQUEST, f"traverse={role!r}: use query or reference")
     return role
 
 
@@ -291,23 +188,20 @@ def _int(q: dict[str, str], key: str) -> int:
     try:
         return int(q[key])
     except (KeyError, ValueError):
-        raise _HttpError(HTTPStatus.BAD_REQUEST,
+        raise HttpError(HTTPStatus.BAD_REQUEST,
                          f"{key} must be an integer number of µs, got {q.get(key)!r}") from None
 
 
-class _Server(ThreadingHTTPServer):
-    daemon_threads = True
-    allow_reuse_address = False
-
+class _Server(LocalHTTPServer):
     def __init__(self, port: int, bench: Workbench, options: ServerOptions,
                  token: str) -> None:
-        super().__init__((HOST, port), _Handler)
+        super().__init__(port, _Handler, token=token, command="evpr-dataset annotate",
+                         log_requests=options.log_requests)
         self.bench = bench
         self.options = options
-        self.token = token
 
 
-class AnnotationServer:
+class AnnotationServer(LocalService):
     """Serve an :class:`Workbench` to the browser on ``127.0.0.1``.
 
     Args:
@@ -326,58 +220,6 @@ class AnnotationServer:
 
     def __init__(self, bench: Workbench, *, port: int = 0,
                  options: ServerOptions | None = None, token: str | None = None) -> None:
-        if not 0 <= port <= 65535:
-            raise AnnotationError(f"port {port} is not a TCP port (0..65535; 0 picks a free one)")
-        self.token = token or secrets.token_urlsafe(32)
-        try:
-            self._server = _Server(port, bench, options or ServerOptions(), self.token)
-        except OSError as exc:
-            raise AnnotationError(
-                f"cannot listen on {HOST}:{port}: {exc.strerror or exc}; pick another --port "
-                "or 0 for a free one") from exc
-        self._thread: threading.Thread | None = None
-
-    @property
-    def port(self) -> int:
-        """The port listened on."""
-        return int(self._server.server_address[1])
-
-    @property
-    def base_url(self) -> str:
-        """``http://127.0.0.1:PORT``."""
-        return f"http://{HOST}:{self.port}"
-
-    @property
-    def url(self) -> str:
-        """The page's address, token included: the one URL to open."""
-        return f"{self.base_url}/?token={self.token}"
-
-    def serve_forever(self) -> None:
-        """Serve until :meth:`shutdown` or an interrupt."""
-        self._server.serve_forever(poll_interval=0.1)
-
-    def start(self) -> None:
-        """Serve from a daemon thread."""
-        if self._thread is None:
-            self._thread = threading.Thread(target=self.serve_forever, name="evpr-annotate",
-                                            daemon=True)
-            self._thread.start()
-
-    def shutdown(self) -> None:
-        """Stop serving and close the socket (idempotent)."""
-        if self._thread is not None:
-            self._server.shutdown()
-            self._thread.join()
-            self._thread = None
-        self._server.server_close()
-
-    def __enter__(self) -> AnnotationServer:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.shutdown()
+        opts = options or ServerOptions()
+        super().__init__(lambda p, tok: _Server(p, bench, opts, tok), port=port, token=token,
+                         error=AnnotationError, thread_name="evpr-annotate")

@@ -25,6 +25,7 @@ from evpr_dataset.davis import (
 )
 from evpr_dataset.davis.config import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
+from evpr_dataset.liveview import record_view
 from evpr_dataset.recording import RecordingWriter, recording_is_finished
 
 _STOP_SIGNALS = tuple(
@@ -174,10 +175,16 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
 @click.option("--progress/--no-progress", default=None,
               help="Live status line (default: on when stderr is a terminal).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
+@click.option("--view", is_flag=True,
+              help="Serve a live view (events, APS frame, rates, drops, disk) on 127.0.0.1; "
+                   "its URL, with the access token, is printed on stderr.")
+@click.option("--view-port", type=click.IntRange(0, 65535), default=0, show_default=True,
+              help="The live view's port (0: a free one).")
 @click.pass_context
 def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float | None,
            no_aps: bool, no_imu: bool, exposure_us: int, frame_interval_us: int,
-           realtime: bool, overwrite: bool, progress: bool | None, as_json: bool) -> None:
+           realtime: bool, overwrite: bool, progress: bool | None, as_json: bool,
+           view: bool, view_port: int) -> None:
     """Record a camera into OUT.mcap: events, frames, IMU, health, configuration.
 
     Ctrl-C, SIGTERM (`kill`, `timeout`, a shutdown) and SIGHUP stop and finish the file
@@ -203,9 +210,12 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
             if cam.info.color_filter in COLOR_FILTER_CODES:  # the camera's own register
                 set_color_filter(rec, cam.info.color_filter)
             try:
-                result = capture(cam, rec, duration_s=duration,
+                with record_view(view, cam.info.sensor_size, out, port=view_port,
                                  on_status=_status_line(out) if show else None,
-                                 stop_requested=stops.requested)
+                                 announce=lambda u: click.echo(f"live view: {u}", err=True)
+                                 ) as live:
+                    result = capture(cam, rec, duration_s=duration, on_status=live.on_status,
+                                     stop_requested=stops.requested, observers=live.observers)
             except _InterruptedAgain:
                 raise  # quit at once: the file stays as it is
             except BaseException:

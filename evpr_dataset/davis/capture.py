@@ -108,6 +108,8 @@ class CaptureStatus:
     garbled_words: int
     queue_depth: int
     queue_capacity: int
+    queue_lag_us: int = 0
+    """The largest queue lag (a transfer's arrival to its decoding) since the last status."""
 
 
 @dataclass(frozen=True)
@@ -212,6 +214,7 @@ class _Capture:
         self.error: CameraError | None = None
         self.status_t = 0.0
         self.status_counts = (0, 0, 0)
+        self.status_lag = 0
         # Decoder and queue counters are cumulative; each stats second records its increase.
         self.prev_garbled = self.prev_incomplete = self.prev_dropped = 0
 
@@ -313,6 +316,7 @@ class _Capture:
         self.special += int(special.size)
         self.bytes += batch.bytes
         self.lag_max = max(self.lag_max, batch.max_lag_us)
+        self.status_lag = max(self.status_lag, batch.max_lag_us)
         self.lag_sum += batch.mean_lag_us * batch.transfers
         self.lag_n += batch.transfers
         return done
@@ -379,8 +383,8 @@ class _Capture:
             dropped_transfers=batch.dropped_transfers,
             dropped_bytes=batch.dropped_bytes, dropped_events=batch.dropped_events,
             garbled_words=batch.decoder.garbled_words, queue_depth=batch.queue_depth,
-            queue_capacity=batch.queue_capacity))
-        self.status_t, self.status_counts = now, counts
+            queue_capacity=batch.queue_capacity, queue_lag_us=self.status_lag))
+        self.status_t, self.status_counts, self.status_lag = now, counts, 0
 
     def _result(self, end_us: int) -> CaptureResult:
         """How the capture ended, with its totals (the last batch holds the counters)."""

@@ -180,12 +180,13 @@ class LocalService:
         token: the access token (a fresh random one by default).
         error: the exception raised when the port is invalid or cannot be bound.
         thread_name: the name of :meth:`start`'s thread.
+        port_option: the command-line option that sets the port (for the bind error).
 
     """
 
     def __init__(self, bind: Callable[[int, str], LocalHTTPServer], *, port: int,
                  token: str | None, error: Callable[[str], Exception],
-                 thread_name: str) -> None:
+                 thread_name: str, port_option: str = "--port") -> None:
         if not 0 <= port <= 65535:
             raise error(f"port {port} is not a TCP port (0..65535; 0 picks a free one)")
         self.token = token or secrets.token_urlsafe(32)
@@ -193,8 +194,8 @@ class LocalService:
             self._server = bind(port, self.token)
         except OSError as exc:
             raise error(
-                f"cannot listen on {HOST}:{port}: {exc.strerror or exc}; pick another --port "
-                "or 0 for a free one") from exc
+                f"cannot listen on {HOST}:{port}: {exc.strerror or exc}; pick another "
+                f"{port_option} or 0 for a free one") from exc
         self._thread: threading.Thread | None = None
         self._thread_name = thread_name
 

@@ -201,7 +201,10 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     show = progress if progress is not None else sys.stderr.isatty()
     stops = _StopSignals(out, status_line=show)
     try:
-        with open_device(url, realtime=realtime) as cam:
+        with (open_device(url, realtime=realtime) as cam,
+              record_view(view, cam.info.sensor_size, out, port=view_port,
+                          on_status=_status_line(out) if show else None,
+                          announce=lambda u: click.echo(f"live view: {u}", err=True)) as live):
             cam.configure(config)
             # Outside the main thread (ValueError) Ctrl-C arrives as KeyboardInterrupt.
             with contextlib.suppress(ValueError):
@@ -210,12 +213,8 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
             if cam.info.color_filter in COLOR_FILTER_CODES:  # the camera's own register
                 set_color_filter(rec, cam.info.color_filter)
             try:
-                with record_view(view, cam.info.sensor_size, out, port=view_port,
-                                 on_status=_status_line(out) if show else None,
-                                 announce=lambda u: click.echo(f"live view: {u}", err=True)
-                                 ) as live:
-                    result = capture(cam, rec, duration_s=duration, on_status=live.on_status,
-                                     stop_requested=stops.requested, observers=live.observers)
+                result = capture(cam, rec, duration_s=duration, on_status=live.on_status,
+                                 stop_requested=stops.requested, observers=live.observers)
             except _InterruptedAgain:
                 raise  # quit at once: the file stays as it is
             except BaseException:

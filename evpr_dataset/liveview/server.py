@@ -115,7 +115,8 @@ class LiveViewServer(LocalService):
     def __init__(self, view: LiveView, *, port: int = 0, token: str | None = None,
                  log_requests: bool = False) -> None:
         super().__init__(lambda p, tok: _Server(p, view, tok, log_requests), port=port,
-                         token=token, error=LiveViewError, thread_name="evpr-record-view")
+                         token=token, error=LiveViewError, thread_name="evpr-record-view",
+                         port_option="--view-port")
 
 
 @dataclass(frozen=True)

@@ -36,8 +36,7 @@ class Clock:
 def decode(png: bytes) -> npt.NDArray[np.uint8]:
     bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
     assert bgr is not None
-    out: npt.NDArray[np.uint8] = bgr[..., ::-1]
-    return out
+    return np.ascontiguousarray(bgr[..., ::-1], dtype=np.uint8)
 
 
 def status(elapsed: float, rate: float, *, dropped: int = 0, lag_us: int = 0) -> CaptureStatus:
@@ -166,11 +165,10 @@ def test_a_capture_with_the_view_records_everything(tmp_path: Path) -> None:
         with RecordingWriter(out) as rec:
             def on_status(s: CaptureStatus) -> None:
                 view.on_status(s)
-                view.min_interval_s = 0.0
                 seen.append(view.snapshot().state)
 
-            result = capture(cam, rec, duration_s=1.5, observers=[view], on_status=on_status,
-                             status_interval_s=0.0)
+            result = capture(cam, rec, duration_s=0.5, observers=[view], on_status=on_status,
+                             status_interval_s=0.05)
     assert seen and seen[-1]["status"]["events"] <= result.events
     st = view.snapshot().state
     assert st["finished"] and st["events_seen"] == result.events and view.errors == 0

@@ -23,6 +23,10 @@ arrival to its decoding); CPU seconds of the recorder's process, of its reader t
 (USB reads), of its decoder thread and of the mocked camera's process; CPU utilisation per core;
 output size; the 1-minute load average before and after.  The last line is one JSON
 object with both modes.
+
+``--view`` serves the live view (``record --view``) during each run, with a headless
+client polling it from a process of its own (``live_view_client.py``), and adds what the
+client got: the view must cost no events.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 import threading
 import time
@@ -41,8 +46,12 @@ import psutil
 
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.davis import DeviceConfig, capture, open_device
+from evpr_dataset.liveview import record_view
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.runtime import tune_for_streaming
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks.* from a checkout
+from benchmarks.live_view_client import Client
 
 
 def _camera_process(proc: psutil.Process) -> psutil.Process | None:
@@ -51,7 +60,8 @@ def _camera_process(proc: psutil.Process) -> psutil.Process | None:
     return children[0] if children else None
 
 
-def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
+def run_once(url: str, duration: float, keep: Path | None,
+             view: bool = False) -> dict[str, Any]:
     """Record ``url`` for ``duration`` s of device time and return the figures."""
     proc = psutil.Process()
     load_before = os.getloadavg()[0]
@@ -78,12 +88,18 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
             child = _camera_process(proc)
             child0 = child.cpu_times() if child is not None else None
             cam.configure(DeviceConfig())
-            with RecordingWriter(out, overwrite=True) as rec:
+            with (RecordingWriter(out, overwrite=True) as rec,
+                  record_view(view, cam.info.sensor_size, out) as live):
+                client = Client(live.server.port, live.server.token) if live.server else None
                 cam.start()
                 for name, thread in (("reader", cam._thread), ("decoder", cam._decode_thread)):
                     if thread is not None and thread.native_id is not None:
                         thread_ids[thread.native_id] = name
-                result = capture(cam, rec, duration_s=duration)
+                try:
+                    result = capture(cam, rec, duration_s=duration, on_status=live.on_status,
+                                     observers=live.observers)
+                finally:
+                    view_counts = client.stop() if client is not None else None
             child1 = child.cpu_times() if child is not None else None
         wall = time.perf_counter() - wall0
         cpu1 = proc.cpu_times()
@@ -120,6 +136,7 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
         "cpu_per_core_percent": per_core, "cores": os.cpu_count(),
         "file_mb": round(size / 1e6, 1), "garbled_words": result.decoder.garbled_words,
         "incomplete_frames": result.decoder.incomplete_frames,
+        "view_client": view_counts,
         "load_average_1m_before": round(load_before, 2),
         "load_average_1m_after": round(os.getloadavg()[0], 2),
     }
@@ -134,6 +151,8 @@ def main() -> None:
                     help="seconds of stream the loop mode renders once and replays")
     ap.add_argument("--modes", nargs="+", choices=("live", "loop"), default=["live", "loop"])
     ap.add_argument("--keep", type=Path, default=None, help="keep the last recording here")
+    ap.add_argument("--view", action="store_true",
+                    help="serve the live view, polled by a headless client, while recording")
     ap.add_argument("--default-allocator", action="store_true",
                     help="leave glibc's allocator settings as they are (the command tunes them)")
     args = ap.parse_args()
@@ -145,7 +164,7 @@ def main() -> None:
     }
     for mode in args.modes:
         url = base if mode == "live" else f"{base}&loop_s={args.loop_s:g}"
-        f = run_once(url, args.duration, args.keep)
+        f = run_once(url, args.duration, args.keep, view=args.view)
         figures[mode] = f
         print(f"{mode}: {f['events']:,} events in {f['duration_s']:.1f} s "
               f"({f['event_rate_hz'] / 1e6:.2f} Mev/s; {f['event_rate_streaming_hz'] / 1e6:.2f} "
@@ -155,7 +174,8 @@ def main() -> None:
               f"{f['device_dropped_events']:,} events dropped in the camera), queue lag mean "
               f"{f['mean_queue_lag_ms']} ms / max {f['max_queue_lag_ms']} ms, CPU recorder "
               f"{f['cpu_s_recorder']} s, camera process {f['cpu_s_camera_process']} s over "
-              f"{f['wall_s']} s wall, per core {f['cpu_per_core_percent']} %", flush=True)
+              f"{f['wall_s']} s wall, per core {f['cpu_per_core_percent']} %"
+              + (f"; view client {f['view_client']}" if args.view else ""), flush=True)
     print(json.dumps(figures))
 
 

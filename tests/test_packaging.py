@@ -13,7 +13,7 @@ PKG = ROOT / "evpr_dataset"
 # Data flows in through the importers and out through the exporters, both over recording:
 # importers → recording → events, exporters → recording → events; neither knows the other.
 BASE = {"events", "samples", "errors", "_version", "runtime", "atomic", "progress",
-        "color_filter", "labels"}
+        "color_filter", "labels", "localweb", "pictures"}
 ALLOWED: dict[str, set[str]] = {
     "recording": set(),
     "davis": set(),
@@ -25,6 +25,8 @@ ALLOWED: dict[str, set[str]] = {
     "groundtruth": {"recording"},
     "vpr": {"recording", "groundtruth"},
     "annotation": {"recording", "groundtruth", "vpr"},
+    # The recorder's live view rides along the driver's capture; frames drawn as vpr does.
+    "liveview": {"davis", "vpr", "recording"},
     # Published datasets: fetched, imported, cleaned, given ground truth and evaluated;
     # the miniature copy for the tests is simulated.  Nothing below imports it.
     "datasets": {"recording", "importers", "cleaning", "groundtruth", "vpr", "sim"},

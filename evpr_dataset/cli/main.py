@@ -52,6 +52,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "evpr_dataset.cli.exporting:export_group",
         "Export to E2VID, HDF5, PNG frames, rosbag2.",
     ),
+    "render": (
+        "evpr_dataset.cli.render:render",
+        "A recording as a video: events beside APS frames.",
+    ),
     "demo": (
         "evpr_dataset.cli.demo:demo",
         "The whole pipeline on two simulated traverses.",

@@ -75,7 +75,7 @@ class _Handler(LocalHandler):
         if path == "/api/state":
             self._json(HTTPStatus.OK, view.snapshot().state)
         elif path == "/api/events.png":
-            snap = view.snapshot()
+            snap = view.snapshot(fresh=False)  # the picture of the state just sent
             self._send(HTTPStatus.OK, snap.events_png, "image/png",
                        {"X-Evpr-Snapshot": str(snap.number)})
         elif path == "/api/frame.png":

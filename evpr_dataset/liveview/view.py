@@ -10,9 +10,10 @@ waits, encodes or allocates more than the batch's index array.
 
 The web server's threads call :meth:`LiveView.snapshot`, at most every
 ``min_interval_s`` (20 Hz by default; more often the last snapshot is returned again, so
-any number of browsers costs the same): it swaps the two planes, draws and PNG-encodes
-the one the capture just left, and clears it.  The swap takes no lock: a batch being
-marked during the swap lands partly in the next picture, which a viewer cannot tell.
+any number of browsers costs the same): it swaps the two planes, PNG-encodes the one the
+capture just left (as grey codes the page colours) and clears it.  The swap takes no
+lock: a batch being marked during the swap lands partly in the next picture, which a
+viewer cannot tell.
 A browser that asks slowly gets fewer pictures (each holding the events since the last
 one); a browser that asks nothing costs nothing.
 """
@@ -35,7 +36,7 @@ import numpy.typing as npt
 from evpr_dataset.davis.capture import CaptureStatus, RecordingSink
 from evpr_dataset.davis.device import Davis346
 from evpr_dataset.events import EventArray, SensorSize
-from evpr_dataset.pictures import colour, mark_latest
+from evpr_dataset.pictures import POLARITY_RGB, mark_latest
 from evpr_dataset.samples import Frame
 from evpr_dataset.vpr.aps_frames import frame_to_rgb8
 
@@ -45,18 +46,27 @@ HISTORY_S = 60.0
 """Seconds of capture status kept for the page's last-minute figures."""
 
 
-def _png(rgb: npt.NDArray[np.uint8]) -> bytes:
-    # Fastest zlib level: these pictures live 50 ms; size matters less than CPU here.
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]),
-                           [cv2.IMWRITE_PNG_COMPRESSION, 1])
+CODE_STEP = 127
+"""Grey level per polarity code in the event picture (0, 127, 254: easy to tell apart)."""
+
+
+def _png(img: npt.NDArray[np.uint8]) -> bytes:
+    """PNG of a grey or RGB picture, at the fastest zlib level: it lives 50 ms."""
+    bgr = img if img.ndim == 2 else img[..., ::-1]
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(bgr), [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:  # pragma: no cover - OpenCV fails only on unsupported shapes
-        raise ValueError(f"cannot PNG-encode an image of shape {rgb.shape}")
+        raise ValueError(f"cannot PNG-encode an image of shape {img.shape}")
     return bytes(buf.tobytes())
 
 
 @dataclass(frozen=True)
 class Snapshot:
-    """One picture of the live view: the state as JSON and the event image as PNG."""
+    """One picture of the live view: the state as JSON and the event picture as PNG.
+
+    The picture holds polarity codes times :data:`CODE_STEP` as grey, which the page
+    colours with the state's ``palette``: a third of the work of encoding colours, on the
+    recorder's side.
+    """
 
     number: int
     state: dict[str, Any]
@@ -157,17 +167,22 @@ class LiveView:
 
     # --- the server's threads -------------------------------------------------------
 
-    def snapshot(self) -> Snapshot:
-        """Return the current picture, made afresh at most every ``min_interval_s``."""
+    def snapshot(self, *, fresh: bool = True) -> Snapshot:
+        """Return the current picture, made afresh at most every ``min_interval_s``.
+
+        ``fresh=False`` returns the last one made (if any): the picture of the figures a
+        page has just been given.
+        """
         with self._snap_lock:
             now = self._clock()
-            if self._snap is not None and now - self._snap_t < self.min_interval_s:
+            if self._snap is not None and (
+                    not fresh or now - self._snap_t < self.min_interval_s):
                 return self._snap
             drawn = self._active
             self._active = 1 - drawn  # the capture marks the other plane from now on
             plane = self._planes[drawn]
             width, height = self.sensor_size
-            png = _png(colour(plane.reshape(height, width)))
+            png = _png(plane.reshape(height, width) * np.uint8(CODE_STEP))
             plane.fill(0)
             self._snap_n += 1
             self._snap = Snapshot(self._snap_n, self._state(), png)
@@ -191,6 +206,7 @@ class LiveView:
         return {
             "snapshot": self._snap_n,
             "sensor": {"width": self.sensor_size[0], "height": self.sensor_size[1]},
+            "palette": POLARITY_RGB.tolist(), "code_step": CODE_STEP,
             "t_us": self._last_t_us,
             "events_seen": self._events_seen,
             "frame": None if frame is None else {

@@ -26,12 +26,13 @@ from playwright.sync_api import BrowserContext, Page, expect
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.davis import CaptureResult, DeviceConfig, capture, open_device
 from evpr_dataset.liveview import LiveView, LiveViewServer
+from evpr_dataset.pictures import BACKGROUND_RGB, OFF_RGB, ON_RGB
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from tests.annotation.conftest import HANG_GUARD_MS, browser, playwright_driver
 
 __all__ = ["browser", "playwright_driver"]  # the annotation tests' browser fixtures
 
-URL = "mock://?scene=bars&seed=1&rate=1e5&process=0"
+URL = "mock://?scene=bars&seed=1&rate=1e5"  # the camera in a child process, as a real one is
 
 
 @dataclass
@@ -86,7 +87,17 @@ def updates(page: Page, live: Live) -> None:
     while snapshot_of(page) <= first + 3:
         assert time.monotonic() < deadline, "the page stopped updating"
         page.wait_for_timeout(50)
-    assert page.evaluate("document.getElementById('events').naturalWidth") == 346
+    # The event picture is coloured: the moving bars' ON and OFF pixels are there.
+    colours = page.evaluate("""(() => {
+        const c = document.getElementById('events');
+        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+        const seen = new Set();
+        for (let i = 0; i < d.length; i += 4) { seen.add(`${d[i]},${d[i+1]},${d[i+2]}`); }
+        return [c.width, c.height, [...seen].sort()];
+    })()""")
+    assert colours[0:2] == [346, 260]
+    assert set(colours[2]) <= {",".join(map(str, c)) for c in (BACKGROUND_RGB, OFF_RGB, ON_RGB)}
+    assert len(colours[2]) == 3  # background, and both polarities of the moving edges
     expect(page.locator("#frame")).to_have_attribute("data-index", re.compile(r"\d+"))
     expect(page.locator("#conn")).to_have_text("live")
     expect(page.locator("#rate")).to_contain_text("ev/s")

@@ -16,7 +16,8 @@ from evpr_dataset.davis import DeviceConfig, capture, load_preset
 from evpr_dataset.davis.capture import CaptureStatus
 from evpr_dataset.events import make_events
 from evpr_dataset.liveview import MAX_EVENTS_PER_BATCH, LiveView, LiveViewServer
-from evpr_dataset.pictures import BACKGROUND_RGB, OFF_RGB, ON_RGB
+from evpr_dataset.liveview.view import CODE_STEP
+from evpr_dataset.pictures import BACKGROUND_RGB, OFF_RGB, ON_RGB, POLARITY_RGB
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.samples import GPS_DTYPE, Frame
 from tests.davis.mockutil import device
@@ -34,9 +35,14 @@ class Clock:
 
 
 def decode(png: bytes) -> npt.NDArray[np.uint8]:
-    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    assert bgr is not None
-    return np.ascontiguousarray(bgr[..., ::-1], dtype=np.uint8)
+    """The picture in RGB: a grey code picture coloured as the page does, or a frame."""
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert img is not None
+    if img.ndim == 2:
+        assert set(np.unique(img)) <= {0, CODE_STEP, 2 * CODE_STEP}
+        out: npt.NDArray[np.uint8] = POLARITY_RGB[(img // CODE_STEP).astype(np.intp)]
+        return out
+    return np.ascontiguousarray(img[..., ::-1], dtype=np.uint8)
 
 
 def status(elapsed: float, rate: float, *, dropped: int = 0, lag_us: int = 0) -> CaptureStatus:
@@ -69,6 +75,7 @@ def test_snapshot_draws_the_events_since_the_last_one_and_the_last_frame() -> No
     # At most one snapshot per interval: the same one comes back until it has passed.
     assert view.snapshot() is snap
     clock.t += 0.05
+    assert view.snapshot(fresh=False) is snap  # the picture of the figures last sent
     later = view.snapshot()
     assert later.number == snap.number + 1
     assert (decode(later.events_png) == BACKGROUND_RGB).all()  # nothing new since

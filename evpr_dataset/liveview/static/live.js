@@ -5,7 +5,6 @@
 
 const token = new URLSearchParams(location.search).get("token") || "";
 const MIN_INTERVAL_MS = 50;
-let eventsUrl = null;
 let frameUrl = null;
 let shownFrame = null;
 
@@ -25,6 +24,28 @@ async function image(path, img, old) {
   img.src = url;
   if (old) { URL.revokeObjectURL(old); }
   return url;
+}
+
+// The event picture comes as grey polarity codes (code × code_step); colour it here with
+// the recorder's palette, which saves the recorder the work.
+async function drawEvents(st) {
+  const blob = await (await get("/api/events.png")).blob();
+  const bitmap = await createImageBitmap(blob);
+  const canvas = $("events");
+  canvas.width = bitmap.width;
+  canvas.height = bitmap.height;
+  const ctx = canvas.getContext("2d", { willReadFrequently: true });
+  ctx.drawImage(bitmap, 0, 0);
+  bitmap.close();
+  const img = ctx.getImageData(0, 0, canvas.width, canvas.height);
+  const px = img.data;
+  const palette = st.palette;
+  const last = palette.length - 1;
+  for (let i = 0; i < px.length; i += 4) {
+    const c = palette[Math.min(last, Math.round(px[i] / st.code_step))];
+    px[i] = c[0]; px[i + 1] = c[1]; px[i + 2] = c[2]; px[i + 3] = 255;
+  }
+  ctx.putImageData(img, 0, 0);
 }
 
 function rate(hz) {
@@ -91,7 +112,7 @@ async function tick() {
   try {
     const st = await (await get("/api/state")).json();
     show(st);
-    eventsUrl = await image("/api/events.png", $("events"), eventsUrl);
+    await drawEvents(st);
     if (st.frame && st.frame.index !== shownFrame) {
       frameUrl = await image("/api/frame.png", $("frame"), frameUrl);
       shownFrame = st.frame.index;

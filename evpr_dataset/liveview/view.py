@@ -203,6 +203,8 @@ class LiveView:
 
     def _state(self) -> dict[str, Any]:
         frame = self._frame
+        # One copy (a single C call under the GIL) while the capture thread appends.
+        history = list(self._history)
         return {
             "snapshot": self._snap_n,
             "sensor": {"width": self.sensor_size[0], "height": self.sensor_size[1]},
@@ -211,8 +213,8 @@ class LiveView:
             "events_seen": self._events_seen,
             "frame": None if frame is None else {
                 "index": frame.index, "t_us": frame.t_us, "exposure_us": frame.exposure_us},
-            "status": _status_fields(self._history[-1][1]) if self._history else None,
-            "minute": _minute(list(self._history), self._before),
+            "status": _status_fields(history[-1][1]) if history else None,
+            "minute": _minute(history, self._before),
             "gps": self._gps,
             "disk": self._disk(),
             "finished": self._finished,

@@ -9,6 +9,8 @@ Messages are written in log-time order whatever order the channels are written i
 a reorder window (:data:`~evpr_dataset.recording.mcap_writer.REORDER_WINDOW_NS`); a
 channel is declared (schema and channel records) when its first message comes, so a file
 lists only the channels it has data on.
+
+Long because :class:`RecordingWriter` is the one writer of the format: a method per channel.
 """
 
 from __future__ import annotations
@@ -471,6 +473,11 @@ class RecordingWriter:
             raise RecordingError("write_gps takes an array of evpr_dataset.samples.GPS_DTYPE")
         for fix in fixes:
             self._add("gps", int(fix["t"]), msgs.pack_gps(fix, self.frame_id))
+
+    def write_localization(self, t_us: int, answer: Mapping[str, Any]) -> None:
+        """Write one live localisation answer to ``/evpr/localization`` (``PlaceMatch``)."""
+        self._check_open()
+        self._add("localization", t_us, msgs.pack_place_match(t_us, answer, self.frame_id))
 
     def write_camera_info(self, info: CameraInfo, *, t_us: int) -> None:
         """Write the camera calibration valid from ``t_us`` to ``/dvs/camera_info``."""

@@ -167,16 +167,22 @@ def test_a_capture_with_the_view_records_everything(tmp_path: Path) -> None:
     out = tmp_path / "run.mcap"
     view = LiveView(SENSOR, out)
     seen: list[dict[str, Any]] = []
+    statuses: list[CaptureStatus] = []
     with device() as cam:
         cam.configure(DeviceConfig(biases=load_preset("ddd17")))
         with RecordingWriter(out) as rec:
             def on_status(s: CaptureStatus) -> None:
                 view.on_status(s)
+                statuses.append(s)
                 seen.append(view.snapshot().state)
 
             result = capture(cam, rec, duration_s=0.5, observers=[view], on_status=on_status,
                              status_interval_s=0.05)
     assert seen and seen[-1]["status"]["events"] <= result.events
+    # Each status carries the largest queue lag since the one before.
+    lags = [s.queue_lag_us for s in statuses]
+    assert max(lags) > 0 and max(lags) <= result.max_lag_us
+    assert seen[-1]["minute"]["max_queue_lag_ms"] == max(lags) / 1000
     st = view.snapshot().state
     assert st["finished"] and st["events_seen"] == result.events and view.errors == 0
     with RecordingReader(out) as r:

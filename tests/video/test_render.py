@@ -139,15 +139,16 @@ def test_mp4_matches_the_png_frames_approximately(recording: Path, tmp_path: Pat
 
 
 def test_gif(recording: Path, tmp_path: Path) -> None:
-    from PIL import Image
+    from PIL import Image, ImageSequence
 
     result = render(recording, tmp_path / "v.gif", RenderOptions(fps=10, speed=2, scale=1))
     assert result.frames == 5 and result.step_us == 2 * STEP
     with Image.open(tmp_path / "v.gif") as gif:
-        assert gif.n_frames == 5
-        gif.seek(0)
-        first = np.asarray(gif.convert("RGB"))
-    assert (first[:H, :W] == expected_panel([0, 1])).all()
+        frames = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(gif)]
+    assert len(frames) == 5
+    for k, img in enumerate(frames):  # few colours: the palette keeps them exactly
+        assert (img[:H, :W] == expected_panel([2 * k, 2 * k + 1])).all(), k
+        assert (img[:H, W:] == aps_level(T0 + (k + 1) * 2 * STEP)).all(), k
 
 
 def cli_error(*args: str) -> str:

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -266,6 +267,23 @@ class Recorder:
             assert time.monotonic() < deadline, f"no {text!r} on stderr: {self.stderr}"
             time.sleep(0.05)
 
+    def wait_for_events_on_disk(self, count: int, *, timeout_s: float = 120) -> None:
+        """Wait until the unfinished file holds ``count`` events in finished chunks.
+
+        Status lines come by wall time, but on a loaded machine the recording may be far
+        behind it; what a test of an unfinished file needs is data on disk.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            assert self.proc.poll() is None, f"record ended early: {self.stderr}"
+            # The file may not exist yet, or end in the middle of a chunk being written.
+            with contextlib.suppress(Exception), RecordingReader(self.out) as r:
+                if r.count_events() >= count:
+                    return
+            assert time.monotonic() < deadline, (
+                f"fewer than {count} events in {self.out}: {self.stderr}")
+            time.sleep(0.2)
+
     def send(self, sig: int) -> None:
         """Signal the whole process group, as a terminal, `timeout` or systemd do."""
         os.killpg(self.proc.pid, sig)
@@ -329,7 +347,8 @@ def test_a_second_interrupt_quits_and_prints_the_recover_command(
 ) -> None:
     out = tmp_path / "run.mcap"
     rec = Recorder(out, hold=hold)
-    rec.wait_for(STATUS, count=4)  # about 2 s: some chunks are on disk
+    rec.wait_for(STATUS)
+    rec.wait_for_events_on_disk(20_000)
     rec.send(signal.SIGINT)
     rec.wait_for("[test] holding")
     rec.send(second)

@@ -172,6 +172,13 @@ class RecordingStats:
     incomplete_frames: int = 0
     queue_depth: int = 0
     queue_capacity: int = 0
+    # GPS receiver health (0 without one); see GpsState for ``gps_state``.
+    gps_sentences: int = 0
+    gps_fixes: int = 0
+    gps_bad_bytes: int = 0
+    gps_disconnects: int = 0
+    gps_no_fix_s: int = 0
+    gps_state: int = 0
 
 
 def empty_imu(n: int = 0) -> npt.NDArray[np.void]:

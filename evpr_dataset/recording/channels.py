@@ -92,6 +92,9 @@ STATS = ChannelDef(
 )
 
 GPS = ChannelDef("gps", "/gps/fix", "sensor_msgs/msg/NavSatFix", "GNSS fixes (WGS 84)")
+NMEA = ChannelDef(
+    "nmea", "/gps/nmea", "nmea_msgs/msg/Sentence", "the GPS receiver's NMEA 0183 sentences, raw"
+)
 CAMERA_INFO = ChannelDef(
     "camera_info", "/dvs/camera_info", "sensor_msgs/msg/CameraInfo", "camera calibration"
 )
@@ -105,6 +108,7 @@ ALL_CHANNELS: tuple[ChannelDef, ...] = (
     SPECIAL,
     STATS,
     GPS,
+    NMEA,
     CAMERA_INFO,
 )
 

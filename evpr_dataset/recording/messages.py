@@ -510,9 +510,26 @@ def pack_stats(stats: RecordingStats, frame_id: str) -> bytes:
     )
 
 
+_STATS_GPS_BYTES = 3 * 8 + 2 * 4 + 1
+"""Bytes of the GPS fields appended to ``RecordingStats`` (8-aligned where they start)."""
+
+
 def unpack_stats(data: bytes | memoryview) -> RecordingStats:
-    """Deserialise a ``RecordingStats`` message."""
-    msg = deserialize("evpr_msgs/msg/RecordingStats", data)
+    """Deserialise a ``RecordingStats`` message.
+
+    A message of the older layout, without the GPS fields at its end, reads with those
+    fields 0: CDR appends them after the last old field, so that message followed by as
+    many zero bytes is exactly a message of the current layout (and only such a message:
+    the size must match to the byte).
+    """
+    try:
+        msg = deserialize("evpr_msgs/msg/RecordingStats", data)
+    except RecordingError as exc:
+        try:
+            msg = deserialize("evpr_msgs/msg/RecordingStats",
+                              bytes(data) + bytes(_STATS_GPS_BYTES))
+        except RecordingError:
+            raise exc from None
     return RecordingStats(
         **{f.name: int(getattr(msg, f.name)) for f in dataclasses.fields(RecordingStats)}
     )
@@ -521,9 +538,19 @@ def unpack_stats(data: bytes | memoryview) -> RecordingStats:
 # --- GPS, camera info, vehicle signals --------------------------------------------------
 
 
-def pack_gps(fix: np.void, frame_id: str) -> bytes:
-    """Serialise one GNSS fix as ``sensor_msgs/NavSatFix`` (covariance unknown)."""
+COVARIANCE_TYPE_UNKNOWN = 0
+COVARIANCE_TYPE_APPROXIMATED = 1
+"""``NavSatFix.position_covariance_type``: from a dilution of precision, as NMEA gives."""
+
+
+def pack_gps(fix: np.void, frame_id: str, covariance: npt.ArrayLike | None = None) -> bytes:
+    """Serialise one GNSS fix as ``sensor_msgs/NavSatFix``.
+
+    ``covariance``: the 9 ENU position covariance values, m² (row-major), approximated
+    (from HDOP); None: unknown (all zero, type unknown).
+    """
     status = ch.typestore().types["sensor_msgs/msg/NavSatStatus"]
+    cov = np.zeros(9) if covariance is None else np.asarray(covariance, np.float64).reshape(9)
     return serialize(
         "sensor_msgs/msg/NavSatFix",
         header=header(int(fix["t"]), frame_id),
@@ -531,9 +558,21 @@ def pack_gps(fix: np.void, frame_id: str) -> bytes:
         latitude=float(fix["latitude_deg"]),
         longitude=float(fix["longitude_deg"]),
         altitude=float(fix["altitude_m"]),
-        position_covariance=np.zeros(9),
-        position_covariance_type=0,
+        position_covariance=np.ascontiguousarray(cov),
+        position_covariance_type=COVARIANCE_TYPE_UNKNOWN if covariance is None
+        else COVARIANCE_TYPE_APPROXIMATED,
     )
+
+
+def pack_nmea(t_us: int, sentence: str, frame_id: str) -> bytes:
+    """Serialise one NMEA sentence (without its line end) as ``nmea_msgs/Sentence``."""
+    return serialize("nmea_msgs/msg/Sentence", header=header(t_us, frame_id), sentence=sentence)
+
+
+def unpack_nmea(data: bytes | memoryview) -> tuple[int, str]:
+    """Return ``(t_us, sentence)`` of a ``nmea_msgs/Sentence``."""
+    m = deserialize("nmea_msgs/msg/Sentence", data)
+    return stamp_us(m), str(m.sentence)
 
 
 def unpack_gps(data: bytes | memoryview) -> tuple[int, float, float, float, int, int]:

@@ -749,6 +749,11 @@ class RecordingReader:
             out[:] = rows
         return out[np.argsort(out["t"], kind="stable")]
 
+    def read_nmea(self) -> list[tuple[int, str]]:
+        """Return every raw NMEA sentence as ``(t_us, sentence)``, in receive order."""
+        rows = [msgs.unpack_nmea(p) for _k, _t, p in self._payloads(["nmea"], None, None)]
+        return sorted(rows, key=lambda row: row[0])
+
     def read_camera_info(self) -> list[tuple[int, CameraInfo]]:
         """Return every ``(t_us, CameraInfo)`` record in time order."""
         items = [

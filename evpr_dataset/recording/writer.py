@@ -464,13 +464,31 @@ class RecordingWriter:
         self._check_open()
         self._add("stats", stats.interval_end_us, msgs.pack_stats(stats, self.frame_id))
 
-    def write_gps(self, fixes: npt.NDArray[np.void]) -> None:
-        """Write GNSS fixes (an array of ``GPS_DTYPE``) to ``/gps/fix`` as NavSatFix."""
+    def write_gps(self, fixes: npt.NDArray[np.void], *,
+                  covariance: npt.NDArray[np.float64] | None = None,
+                  frame_id: str | None = None) -> None:
+        """Write GNSS fixes (an array of ``GPS_DTYPE``) to ``/gps/fix`` as NavSatFix.
+
+        ``covariance``: one row of 9 ENU position covariances (m²) per fix, approximated
+        from the receiver's dilution of precision (NaN rows: unknown); None: all unknown.
+        ``frame_id``: the receiver's frame (default the writer's).
+        """
         self._check_open()
         if not isinstance(fixes, np.ndarray) or fixes.dtype != GPS_DTYPE:
             raise RecordingError("write_gps takes an array of evpr_dataset.samples.GPS_DTYPE")
-        for fix in fixes:
-            self._add("gps", int(fix["t"]), msgs.pack_gps(fix, self.frame_id))
+        if covariance is not None and np.shape(covariance) != (fixes.size, 9):
+            raise RecordingError(f"write_gps: covariance must have shape ({fixes.size}, 9), "
+                                 f"one row per fix; got {np.shape(covariance)}")
+        fid = self.frame_id if frame_id is None else frame_id
+        for i, fix in enumerate(fixes):
+            cov = None if covariance is None or np.isnan(covariance[i]).any() else covariance[i]
+            self._add("gps", int(fix["t"]), msgs.pack_gps(fix, fid, cov))
+
+    def write_nmea(self, t_us: int, sentence: str, *, frame_id: str | None = None) -> None:
+        """Write one raw NMEA 0183 sentence received at ``t_us`` to ``/gps/nmea``."""
+        self._check_open()
+        fid = self.frame_id if frame_id is None else frame_id
+        self._add("nmea", t_us, msgs.pack_nmea(t_us, sentence, fid))
 
     def write_camera_info(self, info: CameraInfo, *, t_us: int) -> None:
         """Write the camera calibration valid from ``t_us`` to ``/dvs/camera_info``."""

@@ -83,15 +83,16 @@ GOLDEN = {
     # frame_id: SHA-256 of the recording, of its rosbag2 export's .mcap, of its recovered copy.
     # The recovered copy's hash changed once, on purpose: recover now merges its channels by
     # time (no late messages) and copies the non-event messages as stored, frame_id included.
+    # All three changed once, on purpose: RecordingStats gained the GPS fields at its end.
     "cam": (
-        "8412bcbf7fde54a685ec925e75cc56de6c03af9857c89bed86f1c75483ffc87c",
-        "8d4201c684d7727eb5f1d134b6d70a6361f0438cf7f4ccb8fd00d3d9de67c7d5",
-        "2e5fc7fd7e564ab9b42ab16b12dafb0e52e8d563d44005d20de3ad264b41f4de",
+        "40a249c13734730aea8f5a032e488775d9961a60bc69cf471935276a0ee2397a",
+        "e439250c6df54021debb46f666df964f4808cd807d4bfd6be4025684ff0960db",
+        "e982725aa284d715592d255a397f38cfa7ecaf1bb1045ad5b77e515a616b23a9",
     ),
     "davis346": (
-        "5d034923dfc950d959cf96c760b2195e253efba794944a7c1832c191a39582a0",
-        "e1d052ba9c70eefb15fb707406a422ba0139fdb1ade4c81b90a0ef1c5b24a4b1",
-        "3e9384b062a5e809670c721f6a6749769d76e9454c9acb91d5b5080ff9ee126a",
+        "acf1ea8eae48fcbeb6cfb2da622f29bee128472ae6720df0ecc5f1eb5e1284e0",
+        "01a28765dd04dd9c5c8b4894403e0fe2a29b12af6acbda9c60ab2104e625cdcb",
+        "06b801fcc969cd60ba7f721e63bde63025f7be8778503d66cc3673d2aaffcfad",
     ),
 }
 

@@ -3,6 +3,8 @@ and every other message through our reader, rosbags and an independent ROS 2 dec
 
 from __future__ import annotations
 
+import dataclasses
+
 import re
 import threading
 from collections.abc import Callable
@@ -147,7 +149,12 @@ CAMERA = CameraInfo(346, 260, "plumb_bob", (0.1, -0.2, 0.0, 0.0, 0.01),
                     tuple(float(v) for v in range(12)), 1, 2, (3, 4, 200, 300, True))
 STATS = RecordingStats(T0_US, T0_US + 1_000_000, events=2**40, frames=25, imu_samples=1000,
                        usb_transfers=99, usb_bytes=2**33, dropped_words=1, garbled_words=2,
-                       incomplete_frames=3, queue_depth=4, queue_capacity=64)
+                       incomplete_frames=3, queue_depth=4, queue_capacity=64,
+                       gps_sentences=31, gps_fixes=10, gps_bad_bytes=2**35, gps_disconnects=1,
+                       gps_no_fix_s=600, gps_state=2)
+
+NMEA_LINE = "$GPGGA,095317.799,2712.6397,S,15303.1210,E,1,05,07.5,13.1,M,42.2,M,,*44"
+
 
 def _image_view(m: Any, frame: Frame) -> tuple[int, str, list[Any]]:
     pixels = np.frombuffer(bytes(m.data), frame.image.dtype).reshape(frame.image.shape)
@@ -196,6 +203,13 @@ COLD: list[tuple[str, Callable[[str], bytes], Any, Callable[[Any], Any]]] = [
      (T0_US + 3, -27.4698, 153.0251, "nan", -1, 9),
      lambda m: (msgs.stamp_us(m), m.latitude, m.longitude, str(m.altitude), m.status.status,
                 m.status.service)),
+    ("sensor_msgs/msg/NavSatFix",
+     lambda fid: msgs.pack_gps(_fix(), fid, np.diag([4.0, 4.0, 16.0]).reshape(9)),
+     (T0_US + 3, -27.4698, 153.0251, "nan", -1, 9),
+     lambda m: (msgs.stamp_us(m), m.latitude, m.longitude, str(m.altitude), m.status.status,
+                m.status.service)),
+    ("nmea_msgs/msg/Sentence", lambda fid: msgs.pack_nmea(T0_US + 5, NMEA_LINE, fid),
+     (T0_US + 5, NMEA_LINE), lambda m: (msgs.stamp_us(m), m.sentence)),
     ("sensor_msgs/msg/CameraInfo", lambda fid: msgs.pack_camera_info(T0_US, CAMERA, fid),
      (T0_US, CAMERA), _camera_view),
     ("evpr_msgs/msg/VehicleSignal", lambda fid: msgs.pack_signal(T0_US, -3.25, "km/h", fid),
@@ -212,6 +226,7 @@ OURS: dict[str, Callable[[bytes], Any]] = {
     "evpr_msgs/msg/RecordingStats": msgs.unpack_stats,
     "sensor_msgs/msg/NavSatFix": _ours_gps,
     "sensor_msgs/msg/CameraInfo": msgs.unpack_camera_info,
+    "nmea_msgs/msg/Sentence": msgs.unpack_nmea,
     "evpr_msgs/msg/VehicleSignal": msgs.unpack_signal,
     "sensor_msgs/msg/Temperature": msgs.unpack_temperature,
 }
@@ -249,6 +264,36 @@ def test_values_a_message_cannot_hold_are_an_error() -> None:
     fix["t"] = -(2**62)  # a header stamp beyond int32 seconds
     with pytest.raises(RecordingError, match="NavSatFix"):
         msgs.pack_gps(fix, "cam")
+
+
+def test_a_stats_message_of_the_layout_before_the_gps_fields_reads_with_them_zero() -> None:
+    # The layout up to queue_capacity, as recorders before the GPS fields wrote it.
+    old = "\n".join(line for line in ch.msg_definition("evpr_msgs/msg/RecordingStats")
+                    .splitlines() if "gps_" not in line)
+    from rosbags.typesys import get_types_from_msg, get_typestore
+    from rosbags.typesys.stores import Stores
+
+    store = get_typestore(Stores.EMPTY)
+    for dep in ("std_msgs/msg/Header", "builtin_interfaces/msg/Time"):
+        store.register(get_types_from_msg(ch.msg_definition(dep), dep))
+    store.register(get_types_from_msg(old, "evpr_msgs/msg/RecordingStats"))
+    camera = {k: v for k, v in dataclasses.asdict(STATS).items() if not k.startswith("gps_")}
+    msg = store.types["evpr_msgs/msg/RecordingStats"](header=msgs.header(T0_US, "cam"), **camera)
+    data = bytes(store.serialize_cdr(msg, "evpr_msgs/msg/RecordingStats"))
+    assert len(data) < len(msgs.pack_stats(STATS, "cam"))
+    assert msgs.unpack_stats(data) == RecordingStats(**camera)
+    with pytest.raises(RecordingError, match="truncated or corrupt"):
+        msgs.unpack_stats(data[:-1])
+
+
+def test_a_navsatfix_carries_the_covariance_approximated_from_hdop() -> None:
+    cov = np.diag([4.0, 4.0, 16.0]).reshape(9)
+    m: Any = ch.typestore().deserialize_cdr(msgs.pack_gps(_fix(), "gps", cov),
+                                            "sensor_msgs/msg/NavSatFix")
+    assert m.position_covariance.tolist() == cov.tolist()
+    assert m.position_covariance_type == msgs.COVARIANCE_TYPE_APPROXIMATED
+    m = ch.typestore().deserialize_cdr(msgs.pack_gps(_fix(), "gps"), "sensor_msgs/msg/NavSatFix")
+    assert m.position_covariance_type == msgs.COVARIANCE_TYPE_UNKNOWN
 
 
 def test_a_truncated_or_foreign_cold_message_is_an_error() -> None:

@@ -13,3 +13,11 @@ uint64 garbled_words        # words that did not decode (bad address, unknown co
 uint64 incomplete_frames    # APS frames dropped because they were incomplete
 uint32 queue_depth          # transfers waiting in the reader queue at the interval's end
 uint32 queue_capacity       # capacity of that queue
+# GPS receiver (recorder option --gps; all 0 without one).  Appended fields: a message of
+# the layout above (from an older recorder) reads as one with these fields 0.
+uint64 gps_sentences        # NMEA sentences received in the interval (checksum good or absent)
+uint64 gps_fixes            # fixes written to /gps/fix in the interval
+uint64 gps_bad_bytes        # bytes that were no NMEA sentence: noise, a wrong baud rate, bad checksums
+uint32 gps_disconnects      # times in the interval the receiver (or gpsd) went away or could not be opened
+uint32 gps_no_fix_s         # seconds since the last valid fix at the interval's end (0 with a fix)
+uint8 gps_state             # at the interval's end: 0 no GPS, 1 fix, 2 no fix, 3 silent, 4 disconnected

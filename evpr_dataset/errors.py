@@ -125,3 +125,11 @@ def yaml_problem(exc: BaseException) -> str:
         code = character if isinstance(character, int) else ord(character)
         return f"character {position + 1}: #x{code:04x} is not allowed in YAML (binary data?)"
     return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+class GpsError(EvprError, ValueError):
+    """A GPS receiver URL or setting is invalid, or the receiver cannot be used at all."""
+
+
+class RigError(EvprError, ValueError):
+    """A rig file is invalid: each problem is one line naming the file and the field."""

@@ -25,7 +25,9 @@ from evpr_dataset.davis import (
 )
 from evpr_dataset.davis.config import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
+from evpr_dataset.gps.logger import GpsLogger
 from evpr_dataset.recording import RecordingWriter, recording_is_finished
+from evpr_dataset.rig import RIG_METADATA, Rig, rig_option
 
 _STOP_SIGNALS = tuple(
     getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
@@ -136,7 +138,8 @@ def _frame_interval(ctx: click.Context, param: click.Parameter, value: int) -> i
     return value
 
 
-def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
+def _status_line(out: Path, extra: Callable[[], str] | None = None,
+                 ) -> Callable[[CaptureStatus], None]:
     def show(s: CaptureStatus) -> None:
         try:
             size = out.stat().st_size / 1e6
@@ -146,7 +149,8 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
             f"\r{s.elapsed_s:8.1f} s  {s.event_rate_hz / 1e6:6.2f} Mev/s  "
             f"{s.frame_rate_hz:5.1f} fps  {s.imu_rate_hz:6.0f} IMU/s  "
             f"dropped {s.dropped_transfers}  garbled {s.garbled_words}  "
-            f"queue {s.queue_depth}/{s.queue_capacity}  {size:8.1f} MB ",
+            f"queue {s.queue_depth}/{s.queue_capacity}  {size:8.1f} MB "
+            + (f" {extra()} " if extra is not None else ""),
             nl=False, err=True)
     return show
 
@@ -174,10 +178,18 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
 @click.option("--progress/--no-progress", default=None,
               help="Live status line (default: on when stderr is a terminal).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
+@click.option("--gps", "gps_url", default=None, metavar="URL",
+              help="Log a GPS receiver too: serial:///dev/ttyUSB0?baud=9600 or "
+                   "gpsd://127.0.0.1:2947.")
+@click.option("--rig", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              is_eager=True, callback=rig_option,
+              help="A rig file (YAML): devices, biases, frames, IMU, GPS, splitting; options "
+                   "given on the command line override it.")
 @click.pass_context
 def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float | None,
            no_aps: bool, no_imu: bool, exposure_us: int, frame_interval_us: int,
-           realtime: bool, overwrite: bool, progress: bool | None, as_json: bool) -> None:
+           realtime: bool, overwrite: bool, progress: bool | None, as_json: bool,
+           gps_url: str | None, rig: Rig | None) -> None:
     """Record a camera into OUT.mcap: events, frames, IMU, health, configuration.
 
     Ctrl-C, SIGTERM (`kill`, `timeout`, a shutdown) and SIGHUP stop and finish the file
@@ -192,6 +204,7 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     config = DeviceConfig(biases=load_preset(biases), aps=not no_aps, imu=not no_imu,
                           exposure_us=exposure_us, frame_interval_us=frame_interval_us)
     show = progress if progress is not None else sys.stderr.isatty()
+    gps = None if gps_url is None else GpsLogger(gps_url)  # a bad URL fails before any work
     stops = _StopSignals(out, status_line=show)
     try:
         with open_device(url, realtime=realtime) as cam:
@@ -202,15 +215,22 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
             rec = RecordingWriter(out, sensor_size=cam.info.sensor_size, overwrite=overwrite)
             if cam.info.color_filter in COLOR_FILTER_CODES:  # the camera's own register
                 set_color_filter(rec, cam.info.color_filter)
+            if rig is not None:
+                rec.set_metadata(RIG_METADATA, rig.metadata())
             try:
-                result = capture(cam, rec, duration_s=duration,
-                                 on_status=_status_line(out) if show else None,
-                                 stop_requested=stops.requested)
+                result = capture(cam, rec if gps is None else gps.start().sink(rec),
+                                 duration_s=duration, stop_requested=stops.requested,
+                                 on_status=_status_line(
+                                     out, None if gps is None else gps.status_text)
+                                 if show else None, observers=() if gps is None else (gps,))
             except _InterruptedAgain:
                 raise  # quit at once: the file stays as it is
             except BaseException:
                 rec.close()  # keep what was recorded, whatever went wrong
                 raise
+            finally:
+                if gps is not None:
+                    gps.close()
             rec.close()
             stops.finished = True
     except _InterruptedAgain as again:

@@ -103,10 +103,12 @@ def fit_clock(gps_us: npt.ArrayLike, host_us: npt.ArrayLike) -> ClockFit | None:
     a, b = _line(x, y, keep, with_drift)
     for _ in range(MAX_ROUNDS):
         r = y - (a + b * x)
-        mad = float(np.median(np.abs(r[keep] - np.median(r[keep]))))
+        # Around the median: the first line, pulled by the outliers, misses the others.
+        centre = float(np.median(r[keep]))
+        mad = float(np.median(np.abs(r[keep] - centre)))
         # A MAD of 0 (most points exactly on the line) keeps only those: 1 µs floor.
         limit = TRIM_SIGMAS * _MAD_TO_SIGMA * max(mad, 1.0)
-        new = np.abs(r) <= limit
+        new = np.abs(r - centre) <= limit
         if new.sum() < 2 or np.array_equal(new, keep):
             break
         keep = new

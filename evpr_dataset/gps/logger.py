@@ -206,6 +206,12 @@ class GpsLogger:
 
     # --- health ---------------------------------------------------------------------------
 
+    @property
+    def received(self) -> int:
+        """Sentences received so far (written or still waiting for ``poll``)."""
+        with self._lock:
+            return self._totals.sentences
+
     def metadata(self) -> dict[str, Any]:
         """Return the ``evpr.gps`` record: URL, frame, totals, clock fit (None: no epoch).
 

@@ -152,8 +152,10 @@ def _resolve_biases(doc: dict[str, Any], base: Path, problems: list[str]) -> Non
     name = doc.get("biases")
     if not isinstance(name, str) or not name:
         return
-    preset = name.replace("-", "_").lower() in available_presets()
-    if not preset:
+    # A name like a preset's stays one (load_preset says which exist); a file name is
+    # read from beside the rig file, wherever record runs.
+    path_like = name.endswith((".yaml", ".yml")) or "/" in name
+    if path_like and name.replace("-", "_").lower() not in available_presets():
         path = Path(name).expanduser()
         doc["biases"] = name = str(path if path.is_absolute() else (base / path).resolve())
     try:

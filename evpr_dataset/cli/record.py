@@ -25,7 +25,7 @@ from evpr_dataset.davis import (
 )
 from evpr_dataset.davis.config import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
-from evpr_dataset.gps.logger import GpsLogger
+from evpr_dataset.gps.logger import GpsLogger, gps_summary, gps_url_option
 from evpr_dataset.recording import RecordingWriter, recording_is_finished
 from evpr_dataset.rig import RIG_METADATA, Rig, rig_option
 
@@ -178,7 +178,7 @@ def _status_line(out: Path, extra: Callable[[], str] | None = None,
 @click.option("--progress/--no-progress", default=None,
               help="Live status line (default: on when stderr is a terminal).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
-@click.option("--gps", "gps_url", default=None, metavar="URL",
+@click.option("--gps", "gps_url", default=None, metavar="URL", callback=gps_url_option,
               help="Log a GPS receiver too: serial:///dev/ttyUSB0?baud=9600 or "
                    "gpsd://127.0.0.1:2947.")
 @click.option("--rig", type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -204,7 +204,7 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     config = DeviceConfig(biases=load_preset(biases), aps=not no_aps, imu=not no_imu,
                           exposure_us=exposure_us, frame_interval_us=frame_interval_us)
     show = progress if progress is not None else sys.stderr.isatty()
-    gps = None if gps_url is None else GpsLogger(gps_url)  # a bad URL fails before any work
+    gps = None if gps_url is None else GpsLogger(gps_url)
     stops = _StopSignals(out, status_line=show)
     try:
         with open_device(url, realtime=realtime) as cam:
@@ -217,12 +217,13 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
                 set_color_filter(rec, cam.info.color_filter)
             if rig is not None:
                 rec.set_metadata(RIG_METADATA, rig.metadata())
+            sink = rec if gps is None else gps.start().sink(rec)
+            gps_status = None if gps is None else gps.status_text
             try:
-                result = capture(cam, rec if gps is None else gps.start().sink(rec),
-                                 duration_s=duration, stop_requested=stops.requested,
-                                 on_status=_status_line(
-                                     out, None if gps is None else gps.status_text)
-                                 if show else None, observers=() if gps is None else (gps,))
+                result = capture(cam, sink, duration_s=duration,
+                                 on_status=_status_line(out, gps_status) if show else None,
+                                 stop_requested=stops.requested,
+                                 observers=() if gps is None else (gps,))
             except _InterruptedAgain:
                 raise  # quit at once: the file stays as it is
             except BaseException:
@@ -241,14 +242,18 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     if show and not stops.announced:
         click.echo("", err=True)  # end the status line
     size_mb = out.stat().st_size / 1e6
+    gps_meta = None if gps is None else gps.metadata()
     if as_json:
-        click.echo(json.dumps({**result.to_dict(), "path": str(out), "file_mb": size_mb}))
+        click.echo(json.dumps({**result.to_dict(), "path": str(out), "file_mb": size_mb,
+                               **({} if gps_meta is None else {"gps": gps_meta})}))
     else:
         click.echo(
             f"{out}: {result.duration_s:.2f} s, {result.events:,} events, {result.frames} "
             f"frames, {result.imu_samples:,} IMU samples, {size_mb:.1f} MB; dropped "
             f"{result.dropped_transfers} transfers, {result.decoder.garbled_words} garbled "
             f"words ({result.stop_reason})")
+        if gps_meta is not None:
+            click.echo(gps_summary(gps_meta))
     if result.stop_reason == "interrupted" and stops.received is not None:
         click.echo(f"stopped by {_name(stops.received)} after {result.duration_s:.2f} s; "
                    f"{out} is complete", err=True)

@@ -25,11 +25,13 @@ import time
 from collections.abc import Callable
 from typing import Any, Protocol, cast
 
+import click
 import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.davis.capture import RecordingSink
 from evpr_dataset.davis.device import Davis346
+from evpr_dataset.errors import GpsError
 from evpr_dataset.events import EventArray
 from evpr_dataset.gps.sentences import Fix, LineFramer, SentenceReader
 from evpr_dataset.gps.sources import GpsUrl, NmeaSource, open_source, parse_gps_url
@@ -282,6 +284,26 @@ class GpsLogger:
                 raise TypeError(f"{type(recording).__name__} has no {name}(): GPS needs a "
                                 "recording writer")
         return GpsStatsSink(recording, self)
+
+
+def gps_url_option(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    """``--gps``'s callback: a URL that does not parse is a usage error (exit 2)."""
+    if value is not None:
+        try:
+            parse_gps_url(value)
+        except GpsError as exc:
+            raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
+    return value
+
+
+def gps_summary(meta: dict[str, Any]) -> str:
+    """Say in one line what the ``evpr.gps`` record ``meta`` holds (``record``'s last words)."""
+    clock = meta.get("clock")
+    fit = ("no GPS time received" if clock is None else
+           f"host clock {clock['offset_us'] / 1e6:+.3f} s from GPS time, drift "
+           f"{clock['drift_ppm']:+.2f} ppm over {clock['span_s']:.0f} s")
+    return (f"GPS {meta['url']}: {meta['sentences']:,} sentences, {meta['fixes']:,} fixes, "
+            f"{meta['bad_bytes']:,} bad bytes, {meta['disconnects']} disconnects; {fit}")
 
 
 class GpsStatsSink:

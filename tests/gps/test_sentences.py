@@ -78,7 +78,7 @@ def test_the_shared_receiver_log_gives_its_fixes_and_a_clock(shared_dir: Path) -
     lines = log_lines(text)
     # Each sentence received 3 s after its epoch, plus 5 ms per sentence of the epoch so
     # far, on a host clock 50 ppm fast; untimed sentences belong to the last timed one's.
-    day, tod, host, prev = dt.date(2007, 4, 8), 0, [], None
+    day, tod, host, prev, k = dt.date(2007, 4, 8), 0, [], None, 0
     for s in lines:
         field = s.split(",")[1] if s[3:6] in ("GGA", "RMC") else ""
         if field:
@@ -136,7 +136,7 @@ def test_fit_sentences_reads_a_recordings_stamped_sentences() -> None:
     ("gpsd://host:99999", "port"), ("usb://", "unknown scheme"), ("/dev/ttyUSB0", "(none)"),
 ])
 def test_bad_gps_urls_say_what_is_wrong(url: str, problem: str) -> None:
-    with pytest.raises(GpsError, match="use|rate|option|port") as info:
+    with pytest.raises(GpsError, match=r"use|rate|option|port") as info:
         parse_gps_url(url)
     assert problem in str(info.value)
 

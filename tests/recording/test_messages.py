@@ -4,7 +4,6 @@ and every other message through our reader, rosbags and an independent ROS 2 dec
 from __future__ import annotations
 
 import dataclasses
-
 import re
 import threading
 from collections.abc import Callable

@@ -10,6 +10,7 @@ from typing import Any
 import click
 
 from evpr_dataset.errors import AnnotationError, AnnotationExistsError
+from evpr_dataset.gps.recorded import is_recording, recorded_track
 from evpr_dataset.groundtruth import (
     STATIONARY_MODES,
     GpsMatchParams,
@@ -168,9 +169,10 @@ def interpolate_cmd(query_path: Path, reference_path: Path, query_recording: Pat
 
 
 @gt.command("from-gps")
-@click.option("--query", "query_nmea", required=True, type=_FILE, help="Query NMEA log.")
+@click.option("--query", "query_nmea", required=True, type=_FILE,
+              help="Query NMEA log, or a recording made with record --gps.")
 @click.option("--reference", "reference_nmea", required=True, type=_FILE,
-              help="Reference NMEA log.")
+              help="Reference NMEA log, or a recording made with record --gps.")
 @click.option("--query-offset-s", type=float, default=0.0, show_default=True,
               help="Query recording time minus GPS (UTC) time, s.")
 @click.option("--reference-offset-s", type=float, default=0.0, show_default=True,
@@ -220,12 +222,22 @@ def from_gps_cmd(query_nmea: Path, reference_nmea: Path, query_offset_s: float,
     tracks: list[GpsTrack] = []
     idents: list[RecordingIdentity | None] = []
     reports = []
+    clocks: list[dict[str, Any] | None] = []
     for nmea, offset, first, rec in (
         (query_nmea, query_offset_s, query_first_fix_us, query_recording),
         (reference_nmea, reference_offset_s, reference_first_fix_us, reference_recording),
     ):
-        track, report = read_nmea(nmea, offset_s=offset, first_fix_us=first,
-                                  date=None if date is None else date.date())
+        if is_recording(nmea):  # recorded with --gps: its own clock fit places the fixes
+            if offset or first is not None:
+                raise click.UsageError(f"{nmea} is a recording: its GPS clock fit gives the "
+                                       "offset; leave out the offset and first-fix options")
+            track, report, fit = recorded_track(nmea, date=None if date is None else date.date())
+            clocks.append(fit.to_dict())
+            rec = rec or nmea
+        else:
+            track, report = read_nmea(nmea, offset_s=offset, first_fix_us=first,
+                                      date=None if date is None else date.date())
+            clocks.append(None)
         reports.append(report)
         ident = None if rec is None else recording_identity(rec)
         if ident is not None:
@@ -243,7 +255,8 @@ def from_gps_cmd(query_nmea: Path, reference_nmea: Path, query_offset_s: float,
     write_ground_truth(table, output)
     if as_json:
         _echo_json({"output": str(output), "places": len(table), **table.params,
-                    "query_nmea": reports[0].to_dict(), "reference_nmea": reports[1].to_dict()})
+                    "query_nmea": reports[0].to_dict(), "reference_nmea": reports[1].to_dict(),
+                    "query_clock": clocks[0], "reference_clock": clocks[1]})
         return
     for name, rep in (("query", reports[0]), ("reference", reports[1])):
         click.echo(f"{name:9s} {rep.fixes} valid fixes ({rep.rmc} RMC, {rep.gga} GGA, "

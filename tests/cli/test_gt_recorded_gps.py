@@ -1,4 +1,4 @@
-"""``gt from-gps`` on recordings made with ``record --gps``: their own clock fit places the fixes."""
+"""``gt from-gps`` on recordings made with ``record --gps``, placed by their clock fit."""
 
 from __future__ import annotations
 

@@ -41,6 +41,7 @@ import psutil
 
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.davis import DeviceConfig, capture, open_device
+from evpr_dataset.gps.fake import fake_receiver_logger
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.runtime import tune_for_streaming
 
@@ -51,7 +52,8 @@ def _camera_process(proc: psutil.Process) -> psutil.Process | None:
     return children[0] if children else None
 
 
-def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
+def run_once(url: str, duration: float, keep: Path | None, gps_hz: float = 0.0,
+             ) -> dict[str, Any]:
     """Record ``url`` for ``duration`` s of device time and return the figures."""
     proc = psutil.Process()
     load_before = os.getloadavg()[0]
@@ -78,12 +80,14 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
             child = _camera_process(proc)
             child0 = child.cpu_times() if child is not None else None
             cam.configure(DeviceConfig())
-            with RecordingWriter(out, overwrite=True) as rec:
+            with RecordingWriter(out, overwrite=True) as rec, fake_receiver_logger(gps_hz) as gps:
                 cam.start()
                 for name, thread in (("reader", cam._thread), ("decoder", cam._decode_thread)):
                     if thread is not None and thread.native_id is not None:
                         thread_ids[thread.native_id] = name
-                result = capture(cam, rec, duration_s=duration)
+                result = capture(cam, rec if gps is None else gps.sink(rec),
+                                 duration_s=duration, observers=() if gps is None else (gps,))
+                gps_info = {} if gps is None else {"gps": gps.metadata()}
             child1 = child.cpu_times() if child is not None else None
         wall = time.perf_counter() - wall0
         cpu1 = proc.cpu_times()
@@ -121,7 +125,7 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
         "file_mb": round(size / 1e6, 1), "garbled_words": result.decoder.garbled_words,
         "incomplete_frames": result.decoder.incomplete_frames,
         "load_average_1m_before": round(load_before, 2),
-        "load_average_1m_after": round(os.getloadavg()[0], 2),
+        "load_average_1m_after": round(os.getloadavg()[0], 2), **gps_info,
     }
 
 
@@ -134,6 +138,8 @@ def main() -> None:
                     help="seconds of stream the loop mode renders once and replays")
     ap.add_argument("--modes", nargs="+", choices=("live", "loop"), default=["live", "loop"])
     ap.add_argument("--keep", type=Path, default=None, help="keep the last recording here")
+    ap.add_argument("--gps-hz", type=float, default=0.0,
+                    help="record a fake GPS receiver too, this many epochs a second (0: none)")
     ap.add_argument("--default-allocator", action="store_true",
                     help="leave glibc's allocator settings as they are (the command tunes them)")
     args = ap.parse_args()
@@ -145,7 +151,7 @@ def main() -> None:
     }
     for mode in args.modes:
         url = base if mode == "live" else f"{base}&loop_s={args.loop_s:g}"
-        f = run_once(url, args.duration, args.keep)
+        f = run_once(url, args.duration, args.keep, args.gps_hz)
         figures[mode] = f
         print(f"{mode}: {f['events']:,} events in {f['duration_s']:.1f} s "
               f"({f['event_rate_hz'] / 1e6:.2f} Mev/s; {f['event_rate_streaming_hz'] / 1e6:.2f} "

@@ -13,8 +13,12 @@ import datetime as _dt
 import math
 import os
 import threading
+import time
 import tty
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+
+from evpr_dataset.gps.logger import GpsLogger, GpsState
 
 
 def with_checksum(body: str) -> str:
@@ -87,6 +91,9 @@ class PtyReceiver:
         return self
 
     def _run(self) -> None:
+        # Paced on the clock, not by sleeps alone: a receiver's epochs keep GPS time, so
+        # on a busy host the steps come late, but their rate stays as given.
+        due = time.monotonic()
         for chunk in self._chunks:
             data = chunk if isinstance(chunk, bytes) else \
                 "".join(f"{line}\r\n" for line in chunk).encode("ascii")
@@ -98,7 +105,8 @@ class PtyReceiver:
                 except OSError:
                     return
             self.sent += 1
-            if self._stop.wait(self._interval_s):
+            due += self._interval_s
+            if self._stop.wait(max(0.0, due - time.monotonic())):
                 return
         self.done.set()
 
@@ -123,3 +131,27 @@ class PtyReceiver:
 def log_lines(text: str) -> list[str]:
     """Return the sentences of an NMEA log (comment and blank lines left out)."""
     return [line.strip() for line in text.splitlines() if line.strip().startswith(("$", "!"))]
+
+
+@contextmanager
+def fake_receiver_logger(hz: float) -> Iterator[GpsLogger | None]:
+    """Yield a started logger reading a :class:`PtyReceiver` at ``hz`` epochs/s (0: None).
+
+    The receiver sends :func:`synthetic_epochs` from now on; ``record_mock.py --gps-hz``
+    records with it.
+    """
+    if hz <= 0:
+        yield None
+        return
+    rx = PtyReceiver(synthetic_epochs(hz=hz), interval_s=1 / hz)
+    gps = GpsLogger(f"serial://{rx.path}?baud=115200").start()
+    try:
+        deadline = time.monotonic() + 30
+        # pyserial empties the input as it opens the port: send only once it is open.
+        while gps.state() is GpsState.DISCONNECTED and time.monotonic() < deadline:
+            time.sleep(0.01)
+        rx.start()
+        yield gps
+    finally:
+        gps.close()
+        rx.close()

@@ -7,9 +7,9 @@ schema cannot say (one master among several cameras, a bias preset or file that 
 GPS URL that parses, an exposure the camera can set) and reports **every** problem, one
 line each: the file, the field's path and what is allowed there.
 
-:meth:`Rig.options` turns the file into ``record``'s options; :func:`rig_option` is the
-``--rig`` callback that makes them the command's defaults, so options given on the
-command line still win.  The file, as read, is stored in the recording as the
+:meth:`Rig.options` turns the file into ``record``'s options (the ``--rig`` callback in
+:mod:`evpr_dataset.cli.record_options` makes them the command's defaults, so options
+given on the command line still win).  The file, as read, is stored in the recording as the
 ``evpr.rig`` metadata record (:meth:`Rig.metadata`).
 """
 
@@ -22,7 +22,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import click
 import jsonschema
 import yaml
 
@@ -34,9 +33,7 @@ RIG_SCHEMA = "rig.schema.json"
 RIG_METADATA = "evpr.rig"
 """Metadata record: the rig file's path, SHA-256, text and the settings read from it."""
 
-# Each rig setting, the `record` parameter it sets and that parameter's option, for the
-# message when a version of `record` lacks it.
-_OPTIONS = {
+OPTION_FIELDS = {
     "url": ("devices", "--device"),
     "biases": ("biases", "--biases"),
     "no_aps": ("frames.enabled", "--no-aps"),
@@ -48,6 +45,7 @@ _OPTIONS = {
     "split_duration": ("split.duration", "--split-duration"),
     "duration": ("duration_s", "--duration"),
 }
+"""Each ``record`` parameter a rig file can set: the rig field and the option's name."""
 
 
 @dataclass(frozen=True)
@@ -245,30 +243,3 @@ def load_rig(path: str | Path) -> Rig:
     if problems:
         raise RigError("\n".join(f"rig file {p}: {problem}" for problem in problems))
     return Rig(p, text, document)
-
-
-def rig_option(ctx: click.Context, param: click.Parameter, value: Path | None) -> Rig | None:
-    """``--rig``'s callback (an eager option): the file's settings become the defaults.
-
-    Raises :class:`RigError` when the file sets something this ``record`` has no option
-    for, naming the field and the option.
-    """
-    if value is None:
-        return None
-    rig = load_rig(value)
-    params = {p.name: p for p in ctx.command.params}
-    options = rig.options()
-    problems = []
-    for name in options:
-        field, flag = _OPTIONS[name]
-        if name not in params:
-            problems.append(f"rig file {value}: {field}: this record has no {flag} option; "
-                            "leave the field out")
-    url = params.get("url")
-    if isinstance(options["url"], list) and url is not None and not url.multiple:
-        problems.append(f"rig file {value}: devices: {len(options['url'])} cameras, but this "
-                        "record takes one --device; list one camera")
-    if problems:
-        raise RigError("\n".join(problems))
-    ctx.default_map = {**(ctx.default_map or {}), **options}
-    return rig

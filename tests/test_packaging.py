@@ -28,6 +28,10 @@ ALLOWED: dict[str, set[str]] = {
     # Published datasets: fetched, imported, cleaned, given ground truth and evaluated;
     # the miniature copy for the tests is simulated.  Nothing below imports it.
     "datasets": {"recording", "importers", "cleaning", "groundtruth", "vpr", "sim"},
+    # A GPS receiver rides along a camera's capture into a recording; its tracks are read
+    # as ground truth.  A rig file names cameras, biases and a GPS receiver.
+    "gps": {"davis", "recording", "groundtruth"},
+    "rig": {"davis", "gps"},
 }
 # Which driver modules the mock may use (DESIGN §2: mock → davis constants and encoder):
 # the word formats and the encoder it streams with, the driver errors it raises, and what

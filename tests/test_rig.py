@@ -9,8 +9,9 @@ import click
 import pytest
 from click.testing import CliRunner
 
+from evpr_dataset.cli.record_options import rig_option
 from evpr_dataset.errors import RigError
-from evpr_dataset.rig import RIG_METADATA, load_rig, rig_option
+from evpr_dataset.rig import RIG_METADATA, load_rig
 
 FULL = """\
 version: 1

@@ -14,6 +14,7 @@ from typing import Any
 import click
 
 import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
+from evpr_dataset.cli.record_options import gps_url_option, rig_option
 from evpr_dataset.cli.unfinished import recover_command
 from evpr_dataset.color_filter import COLOR_FILTER_CODES, set_color_filter
 from evpr_dataset.davis import (
@@ -25,9 +26,9 @@ from evpr_dataset.davis import (
 )
 from evpr_dataset.davis.config import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
-from evpr_dataset.gps.logger import GpsLogger, gps_summary, gps_url_option
+from evpr_dataset.gps.logger import GpsLogger, gps_summary
 from evpr_dataset.recording import RecordingWriter, recording_is_finished
-from evpr_dataset.rig import RIG_METADATA, Rig, rig_option
+from evpr_dataset.rig import RIG_METADATA, Rig
 
 _STOP_SIGNALS = tuple(
     getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)

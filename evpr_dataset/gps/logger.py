@@ -25,13 +25,11 @@ import time
 from collections.abc import Callable
 from typing import Any, Protocol, cast
 
-import click
 import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.davis.capture import RecordingSink
 from evpr_dataset.davis.device import Davis346
-from evpr_dataset.errors import GpsError
 from evpr_dataset.events import EventArray
 from evpr_dataset.gps.sentences import Fix, LineFramer, SentenceReader
 from evpr_dataset.gps.sources import GpsUrl, NmeaSource, open_source, parse_gps_url
@@ -284,16 +282,6 @@ class GpsLogger:
                 raise TypeError(f"{type(recording).__name__} has no {name}(): GPS needs a "
                                 "recording writer")
         return GpsStatsSink(recording, self)
-
-
-def gps_url_option(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
-    """``--gps``'s callback: a URL that does not parse is a usage error (exit 2)."""
-    if value is not None:
-        try:
-            parse_gps_url(value)
-        except GpsError as exc:
-            raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
-    return value
 
 
 def gps_summary(meta: dict[str, Any]) -> str:

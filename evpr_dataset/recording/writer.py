@@ -5,6 +5,9 @@ that :func:`evpr_dataset.recording.recover` can finish: everything up to the las
 chunk survives.  ``close()`` writes the summary (statistics, chunk and message indexes)
 that lets readers seek by time, and the ``rosbag2`` metadata record ROS 2 tools look for.
 
+Long because it writes every channel of the format, each with its own checks (the message
+layouts are in :mod:`~evpr_dataset.recording.messages`).
+
 Messages are written in log-time order whatever order the channels are written in, within
 a reorder window (:data:`~evpr_dataset.recording.mcap_writer.REORDER_WINDOW_NS`); a
 channel is declared (schema and channel records) when its first message comes, so a file
@@ -467,25 +470,23 @@ class RecordingWriter:
     def write_gps(self, fixes: npt.NDArray[np.void], *,
                   covariance: npt.NDArray[np.float64] | None = None,
                   frame_id: str | None = None) -> None:
-        """Write GNSS fixes (an array of ``GPS_DTYPE``) to ``/gps/fix`` as NavSatFix.
+        """Write GNSS fixes (``GPS_DTYPE``) to ``/gps/fix`` as NavSatFix, in ``frame_id``.
 
-        ``covariance``: one row of 9 ENU position covariances (m²) per fix, approximated
-        from the receiver's dilution of precision (NaN rows: unknown); None: all unknown.
-        ``frame_id``: the receiver's frame (default the writer's).
+        ``covariance``: per fix, 9 ENU position covariances (m², from HDOP); NaN: unknown.
         """
         self._check_open()
         if not isinstance(fixes, np.ndarray) or fixes.dtype != GPS_DTYPE:
             raise RecordingError("write_gps takes an array of evpr_dataset.samples.GPS_DTYPE")
-        if covariance is not None and np.shape(covariance) != (fixes.size, 9):
-            raise RecordingError(f"write_gps: covariance must have shape ({fixes.size}, 9), "
-                                 f"one row per fix; got {np.shape(covariance)}")
+        cov = np.full((fixes.size, 9), np.nan) if covariance is None else covariance
+        if np.shape(cov) != (fixes.size, 9):
+            raise RecordingError("write_gps: covariance must be one row of 9 per fix")
         fid = self.frame_id if frame_id is None else frame_id
-        for i, fix in enumerate(fixes):
-            cov = None if covariance is None or np.isnan(covariance[i]).any() else covariance[i]
-            self._add("gps", int(fix["t"]), msgs.pack_gps(fix, fid, cov))
+        for fix, c in zip(fixes, cov, strict=True):
+            known = None if np.isnan(c).any() else c
+            self._add("gps", int(fix["t"]), msgs.pack_gps(fix, fid, known))
 
     def write_nmea(self, t_us: int, sentence: str, *, frame_id: str | None = None) -> None:
-        """Write one raw NMEA 0183 sentence received at ``t_us`` to ``/gps/nmea``."""
+        """Write one raw NMEA 0183 sentence, received at ``t_us``, to ``/gps/nmea``."""
         self._check_open()
         fid = self.frame_id if frame_id is None else frame_id
         self._add("nmea", t_us, msgs.pack_nmea(t_us, sentence, fid))

@@ -135,3 +135,19 @@ def test_settings_a_record_has_no_option_for_are_refused_by_name(tmp_path: Path)
         f"rig file {path}: devices: 2 cameras, but this record takes one --device; list one "
         "camera",
     ]
+
+
+@click.command()
+@click.option("--device", "url", multiple=True)
+@click.option("--rig", type=click.Path(path_type=Path), is_eager=True, callback=rig_option)
+def _two_camera_record(url: tuple[str, ...], rig: object) -> None:
+    click.echo(" ".join(url))
+
+
+def test_a_record_taking_several_devices_gets_them_master_first(tmp_path: Path) -> None:
+    two = _write(tmp_path, "devices: [{url: usb://2, role: slave}, {url: usb://1, role: master}]\n")
+    result = CliRunner().invoke(_two_camera_record, ["--rig", str(two)])
+    assert result.exit_code == 0 and result.stdout == "usb://1 usb://2\n"
+    one = _write(tmp_path, "devices: [{url: usb://7}]\n", "one.yaml")
+    result = CliRunner().invoke(_two_camera_record, ["--rig", str(one)])
+    assert result.exit_code == 0 and result.stdout == "usb://7\n"

@@ -39,6 +39,8 @@ def rig_option(ctx: click.Context, param: click.Parameter, value: Path | None) -
             problems.append(f"rig file {value}: {field}: this record has no {flag} option; "
                             "leave the field out")
     url = params.get("url")
+    if url is not None and getattr(url, "multiple", False) and isinstance(options["url"], str):
+        options["url"] = [options["url"]]  # a --device given several times takes a list
     if isinstance(options["url"], list) and url is not None and not url.multiple:
         problems.append(f"rig file {value}: devices: {len(options['url'])} cameras, but this "
                         "record takes one --device; list one camera")

@@ -46,6 +46,7 @@ import psutil
 
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.davis import DeviceConfig, capture, open_device
+from evpr_dataset.gps.fake import fake_receiver_logger
 from evpr_dataset.liveview import record_view
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.runtime import tune_for_streaming
@@ -61,7 +62,7 @@ def _camera_process(proc: psutil.Process) -> psutil.Process | None:
 
 
 def run_once(url: str, duration: float, keep: Path | None,
-             view: bool = False) -> dict[str, Any]:
+             view: bool = False, gps_hz: float = 0.0) -> dict[str, Any]:
     """Record ``url`` for ``duration`` s of device time and return the figures."""
     proc = psutil.Process()
     load_before = os.getloadavg()[0]
@@ -89,17 +90,21 @@ def run_once(url: str, duration: float, keep: Path | None,
             child0 = child.cpu_times() if child is not None else None
             cam.configure(DeviceConfig())
             with (RecordingWriter(out, overwrite=True) as rec,
-                  record_view(view, cam.info.sensor_size, out) as live):
+                  record_view(view, cam.info.sensor_size, out) as live,
+                  fake_receiver_logger(gps_hz) as gps):
                 client = Client(live.server.port, live.server.token) if live.server else None
                 cam.start()
                 for name, thread in (("reader", cam._thread), ("decoder", cam._decode_thread)):
                     if thread is not None and thread.native_id is not None:
                         thread_ids[thread.native_id] = name
                 try:
-                    result = capture(cam, rec, duration_s=duration, on_status=live.on_status,
-                                     observers=live.observers)
+                    result = capture(cam, rec if gps is None else gps.sink(rec),
+                                     duration_s=duration, on_status=live.on_status,
+                                     observers=[*live.observers,
+                                                *(() if gps is None else (gps,))])
                 finally:
                     view_counts = client.stop() if client is not None else None
+                gps_info = {} if gps is None else {"gps": gps.metadata()}
             child1 = child.cpu_times() if child is not None else None
         wall = time.perf_counter() - wall0
         cpu1 = proc.cpu_times()
@@ -138,7 +143,7 @@ def run_once(url: str, duration: float, keep: Path | None,
         "incomplete_frames": result.decoder.incomplete_frames,
         "view_client": view_counts,
         "load_average_1m_before": round(load_before, 2),
-        "load_average_1m_after": round(os.getloadavg()[0], 2),
+        "load_average_1m_after": round(os.getloadavg()[0], 2), **gps_info,
     }
 
 
@@ -153,6 +158,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="keep the last recording here")
     ap.add_argument("--view", action="store_true",
                     help="serve the live view, polled by a headless client, while recording")
+    ap.add_argument("--gps-hz", type=float, default=0.0,
+                    help="record a fake GPS receiver too, this many epochs a second (0: none)")
     ap.add_argument("--default-allocator", action="store_true",
                     help="leave glibc's allocator settings as they are (the command tunes them)")
     args = ap.parse_args()
@@ -164,7 +171,7 @@ def main() -> None:
     }
     for mode in args.modes:
         url = base if mode == "live" else f"{base}&loop_s={args.loop_s:g}"
-        f = run_once(url, args.duration, args.keep, view=args.view)
+        f = run_once(url, args.duration, args.keep, view=args.view, gps_hz=args.gps_hz)
         figures[mode] = f
         print(f"{mode}: {f['events']:,} events in {f['duration_s']:.1f} s "
               f"({f['event_rate_hz'] / 1e6:.2f} Mev/s; {f['event_rate_streaming_hz'] / 1e6:.2f} "

@@ -15,9 +15,11 @@ import click
 
 import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
 from evpr_dataset.cli.camera_control import pixel_mask_from_file
+from evpr_dataset.cli.record_options import gps_url_option, rig_option
 from evpr_dataset.cli.unfinished import recover_command
 from evpr_dataset.color_filter import COLOR_FILTER_CODES, set_color_filter
 from evpr_dataset.davis import (
+    CaptureResult,
     CaptureStatus,
     DeviceConfig,
     capture,
@@ -27,8 +29,10 @@ from evpr_dataset.davis import (
 from evpr_dataset.davis.autoexposure import AutoExposure
 from evpr_dataset.davis.config import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
+from evpr_dataset.gps.logger import GpsLogger, gps_summary
 from evpr_dataset.liveview import record_view
 from evpr_dataset.recording import RecordingWriter, recording_is_finished
+from evpr_dataset.rig import RIG_METADATA, Rig
 
 _STOP_SIGNALS = tuple(
     getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
@@ -139,7 +143,8 @@ def _frame_interval(ctx: click.Context, param: click.Parameter, value: int) -> i
     return value
 
 
-def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
+def _status_line(out: Path, extra: Callable[[], str] | None = None,
+                 ) -> Callable[[CaptureStatus], None]:
     def show(s: CaptureStatus) -> None:
         try:
             size = out.stat().st_size / 1e6
@@ -149,7 +154,8 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
             f"\r{s.elapsed_s:8.1f} s  {s.event_rate_hz / 1e6:6.2f} Mev/s  "
             f"{s.frame_rate_hz:5.1f} fps  {s.imu_rate_hz:6.0f} IMU/s  "
             f"dropped {s.dropped_transfers}  garbled {s.garbled_words}  "
-            f"queue {s.queue_depth}/{s.queue_capacity}  {size:8.1f} MB ",
+            f"queue {s.queue_depth}/{s.queue_capacity}  {size:8.1f} MB "
+            + (f" {extra()} " if extra is not None else ""),
             nl=False, err=True)
     return show
 
@@ -188,12 +194,19 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
                    "its URL, with the access token, is printed on stderr.")
 @click.option("--view-port", type=click.IntRange(0, 65535), default=0, show_default=True,
               help="The live view's port (0: a free one).")
+@click.option("--gps", "gps_url", default=None, metavar="URL", callback=gps_url_option,
+              help="Log a GPS receiver too: serial:///dev/ttyUSB0?baud=9600 or "
+                   "gpsd://127.0.0.1:2947.")
+@click.option("--rig", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              is_eager=True, callback=rig_option,
+              help="A rig file (YAML): devices, biases, frames, IMU, GPS, splitting; options "
+                   "given on the command line override it.")
 @click.pass_context
 def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float | None,
            no_aps: bool, no_imu: bool, exposure_us: int, frame_interval_us: int,
            auto_exposure: bool, mask_hot_pixels: Path | None,
            realtime: bool, overwrite: bool, progress: bool | None, as_json: bool,
-           view: bool, view_port: int) -> None:
+           view: bool, view_port: int, gps_url: str | None, rig: Rig | None) -> None:
     """Record a camera into OUT.mcap: events, frames, IMU, health, configuration.
 
     Ctrl-C, SIGTERM (`kill`, `timeout`, a shutdown) and SIGHUP stop and finish the file
@@ -212,29 +225,39 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
                           exposure_us=exposure_us, frame_interval_us=frame_interval_us,
                           pixel_mask=mask)
     show = progress if progress is not None else sys.stderr.isatty()
+    gps = None if gps_url is None else GpsLogger(gps_url)
     stops = _StopSignals(out, status_line=show)
     try:
         with (open_device(url, realtime=realtime) as cam,
               record_view(view, cam.info.sensor_size, out, port=view_port,
-                          on_status=_status_line(out) if show else None,
+                          on_status=(_status_line(out, None if gps is None else gps.status_text)
+                                     if show else None),
                           announce=lambda u: click.echo(f"live view: {u}", err=True)) as live):
             cam.configure(config)
+            if gps is not None and live.view is not None:
+                gps.on_fix = live.view.show_gps  # the page shows the latest fix
             # Outside the main thread (ValueError) Ctrl-C arrives as KeyboardInterrupt.
             with contextlib.suppress(ValueError):
                 stops.install()
             rec = RecordingWriter(out, sensor_size=cam.info.sensor_size, overwrite=overwrite)
             if cam.info.color_filter in COLOR_FILTER_CODES:  # the camera's own register
                 set_color_filter(rec, cam.info.color_filter)
+            if rig is not None:
+                rec.set_metadata(RIG_METADATA, rig.metadata())
+            sink = rec if gps is None else gps.start().sink(rec)
             try:
-                result = capture(cam, rec, duration_s=duration, on_status=live.on_status,
+                result = capture(cam, sink, duration_s=duration, on_status=live.on_status,
                                  stop_requested=stops.requested,
                                  observers=[*([AutoExposure(cam)] if auto_exposure else []),
-                                            *live.observers])
+                                            *live.observers, *(() if gps is None else (gps,))])
             except _InterruptedAgain:
                 raise  # quit at once: the file stays as it is
             except BaseException:
                 rec.close()  # keep what was recorded, whatever went wrong
                 raise
+            finally:
+                if gps is not None:
+                    gps.close()
             rec.close()
             stops.finished = True
     except _InterruptedAgain as again:
@@ -244,17 +267,30 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
         stops.restore()
     if show and not stops.announced:
         click.echo("", err=True)  # end the status line
+    _report(ctx, out, result, None if gps is None else gps.metadata(), stops.received,
+            as_json=as_json)
+
+
+def _report(ctx: click.Context, out: Path, result: CaptureResult,
+            gps_meta: dict[str, Any] | None, stop_signal: int | None, *, as_json: bool) -> None:
+    """Say how the recording ended: the totals on stdout, why it stopped on stderr.
+
+    An unplugged or failed camera exits 1 (the file is complete all the same).
+    """
     size_mb = out.stat().st_size / 1e6
     if as_json:
-        click.echo(json.dumps({**result.to_dict(), "path": str(out), "file_mb": size_mb}))
+        click.echo(json.dumps({**result.to_dict(), "path": str(out), "file_mb": size_mb,
+                               **({} if gps_meta is None else {"gps": gps_meta})}))
     else:
         click.echo(
             f"{out}: {result.duration_s:.2f} s, {result.events:,} events, {result.frames} "
             f"frames, {result.imu_samples:,} IMU samples, {size_mb:.1f} MB; dropped "
             f"{result.dropped_transfers} transfers, {result.decoder.garbled_words} garbled "
             f"words ({result.stop_reason})")
-    if result.stop_reason == "interrupted" and stops.received is not None:
-        click.echo(f"stopped by {_name(stops.received)} after {result.duration_s:.2f} s; "
+        if gps_meta is not None:
+            click.echo(gps_summary(gps_meta))
+    if result.stop_reason == "interrupted" and stop_signal is not None:
+        click.echo(f"stopped by {_name(stop_signal)} after {result.duration_s:.2f} s; "
                    f"{out} is complete", err=True)
     if result.stop_reason == "ended":
         click.echo(f"the camera's stream ended after {result.duration_s:.2f} s (the scene "

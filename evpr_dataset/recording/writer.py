@@ -5,6 +5,9 @@ that :func:`evpr_dataset.recording.recover` can finish: everything up to the las
 chunk survives.  ``close()`` writes the summary (statistics, chunk and message indexes)
 that lets readers seek by time, and the ``rosbag2`` metadata record ROS 2 tools look for.
 
+Long because it writes every channel of the format, each with its own checks (the message
+layouts are in :mod:`~evpr_dataset.recording.messages`).
+
 Messages are written in log-time order whatever order the channels are written in, within
 a reorder window (:data:`~evpr_dataset.recording.mcap_writer.REORDER_WINDOW_NS`); a
 channel is declared (schema and channel records) when its first message comes, so a file
@@ -466,13 +469,29 @@ class RecordingWriter:
         self._check_open()
         self._add("stats", stats.interval_end_us, msgs.pack_stats(stats, self.frame_id))
 
-    def write_gps(self, fixes: npt.NDArray[np.void]) -> None:
-        """Write GNSS fixes (an array of ``GPS_DTYPE``) to ``/gps/fix`` as NavSatFix."""
+    def write_gps(self, fixes: npt.NDArray[np.void], *,
+                  covariance: npt.NDArray[np.float64] | None = None,
+                  frame_id: str | None = None) -> None:
+        """Write GNSS fixes (``GPS_DTYPE``) to ``/gps/fix`` as NavSatFix, in ``frame_id``.
+
+        ``covariance``: per fix, 9 ENU position covariances (m², from HDOP); NaN: unknown.
+        """
         self._check_open()
         if not isinstance(fixes, np.ndarray) or fixes.dtype != GPS_DTYPE:
             raise RecordingError("write_gps takes an array of evpr_dataset.samples.GPS_DTYPE")
-        for fix in fixes:
-            self._add("gps", int(fix["t"]), msgs.pack_gps(fix, self.frame_id))
+        cov = np.full((fixes.size, 9), np.nan) if covariance is None else covariance
+        if np.shape(cov) != (fixes.size, 9):
+            raise RecordingError("write_gps: covariance must be one row of 9 per fix")
+        fid = self.frame_id if frame_id is None else frame_id
+        for fix, c in zip(fixes, cov, strict=True):
+            known = None if np.isnan(c).any() else c
+            self._add("gps", int(fix["t"]), msgs.pack_gps(fix, fid, known))
+
+    def write_nmea(self, t_us: int, sentence: str, *, frame_id: str | None = None) -> None:
+        """Write one raw NMEA 0183 sentence, received at ``t_us``, to ``/gps/nmea``."""
+        self._check_open()
+        fid = self.frame_id if frame_id is None else frame_id
+        self._add("nmea", t_us, msgs.pack_nmea(t_us, sentence, fid))
 
     def write_localization(self, t_us: int, answer: Mapping[str, Any]) -> None:
         """Write one live localisation answer to ``/evpr/localization`` (``PlaceMatch``)."""

@@ -76,7 +76,13 @@ def test_auto_exposure_records_its_changes(tmp_path: Path) -> None:
         frames = list(r.iter_frames())
     # The bars are darker than mid-grey at 4 ms: the controller opened up.
     assert meta["initial_exposure_us"] == 4000 and meta["changes_total"] >= 1
-    assert frames[-1].exposure_us == meta["final_exposure_us"] > 4000
+    assert meta["final_exposure_us"] > 4000
+    # Frames show the exposures that were set, in order; the last value set may have come
+    # after the last frame had started (a loaded machine, a short recording), so the last
+    # frame holds the final value or the one before it.
+    set_us = [4000] + [c["to_us"] for c in meta["changes"]]
+    assert set_us[-1] == meta["final_exposure_us"]
+    assert any(abs(frames[-1].exposure_us - v) <= max(2, v // 100) for v in set_us[-2:])
     code, _, stderr = run(str(tmp_path / "no.mcap"), "--device", "mock://", "--no-aps",
                           "--auto-exposure")
     assert code == 2 and "--auto-exposure steers the APS frames" in stderr

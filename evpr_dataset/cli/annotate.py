@@ -9,8 +9,9 @@ from pathlib import Path
 import click
 
 from evpr_dataset.annotation import AnnotationServer, ServerOptions, Traverse, Workbench
+from evpr_dataset.cli.params import RECORDING
 
-_RECORDING = click.Path(exists=True, dir_okay=False, path_type=Path)
+_RECORDING = RECORDING
 _LANDMARKS = click.Path(dir_okay=False, path_type=Path)
 
 

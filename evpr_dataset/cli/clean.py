@@ -9,7 +9,7 @@ import click
 
 from evpr_dataset.cleaning import CleaningError, CleanOptions, CleanResult, clean_recording
 from evpr_dataset.cleaning.scoring import format_scores
-from evpr_dataset.cli.params import FiniteFloatRange
+from evpr_dataset.cli.params import RECORDING, FiniteFloatRange
 from evpr_dataset.cli.unfinished import warn_if_unfinished
 
 
@@ -93,7 +93,7 @@ def _describe(result: CleanResult) -> list[str]:
 
 
 @click.command("clean")
-@click.argument("source", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("source", type=RECORDING)
 @click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--hot-k", type=FiniteFloatRange(min=0), default=5.0, show_default=True,
               help="Hot pixel: count > mean + K·std of the pixels that fired.")

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import click
 
+from evpr_dataset.cli.params import RECORDING
 from evpr_dataset.cli.unfinished import warn_if_unfinished
 from evpr_dataset.progress import configure as configure_progress
 from evpr_dataset.vpr.config import load_config
@@ -29,8 +30,8 @@ _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
 
 
 @click.command("eval")
-@click.option("--reference", type=_FILE, help="Reference traverse recording (.mcap).")
-@click.option("--query", type=_FILE, help="Query traverse recording (.mcap).")
+@click.option("--reference", type=RECORDING, help="Reference traverse recording (.mcap).")
+@click.option("--query", type=RECORDING, help="Query traverse recording (.mcap).")
 @click.option("--gt", type=_FILE, help="Ground-truth place table (CSV or JSON).")
 @click.option("--config", "config_path", type=_FILE,
               help="Evaluation configuration (YAML/JSON); may list several traverse pairs.")

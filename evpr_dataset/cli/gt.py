@@ -9,6 +9,7 @@ from typing import Any
 
 import click
 
+from evpr_dataset.cli.params import RECORDING
 from evpr_dataset.errors import AnnotationError, AnnotationExistsError
 from evpr_dataset.groundtruth import (
     STATIONARY_MODES,
@@ -80,7 +81,7 @@ def gt() -> None:
 
 
 @gt.command("template")
-@click.argument("recording", type=_FILE)
+@click.argument("recording", type=RECORDING)
 @click.option("-o", "--output", required=True, type=_OUT,
               help="Landmark file to create (.csv for people, .json).")
 @click.option("--traverse", default="", help="Name of the traverse, e.g. sunset1.")
@@ -111,9 +112,9 @@ def _describe_traverse(name: str, tr: Traverse) -> str:
 @click.option("--query", "query_path", required=True, type=_FILE, help="Query landmark file.")
 @click.option("--reference", "reference_path", required=True, type=_FILE,
               help="Reference landmark file.")
-@click.option("--query-recording", type=_FILE,
+@click.option("--query-recording", type=RECORDING,
               help="Query recording: identity and range check, stop detection.")
-@click.option("--reference-recording", type=_FILE, help="Reference recording (same uses).")
+@click.option("--reference-recording", type=RECORDING, help="Reference recording (same uses).")
 @click.option("--query-nmea", type=_FILE, help="Query GPS log, for stop detection by speed.")
 @click.option("--reference-nmea", type=_FILE, help="Reference GPS log (same use).")
 @click.option("--query-gps-offset-s", type=float, default=0.0, show_default=True,
@@ -180,8 +181,8 @@ def interpolate_cmd(query_path: Path, reference_path: Path, query_recording: Pat
                    "(Brisbane-Event-VPR's video_beginning).")
 @click.option("--reference-first-fix-us", type=int, help="The same for the reference.")
 @click.option("--date", type=_DATE, help="UTC date for logs without RMC sentences.")
-@click.option("--query-recording", type=_FILE, help="Cut the query fixes to this recording.")
-@click.option("--reference-recording", type=_FILE,
+@click.option("--query-recording", type=RECORDING, help="Cut the query fixes to this recording.")
+@click.option("--reference-recording", type=RECORDING,
               help="Cut the reference fixes to this recording.")
 @click.option("--window-fixes", type=click.IntRange(min=1), default=GpsMatchParams.window_fixes,
               show_default=True,
@@ -258,7 +259,7 @@ def from_gps_cmd(query_nmea: Path, reference_nmea: Path, query_offset_s: float,
 
 @gt.command("check")
 @click.argument("paths", nargs=-1, required=True, type=_FILE)
-@click.option("--recording", "recordings", multiple=True, type=_FILE,
+@click.option("--recording", "recordings", multiple=True, type=RECORDING,
               help="Recording of each landmark file, in the same order (repeat).")
 @click.option("--max-speed-ratio", type=click.FloatRange(min=1), default=3.0, show_default=True,
               help="Flag intervals whose implied speed ratio exceeds this.")
@@ -336,7 +337,7 @@ def compare_cmd(a: Path, b: Path, reference_nmea: Path | None, reference_offset_
 
 
 @gt.command("stationary")
-@click.argument("recording", type=_FILE)
+@click.argument("recording", type=RECORDING)
 @click.option("--nmea", type=_FILE, help="GPS log of the traverse, for speed.")
 @click.option("--gps-offset-s", type=float, default=0.0, show_default=True,
               help="Recording time minus GPS time, s.")

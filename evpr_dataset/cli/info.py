@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from evpr_dataset.cli.params import RECORDING
 from evpr_dataset.recording import RecordingReader, RecordingSummary
 
 
@@ -42,7 +43,7 @@ def _format_summary(s: RecordingSummary) -> str:
 
 
 @click.command()
-@click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("path", type=RECORDING)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
 def info(path: Path, as_json: bool) -> None:
     """Show what recording PATH holds: duration, counts per channel, metadata.

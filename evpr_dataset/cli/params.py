@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import click
@@ -23,3 +24,7 @@ class FiniteFloatRange(click.FloatRange):
         if not math.isfinite(number):
             self.fail(f"{number} is not a finite number.", param, ctx)
         return number
+
+
+RECORDING = click.Path(exists=True, path_type=Path)
+"""A recording to read: an ``.mcap`` file, or the folder of a split recording set."""

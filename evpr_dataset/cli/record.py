@@ -14,6 +14,13 @@ from typing import Any
 import click
 
 import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
+from evpr_dataset.cli.record_output import (
+    DISK_GUARD_EXIT,
+    open_output,
+    output_options,
+    output_path,
+    recording_bytes,
+)
 from evpr_dataset.cli.unfinished import recover_command
 from evpr_dataset.color_filter import COLOR_FILTER_CODES, set_color_filter
 from evpr_dataset.davis import (
@@ -25,7 +32,8 @@ from evpr_dataset.davis import (
 )
 from evpr_dataset.davis.config import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
-from evpr_dataset.recording import RecordingWriter, recording_is_finished
+from evpr_dataset.recording import recording_is_finished
+from evpr_dataset.recording.disk_guard import DiskGuard
 
 _STOP_SIGNALS = tuple(
     getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
@@ -138,10 +146,7 @@ def _frame_interval(ctx: click.Context, param: click.Parameter, value: int) -> i
 
 def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
     def show(s: CaptureStatus) -> None:
-        try:
-            size = out.stat().st_size / 1e6
-        except OSError:
-            size = 0.0
+        size = recording_bytes(out) / 1e6
         click.echo(
             f"\r{s.elapsed_s:8.1f} s  {s.event_rate_hz / 1e6:6.2f} Mev/s  "
             f"{s.frame_rate_hz:5.1f} fps  {s.imu_rate_hz:6.0f} IMU/s  "
@@ -152,7 +157,7 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
 
 
 @click.command()
-@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
 @click.option("--device", "url", default="usb://", show_default=True,
               help="usb://, usb://SERIAL or mock://?scene=...&seed=...&rate=...")
 @click.option("--biases", default="libcaer", show_default=True,
@@ -174,10 +179,12 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
 @click.option("--progress/--no-progress", default=None,
               help="Live status line (default: on when stderr is a terminal).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
+@output_options
 @click.pass_context
 def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float | None,
            no_aps: bool, no_imu: bool, exposure_us: int, frame_interval_us: int,
-           realtime: bool, overwrite: bool, progress: bool | None, as_json: bool) -> None:
+           realtime: bool, overwrite: bool, progress: bool | None, as_json: bool,
+           split_bytes: int | None, split_us: int | None, min_free: int) -> None:
     """Record a camera into OUT.mcap: events, frames, IMU, health, configuration.
 
     Ctrl-C, SIGTERM (`kill`, `timeout`, a shutdown) and SIGHUP stop and finish the file
@@ -185,27 +192,33 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     `evpr-dataset recover` command that finishes it.  An unplugged camera also finishes
     the file, then exits 1 with the reason.  A mocked camera streaming a scene of finite
     length (``duration_s=``, ``scene=route``) stops by itself when the scene is over
-    (exit 0).
+    (exit 0).  ``--split-size``/``--split-duration`` write OUT as a folder of parts that
+    every command reads as one recording; when OUT's disk has less than ``--min-free``
+    left, the recording stops and is finished, and the command exits 3.
     """
+    out = output_path(out, split=split_bytes is not None or split_us is not None)
     if out.exists() and not overwrite:
         raise RecordingExistsError(out)  # bad input like any other: exit 1, one line
     config = DeviceConfig(biases=load_preset(biases), aps=not no_aps, imu=not no_imu,
                           exposure_us=exposure_us, frame_interval_us=frame_interval_us)
     show = progress if progress is not None else sys.stderr.isatty()
     stops = _StopSignals(out, status_line=show)
+    guard = DiskGuard(out, min_free)
+    guard.check_start()
     try:
         with open_device(url, realtime=realtime) as cam:
             cam.configure(config)
             # Outside the main thread (ValueError) Ctrl-C arrives as KeyboardInterrupt.
             with contextlib.suppress(ValueError):
                 stops.install()
-            rec = RecordingWriter(out, sensor_size=cam.info.sensor_size, overwrite=overwrite)
+            rec = open_output(out, sensor_size=cam.info.sensor_size, overwrite=overwrite,
+                              split_bytes=split_bytes, split_us=split_us)
             if cam.info.color_filter in COLOR_FILTER_CODES:  # the camera's own register
                 set_color_filter(rec, cam.info.color_filter)
             try:
                 result = capture(cam, rec, duration_s=duration,
                                  on_status=_status_line(out) if show else None,
-                                 stop_requested=stops.requested)
+                                 stop_requested=lambda: stops.requested() or guard.requested())
             except _InterruptedAgain:
                 raise  # quit at once: the file stays as it is
             except BaseException:
@@ -220,7 +233,7 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
         stops.restore()
     if show and not stops.announced:
         click.echo("", err=True)  # end the status line
-    size_mb = out.stat().st_size / 1e6
+    size_mb = recording_bytes(out) / 1e6
     if as_json:
         click.echo(json.dumps({**result.to_dict(), "path": str(out), "file_mb": size_mb}))
     else:
@@ -239,3 +252,6 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
         click.echo(f"error: {result.error}; the recording up to then is complete in {out}",
                    err=True)
         ctx.exit(1)
+    if guard.tripped:
+        click.echo(guard.message(), err=True)
+        ctx.exit(DISK_GUARD_EXIT)

@@ -19,6 +19,7 @@ from typing import Any
 from evpr_dataset.errors import AnnotationError, RecordingError
 from evpr_dataset.progress import Progress
 from evpr_dataset.recording import RecordingReader
+from evpr_dataset.recording.recording_set import set_parts
 
 _HASH_BLOCK = 8 << 20
 
@@ -90,16 +91,20 @@ def file_sha256(path: str | os.PathLike[str], *, progress: bool | None = None) -
     """SHA-256 hex digest of a file, read in 8 MiB blocks.
 
     ``progress=False`` shows no progress; otherwise a bar on a terminal and a line now and
-    then elsewhere (:mod:`evpr_dataset.progress`).
+    then elsewhere (:mod:`evpr_dataset.progress`).  A recording set's folder hashes as
+    its parts' bytes one after the other, in reading order.
     """
     p = Path(path)
     digest = hashlib.sha256()
-    size = p.stat().st_size
-    with open(p, "rb") as fh, Progress(f"sha256 {p.name}", total=size, unit="B",
-                                       unit_scale=True, enabled=progress) as bar:
-        while block := fh.read(_HASH_BLOCK):
-            digest.update(block)
-            bar.update(len(block))
+    files = set_parts(p) if p.is_dir() else [p]
+    size = sum(f.stat().st_size for f in files)
+    with Progress(f"sha256 {p.name}", total=size, unit="B", unit_scale=True,
+                  enabled=progress) as bar:
+        for f in files:
+            with open(f, "rb") as fh:
+                while block := fh.read(_HASH_BLOCK):
+                    digest.update(block)
+                    bar.update(len(block))
     return digest.hexdigest()
 
 

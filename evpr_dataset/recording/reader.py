@@ -149,11 +149,20 @@ class RecordingReader:
     """Read a recording written by :class:`~evpr_dataset.recording.RecordingWriter`.
 
     Args:
-        path: the ``.mcap`` file.
+        path: the ``.mcap`` file, or the folder of a recording set (its parts are read
+            as one recording; see :mod:`evpr_dataset.recording.recording_set`).
         verify_crc: check each chunk's CRC while reading (a corrupt chunk raises instead
             of yielding wrong events).
 
     """
+
+    def __new__(cls, path: str | os.PathLike[str], *, verify_crc: bool = True) -> RecordingReader:
+        """Open a folder as a recording set: its parts read as one (``RecordingSet``)."""
+        if cls is RecordingReader and Path(path).is_dir():
+            from evpr_dataset.recording.recording_set import RecordingSet
+
+            return super().__new__(RecordingSet)
+        return super().__new__(cls)
 
     def __init__(self, path: str | os.PathLike[str], *, verify_crc: bool = True) -> None:
         self.path = Path(path)
@@ -861,8 +870,13 @@ def recording_is_finished(path: str | os.PathLike[str]) -> bool:
 
     Reads only the file's end, so it is cheap whatever the size (opening an unfinished
     file with :class:`RecordingReader` scans all of it).  False for anything else,
-    unreadable or missing files included.
+    unreadable or missing files included.  A recording set's folder is finished when its
+    ``metadata.yaml`` lists every part and each part is finished.
     """
+    if Path(path).is_dir():
+        from evpr_dataset.recording.recording_set import set_is_finished
+
+        return set_is_finished(path)
     try:
         with open(path, "rb") as stream:
             return is_finished(stream, str(path))

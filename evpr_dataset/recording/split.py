@@ -1,0 +1,289 @@
+"""Long recordings as a rosbag2-style set of parts: :class:`SplitRecordingWriter`.
+
+A set is a folder ``NAME/`` holding ``NAME_0.mcap``, ``NAME_1.mcap``, … and the
+``metadata.yaml`` that rosbag2 writes beside its split bags (``rosbag2_bagfile_information``
+listing every part under ``relative_file_paths`` and ``files``).  Each part is a complete
+recording of its own, written by a :class:`~evpr_dataset.recording.RecordingWriter`: it
+carries every metadata record set so far, so any part opens alone, and a crash loses at
+most the end of the part being written.  :class:`~evpr_dataset.recording.RecordingReader`
+opens the folder as one recording (:mod:`evpr_dataset.recording.recording_set`).
+
+A new part starts at the first event batch, frame or IMU batch written once the open part
+has reached ``split_bytes`` on disk or spans ``split_us`` of event time.  Splits fall only
+between writes, and each write goes wholly into one part, so no message is lost or
+written twice and every channel's messages stay in time order across the parts.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from evpr_dataset.atomic import atomic_write_text
+from evpr_dataset.errors import RecordingError, RecordingExistsError
+from evpr_dataset.events import EventArray
+from evpr_dataset.recording.writer import RecordingWriter, rosbag2_info, rosbag2_metadata_yaml
+from evpr_dataset.samples import CameraInfo, Frame, RecordingStats
+
+SET_METADATA = "metadata.yaml"
+"""The file that makes a folder a rosbag2 bag (and one of our recording sets)."""
+SPLIT_METADATA = "evpr.split"
+"""Metadata record in every part: the set's name, the part's number, the split limits."""
+
+_SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([kKmMgGtT]i?[bB]?|[bB])?\s*$")
+_SIZE_FACTORS = {"": 1, "b": 1, "k": 1000, "m": 1000**2, "g": 1000**3, "t": 1000**4,
+                 "ki": 1024, "mi": 1024**2, "gi": 1024**3, "ti": 1024**4}
+_DURATION = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ms|s|m|min|h)?\s*$")
+_DURATION_US = {"ms": 1000, "": 1_000_000, "s": 1_000_000, "m": 60_000_000,
+                "min": 60_000_000, "h": 3_600_000_000}
+
+
+def parse_size(text: str) -> int:
+    """Return the bytes of ``text``: ``4GiB``, ``500MB``, ``2M``, ``1048576`` (ValueError else).
+
+    ``k``/``M``/``G``/``T`` are powers of 1000 and ``Ki``/``Mi``/``Gi``/``Ti`` powers of
+    1024; a trailing ``B`` is optional.
+    """
+    m = _SIZE.match(text)
+    if m is None:
+        raise ValueError(f"{text!r} is not a size; write e.g. 4GiB, 500MB or 1048576 (bytes)")
+    unit = (m.group(2) or "").lower().removesuffix("b")
+    return int(float(m.group(1)) * _SIZE_FACTORS[unit])
+
+
+def parse_duration_us(text: str) -> int:
+    """Return the µs of ``text``: ``10m``, ``90s``, ``1.5h``, ``500ms``, ``600`` (seconds)."""
+    m = _DURATION.match(text)
+    if m is None:
+        raise ValueError(f"{text!r} is not a duration; write e.g. 10m, 90s, 1h or 600 (seconds)")
+    return round(float(m.group(1)) * _DURATION_US[m.group(2) or ""])
+
+
+def part_name(folder: Path, index: int) -> str:
+    """Return the file name of part ``index`` of the set in ``folder``: ``NAME_index.mcap``."""
+    return f"{folder.name}_{index}.mcap"
+
+
+class SplitRecordingWriter:
+    """Write a recording as a set of parts in a folder; the sink methods of RecordingWriter.
+
+    Args:
+        folder: the set's folder ``NAME/`` (created; its parts are ``NAME_0.mcap``, …).
+        split_bytes: start a new part once the open one holds this many bytes on disk
+            (parts come out up to one chunk and the reorder window larger).
+        split_us: start a new part once the open one spans this much event time, µs.
+        overwrite: replace an existing set in ``folder`` (its parts and metadata.yaml).
+        writer_options: passed to each part's :class:`RecordingWriter` (``sensor_size``,
+            ``compression``, ``chunk_bytes``, …).
+
+    """
+
+    def __init__(self, folder: str | os.PathLike[str], *, split_bytes: int | None = None,
+                 split_us: int | None = None, overwrite: bool = False,
+                 **writer_options: Any) -> None:
+        if split_bytes is not None and split_bytes <= 0:
+            raise RecordingError(f"split size {split_bytes} bytes must be positive")
+        if split_us is not None and split_us <= 0:
+            raise RecordingError(f"split duration {split_us} µs must be positive")
+        self.path = Path(folder)
+        self.split_bytes = split_bytes
+        self.split_us = split_us
+        self._options = dict(writer_options)
+        _prepare_folder(self.path, overwrite=overwrite)
+        self._metadata: dict[str, dict[str, Any]] = {}
+        self._closed_parts: list[str] = []
+        self._part_infos: list[dict[str, Any]] = []
+        self._topic_counts: dict[str, tuple[str, int]] = {}
+        self._part_start_us: int | None = None
+        self._closed = False
+        self._writer = self._open_part()
+
+    # --- context manager ----------------------------------------------------------------
+
+    def __enter__(self) -> SplitRecordingWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # --- parts --------------------------------------------------------------------------
+
+    @property
+    def parts(self) -> list[Path]:
+        """The part files written so far, the open one last."""
+        return [self.path / name for name in self._closed_parts] + [self._writer.path]
+
+    @property
+    def current_part(self) -> Path:
+        """The part being written."""
+        return self._writer.path
+
+    def _open_part(self) -> RecordingWriter:
+        index = len(self._closed_parts)
+        writer = RecordingWriter(self.path / part_name(self.path, index), **self._options)
+        if index:
+            # Frame numbers and packet sequence numbers go on across the parts, as in one
+            # file (the writer numbers from 0; its constructor has no say in it).
+            previous = self._writer
+            writer._frame_index = previous._frame_index
+            writer._seq = previous._seq
+        writer.set_metadata(SPLIT_METADATA, {
+            "set": self.path.name, "part": index, "split_bytes": self.split_bytes,
+            "split_us": self.split_us})
+        # Every part carries the metadata set so far: each one opens alone.
+        for name, data in self._metadata.items():
+            writer.set_metadata(name, data)
+        self._part_start_us = None
+        return writer
+
+    def _due(self, t_us: int) -> bool:
+        """Whether the open part is full: by size on disk, or by its span of time."""
+        if self._part_start_us is None:
+            self._part_start_us = t_us
+            return False
+        if self.split_us is not None and t_us - self._part_start_us >= self.split_us:
+            return True
+        if self.split_bytes is not None:
+            try:
+                return self._writer.path.stat().st_size >= self.split_bytes
+            except OSError:
+                return False
+        return False
+
+    def _rotate_if_due(self, t_us: int) -> None:
+        if self._due(t_us):
+            self._finish_part()
+            self._writer = self._open_part()
+            self._part_start_us = t_us
+
+    def _finish_part(self) -> None:
+        """Close the open part and list it in metadata.yaml (rosbag2 opens the set by it)."""
+        writer = self._writer
+        writer.close()
+        self._closed_parts.append(writer.path.name)
+        self._account(writer.path)
+        self._write_set_metadata()
+
+    def _account(self, part: Path) -> None:
+        from evpr_dataset.recording.reader import RecordingReader
+
+        with RecordingReader(part) as reader:
+            summary = reader.summary()
+        start_ns = (summary.start_us or 0) * 1000
+        end_ns = (summary.last_message_us or 0) * 1000
+        messages = 0
+        for topic, info in summary.channels.items():
+            msgtype, n = self._topic_counts.get(topic, (str(info["type"]), 0))
+            self._topic_counts[topic] = (msgtype, n + int(info["messages"]))
+            messages += int(info["messages"])
+        self._part_infos.append({
+            "path": part.name, "starting_time": {"nanoseconds_since_epoch": start_ns},
+            "duration": {"nanoseconds": max(0, end_ns - start_ns)}, "message_count": messages})
+
+    def _write_set_metadata(self) -> None:
+        infos = [p for p in self._part_infos if p["message_count"]] or self._part_infos[:1]
+        starts = [p["starting_time"]["nanoseconds_since_epoch"] for p in infos]
+        ends = [s + p["duration"]["nanoseconds"] for s, p in zip(starts, infos, strict=True)]
+        start = min(starts) if starts else 0
+        info = rosbag2_info(
+            file_name=self._closed_parts[0], starting_ns=start,
+            duration_ns=(max(ends) if ends else 0) - start, counts=self._topic_counts,
+            message_count=sum(n for _t, n in self._topic_counts.values()))
+        info["relative_file_paths"] = list(self._closed_parts)
+        info["files"] = list(self._part_infos)
+        atomic_write_text(self.path / SET_METADATA, rosbag2_metadata_yaml(info),
+                          error=RecordingError)
+
+    # --- the sink ----------------------------------------------------------------------
+
+    def write_events(self, events: EventArray) -> None:
+        """Append events (as :meth:`RecordingWriter.write_events`), in a new part if due."""
+        if events.size:
+            self._rotate_if_due(int(events["t"][0]))
+        self._writer.write_events(events)
+
+    def write_event_words(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], *,
+                          words_checked: bool = False) -> None:
+        """Append events as times and libcaer words (:meth:`RecordingWriter.write_event_words`)."""
+        if t.size:
+            self._rotate_if_due(int(t[0]))
+        self._writer.write_event_words(t, data, words_checked=words_checked)
+
+    def write_frame(self, image: Frame) -> None:
+        """Append one APS frame, in a new part if due."""
+        self._rotate_if_due(image.t_us)
+        self._writer.write_frame(image)
+
+    def write_imu(self, samples: npt.NDArray[np.void]) -> None:
+        """Append IMU samples, in a new part if due."""
+        if samples.size:
+            self._rotate_if_due(int(samples["t"][0]))
+        self._writer.write_imu(samples)
+
+    def write_special(self, specials: npt.NDArray[np.void]) -> None:
+        """Append special events to the open part."""
+        self._writer.write_special(specials)
+
+    def write_stats(self, stats: RecordingStats) -> None:
+        """Append one interval of recording health to the open part."""
+        self._writer.write_stats(stats)
+
+    def write_gps(self, fixes: npt.NDArray[np.void]) -> None:
+        """Append GNSS fixes to the open part."""
+        self._writer.write_gps(fixes)
+
+    def write_camera_info(self, info: CameraInfo, *, t_us: int) -> None:
+        """Write the camera calibration to the open part."""
+        self._writer.write_camera_info(info, t_us=t_us)
+
+    def write_signal(self, name: str, t_us: npt.ArrayLike, values: npt.ArrayLike, *,
+                     unit: str) -> None:
+        """Append vehicle-signal samples to the open part."""
+        self._writer.write_signal(name, t_us, values, unit=unit)
+
+    def set_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """Store a metadata record in the open part and in every part after it."""
+        self._writer.set_metadata(name, data)
+        self._metadata[name] = dict(data)
+
+    def flush(self) -> None:
+        """Hand the open part's messages to the OS (:meth:`RecordingWriter.flush`)."""
+        self._writer.flush()
+
+    def close(self) -> None:
+        """Finish the open part and write metadata.yaml; calling it again does nothing."""
+        if self._closed:
+            return
+        self._closed = True
+        self._finish_part()
+
+
+def _prepare_folder(folder: Path, *, overwrite: bool) -> None:
+    """Create the set's folder, or empty an earlier set there when ``overwrite``."""
+    if folder.exists() or folder.is_symlink():
+        if not overwrite:
+            raise RecordingExistsError(folder)
+        if not folder.is_dir():
+            folder.unlink()
+        else:
+            own = re.compile(rf"^{re.escape(folder.name)}_\d+\.mcap$")
+            others = [p.name for p in folder.iterdir()
+                      if p.name != SET_METADATA and not own.match(p.name)]
+            if others:
+                raise RecordingError(
+                    f"{folder} holds files that are not parts of a recording set "
+                    f"({', '.join(sorted(others)[:3])}); choose another name or move them")
+            for p in folder.iterdir():
+                p.unlink()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordingError(f"cannot create {folder}: {exc.strerror}") from exc

@@ -22,7 +22,8 @@ DVS drop counter when the host reads too late; mean and max queue lag (a transfe
 arrival to its decoding); CPU seconds of the recorder's process, of its reader thread
 (USB reads), of its decoder thread and of the mocked camera's process; CPU utilisation per core;
 output size; the 1-minute load average before and after.  The last line is one JSON
-object with both modes.
+object with both modes.  ``--split-size``/``--split-duration`` record a split set, as
+``record --split-size`` does (the figures add the parts and the events read back).
 """
 
 from __future__ import annotations
@@ -40,8 +41,10 @@ import numpy as np
 import psutil
 
 import evpr_dataset.mock  # noqa: F401 - registers mock://
+from evpr_dataset.cli.record_output import open_output, output_path, recording_bytes
 from evpr_dataset.davis import DeviceConfig, capture, open_device
-from evpr_dataset.recording import RecordingReader, RecordingWriter
+from evpr_dataset.recording import RecordingReader
+from evpr_dataset.recording.split import parse_duration_us, parse_size
 from evpr_dataset.runtime import tune_for_streaming
 
 
@@ -51,12 +54,17 @@ def _camera_process(proc: psutil.Process) -> psutil.Process | None:
     return children[0] if children else None
 
 
-def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
-    """Record ``url`` for ``duration`` s of device time and return the figures."""
+def run_once(url: str, duration: float, keep: Path | None, *, split_bytes: int | None = None,
+             split_us: int | None = None) -> dict[str, Any]:
+    """Record ``url`` for ``duration`` s of device time and return the figures.
+
+    ``split_bytes``/``split_us`` record a split set (a folder of parts) instead of one file.
+    """
     proc = psutil.Process()
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
-        out = keep or Path(tmp) / "record_mock.mcap"
+        out = output_path(keep or Path(tmp) / "record_mock.mcap",
+                          split=split_bytes is not None or split_us is not None)
         psutil.cpu_percent(percpu=True)
         samples: list[list[float]] = []
         thread_cpu = {"reader": 0.0, "decoder": 0.0}
@@ -78,7 +86,8 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
             child = _camera_process(proc)
             child0 = child.cpu_times() if child is not None else None
             cam.configure(DeviceConfig())
-            with RecordingWriter(out, overwrite=True) as rec:
+            with open_output(out, sensor_size=cam.info.sensor_size, overwrite=True,
+                             split_bytes=split_bytes, split_us=split_us) as rec:
                 cam.start()
                 for name, thread in (("reader", cam._thread), ("decoder", cam._decode_thread)):
                     if thread is not None and thread.native_id is not None:
@@ -89,9 +98,11 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
         cpu1 = proc.cpu_times()
         stop.set()
         sampler.join()
-        size = out.stat().st_size
+        size = recording_bytes(out)
         with RecordingReader(out) as r:
             per_second = [s.events for s in r.iter_stats()]
+            parts = len(getattr(r, "parts", [r]))
+            read_back = r.count_events()
     cpu_total = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
     child_cpu = None
     if child0 is not None and child1 is not None:
@@ -118,7 +129,8 @@ def run_once(url: str, duration: float, keep: Path | None) -> dict[str, Any]:
         "cpu_s_decoder_thread": round(thread_cpu["decoder"], 2),
         "cpu_s_camera_process": child_cpu,
         "cpu_per_core_percent": per_core, "cores": os.cpu_count(),
-        "file_mb": round(size / 1e6, 1), "garbled_words": result.decoder.garbled_words,
+        "file_mb": round(size / 1e6, 1), "parts": parts, "events_read_back": read_back,
+        "garbled_words": result.decoder.garbled_words,
         "incomplete_frames": result.decoder.incomplete_frames,
         "load_average_1m_before": round(load_before, 2),
         "load_average_1m_after": round(os.getloadavg()[0], 2),
@@ -134,6 +146,10 @@ def main() -> None:
                     help="seconds of stream the loop mode renders once and replays")
     ap.add_argument("--modes", nargs="+", choices=("live", "loop"), default=["live", "loop"])
     ap.add_argument("--keep", type=Path, default=None, help="keep the last recording here")
+    ap.add_argument("--split-size", type=parse_size, default=None,
+                    help="record a split set, a new part at this size (e.g. 100MB)")
+    ap.add_argument("--split-duration", type=parse_duration_us, default=None,
+                    help="record a split set, a new part after this long (e.g. 10s)")
     ap.add_argument("--default-allocator", action="store_true",
                     help="leave glibc's allocator settings as they are (the command tunes them)")
     args = ap.parse_args()
@@ -145,7 +161,8 @@ def main() -> None:
     }
     for mode in args.modes:
         url = base if mode == "live" else f"{base}&loop_s={args.loop_s:g}"
-        f = run_once(url, args.duration, args.keep)
+        f = run_once(url, args.duration, args.keep, split_bytes=args.split_size,
+                     split_us=args.split_duration)
         figures[mode] = f
         print(f"{mode}: {f['events']:,} events in {f['duration_s']:.1f} s "
               f"({f['event_rate_hz'] / 1e6:.2f} Mev/s; {f['event_rate_streaming_hz'] / 1e6:.2f} "
@@ -155,7 +172,8 @@ def main() -> None:
               f"{f['device_dropped_events']:,} events dropped in the camera), queue lag mean "
               f"{f['mean_queue_lag_ms']} ms / max {f['max_queue_lag_ms']} ms, CPU recorder "
               f"{f['cpu_s_recorder']} s, camera process {f['cpu_s_camera_process']} s over "
-              f"{f['wall_s']} s wall, per core {f['cpu_per_core_percent']} %", flush=True)
+              f"{f['wall_s']} s wall, per core {f['cpu_per_core_percent']} %; "
+              f"{f['parts']} part(s), {f['events_read_back']:,} events read back", flush=True)
     print(json.dumps(figures))
 
 

@@ -42,6 +42,7 @@ from evpr_dataset.mock.registers import MockIdentity, RegisterFile
 from evpr_dataset.mock.registry import MockError
 from evpr_dataset.mock.source import StreamSource
 from evpr_dataset.mock.stream_loop import LoopSource, StreamLoop
+from evpr_dataset.mock.sync import SyncCable
 from evpr_dataset.samples import Scene
 
 _IDLE_WAIT_S = 0.1
@@ -121,6 +122,8 @@ class MockCamera:
         self.control_log: list[ControlRecord] = []
         self._backlog = 0
         self._debug_sent = False
+        self.cable: SyncCable | None = None
+        """The sync cable this camera is plugged into (:mod:`evpr_dataset.mock.sync`)."""
 
     @property
     def step_us(self) -> int:
@@ -227,6 +230,8 @@ class MockCamera:
             return  # the FPGA ignores writes it does not know (reference §2.3)
         if (module, param) == (k.Module.MUX, k.Mux.TIMESTAMP_RESET) and stored:
             self.source.timestamp_reset()
+            if self.cable is not None:
+                self.cable.reset(self)  # a master's reset pulse resets its slaves
         if (module, param) == (k.Module.USB, k.UsbParam.RUN) and not stored:
             self._fifo.clear()  # a stopped USB FIFO discards what it held
         if (module, param) == (k.Module.MUX, k.Mux.RUN) and not stored:
@@ -331,10 +336,34 @@ class MockCamera:
             raise usb_error("pipe")
         if fault == "timeout":
             raise usb_error("timeout")
-        self._fill(size, timeout_ms)
+        if self.cable is not None and self.cable.follows(self):
+            self._await_master(timeout_ms)
+        else:
+            self._fill(size, timeout_ms)
         n = self._faults.cut(min(size, len(self._fifo)))
         self.bytes_sent += n
         return n
+
+    def _step(self, *, drop_dvs: bool) -> int:
+        """Make one step of data (and the same step on the slaves of a master's cable)."""
+        produced = self.source.step(drop_dvs=drop_dvs)
+        if self.cable is not None:
+            self.cable.step(self, self.device_clock.device_us, drop_dvs=drop_dvs)
+        return produced
+
+    def _await_master(self, timeout_ms: int) -> None:
+        """Wait for a slave's data: it is made as the master steps (``SyncCable.step``)."""
+        deadline = None if timeout_ms <= 0 else self.clock.now() + timeout_ms / 1000.0
+        while not len(self._fifo):
+            if not self._live():
+                raise usb_error("nodev")
+            remaining = None if deadline is None else deadline - self.clock.now()
+            if remaining is not None and remaining <= 0:
+                raise usb_error("timeout")
+            self.clock.wait(self._cond, _IDLE_WAIT_S if remaining is None else remaining)
+            if self.cable is None or not self.cable.follows(self):
+                self._fill(1, timeout_ms)  # the cable was pulled: on its own clock now
+                return
 
     def _fill(self, size: int, timeout_ms: int) -> None:
         deadline = None if timeout_ms <= 0 else self.clock.now() + timeout_ms / 1000.0
@@ -388,9 +417,44 @@ class MockCamera:
                     continue
             # Data of a step that is already past waited in the camera; beyond what it
             # can hold, the FPGA drops DVS events.
-            produced = self.source.step(drop_dvs=late and self._backlog > FIFO_BYTES)
+            produced = self._step(drop_dvs=late and self._backlog > FIFO_BYTES)
             self._backlog = self._backlog + produced if late else 0
             light = is_light(produced, self.step_us)
+
+    # -- a slave on a sync cable ----------------------------------------------------------
+
+    def follow_step(self, t1: int, *, drop_dvs: bool, scene_origin_us: int | None = None
+                    ) -> None:
+        """Make the step to ``t1`` that the master made (a slave counts the master's clock).
+
+        ``scene_origin_us``: the master's scene origin, so both see the scene's same instant.
+        """
+        with self._cond:
+            if self.registers.streaming() and self.device_clock.device_us < t1:
+                if scene_origin_us is not None:
+                    self.device_clock.scene_origin_us = scene_origin_us
+                # A slave read too late drops DVS events as any camera does.
+                self.source.step(drop_dvs=drop_dvs or len(self._fifo) > FIFO_BYTES)
+            self.device_clock.device_us = t1
+            self._cond.notify_all()
+            self._fifo.wake()
+
+    def follow_reset(self) -> None:
+        """Reset the timestamp with the master (its reset pulse on the sync cable)."""
+        with self._cond:
+            self.source.timestamp_reset()
+            self._cond.notify_all()
+            self._fifo.wake()
+
+    def lose_sync(self) -> None:
+        """Lose the master's clock: become a master and reset the timestamp."""
+        with self._cond:
+            self.registers.set_status(k.Module.SYSINFO, k.SysInfo.DEVICE_IS_MASTER, 1)
+            self.source.timestamp_reset()
+            if self.registers.streaming():
+                self.device_clock.start_streaming()  # a real-time camera paces from now
+            self._cond.notify_all()
+            self._fifo.wake()
 
     # -- the chip on a thread of its own -------------------------------------------------
 

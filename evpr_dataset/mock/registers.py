@@ -191,6 +191,10 @@ class RegisterFile:
         self.changes += 1
         return reg.value
 
+    def set_status(self, module: int, param: int, value: int) -> None:
+        """Set a read-only status register: the FPGA's own state (e.g. master or slave)."""
+        self._regs[(module, param)].value = value
+
     def value(self, module: int, param: int) -> int:
         """Return the stored value of a register the FPGA has (impulses included)."""
         return self._regs[(module, param)].value

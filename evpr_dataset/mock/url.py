@@ -19,7 +19,9 @@ Device options (everything else goes to the scene):
 * faults: ``access_denied``, ``busy``, ``disconnect_after`` (bulk reads), ``stall_every``,
   ``timeout_every``, ``short_reads``, ``odd_reads``, ``garbage`` (random words per
   second), ``wrap_storm`` (extra wrap words per second), ``reset_storm`` (device-side
-  timestamp resets per second).
+  timestamp resets per second);
+* ``sync`` (a name): plug the camera into that sync cable; the first camera on it is the
+  timestamp master, later ones its slaves (:mod:`evpr_dataset.mock.sync`).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from evpr_dataset.mock.process import ProcessCamera, process_mode_available
 from evpr_dataset.mock.registers import MockIdentity
 from evpr_dataset.mock.registry import MockError, SceneOptions, make_scene
 from evpr_dataset.mock.stream_loop import loop_length_us
+from evpr_dataset.mock.sync import cable
 from evpr_dataset.samples import Scene
 
 
@@ -69,7 +72,12 @@ def _camera_and_mode(url: DeviceUrl, *, realtime: bool | None,
     speed = opts.get_float("speed", default_speed, unit="x real time", minimum=0, maximum=1e6)
     loop_s = opts.get_float("loop_s", 0.0, unit="s", minimum=0, maximum=600)
     can_fork = speed > 0 and clock is None and process_mode_available()
-    in_child = opts.get_bool("process", can_fork)
+    sync = opts.get_str("sync", "")
+    # Cameras on one sync cable share a clock, which only cameras in one process can.
+    in_child = opts.get_bool("process", can_fork and not sync)
+    if in_child and sync:
+        raise MockError("sync= connects cameras in this process; leave process out or set "
+                        "process=0")
     if in_child and not can_fork:
         raise MockError("process=1 needs a real-time mock (speed > 0) on the wall clock, on "
                         "a platform that can fork; leave process out or set process=0")
@@ -113,6 +121,9 @@ def _camera_and_mode(url: DeviceUrl, *, realtime: bool | None,
     scene: Scene = make_scene(scene_name, scene_options, seed=seed)
     camera = MockCamera(scene, identity=identity, faults=faults, seed=seed, speed=speed,
                         clock=clock, loop_us=loop_length_us(loop_s) if loop_s else None)
+    if sync:
+        camera.cable = cable(sync)
+        camera.cable.connect(camera)
     return camera, not in_child
 
 

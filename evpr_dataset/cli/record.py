@@ -14,6 +14,7 @@ from typing import Any
 import click
 
 import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
+from evpr_dataset.cli.record_cameras import several_cameras
 from evpr_dataset.cli.record_output import (
     DISK_GUARD_EXIT,
     open_output,
@@ -158,8 +159,9 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
 
 @click.command()
 @click.argument("out", type=click.Path(path_type=Path))
-@click.option("--device", "url", default="usb://", show_default=True,
-              help="usb://, usb://SERIAL or mock://?scene=...&seed=...&rate=...")
+@click.option("--device", "urls", default=("usb://",), show_default=True, multiple=True,
+              help="usb://, usb://SERIAL or mock://?scene=...&seed=...&rate=...; repeat it "
+                   "for cameras on one sync cable (one recording, /dvs0/..., /dvs1/...).")
 @click.option("--biases", default="libcaer", show_default=True,
               help="A preset (libcaer, rpg_dvs_ros, ddd17) or a YAML file.")
 @click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
@@ -181,7 +183,8 @@ def _status_line(out: Path) -> Callable[[CaptureStatus], None]:
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
 @output_options
 @click.pass_context
-def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float | None,
+def record(ctx: click.Context, out: Path, urls: tuple[str, ...], biases: str,
+           duration: float | None,
            no_aps: bool, no_imu: bool, exposure_us: int, frame_interval_us: int,
            realtime: bool, overwrite: bool, progress: bool | None, as_json: bool,
            split_bytes: int | None, split_us: int | None, min_free: int) -> None:
@@ -205,6 +208,12 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     stops = _StopSignals(out, status_line=show)
     guard = DiskGuard(out, min_free)
     guard.check_start()
+    if len(urls) > 1:
+        several_cameras(ctx, out, urls, config=config, duration=duration, realtime=realtime,
+                        overwrite=overwrite, as_json=as_json, stops=stops, guard=guard,
+                        split=split_bytes is not None or split_us is not None)
+        return
+    url = urls[0]
     try:
         with open_device(url, realtime=realtime) as cam:
             cam.configure(config)

@@ -103,9 +103,11 @@ def synchronise(devices: Sequence[Davis346], *, timeout_s: float = 5.0) -> SyncS
         slave.start()
     anchor = master.reset_timestamps()
     state = SyncState(master, slaves, anchor.host_time_us, masters_seen=len(masters))
-    for device in devices:
-        # Its own start's reset, then the master's.
-        at, _dropped = _await_reset(device, 2, timeout_s)
+    for device, own_master in zip(devices, says_master, strict=True):
+        # Its own start's reset, then the master's (not long for a camera that is no
+        # slave: nothing is coming).
+        wait = timeout_s if device is master or not own_master else min(timeout_s, 0.5)
+        at, _dropped = _await_reset(device, 2, wait)
         if device is not master:
             state.locked[device.info.serial] = at is not None
         if at is not None and device.anchor is not None:

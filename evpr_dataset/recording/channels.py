@@ -108,6 +108,25 @@ ALL_CHANNELS: tuple[ChannelDef, ...] = (
     CAMERA_INFO,
 )
 
+def camera_name(index: int) -> str:
+    """Return camera ``index``'s name in a recording of several cameras (``dvs0``, ``dvs1``)."""
+    return f"dvs{index}"
+
+
+def camera_topic(topic: str, camera: str) -> str:
+    """Return the topic of a single-camera channel for ``camera`` (``/dvs/x`` → ``/dvs1/x``)."""
+    if topic.startswith("/dvs/"):
+        return f"/{camera}/" + topic.removeprefix("/dvs/")
+    if topic == STATS.topic:
+        return f"/evpr/{camera}/stats"
+    return topic
+
+
+def camera_metadata(name: str, camera: str) -> str:
+    """Return a camera's name for a metadata record (``evpr.device`` → ``evpr.dvs1.device``)."""
+    return f"evpr.{camera}." + name.removeprefix("evpr.")
+
+
 SIGNAL_TYPE = "evpr_msgs/msg/VehicleSignal"
 SIGNAL_PREFIX = "/vehicle/"
 """Vehicle signals get one channel each, ``/vehicle/<name>``, created on first use."""

@@ -153,10 +153,13 @@ class RecordingReader:
             as one recording; see :mod:`evpr_dataset.recording.recording_set`).
         verify_crc: check each chunk's CRC while reading (a corrupt chunk raises instead
             of yielding wrong events).
+        camera: in a recording of several cameras, the one to read (``dvs0``, ``dvs1``…;
+            see :attr:`cameras`); default camera 0.
 
     """
 
-    def __new__(cls, path: str | os.PathLike[str], *, verify_crc: bool = True) -> RecordingReader:
+    def __new__(cls, path: str | os.PathLike[str], *, verify_crc: bool = True,
+                camera: str | None = None) -> RecordingReader:
         """Open a folder as a recording set: its parts read as one (``RecordingSet``)."""
         if cls is RecordingReader and Path(path).is_dir():
             from evpr_dataset.recording.recording_set import RecordingSet
@@ -164,8 +167,10 @@ class RecordingReader:
             return super().__new__(RecordingSet)
         return super().__new__(cls)
 
-    def __init__(self, path: str | os.PathLike[str], *, verify_crc: bool = True) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, verify_crc: bool = True,
+                 camera: str | None = None) -> None:
         self.path = Path(path)
+        self.camera = camera
         self.verify_crc = verify_crc
         self._what = str(self.path)
         if not self.path.is_file():
@@ -199,8 +204,16 @@ class RecordingReader:
         """Map our channel keys to channel ids, checking that schemas match ours."""
         found: dict[str, int] = {}
         by_topic = {c.topic: c for c in self._index.channels.values()}
+        if self.camera is None and ch.EVENTS.topic not in by_topic and (
+                ch.camera_topic(ch.EVENTS.topic, ch.camera_name(0)) in by_topic):
+            self.camera = ch.camera_name(0)  # several cameras: camera 0 unless asked
+        if self.camera is not None and self.camera not in self.cameras:
+            raise RecordingError(f"{self._what} has no camera {self.camera!r}; it has "
+                                 f"{self.cameras or 'one camera, read without camera='}")
         for cdef in ch.ALL_CHANNELS:
-            chan = by_topic.get(cdef.topic)
+            topic = cdef.topic if self.camera is None else ch.camera_topic(cdef.topic,
+                                                                          self.camera)
+            chan = by_topic.get(topic)
             if chan is None:
                 # Other ROS 2 writers name topics differently (e.g. /event_camera/events):
                 # fall back to the one channel of the right type, if there is exactly one.
@@ -337,6 +350,13 @@ class RecordingReader:
             return parse_color_filter(name)
         except ColorFilterError as exc:
             raise RecordingError(f"{self._what}: {exc}") from None
+
+    @property
+    def cameras(self) -> list[str]:
+        """The cameras of a recording of several (``dvs0``, ``dvs1``…); [] for one camera."""
+        names = {c.topic.split("/")[1] for c in self._index.channels.values()
+                 if c.topic.startswith("/dvs") and c.topic.endswith("/events")}
+        return sorted(n for n in names if n[3:].isdigit())
 
     @property
     def topics(self) -> dict[str, str]:
@@ -655,7 +675,8 @@ class RecordingReader:
 
     def count_events(self) -> int:
         """Count events without decoding them (uses the summary record when present)."""
-        summary = self._metadata.get(ch.SUMMARY_METADATA)
+        # (The summary record of a recording of several cameras counts all of them.)
+        summary = self._metadata.get(ch.SUMMARY_METADATA) if self.camera is None else None
         if summary is not None and self.complete:
             return int(summary["events"])
         n = 0
@@ -797,7 +818,8 @@ class RecordingReader:
 
     def summary(self) -> RecordingSummary:
         """Duration, counts per channel, event count and rate, sensor size, metadata."""
-        stored = self._metadata.get(ch.SUMMARY_METADATA) if self.complete else None
+        stored = (self._metadata.get(ch.SUMMARY_METADATA)
+                  if self.complete and self.camera is None else None)
         counts = self._index.channel_message_counts or {}
         channels: dict[str, dict[str, Any]] = {}
         for chan in sorted(self._index.channels.values(), key=lambda c: c.topic):

@@ -121,15 +121,17 @@ class RecordingSet(RecordingReader):
     the readers of the parts themselves.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, verify_crc: bool = True) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, verify_crc: bool = True,
+                 camera: str | None = None) -> None:
         # The parts do the reading: none of the one-file state is set up here.
         self.path = Path(path)
         self.verify_crc = verify_crc
+        self.camera = camera
         self._what = str(self.path)
         self.parts: list[RecordingReader] = []
         try:
             for part in set_parts(self.path):
-                self.parts.append(RecordingReader(part, verify_crc=verify_crc))
+                self.parts.append(RecordingReader(part, verify_crc=verify_crc, camera=camera))
         except BaseException:
             self.close()
             raise

@@ -1,0 +1,167 @@
+"""``record OUT --device A --device B``: several cameras on one clock into one recording.
+
+The cameras are put on the timestamp master's clock over their sync cable
+(:func:`~evpr_dataset.davis.sync.synchronise`), their lock is measured
+(:func:`~evpr_dataset.davis.sync.check_lock`: the clock offset of each slave, 0 µs when
+locked), and each is captured on a thread of its own into the same file
+(:class:`~evpr_dataset.recording.multi.MultiCameraWriter`: ``/dvs0/...``, ``/dvs1/...``,
+in the order of the ``--device`` options).  The ``evpr.sync`` metadata record holds the
+master, the slaves and the measured offsets.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import click
+
+from evpr_dataset.cli.record_output import DISK_GUARD_EXIT
+from evpr_dataset.davis import CaptureResult, Davis346, DeviceConfig, capture, open_device
+from evpr_dataset.davis.sync import SYNC_METADATA, SyncState, check_lock, synchronise
+from evpr_dataset.errors import RecordingError
+from evpr_dataset.recording.channels import camera_name
+from evpr_dataset.recording.disk_guard import DiskGuard
+from evpr_dataset.recording.multi import MultiCameraWriter
+
+_SLAVE_GRACE_S = 5.0
+"""How long slaves may go on after the master's capture ended (to reach the same end)."""
+
+
+def _sync_lines(state: SyncState) -> list[str]:
+    """Say, per slave, whether it is on the master's clock and its measured offset."""
+    lines = []
+    master = state.master.info.serial
+    for slave in state.slaves:
+        serial = slave.info.serial
+        offset = state.offsets_us.get(serial)
+        if state.locked.get(serial) and offset == 0:
+            lines.append(f"clock: camera {serial} is locked to master {master} "
+                         "(offset 0 µs)")
+        else:
+            why = ("it showed none of the master's timestamp resets" if offset is None
+                   else f"offset {offset} µs")
+            lines.append(f"warning: camera {serial} is not locked to master {master}'s clock "
+                         f"({why}); check the sync cable (master OUT to slave IN)")
+    if state.masters_seen != 1:
+        lines.append(f"warning: {state.masters_seen} cameras say they are timestamp master; "
+                     "with the sync cable plugged in, only one is")
+    return lines
+
+
+def _durations(devices: Sequence[Davis346], duration: float | None) -> list[float | None]:
+    """Per camera, the duration that ends every camera at the same instant.
+
+    A capture's limit counts from its camera's clock anchor (its own start, on the
+    common clock), and the cameras started one after the other.
+    """
+    if duration is None:
+        return [None] * len(devices)
+    t0 = [d.anchor.host_time_us if d.anchor is not None else 0 for d in devices]
+    first = min(t0)
+    return [max(1e-6, duration - (t - first) / 1e6) for t in t0]
+
+
+def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter, urls: Sequence[str], *,
+                 duration: float | None, stop_requested: Callable[[], bool],
+                 master: Davis346) -> list[CaptureResult]:
+    """Capture every camera on a thread of its own; one that fails stops the others."""
+    results: list[CaptureResult | None] = [None] * len(devices)
+    durations = _durations(devices, duration)
+    errors: list[BaseException] = []
+    stop = threading.Event()
+
+    def run(i: int) -> None:
+        try:
+            result = capture(devices[i], rec.camera(i), duration_s=durations[i],
+                             stop_requested=lambda: stop.is_set(),
+                             extra_metadata={"url": urls[i], "camera": camera_name(i)})
+            results[i] = result
+            if result.stop_reason != "duration":
+                stop.set()
+        except BaseException as exc:
+            errors.append(exc)
+            stop.set()
+
+    threads = [threading.Thread(target=run, args=(i,), name=f"capture-{camera_name(i)}")
+               for i in range(len(devices))]
+    for t in threads:
+        t.start()
+    master_thread = threads[list(devices).index(master)]
+    master_done: float | None = None
+    while any(t.is_alive() for t in threads):
+        for t in threads:
+            t.join(timeout=0.2)  # the main thread stays free for the stop signals
+        if stop_requested():
+            stop.set()
+        if not master_thread.is_alive():
+            # Slaves make data only while the master runs: once it is done, they are too.
+            master_done = master_done or time.monotonic()
+            if time.monotonic() - master_done > _SLAVE_GRACE_S:
+                stop.set()
+    if errors:
+        raise errors[0]
+    return [r for r in results if r is not None]
+
+
+def several_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
+                    config: DeviceConfig, duration: float | None, realtime: bool,
+                    overwrite: bool, as_json: bool, stops: Any, guard: DiskGuard,
+                    split: bool) -> None:
+    """``record`` with several ``--device``: the signal handlers and the disk guard too."""
+    if split:
+        raise click.UsageError("--split-size/--split-duration record one camera; record "
+                               "several cameras without them")
+    with contextlib.suppress(ValueError):
+        stops.install()
+    try:
+        record_cameras(ctx, out, urls, config=config, duration=duration, realtime=realtime,
+                       overwrite=overwrite, as_json=as_json,
+                       stop_requested=lambda: stops.requested() or guard.requested())
+    finally:
+        stops.restore()
+    if guard.tripped:
+        click.echo(guard.message(), err=True)
+        ctx.exit(DISK_GUARD_EXIT)
+
+
+def record_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
+                   config: DeviceConfig, duration: float | None, realtime: bool,
+                   overwrite: bool, as_json: bool, stop_requested: Callable[[], bool]) -> None:
+    """Record the cameras ``urls`` on one clock into ``out`` and report the lock."""
+    with ExitStack() as stack:
+        devices = [stack.enter_context(open_device(u, realtime=realtime)) for u in urls]
+        sizes = {d.info.sensor_size for d in devices}
+        if len(sizes) != 1:
+            raise RecordingError(f"the cameras have different sensor sizes ({sorted(sizes)}); "
+                                 "record them separately")
+        for device in devices:
+            device.configure(config)
+        state = check_lock(synchronise(devices))
+        with MultiCameraWriter(out, len(devices), sensor_size=devices[0].info.sensor_size,
+                               overwrite=overwrite) as rec:
+            rec.set_metadata(SYNC_METADATA, state.to_dict())
+            results = _capture_all(devices, rec, urls, duration=duration,
+                                   stop_requested=stop_requested, master=state.master)
+    if as_json:
+        click.echo(json.dumps({"path": str(out), "sync": state.to_dict(),
+                               "cameras": [r.to_dict() for r in results]}))
+    else:
+        for i, r in enumerate(results):
+            click.echo(f"{out} {camera_name(i)} ({devices[i].info.serial}): "
+                       f"{r.duration_s:.2f} s, {r.events:,} events, {r.frames} frames, "
+                       f"{r.imu_samples:,} IMU samples; dropped {r.dropped_transfers} "
+                       f"transfers ({r.stop_reason})")
+    for line in _sync_lines(state):
+        click.echo(line, err=True)
+    failed = [r for r in results if r.stop_reason in ("disconnected", "error")]
+    if failed:
+        click.echo(f"error: {failed[0].error}; the recording up to then is complete in {out}",
+                   err=True)
+        ctx.exit(1)

@@ -1,0 +1,71 @@
+"""``record --device A --device B``: two mocked cameras on one clock in one recording."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+from click.testing import CliRunner
+
+from evpr_dataset.cli.main import cli
+from evpr_dataset.recording import RecordingReader
+
+_CABLES = itertools.count()
+
+
+def _url(serial: str, sync: str | None) -> str:
+    url = f"mock://?scene=bars&seed=5&rate=2e5&serial={serial}"
+    return url + (f"&sync={sync}" if sync else "")
+
+
+def _record(out: Path, *, cable: bool, extra: tuple[str, ...] = ()) -> tuple[int, str, str]:
+    name = f"rec{next(_CABLES)}" if cable else None
+    result = CliRunner().invoke(cli, [
+        "record", str(out), "--device", _url("A", name), "--device", _url("B", name),
+        "--duration", "0.5", "--no-realtime", "--min-free", "0", *extra])
+    return result.exit_code, result.stdout, result.stderr
+
+
+def test_two_cameras_on_a_sync_cable_share_one_clock(tmp_path: Path) -> None:
+    out = tmp_path / "two.mcap"
+    code, stdout, stderr = _record(out, cable=True)
+    assert code == 0, stdout + stderr
+    assert "camera B is locked to master A (offset 0 µs)" in stderr
+    assert f"{out} dvs0 (A): 0.50 s" in stdout and f"{out} dvs1 (B): 0.50 s" in stdout
+    with RecordingReader(out) as first, RecordingReader(out, camera="dvs1") as second:
+        assert first.cameras == ["dvs0", "dvs1"] and first.camera == "dvs0"
+        assert {"/dvs0/events", "/dvs1/events", "/evpr/dvs1/stats"} <= set(
+            first.summary().channels)
+        a, b = first.read_events(), second.read_events()
+        assert second.summary().events == b.size and first.count_events() == a.size
+        # Side by side on one clock, watching the same scene: the same events at the same
+        # µs wherever both recorded (each starts with its first batch after the sync).
+        lo = max(a["t"][0], b["t"][0])
+        assert a["t"][-1] == b["t"][-1] and lo - min(a["t"][0], b["t"][0]) < 100_000
+        assert np.array_equal(a[a["t"] >= lo], b[b["t"] >= lo])
+        assert a[a["t"] >= lo].size > 50_000
+        sync = first.metadata["evpr.sync"]
+        assert sync["master"] == "A" and sync["slaves"] == ["B"]
+        assert sync["offsets_us"] == {"B": 0} and sync["all_locked"]
+        assert first.metadata["evpr.dvs1.device"]["device"]["serial"] == "B"
+        assert first.metadata["evpr.dvs1.capture"]["stop_reason"] == "duration"
+
+
+def test_without_the_cable_the_offset_is_reported_not_locked(tmp_path: Path) -> None:
+    out = tmp_path / "apart.mcap"
+    code, stdout, stderr = _record(out, cable=False, extra=("--json",))
+    assert code == 0, stdout + stderr
+    assert "camera B is not locked to master A's clock" in stderr
+    assert "2 cameras say they are timestamp master" in stderr
+    sync = json.loads(stdout)["sync"]
+    assert sync["offsets_us"] == {"B": None} and not sync["all_locked"]
+    with RecordingReader(out) as r:
+        assert r.metadata["evpr.sync"] == sync
+
+
+def test_several_cameras_are_not_split(tmp_path: Path) -> None:
+    code, _stdout, stderr = _record(tmp_path / "x.mcap", cable=True,
+                                    extra=("--split-size", "1GiB"))
+    assert code == 2 and "record one camera" in stderr

@@ -197,7 +197,8 @@ def record(ctx: click.Context, out: Path, urls: tuple[str, ...], biases: str,
     length (``duration_s=``, ``scene=route``) stops by itself when the scene is over
     (exit 0).  ``--split-size``/``--split-duration`` write OUT as a folder of parts that
     every command reads as one recording; when OUT's disk has less than ``--min-free``
-    left, the recording stops and is finished, and the command exits 3.
+    left, the recording stops and is finished, and the command exits 3.  Several
+    ``--device`` record cameras on one sync cable, on the master's clock, into one file.
     """
     out = output_path(out, split=split_bytes is not None or split_us is not None)
     if out.exists() and not overwrite:

@@ -124,6 +124,13 @@ def several_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
         record_cameras(ctx, out, urls, config=config, duration=duration, realtime=realtime,
                        overwrite=overwrite, as_json=as_json,
                        stop_requested=lambda: stops.requested() or guard.requested())
+    except BaseException as exc:
+        signum = getattr(exc, "signum", None)  # a second stop signal: quit at once
+        if not isinstance(signum, int):
+            raise
+        click.echo(f"signal {signum} again: quit at once; {out} is unfinished "
+                   "(`evpr-dataset recover` finishes it)", err=True)
+        ctx.exit(128 + signum)
     finally:
         stops.restore()
     if guard.tripped:

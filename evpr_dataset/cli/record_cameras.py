@@ -21,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import click
+import numpy as np
+import numpy.typing as npt
 
 from evpr_dataset.cli.record_output import DISK_GUARD_EXIT
 from evpr_dataset.davis import CaptureResult, Davis346, DeviceConfig, capture, open_device
@@ -29,6 +31,7 @@ from evpr_dataset.errors import RecordingError
 from evpr_dataset.recording.channels import camera_name
 from evpr_dataset.recording.disk_guard import DiskGuard
 from evpr_dataset.recording.multi import MultiCameraWriter
+from evpr_dataset.samples import SpecialKind
 
 _SLAVE_GRACE_S = 5.0
 """How long slaves may go on after the master's capture ended (to reach the same end)."""
@@ -41,7 +44,12 @@ def _sync_lines(state: SyncState) -> list[str]:
     for slave in state.slaves:
         serial = slave.info.serial
         offset = state.offsets_us.get(serial)
-        if state.locked.get(serial) and offset == 0:
+        lost = state.lost_lock_us.get(serial)
+        if lost is not None:
+            lines.append(f"warning: camera {serial} lost master {master}'s clock at {lost} µs "
+                         "(it reset its timestamp on its own: the sync cable came off?); "
+                         "its times after that are not on the master's clock")
+        elif state.locked.get(serial) and offset == 0:
             lines.append(f"clock: camera {serial} is locked to master {master} "
                          "(offset 0 µs)")
         else:
@@ -53,6 +61,23 @@ def _sync_lines(state: SyncState) -> list[str]:
         lines.append(f"warning: {state.masters_seen} cameras say they are timestamp master; "
                      "with the sync cable plugged in, only one is")
     return lines
+
+
+class _ResetWatch:
+    """A camera's sink that also notes the timestamp resets its stream shows."""
+
+    def __init__(self, sink: Any) -> None:
+        self.sink = sink
+        self.resets: list[int] = []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.sink, name)
+
+    def write_special(self, specials: npt.NDArray[np.void]) -> None:
+        """Write special events, noting the timestamp resets."""
+        self.resets.extend(
+            specials["t"][specials["kind"] == SpecialKind.TIMESTAMP_RESET].tolist())
+        self.sink.write_special(specials)
 
 
 def _durations(devices: Sequence[Davis346], duration: float | None) -> list[float | None]:
@@ -70,16 +95,17 @@ def _durations(devices: Sequence[Davis346], duration: float | None) -> list[floa
 
 def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter, urls: Sequence[str], *,
                  duration: float | None, stop_requested: Callable[[], bool],
-                 master: Davis346) -> list[CaptureResult]:
+                 master: Davis346, state: SyncState) -> list[CaptureResult]:
     """Capture every camera on a thread of its own; one that fails stops the others."""
     results: list[CaptureResult | None] = [None] * len(devices)
+    sinks = [_ResetWatch(rec.camera(i)) for i in range(len(devices))]
     durations = _durations(devices, duration)
     errors: list[BaseException] = []
     stop = threading.Event()
 
     def run(i: int) -> None:
         try:
-            result = capture(devices[i], rec.camera(i), duration_s=durations[i],
+            result = capture(devices[i], sinks[i], duration_s=durations[i],
                              stop_requested=lambda: stop.is_set(),
                              extra_metadata={"url": urls[i], "camera": camera_name(i)})
             results[i] = result
@@ -105,6 +131,7 @@ def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter, urls: Sequ
             master_done = master_done or time.monotonic()
             if time.monotonic() - master_done > _SLAVE_GRACE_S:
                 stop.set()
+    state.note_resets({d.info.serial: s.resets for d, s in zip(devices, sinks, strict=True)})
     if errors:
         raise errors[0]
     return [r for r in results if r is not None]
@@ -155,7 +182,9 @@ def record_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
                                overwrite=overwrite) as rec:
             rec.set_metadata(SYNC_METADATA, state.to_dict())
             results = _capture_all(devices, rec, urls, duration=duration,
-                                   stop_requested=stop_requested, master=state.master)
+                                   stop_requested=stop_requested, master=state.master,
+                                   state=state)
+            rec.set_metadata(SYNC_METADATA, state.to_dict())  # with what the drive showed
     if as_json:
         click.echo(json.dumps({"path": str(out), "sync": state.to_dict(),
                                "cameras": [r.to_dict() for r in results]}))

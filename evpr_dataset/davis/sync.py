@@ -47,13 +47,14 @@ class SyncState:
     """How many cameras said they were timestamp master (1 when the cable is plugged in)."""
     offsets_us: dict[str, int | None] = field(default_factory=dict)
     """Per slave serial: the clock offset measured by :func:`check_lock` (None: not seen)."""
+    lost_lock_us: dict[str, int] = field(default_factory=dict)
+    """Per slave serial: when it reset its timestamp without the master (lost the clock)."""
 
     @property
     def all_locked(self) -> bool:
         """Whether every slave follows the master's clock."""
-        return all(self.locked.values()) and all(o == 0 for o in self.offsets_us.values()
-                                                 if o is not None) and (
-            None not in self.offsets_us.values())
+        return (all(self.locked.values()) and not self.lost_lock_us
+                and all(o == 0 for o in self.offsets_us.values()))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-compatible form (the ``evpr.sync`` metadata record)."""
@@ -61,7 +62,19 @@ class SyncState:
                 "slaves": [s.info.serial for s in self.slaves],
                 "reset_host_us": self.reset_host_us, "masters_seen": self.masters_seen,
                 "locked": dict(self.locked), "offsets_us": dict(self.offsets_us),
-                "all_locked": self.all_locked}
+                "lost_lock_us": dict(self.lost_lock_us), "all_locked": self.all_locked}
+
+    def note_resets(self, resets: dict[str, list[int]]) -> None:
+        """Take the timestamp resets each camera's stream showed while recording.
+
+        The master's resets reach every slave at the same instant; a slave's reset the
+        master did not make means it lost the master's clock (the cable came off).
+        """
+        master = set(resets.get(self.master.info.serial, []))
+        for slave in self.slaves:
+            own = [t for t in resets.get(slave.info.serial, []) if t not in master]
+            if own:
+                self.lost_lock_us[slave.info.serial] = min(own)
 
 
 def _is_master(device: Davis346) -> bool:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import itertools
 import json
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -69,3 +71,38 @@ def test_several_cameras_are_not_split(tmp_path: Path) -> None:
     code, _stdout, stderr = _record(tmp_path / "x.mcap", cable=True,
                                     extra=("--split-size", "1GiB"))
     assert code == 2 and "record one camera" in stderr
+
+
+def test_a_cable_pulled_during_the_drive_is_reported(tmp_path: Path) -> None:
+    from evpr_dataset.mock import sync
+
+    name = f"rec{next(_CABLES)}"
+    pulled = threading.Event()
+
+    def pull_midway() -> None:
+        # Once the master has streamed 0.2 s of device time, the cable comes off.
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            found = sync._CABLES.get(name)
+            master = found.master if found is not None else None
+            clock = master.device_clock if master is not None else None
+            if (found is not None and clock is not None and clock.scene_origin_us is not None
+                    and clock.device_us - clock.scene_origin_us > 200_000):
+                found.unplug()
+                pulled.set()
+                return
+            time.sleep(0.001)
+
+    puller = threading.Thread(target=pull_midway, daemon=True)
+    puller.start()
+    out = tmp_path / "pulled.mcap"
+    result = CliRunner().invoke(cli, [
+        "record", str(out), "--device", _url("A", name), "--device", _url("B", name),
+        "--duration", "0.6", "--no-realtime", "--min-free", "0"])
+    puller.join(timeout=60)
+    assert pulled.is_set() and result.exit_code == 0, result.output
+    assert "camera B lost master A's clock at" in result.stderr
+    with RecordingReader(out) as r:
+        sync_record = r.metadata["evpr.sync"]
+    assert sync_record["offsets_us"] == {"B": 0}  # locked at the start
+    assert set(sync_record["lost_lock_us"]) == {"B"} and not sync_record["all_locked"]

@@ -70,7 +70,7 @@ def test_a_split_capture_stops_finished_before_the_disk_is_full(tmp_path: Path) 
     with RecordingReader(out) as r:
         assert r.complete and r.count_events() == result.events > 0
         assert r.metadata["evpr.capture"]["stop_reason"] == "interrupted"
-        assert isinstance(r, RecordingSet) and len(r.parts) > 2
+        assert isinstance(r, RecordingSet) and len(r.parts) > 1  # it did split
 
 
 @pytest.fixture

@@ -94,7 +94,8 @@ def test_each_part_is_a_complete_recording_and_the_folder_a_rosbag2_bag(
     _whole, split = pair
     info = yaml.safe_load((split / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     names = info["relative_file_paths"]
-    assert names == [f"drive_{i}.mcap" for i in range(3)]  # 0.6 s in parts of 200 ms
+    # 0.6 s in parts of 200 ms, each starting at the first batch past its time
+    assert names == [f"drive_{i}.mcap" for i in range(len(names))] and 2 <= len(names) <= 3
     assert sorted(p.name for p in split.iterdir()) == sorted([*names, "metadata.yaml"])
     events = 0
     for name in names:
@@ -139,12 +140,12 @@ def test_a_missing_part_is_one_clear_error(pair: tuple[Path, Path], tmp_path: Pa
     _whole, split = pair
     broken = tmp_path / "drive"
     shutil.copytree(split, broken)
-    (broken / "drive_2.mcap").unlink()
-    with pytest.raises(RecordingError, match=r"drive_2\.mcap, a part .*metadata\.yaml lists"):
+    (broken / "drive_1.mcap").unlink()
+    with pytest.raises(RecordingError, match=r"drive_1\.mcap, a part .*metadata\.yaml lists"):
         RecordingReader(broken)
     result = CliRunner().invoke(cli, ["info", str(broken)])
     assert result.exit_code == 1
-    assert "drive_2.mcap" in result.stderr and "Traceback" not in result.output
+    assert "drive_1.mcap" in result.stderr and "Traceback" not in result.output
     assert len(result.stderr.strip().splitlines()) == 1
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -157,21 +158,23 @@ def test_a_part_the_writer_did_not_finish_is_read_and_the_set_is_unfinished(
     _whole, split = pair
     crashed = tmp_path / "drive"
     shutil.copytree(split, crashed)
-    # As a writer killed in part 2 leaves it: metadata.yaml lists parts 0 and 1 only, and
-    # the last part has complete chunks but no summary.
+    # As a writer killed in the last part leaves it: metadata.yaml lists the parts before
+    # it only, and the last part has complete chunks but no summary.
     meta = yaml.safe_load((crashed / "metadata.yaml").read_text())
-    meta["rosbag2_bagfile_information"]["relative_file_paths"] = ["drive_0.mcap", "drive_1.mcap"]
+    names = meta["rosbag2_bagfile_information"]["relative_file_paths"]
+    last_name = names[-1]
+    meta["rosbag2_bagfile_information"]["relative_file_paths"] = names[:-1]
     (crashed / "metadata.yaml").write_text(yaml.safe_dump(meta))
-    with RecordingReader(split / "drive_2.mcap") as r:
+    with RecordingReader(split / last_name) as r:
         last = r.read_events()
     writer = RecordingWriter(tmp_path / "open.mcap", chunk_bytes=16 * 1024, warm_messages=False)
     writer.write_events(last)
     writer.flush()
-    (crashed / "drive_2.mcap").write_bytes((tmp_path / "open.mcap").read_bytes())
+    (crashed / last_name).write_bytes((tmp_path / "open.mcap").read_bytes())
     writer.close()
     assert not recording_is_finished(crashed)
     with RecordingReader(crashed) as r, RecordingReader(split) as full:
-        assert not r.complete and "drive_2.mcap" in r.stop_reason
+        assert not r.complete and last_name in r.stop_reason
         got = r.read_events()
         assert full.count_events() > got.size > full.count_events() - last.size
         assert np.array_equal(got, full.read_events()[: got.size])

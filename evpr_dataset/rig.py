@@ -34,15 +34,15 @@ RIG_METADATA = "evpr.rig"
 """Metadata record: the rig file's path, SHA-256, text and the settings read from it."""
 
 OPTION_FIELDS = {
-    "url": ("devices", "--device"),
+    "urls": ("devices", "--device"),
     "biases": ("biases", "--biases"),
     "no_aps": ("frames.enabled", "--no-aps"),
     "exposure_us": ("frames.exposure_us", "--exposure-us"),
     "frame_interval_us": ("frames.interval_us", "--frame-interval-us"),
     "no_imu": ("imu.enabled", "--no-imu"),
     "gps_url": ("gps.url", "--gps"),
-    "split_size": ("split.size", "--split-size"),
-    "split_duration": ("split.duration", "--split-duration"),
+    "split_bytes": ("split.size", "--split-size"),
+    "split_us": ("split.duration", "--split-duration"),
     "duration": ("duration_s", "--duration"),
 }
 """Each ``record`` parameter a rig file can set: the rig field and the option's name."""
@@ -66,13 +66,13 @@ class Rig:
     def options(self) -> dict[str, Any]:
         """Return ``record``'s parameters this file sets, by parameter name.
 
-        ``url`` is one URL for one camera, else the list, master first; split size and
+        ``urls`` is one URL for one camera, else the list, master first; split size and
         duration are given as on the command line (``4GiB``, ``10m``; bare numbers are
         bytes and seconds).
         """
         doc = self.document
         urls = [d["url"] for d in self.devices]
-        out: dict[str, Any] = {"url": urls[0] if len(urls) == 1 else urls}
+        out: dict[str, Any] = {"urls": urls[0] if len(urls) == 1 else urls}
         if "biases" in doc:
             out["biases"] = doc["biases"]
         frames, imu = doc.get("frames", {}), doc.get("imu", {})
@@ -88,10 +88,10 @@ class Rig:
             out["gps_url"] = doc["gps"]["url"]
         split = doc.get("split", {})
         if "size" in split:
-            out["split_size"] = str(split["size"])
+            out["split_bytes"] = str(split["size"])
         if "duration" in split:
             value = split["duration"]
-            out["split_duration"] = f"{value}s" if not isinstance(value, str) else value
+            out["split_us"] = f"{value}s" if not isinstance(value, str) else value
         if "duration_s" in doc:
             out["duration"] = doc["duration_s"]
         return out

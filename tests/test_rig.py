@@ -40,11 +40,11 @@ def test_a_full_rig_file_gives_records_options(tmp_path: Path) -> None:
     _write(tmp_path, "AdcRefHigh_volt: 25\n", "my-biases.yaml")
     rig = load_rig(_write(tmp_path, FULL))
     assert rig.options() == {
-        "url": ["usb://00000392", "usb://00000391"],  # the master first
+        "urls": ["usb://00000392", "usb://00000391"],  # the master first
         "biases": str((tmp_path / "my-biases.yaml").resolve()),
         "no_aps": False, "exposure_us": 2000, "frame_interval_us": 50000, "no_imu": True,
-        "gps_url": "serial:///dev/ttyUSB0?baud=4800", "split_size": "4GiB",
-        "split_duration": "600s", "duration": 3600,
+        "gps_url": "serial:///dev/ttyUSB0?baud=4800", "split_bytes": "4GiB",
+        "split_us": "600s", "duration": 3600,
     }
     meta = rig.metadata()
     assert meta["text"] == FULL and len(meta["sha256"]) == 64
@@ -104,11 +104,11 @@ def test_single_problems(tmp_path: Path, text: str, problem: str) -> None:
 
 
 @click.command()
-@click.option("--device", "url", default="usb://")
+@click.option("--device", "urls", default="usb://")
 @click.option("--duration", type=float, default=None)
 @click.option("--rig", type=click.Path(path_type=Path), is_eager=True, callback=rig_option)
-def _older_record(url: str, duration: float | None, rig: object) -> None:
-    click.echo(f"{url} {duration}")
+def _older_record(urls: str, duration: float | None, rig: object) -> None:
+    click.echo(f"{urls} {duration}")
 
 
 def test_settings_become_defaults_that_the_command_line_overrides(tmp_path: Path) -> None:
@@ -138,10 +138,10 @@ def test_settings_a_record_has_no_option_for_are_refused_by_name(tmp_path: Path)
 
 
 @click.command()
-@click.option("--device", "url", multiple=True)
+@click.option("--device", "urls", multiple=True)
 @click.option("--rig", type=click.Path(path_type=Path), is_eager=True, callback=rig_option)
-def _two_camera_record(url: tuple[str, ...], rig: object) -> None:
-    click.echo(" ".join(url))
+def _two_camera_record(urls: tuple[str, ...], rig: object) -> None:
+    click.echo(" ".join(urls))
 
 
 def test_a_record_taking_several_devices_gets_them_master_first(tmp_path: Path) -> None:

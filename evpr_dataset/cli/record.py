@@ -15,7 +15,14 @@ import click
 
 import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
 from evpr_dataset.cli.camera_control import pixel_mask_from_file
+from evpr_dataset.cli.record_cameras import several_cameras
 from evpr_dataset.cli.record_options import gps_url_option, rig_option
+from evpr_dataset.cli.record_output import (
+    DISK_GUARD_EXIT,
+    open_output,
+    output_options,
+    output_path,
+)
 from evpr_dataset.cli.unfinished import recover_command
 from evpr_dataset.color_filter import COLOR_FILTER_CODES, set_color_filter
 from evpr_dataset.davis import (
@@ -31,7 +38,9 @@ from evpr_dataset.davis.config import EXPOSURE_US_RANGE, FRAME_INTERVAL_US_MAX
 from evpr_dataset.errors import RecordingExistsError
 from evpr_dataset.gps.logger import GpsLogger, gps_summary
 from evpr_dataset.liveview import record_view
-from evpr_dataset.recording import RecordingWriter, recording_is_finished
+from evpr_dataset.recording import recording_is_finished
+from evpr_dataset.recording.disk_guard import DiskGuard
+from evpr_dataset.recording.split import recording_bytes
 from evpr_dataset.rig import RIG_METADATA, Rig
 
 _STOP_SIGNALS = tuple(
@@ -146,10 +155,7 @@ def _frame_interval(ctx: click.Context, param: click.Parameter, value: int) -> i
 def _status_line(out: Path, extra: Callable[[], str] | None = None,
                  ) -> Callable[[CaptureStatus], None]:
     def show(s: CaptureStatus) -> None:
-        try:
-            size = out.stat().st_size / 1e6
-        except OSError:
-            size = 0.0
+        size = recording_bytes(out) / 1e6
         click.echo(
             f"\r{s.elapsed_s:8.1f} s  {s.event_rate_hz / 1e6:6.2f} Mev/s  "
             f"{s.frame_rate_hz:5.1f} fps  {s.imu_rate_hz:6.0f} IMU/s  "
@@ -161,9 +167,10 @@ def _status_line(out: Path, extra: Callable[[], str] | None = None,
 
 
 @click.command()
-@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--device", "url", default="usb://", show_default=True,
-              help="usb://, usb://SERIAL or mock://?scene=...&seed=...&rate=...")
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--device", "urls", default=("usb://",), show_default=True, multiple=True,
+              help="usb://, usb://SERIAL or mock://?scene=...&seed=...&rate=...; repeat it "
+                   "for cameras on one sync cable (one recording, /dvs0/..., /dvs1/...).")
 @click.option("--biases", default="libcaer", show_default=True,
               help="A preset (libcaer, rpg_dvs_ros, ddd17) or a YAML file.")
 @click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
@@ -201,12 +208,15 @@ def _status_line(out: Path, extra: Callable[[], str] | None = None,
               is_eager=True, callback=rig_option,
               help="A rig file (YAML): devices, biases, frames, IMU, GPS, splitting; options "
                    "given on the command line override it.")
+@output_options
 @click.pass_context
-def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float | None,
+def record(ctx: click.Context, out: Path, urls: tuple[str, ...], biases: str,
+           duration: float | None,
            no_aps: bool, no_imu: bool, exposure_us: int, frame_interval_us: int,
            auto_exposure: bool, mask_hot_pixels: Path | None,
            realtime: bool, overwrite: bool, progress: bool | None, as_json: bool,
-           view: bool, view_port: int, gps_url: str | None, rig: Rig | None) -> None:
+           view: bool, view_port: int, gps_url: str | None, rig: Rig | None,
+           split_bytes: int | None, split_us: int | None, min_free: int) -> None:
     """Record a camera into OUT.mcap: events, frames, IMU, health, configuration.
 
     Ctrl-C, SIGTERM (`kill`, `timeout`, a shutdown) and SIGHUP stop and finish the file
@@ -214,8 +224,12 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     `evpr-dataset recover` command that finishes it.  An unplugged camera also finishes
     the file, then exits 1 with the reason.  A mocked camera streaming a scene of finite
     length (``duration_s=``, ``scene=route``) stops by itself when the scene is over
-    (exit 0).
+    (exit 0).  ``--split-size``/``--split-duration`` write OUT as a folder of parts that
+    every command reads as one recording; when OUT's disk has less than ``--min-free``
+    left, the recording stops and is finished, and the command exits 3.  Several
+    ``--device`` record cameras on one sync cable, on the master's clock, into one file.
     """
+    out = output_path(out, split=split_bytes is not None or split_us is not None)
     if out.exists() and not overwrite:
         raise RecordingExistsError(out)  # bad input like any other: exit 1, one line
     if auto_exposure and no_aps:
@@ -227,6 +241,14 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
     show = progress if progress is not None else sys.stderr.isatty()
     gps = None if gps_url is None else GpsLogger(gps_url)
     stops = _StopSignals(out, status_line=show)
+    guard = DiskGuard(out, min_free)
+    guard.check_start()
+    if len(urls) > 1:
+        several_cameras(ctx, out, urls, config=config, duration=duration, realtime=realtime,
+                        overwrite=overwrite, as_json=as_json, stops=stops, guard=guard,
+                        split=split_bytes is not None or split_us is not None)
+        return
+    url = urls[0]
     try:
         with (open_device(url, realtime=realtime) as cam,
               record_view(view, cam.info.sensor_size, out, port=view_port,
@@ -239,7 +261,8 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
             # Outside the main thread (ValueError) Ctrl-C arrives as KeyboardInterrupt.
             with contextlib.suppress(ValueError):
                 stops.install()
-            rec = RecordingWriter(out, sensor_size=cam.info.sensor_size, overwrite=overwrite)
+            rec = open_output(out, sensor_size=cam.info.sensor_size, overwrite=overwrite,
+                              split_bytes=split_bytes, split_us=split_us)
             if cam.info.color_filter in COLOR_FILTER_CODES:  # the camera's own register
                 set_color_filter(rec, cam.info.color_filter)
             if rig is not None:
@@ -247,7 +270,7 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
             sink = rec if gps is None else gps.start().sink(rec)
             try:
                 result = capture(cam, sink, duration_s=duration, on_status=live.on_status,
-                                 stop_requested=stops.requested,
+                                 stop_requested=lambda: stops.requested() or guard.requested(),
                                  observers=[*([AutoExposure(cam)] if auto_exposure else []),
                                             *live.observers, *(() if gps is None else (gps,))])
             except _InterruptedAgain:
@@ -269,6 +292,9 @@ def record(ctx: click.Context, out: Path, url: str, biases: str, duration: float
         click.echo("", err=True)  # end the status line
     _report(ctx, out, result, None if gps is None else gps.metadata(), stops.received,
             as_json=as_json)
+    if guard.tripped:
+        click.echo(guard.message(), err=True)
+        ctx.exit(DISK_GUARD_EXIT)
 
 
 def _report(ctx: click.Context, out: Path, result: CaptureResult,
@@ -277,7 +303,7 @@ def _report(ctx: click.Context, out: Path, result: CaptureResult,
 
     An unplugged or failed camera exits 1 (the file is complete all the same).
     """
-    size_mb = out.stat().st_size / 1e6
+    size_mb = recording_bytes(out) / 1e6
     if as_json:
         click.echo(json.dumps({**result.to_dict(), "path": str(out), "file_mb": size_mb,
                                **({} if gps_meta is None else {"gps": gps_meta})}))

@@ -38,11 +38,11 @@ def rig_option(ctx: click.Context, param: click.Parameter, value: Path | None) -
         if name not in params:
             problems.append(f"rig file {value}: {field}: this record has no {flag} option; "
                             "leave the field out")
-    url = params.get("url")
-    if url is not None and getattr(url, "multiple", False) and isinstance(options["url"], str):
-        options["url"] = [options["url"]]  # a --device given several times takes a list
-    if isinstance(options["url"], list) and url is not None and not url.multiple:
-        problems.append(f"rig file {value}: devices: {len(options['url'])} cameras, but this "
+    url = params.get("urls")
+    if url is not None and getattr(url, "multiple", False) and isinstance(options["urls"], str):
+        options["urls"] = [options["urls"]]  # a --device given several times takes a list
+    if isinstance(options["urls"], list) and url is not None and not url.multiple:
+        problems.append(f"rig file {value}: devices: {len(options['urls'])} cameras, but this "
                         "record takes one --device; list one camera")
     if problems:
         raise RigError("\n".join(problems))

@@ -37,6 +37,7 @@ from evpr_dataset.davis.capture import CaptureStatus, RecordingSink
 from evpr_dataset.davis.device import Davis346
 from evpr_dataset.events import EventArray, SensorSize
 from evpr_dataset.pictures import POLARITY_RGB, mark_latest
+from evpr_dataset.recording.split import recording_bytes
 from evpr_dataset.samples import Frame
 from evpr_dataset.vpr.aps_frames import frame_to_rgb8
 
@@ -224,10 +225,8 @@ class LiveView:
     def _disk(self) -> dict[str, Any]:
         if self.out is None:
             return {"path": None, "file_bytes": None, "free_bytes": None}
-        try:
-            size: int | None = self.out.stat().st_size
-        except OSError:
-            size = None
+        # A split set's folder counts all its parts.
+        size: int | None = recording_bytes(self.out) if self.out.exists() else None
         try:
             free: int | None = shutil.disk_usage(self.out.parent).free
         except OSError:

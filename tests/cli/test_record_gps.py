@@ -17,7 +17,8 @@ from evpr_dataset.rig import RIG_METADATA
 pytest.importorskip("serial")
 
 
-def test_a_rig_file_records_a_camera_and_its_gps_receiver(tmp_path: Path) -> None:
+@pytest.mark.parametrize("split", [False, True], ids=["one-file", "split-set"])
+def test_a_rig_file_records_a_camera_and_its_gps_receiver(tmp_path: Path, split: bool) -> None:
     rx = PtyReceiver(synthetic_epochs(hz=10), interval_s=0.1).start()
     try:
         rig = tmp_path / "rig.yaml"
@@ -25,8 +26,9 @@ def test_a_rig_file_records_a_camera_and_its_gps_receiver(tmp_path: Path) -> Non
             "devices: [{url: 'mock://?scene=bars&seed=1&rate=2e4&process=0'}]\n"
             "biases: ddd17\nframes: {exposure_us: 2000, interval_us: 50000}\n"
             f"imu: {{enabled: false}}\ngps: {{url: 'serial://{rx.path}?baud=9600'}}\n"
-            "duration_s: 1.0\n", encoding="utf-8")
-        out = tmp_path / "drive.mcap"
+            "duration_s: 1.0\n" + ("split: {duration: 0.4}\n" if split else ""),
+            encoding="utf-8")
+        out = tmp_path / ("drive" if split else "drive.mcap")
         # The command line wins over the rig file: 3000 µs exposure, not 2000.
         result = CliRunner().invoke(cli, ["record", str(out), "--rig", str(rig), "--progress",
                                           "--exposure-us", "3000"])
@@ -47,6 +49,8 @@ def test_a_rig_file_records_a_camera_and_its_gps_receiver(tmp_path: Path) -> Non
         assert meta[GPS_METADATA]["fixes"] == len(r.read_gps()) >= 1
         stats = list(r.iter_stats())
         assert sum(s.gps_sentences for s in stats) >= 1
+    if split:  # the rig's split settings reach the recorder: a folder of parts
+        assert len(list(out.glob("drive_*.mcap"))) >= 2 and (out / "metadata.yaml").is_file()
 
 
 def test_a_bad_gps_url_is_a_usage_error(tmp_path: Path) -> None:

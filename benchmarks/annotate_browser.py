@@ -110,15 +110,41 @@ class Tally:
     reference_steps: list[int] = field(default_factory=list)
     query_error_us: list[int] = field(default_factory=list)
     keys: dict[str, int] = field(default_factory=dict)
+    kinds: dict[str, dict[str, int]] = field(default_factory=dict)
+    """Per landmark charged, its presses by kind (:func:`kind_of`)."""
+    _open: dict[str, int] = field(default_factory=dict)
 
-    def add(self, key: str) -> None:
-        """Count one press of ``key``."""
+    def add(self, key: str, role: str = "") -> None:
+        """Count one press of ``key``, made with the keys acting on ``role``."""
         self.presses += 1
         self.keys[key] = self.keys.get(key, 0) + 1
+        kind = kind_of(key, role)
+        self._open[kind] = self._open.get(kind, 0) + 1
 
     def charge(self, lid: str, n: int) -> None:
         """Count ``n`` presses (already added) against landmark ``lid``."""
         self.by_id[lid] = self.by_id.get(lid, 0) + n
+        mine = self.kinds.setdefault(lid, {})
+        for kind, k in self._open.items():
+            mine[kind] = mine.get(kind, 0) + k
+        self._open = {}
+
+    def uncharged(self) -> None:
+        """Presses since the last landmark belong to none (speed, Space): drop their kinds."""
+        self._open = {}
+
+    def kinds_per_landmark(self, skip: int = 0) -> dict[str, float]:
+        """Mean presses of each kind per landmark, the first ``skip`` landmarks left out."""
+        rows = list(self.kinds.values())[skip:]
+        names = sorted({k for r in rows for k in r})
+        return {k: round(sum(r.get(k, 0) for r in rows) / max(len(rows), 1), 2) for k in names}
+
+
+def kind_of(key: str, role: str) -> str:
+    """What a press is for: stepping in a traverse, or the key itself (M, G, N, ], ...)."""
+    if "Arrow" in key or key in ("PageUp", "PageDown"):
+        return f"{role or 'page'} steps"
+    return {" ": "Space"}.get(key, key.lower() if len(key) == 1 else key)
 
     @property
     def per_landmark(self) -> list[int]:
@@ -148,9 +174,9 @@ class KeyboardAnnotator:
         """The id the page says M will give (its pairing line)."""
         return str(self.page.locator("#pairing").get_attribute("data-id"))
 
-    def press(self, key: str) -> None:
-        """Press ``key`` once, counted."""
-        self.tally.add(key)
+    def press(self, key: str, role: str = "") -> None:
+        """Press ``key`` once, counted (``role``: the traverse the keys act on, if stepping)."""
+        self.tally.add(key, role)
         self.page.keyboard.press(key)
 
     def now(self, role: str) -> int:
@@ -186,7 +212,7 @@ class KeyboardAnnotator:
         goal = side.target(t_us)
         keys = side.path(self.now(role), goal)
         for k in keys:
-            self.press(k)
+            self.press(k, role)
         self.wait_time(role, goal)
         return len(keys)
 
@@ -200,6 +226,7 @@ class KeyboardAnnotator:
         for _ in range(speeds_up):
             self.press(".")
         self.press(" ")
+        self.tally.uncharged()
         for lid, q_t, _r in sorted(landmarks, key=lambda x: x[1]):
             while self.now("query") < q_t:
                 time.sleep(poll_s)
@@ -212,6 +239,7 @@ class KeyboardAnnotator:
             marked[lid] = t
             self.tally.query_error_us.append(t - q_t)
         self.press(" ")
+        self.tally.uncharged()
         return marked
 
     def _marked_at(self, role: str, lid: str) -> int:
@@ -406,6 +434,8 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
             round(float(np.mean(per[2:])), 2) if len(per) > 2 else None,
         "reference_steps_after_g_mean": round(float(np.mean(bot.tally.reference_steps)), 2),
         "marking_wall_s": round(wall, 1), "keys": bot.tally.keys,
+        "presses_by_kind_per_landmark": bot.tally.kinds_per_landmark(),
+        "presses_by_kind_per_landmark_after_first_two": bot.tally.kinds_per_landmark(2),
         "mode": f"query by playing ({play_speeds_up} speed-ups)" if play_speeds_up
                 else "query by stepping",
     }
@@ -414,5 +444,6 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
         out["query_mark_error_ms"] = {"median": round(float(np.median(err)), 1),
                                       "max": round(float(err.max()), 1)}
     print(f"{out['landmarks']} landmarks: {out['presses']} presses, "
-          f"{out['presses_per_landmark']} per landmark, {wall:.0f} s", flush=True)
+          f"{out['presses_per_landmark']} per landmark, {wall:.0f} s; per landmark by kind: "
+          f"{out['presses_by_kind_per_landmark']}", flush=True)
     return out

@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,10 @@ MAX_THUMBS = 1_200
 _MIN_THUMB_US = 1_000_000
 _THUMB_WINDOW_US = 30_000
 _SUFFIX = ".annotate"
+
+OnProgress = Callable[[str, float, float], None]
+"""Called as the index is built: what is being done, how much of it is done, of how much."""
+_REPORT_FRAMES = 250
 
 
 def index_folder(recording: Path) -> Path:
@@ -128,11 +133,12 @@ class _Builder:
     """One pass over frames, one over events; each keeps only small per-bin sums."""
 
     def __init__(self, reader: RecordingReader, role: str, name: str,
-                 progress: bool | None) -> None:
+                 progress: bool | None, on_progress: OnProgress | None = None) -> None:
         self.reader = reader
         self.role = role
         self.name = name
         self.progress = progress
+        self.on_progress = on_progress
         s = reader.summary()
         if s.start_us is None or s.end_us is None:
             raise AnnotationError(f"the {role} recording {name} holds no messages")
@@ -150,11 +156,13 @@ class _Builder:
         thumbs: npt.NDArray[np.uint8] | None = None
         shape: tuple[int, int] | None = None
         filled = np.zeros(self.n_thumbs, dtype=bool)
-        with Progress(f"indexing the {self.role}'s frames ({self.name}), once", total=self.n_frames,
-                      unit="frames", enabled=self.progress) as bar:
+        desc = f"indexing the {self.role}'s frames ({self.name}), once"
+        with Progress(desc, total=self.n_frames, unit="frames", enabled=self.progress) as bar:
             for frame in self.reader.iter_frames():
                 times.append(frame.t_us)
                 bar.update(1)
+                if self.on_progress is not None and len(times) % _REPORT_FRAMES == 1:
+                    self.on_progress(desc, len(times), self.n_frames)
                 k = min(max((frame.t_us - self.start_us) // self.thumb_us, 0), self.n_thumbs - 1)
                 if filled[k]:
                     continue
@@ -185,10 +193,12 @@ class _Builder:
         tw, th = _thumb_size(width, height)
         net = np.zeros((self.n_thumbs, th * tw), dtype=np.int32) if want_thumbs else None
         if self.n_events:
-            with Progress(f"indexing the {self.role}'s events ({self.name}), once",
-                          total=self.n_events, unit="ev", unit_scale=True,
+            desc = f"indexing the {self.role}'s events ({self.name}), once"
+            with Progress(desc, total=self.n_events, unit="ev", unit_scale=True,
                           enabled=self.progress) as bar:
                 for batch in self.reader.iter_events(batch_us=max(bin_us, 1_000_000)):
+                    if self.on_progress is not None:
+                        self.on_progress(desc, bar.n, self.n_events)
                     rel = batch["t"] - self.start_us
                     idx = rel // bin_us
                     np.clip(idx, 0, n_bins - 1, out=idx)
@@ -225,15 +235,22 @@ class _Builder:
 
 
 def build_index(reader: RecordingReader, recording: Path, *, role: str, bin_us: int,
-                to_uint8: Any, progress: bool | None) -> tuple[RecordingIndex, dict[str, Any]]:
-    """Index ``recording`` (open in ``reader``) in full; returns it unsaved, with its metadata."""
-    b = _Builder(reader, role, recording.name, progress)
+                to_uint8: Any, progress: bool | None, on_progress: OnProgress | None = None
+                ) -> tuple[RecordingIndex, dict[str, Any]]:
+    """Index ``recording`` (open in ``reader``) in full; returns it unsaved, with its metadata.
+
+    ``on_progress`` hears how far it is now and then (for the page; ``progress`` is the
+    terminal's).
+    """
+    b = _Builder(reader, role, recording.name, progress, on_progress)
     frame_times, shape, frame_thumbs = b.frames(to_uint8)
     counts, event_thumbs = b.events(bin_us, frame_thumbs is None)
     thumbs = frame_thumbs if frame_thumbs is not None else event_thumbs
     if thumbs is None:
         thumbs = np.zeros((0, 1, 1), dtype=np.uint8)
     thumb_times = b.start_us + np.arange(thumbs.shape[0], dtype=np.int64) * b.thumb_us
+    if on_progress is not None:
+        on_progress(f"finding the stops in the {role} ({recording.name}), once", 0, 0)
     try:
         stationary, note = detect_stationary_periods(reader).periods, ""
     except AnnotationError as exc:
@@ -306,3 +323,11 @@ def load_index(recording: Path, key: dict[str, Any]) -> RecordingIndex | None:
         except (OSError, ValueError, KeyError, TypeError):
             continue  # missing or damaged: the caller builds it again
     return None
+
+
+def has_index(recording: Path) -> bool:
+    """Whether a stored index matches ``recording`` (False: the next start builds one)."""
+    try:
+        return load_index(recording, recording_key(recording)) is not None
+    except (OSError, AnnotationError, ValueError):
+        return False

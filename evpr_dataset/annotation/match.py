@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from evpr_dataset.annotation import predict as predict_mod
+from evpr_dataset.annotation import snap as snap_mod
 from evpr_dataset.annotation.workbench import Workbench
 from evpr_dataset.errors import AnnotationError
 from evpr_dataset.groundtruth import LandmarkMap, StationaryPeriod
@@ -78,7 +79,23 @@ def preview(bench: Workbench, query_t_us: int) -> dict[str, Any]:
         out |= {"predicted_t_us": out["reference_t_us"],
                 "uncertainty_us": near["uncertainty_us"] or 0,
                 "method": "interpolated", "anchor_id": near["anchor_id"]}
-    return out
+    return out | look_alike(bench, query_t_us, out["predicted_t_us"], out["uncertainty_us"])
+
+
+def look_alike(bench: Workbench, query_t_us: int, predicted_t_us: int | None,
+               uncertainty_us: int | None) -> dict[str, Any]:
+    """Where G goes: the reference frame most like the query's near the prediction.
+
+    ``{"go_t_us", "snapped"}``: the frame :func:`.snap.snap` finds, or the prediction itself
+    (``snapped`` False) when there is none to compare or no frame stands out.
+    """
+    if predicted_t_us is None:
+        return {"go_t_us": None, "snapped": False}
+    found = snap_mod.snap(bench.traverse("query"), bench.traverse("reference"),
+                          int(query_t_us), int(predicted_t_us), int(uncertainty_us or 0))
+    if found is None:
+        return {"go_t_us": int(predicted_t_us), "snapped": False}
+    return {"go_t_us": found.t_us, "snapped": True}
 
 
 def _preview(bench: Workbench, query_t_us: int) -> dict[str, Any]:

@@ -30,6 +30,7 @@ from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 from evpr_dataset.annotation import match as match_mod
+from evpr_dataset.annotation.starting import StartState
 from evpr_dataset.annotation.traverse import DEFAULT_STEP_US
 from evpr_dataset.annotation.workbench import ROLES, ConflictError, Workbench
 from evpr_dataset.errors import AnnotationError
@@ -179,8 +180,17 @@ class _Handler(BaseHTTPRequestHandler):
 
     # --- routes ---------------------------------------------------------------------
 
-    def _get(self, path: str) -> None:
+    def _bench(self) -> Workbench:
         bench = self.server.bench
+        if bench is None:
+            starting = self.server.starting
+            raise _HttpError(HTTPStatus.SERVICE_UNAVAILABLE,
+                             "the recordings are being indexed (once); the page opens when "
+                             "they are ready",
+                             {"starting": starting.snapshot() if starting else {"tasks": []}})
+        return bench
+
+    def _get(self, path: str) -> None:
         if path == "/":
             self._check_token(self._query().get("token"))
             self._send(HTTPStatus.OK, _asset("index.html"), "text/html; charset=utf-8")
@@ -197,6 +207,7 @@ class _Handler(BaseHTTPRequestHandler):
         if not path.startswith("/api/"):
             raise _HttpError(HTTPStatus.NOT_FOUND, f"nothing at {path}")
         self._check_token(self.headers.get(TOKEN_HEADER))
+        bench = self._bench()
         q = self._query()
         if path == "/api/setup":
             self._json(HTTPStatus.OK, {
@@ -275,7 +286,7 @@ class _Handler(BaseHTTPRequestHandler):
         meta = body.get("meta")
         if meta is not None and not isinstance(meta, dict):
             raise _HttpError(HTTPStatus.BAD_REQUEST, "meta must be a JSON object")
-        snapshot = self.server.bench.update(base, {r: body.get(r) for r in ROLES if r in body},
+        snapshot = self._bench().update(base, {r: body.get(r) for r in ROLES if r in body},
                                             meta)
         self._json(HTTPStatus.OK, snapshot)
 
@@ -299,22 +310,25 @@ class _Server(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = False
 
-    def __init__(self, port: int, bench: Workbench, options: ServerOptions,
-                 token: str) -> None:
+    def __init__(self, port: int, bench: Workbench | None, options: ServerOptions,
+                 token: str, starting: StartState | None) -> None:
         super().__init__((HOST, port), _Handler)
         self.bench = bench
         self.options = options
         self.token = token
+        self.starting = starting
 
 
 class AnnotationServer:
     """Serve an :class:`Workbench` to the browser on ``127.0.0.1``.
 
     Args:
-        bench: the traverses and landmark files.
+        bench: the traverses and landmark files; None while they are being opened (the
+            API then answers 503 with how far ``starting`` is, until :meth:`attach`).
         port: TCP port; 0 picks a free one.
         options: stepping and logging.
         token: the access token (a fresh random one by default).
+        starting: how far the start is, while ``bench`` is None.
 
     Use as a context manager; :meth:`serve_forever` blocks, :meth:`start` serves from a
     background thread (for tests and embedding).
@@ -324,13 +338,15 @@ class AnnotationServer:
 
     """
 
-    def __init__(self, bench: Workbench, *, port: int = 0,
-                 options: ServerOptions | None = None, token: str | None = None) -> None:
+    def __init__(self, bench: Workbench | None, *, port: int = 0,
+                 options: ServerOptions | None = None, token: str | None = None,
+                 starting: StartState | None = None) -> None:
         if not 0 <= port <= 65535:
             raise AnnotationError(f"port {port} is not a TCP port (0..65535; 0 picks a free one)")
         self.token = token or secrets.token_urlsafe(32)
         try:
-            self._server = _Server(port, bench, options or ServerOptions(), self.token)
+            self._server = _Server(port, bench, options or ServerOptions(), self.token,
+                                   starting)
         except OSError as exc:
             raise AnnotationError(
                 f"cannot listen on {HOST}:{port}: {exc.strerror or exc}; pick another --port "
@@ -352,6 +368,10 @@ class AnnotationServer:
         """The page's address, token included: the one URL to open."""
         return f"{self.base_url}/?token={self.token}"
 
+    def attach(self, bench: Workbench) -> None:
+        """Serve ``bench`` from now on (the start is over)."""
+        self._server.bench = bench
+
     def serve_forever(self) -> None:
         """Serve until :meth:`shutdown` or an interrupt."""
         self._server.serve_forever(poll_interval=0.1)
@@ -362,6 +382,10 @@ class AnnotationServer:
             self._thread = threading.Thread(target=self.serve_forever, name="evpr-annotate",
                                             daemon=True)
             self._thread.start()
+
+    def serve_while(self) -> _Serving:
+        """Serve from a daemon thread for a ``with`` block (the start, while indexing)."""
+        return _Serving(self._server)
 
     def shutdown(self) -> None:
         """Stop serving and close the socket (idempotent)."""
@@ -381,3 +405,21 @@ class AnnotationServer:
         tb: TracebackType | None,
     ) -> None:
         self.shutdown()
+
+
+class _Serving:
+    """Serves ``server`` from a thread inside a ``with`` block; stops (socket kept) after."""
+
+    def __init__(self, server: _Server) -> None:
+        self._server = server
+        self._thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1},
+                                        name="evpr-annotate-start", daemon=True)
+
+    def __enter__(self) -> _Serving:
+        self._thread.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self._server.shutdown()
+        self._thread.join()

@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.annotation.index import (
+    OnProgress,
     RecordingIndex,
     build_index,
     load_index,
@@ -139,6 +140,9 @@ def _to_uint8(frame: Frame) -> npt.NDArray[np.uint8]:
     return np.ascontiguousarray(img)
 
 
+frame_to_uint8 = _to_uint8
+
+
 def stretch_contrast(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
     """Map the 1st..99th percentile of ``img`` onto 0..255 (dark APS frames at dusk)."""
     if img.size == 0:
@@ -172,6 +176,33 @@ def encode_png(img: npt.NDArray[np.uint8]) -> bytes:
     return bytes(buf.tobytes())
 
 
+def _checked_span(reader: RecordingReader, role: str, path: Path) -> tuple[int, int, int]:
+    """Start, end and event count of a recording that has something to look at."""
+    summary = reader.summary()
+    if summary.start_us is None or summary.end_us is None or (
+        summary.events == 0 and summary.frames == 0
+    ):
+        raise AnnotationError(
+            f"the {role} recording {path} has no APS frames and no events, so "
+            "there is nothing to look at; pass a recording of the traverse "
+            "(`evpr-dataset info` shows what a file holds)"
+        )
+    return int(summary.start_us), int(summary.end_us), int(summary.events)
+
+
+def check_recording(path: str | os.PathLike[str], role: str) -> None:
+    """Raise the error :class:`Traverse` would for a recording it cannot show, quickly.
+
+    Reads the recording's summary only, so a start that must index the recordings first
+    can refuse a bad one before it starts serving.
+    """
+    try:
+        with RecordingReader(Path(path)) as reader:
+            _checked_span(reader, role, Path(path))
+    except RecordingError as exc:
+        raise AnnotationError(f"cannot open the {role} recording: {exc}") from exc
+
+
 class Traverse:
     """A recording opened for annotation.
 
@@ -184,6 +215,7 @@ class Traverse:
         use_index: load the index stored beside the recording (:mod:`.index`), building
             and storing it when there is none or the recording changed; False indexes the
             recording now and stores nothing.
+        on_progress: told how far the indexing is now and then (the page shows it).
 
     Raises:
         AnnotationError: the recording cannot be read, or has neither frames nor events.
@@ -198,6 +230,7 @@ class Traverse:
         window_us: int = DEFAULT_WINDOW_US,
         progress: bool | None = None,
         use_index: bool = True,
+        on_progress: OnProgress | None = None,
     ) -> None:
         self.path = Path(path)
         self.role = role
@@ -211,20 +244,10 @@ class Traverse:
         self._lock = threading.Lock()
         self._cache: OrderedDict[tuple[Any, ...], RenderedImage] = OrderedDict()
         try:
-            summary = self._reader.summary()
-            if summary.start_us is None or summary.end_us is None or (
-                summary.events == 0 and summary.frames == 0
-            ):
-                raise AnnotationError(
-                    f"the {role} recording {self.path} has no APS frames and no events, so "
-                    "there is nothing to look at; pass a recording of the traverse "
-                    "(`evpr-dataset info` shows what a file holds)"
-                )
-            self.start_us = int(summary.start_us)
-            self.end_us = int(summary.end_us)
-            self.event_count = int(summary.events)
+            self.start_us, self.end_us, self.event_count = _checked_span(
+                self._reader, role, self.path)
             self.sensor_size: SensorSize = self._reader.sensor_size
-            self.index = self._load_index(progress, use_index)
+            self.index = self._load_index(progress, use_index, on_progress)
             self.frame_times = self.index.frame_times
             self.timeline = Timeline(self.start_us, self.end_us, self.index.bin_us,
                                      tuple(int(c) for c in self.index.counts))
@@ -238,7 +261,8 @@ class Traverse:
 
     # --- indexing -------------------------------------------------------------------
 
-    def _load_index(self, progress: bool | None, use_index: bool) -> RecordingIndex:
+    def _load_index(self, progress: bool | None, use_index: bool,
+                    on_progress: OnProgress | None = None) -> RecordingIndex:
         """Return the stored index if it matches the recording, else build (and store) one."""
         key = recording_key(self.path)
         if use_index:
@@ -248,7 +272,7 @@ class Traverse:
         span = self.end_us - self.start_us + 1
         idx, _meta = build_index(self._reader, self.path, role=self.role,
                                  bin_us=_bin_width_us(span), to_uint8=_to_uint8,
-                                 progress=progress)
+                                 progress=progress, on_progress=on_progress)
         if use_index:
             save_index(idx, key, self.path)
         return idx
@@ -320,6 +344,11 @@ class Traverse:
                 if frame.t_us == t_us:
                     return frame
         return None
+
+    def frames_between(self, start_us: int, end_us: int) -> list[Frame]:
+        """The APS frames from ``start_us`` to ``end_us`` (both included), in time order."""
+        with self._lock:
+            return list(self._reader.iter_frames(start_us=start_us, end_us=end_us + 1))
 
     def render(self, t_us: int, *, source: str = "auto", stretch: bool = False) -> RenderedImage:
         """Render the traverse at ``t_us`` (clamped to the recording) as a PNG.

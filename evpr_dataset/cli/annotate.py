@@ -9,6 +9,9 @@ from pathlib import Path
 import click
 
 from evpr_dataset.annotation import AnnotationServer, ServerOptions, Traverse, Workbench
+from evpr_dataset.annotation.index import has_index
+from evpr_dataset.annotation.starting import StartState
+from evpr_dataset.annotation.traverse import check_recording
 
 _RECORDING = click.Path(exists=True, dir_okay=False, path_type=Path)
 _LANDMARKS = click.Path(dir_okay=False, path_type=Path)
@@ -72,18 +75,44 @@ def annotate(
         "reference": reference_landmarks or default_landmarks_path(reference_path),
     }
     window_us = round(window_ms * 1000)
+    paths = {"query": query_path, "reference": reference_path}
+    options = ServerOptions(step_us=round(step_ms * 1000), log_requests=log_requests)
+    # A recording without an index is indexed first (minutes on a long drive): the page is
+    # served from the start then, and shows how far the indexing is.
+    early = not all(has_index(p) for p in paths.values())
     with contextlib.ExitStack() as stack:
-        query = stack.enter_context(Traverse(query_path, role="query", window_us=window_us))
-        reference = stack.enter_context(
-            Traverse(reference_path, role="reference", window_us=window_us))
-        bench = Workbench(query, reference, files["query"], files["reference"])
-        server = stack.enter_context(AnnotationServer(
-            bench, port=port,
-            options=ServerOptions(step_us=round(step_ms * 1000), log_requests=log_requests),
-        ))
-        for role, traverse in (("query", query), ("reference", reference)):
+        starting = StartState() if early else None
+        server: AnnotationServer | None = None
+        if starting is not None:
+            for role, path in paths.items():
+                check_recording(path, role)
+            server = stack.enter_context(AnnotationServer(None, port=port, options=options,
+                                                          starting=starting))
+            click.echo(f"open {server.url}")
+            click.echo("indexing the recordings first (once; later starts take seconds): "
+                       "the page shows how far it is")
+        try:
+            with server.serve_while() if server is not None else contextlib.nullcontext():
+                opened: dict[str, Traverse] = {}
+                for role, path in paths.items():
+                    opened[role] = stack.enter_context(Traverse(
+                        path, role=role, window_us=window_us,
+                        on_progress=starting.reporter(role) if starting else None))
+                    if starting is not None:
+                        starting.finish(role)
+                bench = Workbench(opened["query"], opened["reference"], files["query"],
+                                  files["reference"])
+        except KeyboardInterrupt:
+            click.echo("stopped while indexing; nothing was written (the next start indexes "
+                       "again)")
+            return
+        if server is None:
+            server = stack.enter_context(AnnotationServer(bench, port=port, options=options))
+        server.attach(bench)
+        for role, traverse in opened.items():
             click.echo(_describe(traverse, files[role], bench.existed(role)))
-        click.echo(f"open {server.url}")
+        if starting is None:
+            click.echo(f"open {server.url}")
         click.echo("every change is saved at once; Ctrl+C stops the server")
         if open_browser:
             webbrowser.open(server.url)

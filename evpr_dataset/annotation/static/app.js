@@ -312,7 +312,7 @@
   async function goToMatch() {
     stopPlaying();
     const m = await requestMatch();
-    const t = m && m.reference_t_us !== null ? m.reference_t_us : m ? m.predicted_t_us : null;
+    const t = goTime(m);
     if (st.active === "query") st.returnTo = "query";
     setActive("reference");
     if (t === null || t === undefined) {
@@ -324,6 +324,55 @@
     }
     remember();
     document.body.dataset.went = String(Number(document.body.dataset.went || 0) + 1);
+  }
+
+  // Where G (and A) put the reference: the frame most like the query's near the match or
+  // the prediction when the server found one, else the match, else the prediction.
+  function goTime(m) {
+    if (!m) return null;
+    for (const t of [m.go_t_us, m.reference_t_us, m.predicted_t_us]) {
+      if (t !== null && t !== undefined) return t;
+    }
+    return null;
+  }
+
+  // A: accept the match shown under the images.  In the query it marks the landmark here
+  // (or takes the one already marked here) and marks the reference at the match, one
+  // change, one undo; the keys stay on the query for the next landmark.  In the reference
+  // it is M.
+  async function accept() {
+    if (st.active !== "query") { mark(); return; }
+    stopPlaying();
+    const tq = shownTime("query");
+    let m = st.match;
+    if (!m || m.query_t_us !== tq) m = await requestMatch();
+    const t = goTime(m);
+    if (!m || m.query_t_us !== tq || t === null) {
+      banner("info", "No match to accept yet: press G and mark the reference by hand (M).");
+      return;
+    }
+    const tr = nearestFrame("reference", t);
+    const rows = current();
+    const here = rows.query.find((r) => r.t_us === tq);
+    if (here && rows.reference.some((r) => r.id === here.id)) {
+      banner("info", `${here.id} is marked in both traverses already (Z undoes it).`);
+      return;
+    }
+    let id = here ? here.id : null;
+    change((next) => {
+      if (!id) {
+        const choice = Pairing.choose(next, "query", tq, st.pick);
+        id = choice.id;
+        next.query.push({ id, t_us: tq, label: "", note: "" });
+      }
+      const label = (next.query.find((r) => r.id === id) || {}).label || "";
+      next.reference.push({ id, t_us: tr, label, note: "" });
+    });
+    st.pick = undefined;
+    st.returnTo = null;
+    select(id);
+    moveTo("reference", tr, { noSync: true });
+    renderAll();
   }
 
   // N: the next pairing choice (Shift+N the previous one).
@@ -601,16 +650,23 @@
     const has = (v) => v !== null && v !== undefined;
     if (!m || (!has(m.reference_t_us) && !has(m.predicted_t_us))) {
       text.textContent = m ? (m.reason || "—") : "—";
+      $("#preview").dataset.queryTUs = m ? String(m.query_t_us) : "";
+      $("#preview").dataset.goTUs = "";
       img.removeAttribute("src");
       img.dataset.tUs = "";
       return;
     }
     const strong = document.createElement("strong");
+    const go = goTime(m);
+    const box = $("#preview");
+    box.dataset.queryTUs = String(m.query_t_us);
+    box.dataset.goTUs = String(nearestFrame("reference", go));
+    const looks = m.snapped ? ` The frame most like the query's is at ${fmt("reference", go)}: A accepts it.` : "";
     if (has(m.reference_t_us)) {
       strong.textContent = `query ${fmt("query", m.query_t_us)} → reference ${fmt("reference", m.reference_t_us)}`;
       const pm = m.uncertainty_us ? ` (± ${(m.uncertainty_us / 1e6).toFixed(1)} s)` : "";
-      text.append(strong, `${pm} between ${m.from_id} and ${m.to_id}; G moves the reference there.`);
-      wantImage("preview", "reference", m.reference_t_us);
+      text.append(strong, `${pm} between ${m.from_id} and ${m.to_id}; G moves the reference there.${looks}`);
+      wantImage("preview", "reference", go);
       return;
     }
     const sigma = (m.uncertainty_us / 1e6).toFixed(1);
@@ -618,9 +674,9 @@
       `${fmt("reference", m.predicted_t_us)} ± ${sigma} s`;
     const how = m.method === "gps" ? "from GPS"
       : `extrapolated from ${m.anchor_id}, stops left out`;
-    text.append(strong, ` (predicted ${how}; ${m.reason}). G goes there.`);
+    text.append(strong, ` (predicted ${how}; ${m.reason}). G goes there.${looks}`);
     text.dataset.predicted = String(m.predicted_t_us);
-    wantImage("preview", "reference", m.predicted_t_us);
+    wantImage("preview", "reference", go);
   }
 
   // --- drawing --------------------------------------------------------------------
@@ -937,6 +993,7 @@
       case "y": case "Y": redo(); break;
       case "s": case "S": st.sync = !st.sync; $("#sync").checked = st.sync; break;
       case "g": case "G": goToMatch(); break;
+      case "a": case "A": accept(); break;
       case "l": case "L": editLabel("label"); break;
       case "t": case "T": editLabel("note"); break;
       case "r": case "R": editLabel("id"); break;
@@ -1227,9 +1284,28 @@
 
   // --- start ----------------------------------------------------------------------
 
+  // The first start indexes the recordings (minutes on long drives) while the server
+  // already answers: until the setup comes, show how far the indexing is.
+  async function waitForSetup() {
+    for (;;) {
+      const res = await api("/api/setup");
+      const body = await res.json();
+      if (res.ok) { document.body.dataset.starting = "0"; return body; }
+      if (res.status !== 503 || !body.starting) throw new Error(body.error || res.statusText);
+      document.body.dataset.starting = "1";
+      const tasks = body.starting.tasks.map((t) => t.fraction === null ? t.what
+        : `${t.what}: ${Math.floor(100 * t.fraction)} %`);
+      setStatus("loading", "indexing…");
+      banner("info", `Indexing the recordings, once (later starts take seconds) — ` +
+        `${tasks.join(" · ") || "starting"} (${Math.round(body.starting.elapsed_s)} s so far).`);
+      await new Promise((resolve) => setTimeout(resolve, 500));
+    }
+  }
+
   async function start() {
     try {
-      st.setup = await getJson("/api/setup");
+      st.setup = await waitForSetup();
+      banner(null, "");
       // Everything at once: on a long drive each answer is a moment, but they add up.
       const all = await Promise.all(ROLES.flatMap((role) => [
         getJson(`/api/frames?traverse=${role}`),

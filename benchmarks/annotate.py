@@ -121,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="build only this drive (two processes build both at once)")
     ap.add_argument("--play", type=int, default=0, metavar="N",
                     help="mark the query by playing it, N speed-ups above 1x (e.g. 2: 4x)")
+    ap.add_argument("--no-accept", action="store_true",
+                    help="never press A (accept the match shown): G and steps every time")
     ap.add_argument("--fresh-index", action="store_true",
                     help="delete the stored indexes first, so the first run builds them")
     args = ap.parse_args(argv)
@@ -134,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             for spec in drive_specs(args.minutes):
                 shutil.rmtree(args.cache / f"{spec.name}.mcap.annotate", ignore_errors=True)
         result |= run_browser(args.cache, drive_specs(args.minutes), build, args.landmarks,
-                              play_speeds_up=args.play)
+                              play_speeds_up=args.play, accept=not args.no_accept)
     print(json.dumps(result))
     return 0
 

@@ -20,6 +20,7 @@ count is therefore what the keys cost, not the time spent looking.  Used by
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -140,16 +141,17 @@ class Tally:
         return {k: round(sum(r.get(k, 0) for r in rows) / max(len(rows), 1), 2) for k in names}
 
 
+    @property
+    def per_landmark(self) -> list[int]:
+        """Presses spent on each landmark (those between landmarks: speed, Space, excluded)."""
+        return list(self.by_id.values())
+
+
 def kind_of(key: str, role: str) -> str:
     """What a press is for: stepping in a traverse, or the key itself (M, G, N, ], ...)."""
     if "Arrow" in key or key in ("PageUp", "PageDown"):
         return f"{role or 'page'} steps"
     return {" ": "Space"}.get(key, key.lower() if len(key) == 1 else key)
-
-    @property
-    def per_landmark(self) -> list[int]:
-        """Presses spent on each landmark (those between landmarks: speed, Space, excluded)."""
-        return list(self.by_id.values())
 
 
 class KeyboardAnnotator:
@@ -162,8 +164,11 @@ class KeyboardAnnotator:
 
     """
 
-    def __init__(self, page: Any, query: Side, reference: Side, *, wait_ms: int = 120_000):
+    def __init__(self, page: Any, query: Side, reference: Side, *, wait_ms: int = 120_000,
+                 accept: bool = True):
         self.page = page
+        self.accept = accept
+        """Press A when the match the page shows is the landmark's frame (else G and step)."""
         self.side = {"query": query, "reference": reference}
         self.wait_ms = wait_ms
         self.tally = Tally()
@@ -246,6 +251,17 @@ class KeyboardAnnotator:
         return int(self.page.evaluate(
             "([r, id]) => window.EvprDebug.rows()[r].find((x) => x.id === id).t_us", [role, lid]))
 
+    def shown_match(self) -> int | None:
+        """The reference frame the page shows as the match of the query's frame (None: none).
+
+        Waits until the match shown is that of the query's current frame.
+        """
+        self._wait("() => { const p = document.querySelector('#preview');"
+                   " return p.dataset.queryTUs === document.querySelector("
+                   "'#viewer-query').dataset.tUs; }", None)
+        go = self.page.locator("#preview").get_attribute("data-go-t-us")
+        return int(go) if go else None
+
     def select_marked(self, t_marked: int, marked: Sequence[int]) -> int:
         """Move the query to its landmark at ``t_marked`` with [ ] (and Home, End); presses."""
         times = sorted(marked)
@@ -283,10 +299,20 @@ class KeyboardAnnotator:
             self.select_marked(marked[lid], list(marked.values()))
         else:
             self.step_to("query", q_t)
-            self.ids[lid] = self.next_id()
+        page_id = self.ids[lid] if lid in self.ids else self.next_id()
+        if self.accept and self.shown_match() == self.side["reference"].target(r_t):
+            # The page shows the landmark's own frame as the match: A marks it there.
+            self.ids[lid] = page_id
+            self.press("a")
+            self.wait_rows("query", page_id)
+            self.wait_rows("reference", page_id)
+            self.tally.reference_steps.append(0)
+            self.tally.charge(lid, self.tally.presses - before)
+            return
+        if lid not in self.ids:
+            self.ids[lid] = page_id
             self.press("m")
-            self.wait_rows("query", self.ids[lid])
-        page_id = self.ids[lid]
+            self.wait_rows("query", page_id)
         went = self.page.evaluate("Number(document.body.dataset.went || 0)")
         self.press("g")
         self._wait("(n) => Number(document.body.dataset.went || 0) > n", went)
@@ -355,6 +381,10 @@ def _start_page(pw: Any, cmd: list[str], profile: str
             break
     if url is None:
         raise RuntimeError("annotate did not start:\n" + "\n".join(lines[-20:]))
+    # The rest of its output (the indexing's progress on a first start) is kept, and the
+    # pipe drained so the server never blocks writing to it.
+    threading.Thread(target=lambda: lines.extend(ln.rstrip() for ln in proc.stdout or ()),
+                     daemon=True).start()
     t_server = time.monotonic()
     ctx = pw.chromium.launch_persistent_context(
         profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
@@ -384,7 +414,7 @@ def _stop(proc: Any, ctx: Any) -> None:
 
 
 def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int, *,
-                play_speeds_up: int = 0) -> dict[str, Any]:
+                play_speeds_up: int = 0, accept: bool = True) -> dict[str, Any]:
     """Start-up twice, then mark ``n`` landmarks by keyboard; the figures as a dict."""
     import sys
     import tempfile
@@ -407,7 +437,7 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
             profile = tempfile.mkdtemp(prefix="evpr-bench-")
             proc, ctx, page, took, lines = _start_page(pw, cmd, profile)
             out["startup_s"].append({"run": run, **took,
-                                     "built_index": any("once" in ln for ln in lines)})
+                                     "built_index": any("index built now" in ln for ln in lines)})
             print(f"start-up ({run} run): {took['s']:.1f} s to a usable page (server "
                   f"{took['server_s']:.1f} s, Chromium {took['browser_s']:.1f} s, page "
                   f"{took['page_s']:.1f} s)", flush=True)
@@ -417,7 +447,7 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
         with Traverse(by_role["query"], role="query") as q, \
                 Traverse(by_role["reference"], role="reference") as r:
             sides = [Side(t.start_us, t.end_us, np.asarray(t.frame_times), 50_000) for t in (q, r)]
-        bot = KeyboardAnnotator(page, sides[0], sides[1], wait_ms=600_000)
+        bot = KeyboardAnnotator(page, sides[0], sides[1], wait_ms=600_000, accept=accept)
         t0 = time.monotonic()
         marked = None
         if play_speeds_up:
@@ -436,8 +466,8 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
         "marking_wall_s": round(wall, 1), "keys": bot.tally.keys,
         "presses_by_kind_per_landmark": bot.tally.kinds_per_landmark(),
         "presses_by_kind_per_landmark_after_first_two": bot.tally.kinds_per_landmark(2),
-        "mode": f"query by playing ({play_speeds_up} speed-ups)" if play_speeds_up
-                else "query by stepping",
+        "mode": (f"query by playing ({play_speeds_up} speed-ups)" if play_speeds_up
+                 else "query by stepping") + ("" if accept else ", without A"),
     }
     if bot.tally.query_error_us:
         err = np.abs(np.asarray(bot.tally.query_error_us)) / 1e3

@@ -8,9 +8,11 @@ next to) the frame the annotator would pick.
 
 The comparison is meant to survive a day drive against a sunset drive: each frame is
 shrunk, its slow brightness gradient removed (what the light changes) and scaled to unit
-energy (what the exposure changes), so the score is the correlation of the scene's edges.
+energy (what the exposure and the gain change), so the score is the correlation of the
+scene's edges.
 A weak Gaussian prior around the prediction breaks near-ties toward it, and the snap is
-used only when the best frame stands out from the window (else the prediction is kept).
+used only when the best frame stands out from the window and no other peak of the window
+comes close to it (else the prediction is kept).
 """
 
 from __future__ import annotations
@@ -26,20 +28,26 @@ import numpy.typing as npt
 
 from evpr_dataset.annotation.traverse import Traverse, frame_to_uint8
 
-SIZE = (48, 36)
+SIZE = (96, 72)
 """Each frame is compared at this size (width, height): details of a street, not noise."""
 
 MAX_WINDOW_US = 8_000_000
 """At most this far either side of the prediction is searched (a few hundred frames)."""
 
-MIN_WINDOW_US = 1_000_000
+MIN_WINDOW_US = 5_000_000
+"""At least this far either side: the uncertainty between two pairs far apart says little of
+the stretch between them (a queue, a crawl), and the look-alike search is cheap."""
 MIN_CONTRAST = 0.15
 """The best score must beat the window's median by this much (correlation units)."""
 
-CACHED_FRAMES = 6_000
-"""Descriptors kept per traverse (7 kB each): the frames around the last few predictions."""
+CACHED_FRAMES = 2_000
+"""Descriptors kept per traverse (27 kB each): the frames around the last few predictions."""
 
-_PRIOR = 0.02
+DIP = 0.05
+MARGIN = 0.05
+"""Another peak (past a dip of :data:`DIP`) within this of the best: ambiguous, no snap."""
+
+_PRIOR = 0.002
 """Score lost per squared uncertainty of distance from the prediction (a tie-breaker)."""
 
 
@@ -54,11 +62,12 @@ class Snap:
 
 
 def descriptor(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
-    """The comparison form of one frame: small, flattened, lit evenly, unit energy."""
+    """Return the comparison form of one frame: small, flattened, lit evenly, unit energy."""
     grey = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     small = cv2.resize(grey, SIZE, interpolation=cv2.INTER_AREA).astype(np.float32)
-    small = np.log1p(small)  # exposure and light as factors become offsets
-    flat = small - cv2.GaussianBlur(small, (0, 0), 4.0)
+    # Not on a log scale: that would lift the noise of dark (sunset) frames to the level
+    # of the scene's edges.
+    flat = small - cv2.GaussianBlur(small, (0, 0), 8.0)
     flat -= float(flat.mean())
     norm = float(np.linalg.norm(flat))
     out: npt.NDArray[np.float32] = (flat / norm if norm > 0 else flat).ravel()
@@ -87,7 +96,7 @@ def _cache_of(traverse: Traverse) -> _Cache:
 
 def frames_between(traverse: Traverse, start_us: int, end_us: int
                    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]:
-    """Times and descriptors of the frames of ``traverse`` in ``[start_us, end_us]``.
+    """Return the times and descriptors of the frames of ``traverse`` in ``[start_us, end_us]``.
 
     Descriptors already made are reused, so moving the query a frame on (a new
     prediction a frame on) reads only the few reference frames new to the window.
@@ -121,7 +130,7 @@ def frames_between(traverse: Traverse, start_us: int, end_us: int
 
 def snap(query: Traverse, reference: Traverse, query_t_us: int, predicted_t_us: int,
          uncertainty_us: int) -> Snap | None:
-    """The reference frame most like the query's frame at ``query_t_us``, near the prediction.
+    """Find the reference frame most like the query's at ``query_t_us``, near the prediction.
 
     Searched within three uncertainties of ``predicted_t_us`` (at least
     :data:`MIN_WINDOW_US`, at most :data:`MAX_WINDOW_US`).  None when either traverse has
@@ -131,7 +140,7 @@ def snap(query: Traverse, reference: Traverse, query_t_us: int, predicted_t_us: 
         return None
     qi = query.frame_index_at(query_t_us)
     qt = int(query.frame_times[qi])
-    q_times, q_desc = frames_between(query, qt, qt)
+    _times, q_desc = frames_between(query, qt, qt)
     if q_desc.shape[0] == 0:
         return None
     half = int(min(max(3 * uncertainty_us, MIN_WINDOW_US), MAX_WINDOW_US))
@@ -139,10 +148,25 @@ def snap(query: Traverse, reference: Traverse, query_t_us: int, predicted_t_us: 
     if times.size < 3:
         return None
     score = descs @ q_desc[0]
-    sigma = max(float(uncertainty_us), 1.0)
+    sigma = max(float(uncertainty_us), half / 3.0)
     ranked = score - _PRIOR * ((times - predicted_t_us) / sigma) ** 2
     best = int(np.argmax(ranked))
     median = float(np.median(score))
-    if float(score[best]) - median < MIN_CONTRAST:
+    if float(score[best]) - median < MIN_CONTRAST or _rival(score, best) > score[best] - MARGIN:
         return None
     return Snap(int(times[best]), float(score[best]), median, int(times.size))
+
+
+def _rival(score: npt.NDArray[np.float32], best: int) -> float:
+    """Return the best score of another peak (past a dip of :data:`DIP` from the best).
+
+    A street of repeating fronts (or the stripes of a test scene) looks alike a period
+    apart; then the window has two peaks and the snap could take the wrong one.
+    """
+    out = -np.inf
+    for side in (score[best:], score[: best + 1][::-1]):
+        dips = np.minimum.accumulate(side)
+        other = side[side - dips > DIP]
+        if other.size:
+            out = max(out, float(other.max()))
+    return float(out)

@@ -23,7 +23,7 @@ class StartState:
         self._started = time.monotonic()
 
     def reporter(self, role: str) -> OnProgress:
-        """The ``on_progress`` callback of ``role``'s :class:`~.traverse.Traverse`."""
+        """Return the ``on_progress`` callback of ``role``'s :class:`~.traverse.Traverse`."""
 
         def report(desc: str, done: float, total: float) -> None:
             with self._lock:

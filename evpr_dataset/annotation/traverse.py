@@ -346,7 +346,7 @@ class Traverse:
         return None
 
     def frames_between(self, start_us: int, end_us: int) -> list[Frame]:
-        """The APS frames from ``start_us`` to ``end_us`` (both included), in time order."""
+        """Return the APS frames from ``start_us`` to ``end_us`` (both included), in order."""
         with self._lock:
             return list(self._reader.iter_frames(start_us=start_us, end_us=end_us + 1))
 

@@ -141,3 +141,91 @@ def test_timeline_zoom_thumbnails_and_a_1000_px_window(
     thumbs.nth(2).click()
     frames = running.bench.traverse("query").frame_times
     expect(page.locator("#viewer-query")).to_have_attribute("data-t-us", str(int(frames[40])))
+
+
+@pytest.mark.slow
+def test_file_details_are_undone_and_redone_over_a_reload(
+        browser: BrowserContext, running: Running) -> None:
+    page = open_page(browser, running)
+    path = running.pair.query_landmarks
+    page.locator("#traverse-query").fill("sunset 1")
+    page.locator("#traverse-query").press("Enter")
+    saved(page, 1)
+    page.locator("#annotator-query").fill("R. Roe")
+    page.locator("#annotator-query").press("Enter")
+    saved(page, 2)
+    page.keyboard.press("Shift+ArrowRight")
+    page.keyboard.press("m")  # a landmark between the details and the stop
+    saved(page, 3)
+    page.keyboard.press("k")
+    page.keyboard.press("Shift+ArrowRight")
+    page.keyboard.press("k")
+    saved(page, 4)
+    assert read_landmarks(path).stationary is not None
+    page.keyboard.press("z")  # the stop
+    saved(page, 5)
+    lf = read_landmarks(path)
+    assert (lf.stationary, len(lf.landmarks), lf.annotator) == (None, 1, "R. Roe")
+    expect(page.locator("#stops-state-query")).to_contain_text("not in the file")
+    page.keyboard.press("z")  # the landmark
+    saved(page, 6)
+    page.keyboard.press("z")  # the annotator
+    saved(page, 7)
+    lf = read_landmarks(path)
+    assert (lf.traverse, lf.annotator, len(lf.landmarks)) == ("sunset 1", "", 0)
+    expect(page.locator("#annotator-query")).to_have_value("")
+    reload(page)
+    expect(page.locator("#annotator-query")).to_have_value("")
+    page.keyboard.press("y")  # the annotator again, after the reload
+    saved(page, 8)
+    assert read_landmarks(path).annotator == "R. Roe"
+    expect(page.locator("#annotator-query")).to_have_value("R. Roe")
+    page.keyboard.press("y")  # the landmark
+    saved(page, 9)
+    page.keyboard.press("y")  # the stop
+    saved(page, 10)
+    lf = read_landmarks(path)
+    assert len(lf.landmarks) == 1 and lf.stationary is not None and len(lf.stationary) == 1
+    reload(page)
+    for revision in (11, 12, 13, 14):  # the last: the traverse name too
+        page.keyboard.press("z")
+        saved(page, revision)
+    lf = read_landmarks(path)
+    assert (lf.traverse, lf.annotator, lf.stationary, len(lf.landmarks)) == ("", "", None, 0)
+    expect(page.locator("#traverse-query")).to_have_value("")
+
+
+def test_a_accepts_the_match_shown_and_marks_both_in_one_step(
+        browser: BrowserContext, running: Running) -> None:
+    from tests.annotation.conftest import REFERENCE_OFFSET_US
+    from tests.conftest import T0_US
+
+    r0 = T0_US + REFERENCE_OFFSET_US
+    running.bench.update(0, {
+        "query": [{"id": "L001", "t_us": T0_US + 500_000, "label": "gate"},
+                  {"id": "L002", "t_us": T0_US + 3_500_000}],
+        "reference": [{"id": "L001", "t_us": r0 + 300_000, "label": "gate"},
+                      {"id": "L002", "t_us": r0 + 4_800_000}],
+    })
+    page = open_page(browser, running)
+    saved(page, 1)
+    page.keyboard.press("]")  # to L001
+    for _ in range(2):
+        page.keyboard.press("Shift+ArrowRight")
+    here = page.locator("#viewer-query").get_attribute("data-t-us")
+    box = page.locator("#preview")
+    expect(box).to_have_attribute("data-query-t-us", str(here))
+    go = int(box.get_attribute("data-go-t-us") or 0)
+    page.keyboard.press("a")
+    saved(page, 2)
+    expect(rows(page)).to_have_count(3)
+    q = {lm.id: lm.t_us for lm in read_landmarks(running.pair.query_landmarks).landmarks}
+    r = {lm.id: lm.t_us for lm in read_landmarks(running.pair.reference_landmarks).landmarks}
+    assert q["L003"] == int(str(here)) and r["L003"] == go
+    expect(page.locator("body")).to_have_attribute("data-active", "query")
+    page.keyboard.press("a")  # already paired here: nothing changes
+    expect(page.locator("#banner")).to_contain_text("marked in both traverses already")
+    page.keyboard.press("z")  # one step takes back both marks
+    saved(page, 3)
+    for path in (running.pair.query_landmarks, running.pair.reference_landmarks):
+        assert "L003" not in {lm.id for lm in read_landmarks(path).landmarks}

@@ -66,6 +66,10 @@
     query: rows.query.map((r) => Object.assign({}, r)),
     reference: rows.reference.map((r) => Object.assign({}, r)),
   });
+  // An undo step: the rows and the file details (traverse, annotator, stops) as they were.
+  const step_ = (rows) => Object.assign(clone(rows), {
+    meta: JSON.parse(JSON.stringify({ query: metaOf("query"), reference: metaOf("reference") })),
+  });
   const current = () => st.desired || { query: st.saved.query, reference: st.saved.reference };
   const info = (role) => st.setup[role];
   const rel = (role, t) => (t - info(role).start_us) / 1e6;
@@ -145,29 +149,50 @@
     mutate(next);
     next.query.sort(byTime);
     next.reference.sort(byTime);
-    st.undo.push(clone(before));
+    st.undo.push(step_(before));
     st.redo = [];
     st.desired = next;
     renderAll();
     flush();
   }
 
-  function undo() {
-    if (!st.undo.length) { banner("info", "Nothing to undo."); return; }
-    st.redo.push(clone(current()));
-    st.desired = st.undo.pop();
+  // Back to an undo step: its rows, and its file details where they differ from now (a
+  // step kept before the details were undoable has none: they stay as they are).
+  function restoreStep(entry) {
+    st.desired = clone(entry);
+    if (entry.meta) {
+      for (const role of ROLES) {
+        const now = metaOf(role);
+        const was = entry.meta[role] || {};
+        const diff = {};
+        for (const key of ["traverse", "annotator"]) {
+          if ((was[key] || "") !== (now[key] || "")) diff[key] = was[key] || "";
+        }
+        const stops = was.stationary === undefined ? now.stationary : was.stationary;
+        if (JSON.stringify(stops) !== JSON.stringify(now.stationary)) diff.stationary = stops;
+        if (Object.keys(diff).length) {
+          st.metaDesired = st.metaDesired || {};
+          st.metaDesired[role] = Object.assign({}, st.metaDesired[role] || {}, diff);
+        }
+      }
+    }
     st.pick = undefined;
     renderAll();
+    renderMeta();
+    for (const r of ROLES) drawTimeline(r);
     flush();
+  }
+
+  function undo() {
+    if (!st.undo.length) { banner("info", "Nothing to undo."); return; }
+    st.redo.push(step_(current()));
+    restoreStep(st.undo.pop());
   }
 
   function redo() {
     if (!st.redo.length) { banner("info", "Nothing to redo."); return; }
-    st.undo.push(clone(current()));
-    st.desired = st.redo.pop();
-    st.pick = undefined;
-    renderAll();
-    flush();
+    st.undo.push(step_(current()));
+    restoreStep(st.redo.pop());
   }
 
   // Undo and redo survive a reload: kept with the revision they lead from, and used only
@@ -228,7 +253,7 @@
       } else {
         if (st.desired === sending) st.desired = null;
         if (st.metaDesired === sendingMeta) st.metaDesired = null;
-        if (sentRows) st.undo.pop();
+        if (sentRows || sendingMeta) st.undo.pop();
         banner("error", "Not saved: " + plain(body.error));
         $("#banner").title = body.error;
       }
@@ -453,7 +478,7 @@
   }
 
   function setLabel(id, label, field) {
-    if (!st.desired) { st.undo.push(clone(current())); st.redo = []; }
+    if (!st.desired) { st.undo.push(step_(current())); st.redo = []; }
     const next = clone(current());
     for (const role of ROLES) {
       for (const r of next[role]) if (r.id === id) r[field || "label"] = label;
@@ -913,6 +938,7 @@
     if (!st.saved) return;
     renderRows();
     renderStops();
+    renderMeta();
     for (const role of ROLES) { drawTimeline(role); renderTimes(role); }
     statusFromState();
     requestMatch();
@@ -1081,6 +1107,9 @@
   }
 
   function setMeta(role, key, value) {
+    if (JSON.stringify(metaOf(role)[key] ?? null) === JSON.stringify(value ?? null)) return;
+    st.undo.push(step_(current()));  // the details are undone like the landmarks
+    st.redo = [];
     st.metaDesired = st.metaDesired || {};
     st.metaDesired[role] = Object.assign({}, st.metaDesired[role] || {}, { [key]: value });
     statusFromState();
@@ -1146,6 +1175,17 @@
       if (st.stopStart[role] !== null) state.textContent += ` · stop from ${fmt(role, st.stopStart[role])}…`;
       $(`#confirm-${role}`).hidden = !!m.stationary;
       $(`#redetect-${role}`).hidden = !m.stationary;
+    }
+  }
+
+  // The text fields show the details as they are (after an undo, a reload, another tab),
+  // except the one being typed in.
+  function renderMeta() {
+    for (const role of ROLES) {
+      for (const key of ["traverse", "annotator"]) {
+        const input = $(`#${key}-${role}`);
+        if (input && input !== document.activeElement) input.value = metaOf(role)[key] || "";
+      }
     }
   }
 

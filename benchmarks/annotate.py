@@ -16,9 +16,12 @@
 3. **Marking.** ``--landmarks`` landmarks, the simulator's own (the places it knows both
    drives pass), are marked in both drives through the keyboard only, as an annotator
    would: the first and the last landmark first, as the annotation guide says, then the
-   rest front to back, each found in the query by typing a time into the seek box and in
-   the reference by G (the predicted place) plus arrow presses to the exact frame.  Every
-   key press is counted; the presses per landmark and the wall time are printed.
+   rest front to back, each found in the query by stepping to it (or, with ``--play``,
+   marked with M as the playing query passes it), then paired in the reference: by A
+   when the match the page shows is the landmark's frame, else by G (the match, snapped
+   to the look-alike frame) plus arrow presses to the exact frame and M.  Every key press
+   is counted; the presses per landmark, by kind of key (query steps, reference steps,
+   M, G, A, ...), and the wall time are printed (``--no-accept``: never A).
 
 The last line printed is one JSON object.
 """

@@ -8,9 +8,12 @@ landmark first, then the rest front to back.  For each landmark it
    ← → with Shift (10) and Ctrl (100), PgUp/PgDn, found by a breadth-first search over
    what each key does in the page) or, with ``play_speed``, by playing the query and
    pressing M as the frame goes by (the page marks the frame shown and plays on);
-2. presses G: the reference goes to the interpolated match or, beyond the pairs, to the
-   prediction, and the keys act on it;
-3. steps the reference to the landmark's frame (the same search), and presses M, which
+2. when the match the page shows under the images (``#preview``'s frame) is the
+   landmark's frame in the reference, presses A, which marks both; otherwise
+3. presses M (unless marked while playing) and G: the reference goes to the match or,
+   beyond the pairs, to the prediction (snapped to the frame most like the query's), and
+   the keys act on it;
+4. steps the reference to the landmark's frame (the same search), and presses M, which
    pairs the mark and returns to the query.
 
 The search knows where the target is, as an annotator who sees the landmark does; the
@@ -256,11 +259,18 @@ class KeyboardAnnotator:
 
         Waits until the match shown is that of the query's current frame.
         """
-        self._wait("() => { const p = document.querySelector('#preview');"
-                   " return p.dataset.queryTUs === document.querySelector("
-                   "'#viewer-query').dataset.tUs; }", None)
-        go = self.page.locator("#preview").get_attribute("data-go-t-us")
-        return int(go) if go else None
+        # Polled from here: a predicate polled inside the page would need eval, which the
+        # page's content security policy forbids.
+        deadline = time.monotonic() + self.wait_ms / 1000
+        while True:
+            q, go = self.page.evaluate(
+                "() => [document.querySelector('#preview').dataset.queryTUs,"
+                " document.querySelector('#preview').dataset.goTUs]")
+            if q == self.page.locator("#viewer-query").get_attribute("data-t-us"):
+                return int(go) if go else None
+            if time.monotonic() > deadline:
+                raise TimeoutError("the page never showed the match of the query's frame")
+            time.sleep(0.02)
 
     def select_marked(self, t_marked: int, marked: Sequence[int]) -> int:
         """Move the query to its landmark at ``t_marked`` with [ ] (and Home, End); presses."""

@@ -338,7 +338,14 @@
     stopPlaying();
     const m = await requestMatch();
     const t = goTime(m);
-    if (st.active === "query") st.returnTo = "query";
+    if (st.active === "query") {
+      st.returnTo = "query";
+      // From a query landmark not paired yet (marked while playing): M in the reference
+      // pairs that one, whatever the nearest candidate is.
+      const rows = current();
+      const here = rows.query.find((r) => r.t_us === shownTime("query"));
+      if (here && !rows.reference.some((r) => r.id === here.id)) st.pick = here.id;
+    }
     setActive("reference");
     if (t === null || t === undefined) {
       // Still to the reference (M there comes back), but where it was: nothing to go by.

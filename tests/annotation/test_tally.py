@@ -1,0 +1,23 @@
+"""The benchmark's press count: per landmark, and per kind of key."""
+
+from __future__ import annotations
+
+from benchmarks.annotate_browser import Tally, kind_of
+
+
+def test_presses_are_counted_per_landmark_and_per_kind() -> None:
+    t = Tally()
+    for key, role in (("PageDown", "query"), ("Shift+ArrowRight", "query"), ("m", ""),
+                      ("g", ""), ("ArrowLeft", "reference"), ("m", "")):
+        t.add(key, role)
+    t.charge("first", 6)
+    t.add(" ")  # between landmarks (playing): no landmark's
+    t.uncharged()
+    t.add("a")
+    t.charge("second", 1)
+    assert t.presses == 8 and t.per_landmark == [6, 1]
+    assert t.kinds_per_landmark() == {"a": 0.5, "g": 0.5, "m": 1.0, "query steps": 1.0,
+                                      "reference steps": 0.5}
+    assert t.kinds_per_landmark(1) == {"a": 1.0}
+    assert kind_of("Control+ArrowLeft", "reference") == "reference steps"
+    assert (kind_of("]", "query"), kind_of("End", "query"), kind_of("M", "")) == ("]", "End", "m")

@@ -192,7 +192,14 @@ class KeyboardAnnotator:
         return int(self.page.locator(f"#viewer-{role}").get_attribute("data-t-us"))
 
     def _wait(self, predicate: str, arg: Any) -> None:
-        self.page.wait_for_function(predicate, arg=arg, timeout=self.wait_ms)
+        # Polled from here: Playwright polls a predicate given as text with eval inside
+        # the page, which the page's content security policy forbids (now and then an
+        # EvalError instead of a wait).
+        deadline = time.monotonic() + self.wait_ms / 1000
+        while not self.page.evaluate(predicate, arg):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the page never got to: {predicate}")
+            time.sleep(0.01)
 
     def wait_time(self, role: str, t: int) -> None:
         """Wait until the page is at ``t`` in ``role``."""
@@ -259,8 +266,6 @@ class KeyboardAnnotator:
 
         Waits until the match shown is that of the query's current frame.
         """
-        # Polled from here: a predicate polled inside the page would need eval, which the
-        # page's content security policy forbids.
         deadline = time.monotonic() + self.wait_ms / 1000
         while True:
             q, go = self.page.evaluate(

@@ -38,6 +38,20 @@ BIG_JUMP_US = 10_000_000
 _STEPS = (("ArrowRight", 1), ("Shift+ArrowRight", 10), ("Control+ArrowRight", 100))
 
 
+def poll(page: Any, predicate: str, arg: Any, timeout_ms: int) -> None:
+    """Wait until ``predicate(arg)`` (JavaScript) holds in ``page``.
+
+    Polled from here: Playwright polls a predicate given as text with eval inside the
+    page, which the page's content security policy forbids (an EvalError now and then
+    instead of a wait).
+    """
+    deadline = time.monotonic() + timeout_ms / 1000
+    while not page.evaluate(predicate, arg):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the page never got to: {predicate}")
+        time.sleep(0.01)
+
+
 @dataclass
 class Side:
     """What the annotator knows of one traverse: its frames (or its step without them)."""
@@ -192,14 +206,7 @@ class KeyboardAnnotator:
         return int(self.page.locator(f"#viewer-{role}").get_attribute("data-t-us"))
 
     def _wait(self, predicate: str, arg: Any) -> None:
-        # Polled from here: Playwright polls a predicate given as text with eval inside
-        # the page, which the page's content security policy forbids (now and then an
-        # EvalError instead of a wait).
-        deadline = time.monotonic() + self.wait_ms / 1000
-        while not self.page.evaluate(predicate, arg):
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"the page never got to: {predicate}")
-            time.sleep(0.01)
+        poll(self.page, predicate, arg, self.wait_ms)
 
     def wait_time(self, role: str, t: int) -> None:
         """Wait until the page is at ``t`` in ``role``."""
@@ -408,9 +415,8 @@ def _start_page(pw: Any, cmd: list[str], profile: str
     t_browser = time.monotonic()
     page.goto(url)
     page.wait_for_selector("body[data-ready='1']", timeout=600_000)
-    page.wait_for_function(
-        "['query', 'reference'].every((r) => document.querySelector(`#viewer-${r} .frame img`)"
-        ".dataset.tUs)", timeout=600_000)
+    poll(page, "() => ['query', 'reference'].every((r) => "
+               "document.querySelector(`#viewer-${r} .frame img`).dataset.tUs)", None, 600_000)
     end = time.monotonic()
     took = {"s": end - t0, "server_s": t_server - t0, "browser_s": t_browser - t_server,
             "page_s": end - t_browser}

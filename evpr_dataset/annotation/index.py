@@ -326,8 +326,18 @@ def load_index(recording: Path, key: dict[str, Any]) -> RecordingIndex | None:
 
 
 def has_index(recording: Path) -> bool:
-    """Whether a stored index matches ``recording`` (False: the next start builds one)."""
+    """Whether a stored index matches ``recording`` (False: the next start builds one).
+
+    Reads only the index's key, so asking costs nothing next to loading it.
+    """
     try:
-        return load_index(recording, recording_key(recording)) is not None
+        key = recording_key(recording)
     except (OSError, AnnotationError, ValueError):
         return False
+    for folder in (index_folder(recording), fallback_folder(recording)):
+        try:
+            if json.loads((folder / "index.json").read_text()).get("key") == key:
+                return True
+        except (OSError, ValueError, AttributeError):
+            continue
+    return False

@@ -411,12 +411,17 @@ def _start_page(pw: Any, cmd: list[str], profile: str
     ctx = pw.chromium.launch_persistent_context(
         profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
         viewport={"width": 1600, "height": 1000})
-    page = ctx.new_page()
-    t_browser = time.monotonic()
-    page.goto(url)
-    page.wait_for_selector("body[data-ready='1']", timeout=600_000)
-    poll(page, "() => ['query', 'reference'].every((r) => "
-               "document.querySelector(`#viewer-${r} .frame img`).dataset.tUs)", None, 600_000)
+    try:
+        page = ctx.new_page()
+        t_browser = time.monotonic()
+        page.goto(url)
+        page.wait_for_selector("body[data-ready='1']", timeout=600_000)
+        poll(page, "() => ['query', 'reference'].every((r) => "
+                   "document.querySelector(`#viewer-${r} .frame img`).dataset.tUs)", None,
+             600_000)
+    except BaseException:
+        _stop(proc, ctx)
+        raise
     end = time.monotonic()
     took = {"s": end - t0, "server_s": t_server - t0, "browser_s": t_browser - t_server,
             "page_s": end - t_browser}
@@ -464,19 +469,22 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
                   f"{took['page_s']:.1f} s)", flush=True)
             if run == "first":
                 _stop(proc, ctx)
-        truth = _truth(specs, build, n)
-        with Traverse(by_role["query"], role="query") as q, \
-                Traverse(by_role["reference"], role="reference") as r:
-            sides = [Side(t.start_us, t.end_us, np.asarray(t.frame_times), 50_000) for t in (q, r)]
-        bot = KeyboardAnnotator(page, sides[0], sides[1], wait_ms=600_000, accept=accept)
-        t0 = time.monotonic()
-        marked = None
-        if play_speeds_up:
-            marked = bot.mark_query_by_playing(truth, play_speeds_up)
-        for name, q_t, r_t in guide_order(truth):
-            bot.pair(name, q_t, r_t, marked=marked)
-        wall = time.monotonic() - t0
-        _stop(proc, ctx)
+        try:  # the server stops however the marking ends
+            truth = _truth(specs, build, n)
+            with Traverse(by_role["query"], role="query") as q, \
+                    Traverse(by_role["reference"], role="reference") as r:
+                sides = [Side(t.start_us, t.end_us, np.asarray(t.frame_times), 50_000)
+                         for t in (q, r)]
+            bot = KeyboardAnnotator(page, sides[0], sides[1], wait_ms=600_000, accept=accept)
+            t0 = time.monotonic()
+            marked = None
+            if play_speeds_up:
+                marked = bot.mark_query_by_playing(truth, play_speeds_up)
+            for name, q_t, r_t in guide_order(truth):
+                bot.pair(name, q_t, r_t, marked=marked)
+            wall = time.monotonic() - t0
+        finally:
+            _stop(proc, ctx)
     per = bot.tally.per_landmark
     out |= {
         "landmarks": len(per), "presses": bot.tally.presses,

@@ -65,6 +65,7 @@ def test_the_api_answers_503_with_the_progress_until_the_workbench_is_attached(
             assert status == 200 and body["query"]["role"] == "query"  # type: ignore[index]
 
 
+@pytest.mark.slow
 def test_the_page_shows_the_progress_then_opens(browser: object, pair: Pair) -> None:
     pytest.importorskip("playwright.sync_api")
     from playwright.sync_api import expect

@@ -16,9 +16,12 @@
 3. **Marking.** ``--landmarks`` landmarks, the simulator's own (the places it knows both
    drives pass), are marked in both drives through the keyboard only, as an annotator
    would: the first and the last landmark first, as the annotation guide says, then the
-   rest front to back, each found in the query by typing a time into the seek box and in
-   the reference by G (the predicted place) plus arrow presses to the exact frame.  Every
-   key press is counted; the presses per landmark and the wall time are printed.
+   rest front to back, each found in the query by stepping to it (or, with ``--play``,
+   marked with M as the playing query passes it), then paired in the reference: by A
+   when the match the page shows is the landmark's frame, else by G (the match, snapped
+   to the look-alike frame) plus arrow presses to the exact frame and M.  Every key press
+   is counted; the presses per landmark, by kind of key (query steps, reference steps,
+   M, G, A, ...), and the wall time are printed (``--no-accept``: never A).
 
 The last line printed is one JSON object.
 """
@@ -121,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="build only this drive (two processes build both at once)")
     ap.add_argument("--play", type=int, default=0, metavar="N",
                     help="mark the query by playing it, N speed-ups above 1x (e.g. 2: 4x)")
+    ap.add_argument("--no-accept", action="store_true",
+                    help="never press A (accept the match shown): G and steps every time")
     ap.add_argument("--fresh-index", action="store_true",
                     help="delete the stored indexes first, so the first run builds them")
     args = ap.parse_args(argv)
@@ -134,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             for spec in drive_specs(args.minutes):
                 shutil.rmtree(args.cache / f"{spec.name}.mcap.annotate", ignore_errors=True)
         result |= run_browser(args.cache, drive_specs(args.minutes), build, args.landmarks,
-                              play_speeds_up=args.play)
+                              play_speeds_up=args.play, accept=not args.no_accept)
     print(json.dumps(result))
     return 0
 

@@ -8,9 +8,12 @@ landmark first, then the rest front to back.  For each landmark it
    ← → with Shift (10) and Ctrl (100), PgUp/PgDn, found by a breadth-first search over
    what each key does in the page) or, with ``play_speed``, by playing the query and
    pressing M as the frame goes by (the page marks the frame shown and plays on);
-2. presses G: the reference goes to the interpolated match or, beyond the pairs, to the
-   prediction, and the keys act on it;
-3. steps the reference to the landmark's frame (the same search), and presses M, which
+2. when the match the page shows under the images (``#preview``'s frame) is the
+   landmark's frame in the reference, presses A, which marks both; otherwise
+3. presses M (unless marked while playing) and G: the reference goes to the match or,
+   beyond the pairs, to the prediction (snapped to the frame most like the query's), and
+   the keys act on it;
+4. steps the reference to the landmark's frame (the same search), and presses M, which
    pairs the mark and returns to the query.
 
 The search knows where the target is, as an annotator who sees the landmark does; the
@@ -20,6 +23,7 @@ count is therefore what the keys cost, not the time spent looking.  Used by
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -32,6 +36,20 @@ import numpy.typing as npt
 BIG_JUMP_US = 10_000_000
 """PgUp / PgDn in the page."""
 _STEPS = (("ArrowRight", 1), ("Shift+ArrowRight", 10), ("Control+ArrowRight", 100))
+
+
+def poll(page: Any, predicate: str, arg: Any, timeout_ms: int) -> None:
+    """Wait until ``predicate(arg)`` (JavaScript) holds in ``page``.
+
+    Polled from here: Playwright polls a predicate given as text with eval inside the
+    page, which the page's content security policy forbids (an EvalError now and then
+    instead of a wait).
+    """
+    deadline = time.monotonic() + timeout_ms / 1000
+    while not page.evaluate(predicate, arg):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the page never got to: {predicate}")
+        time.sleep(0.01)
 
 
 @dataclass
@@ -110,20 +128,47 @@ class Tally:
     reference_steps: list[int] = field(default_factory=list)
     query_error_us: list[int] = field(default_factory=list)
     keys: dict[str, int] = field(default_factory=dict)
+    kinds: dict[str, dict[str, int]] = field(default_factory=dict)
+    """Per landmark charged, its presses by kind (:func:`kind_of`)."""
+    _open: dict[str, int] = field(default_factory=dict)
 
-    def add(self, key: str) -> None:
-        """Count one press of ``key``."""
+    def add(self, key: str, role: str = "") -> None:
+        """Count one press of ``key``, made with the keys acting on ``role``."""
         self.presses += 1
         self.keys[key] = self.keys.get(key, 0) + 1
+        kind = kind_of(key, role)
+        self._open[kind] = self._open.get(kind, 0) + 1
 
     def charge(self, lid: str, n: int) -> None:
         """Count ``n`` presses (already added) against landmark ``lid``."""
         self.by_id[lid] = self.by_id.get(lid, 0) + n
+        mine = self.kinds.setdefault(lid, {})
+        for kind, k in self._open.items():
+            mine[kind] = mine.get(kind, 0) + k
+        self._open = {}
+
+    def uncharged(self) -> None:
+        """Presses since the last landmark belong to none (speed, Space): drop their kinds."""
+        self._open = {}
+
+    def kinds_per_landmark(self, skip: int = 0) -> dict[str, float]:
+        """Mean presses of each kind per landmark, the first ``skip`` landmarks left out."""
+        rows = list(self.kinds.values())[skip:]
+        names = sorted({k for r in rows for k in r})
+        return {k: round(sum(r.get(k, 0) for r in rows) / max(len(rows), 1), 2) for k in names}
+
 
     @property
     def per_landmark(self) -> list[int]:
         """Presses spent on each landmark (those between landmarks: speed, Space, excluded)."""
         return list(self.by_id.values())
+
+
+def kind_of(key: str, role: str) -> str:
+    """What a press is for: stepping in a traverse, or the key itself (M, G, N, ], ...)."""
+    if "Arrow" in key or key in ("PageUp", "PageDown"):
+        return f"{role or 'page'} steps"
+    return {" ": "Space"}.get(key, key.lower() if len(key) == 1 else key)
 
 
 class KeyboardAnnotator:
@@ -136,8 +181,11 @@ class KeyboardAnnotator:
 
     """
 
-    def __init__(self, page: Any, query: Side, reference: Side, *, wait_ms: int = 120_000):
+    def __init__(self, page: Any, query: Side, reference: Side, *, wait_ms: int = 120_000,
+                 accept: bool = True):
         self.page = page
+        self.accept = accept
+        """Press A when the match the page shows is the landmark's frame (else G and step)."""
         self.side = {"query": query, "reference": reference}
         self.wait_ms = wait_ms
         self.tally = Tally()
@@ -148,9 +196,9 @@ class KeyboardAnnotator:
         """The id the page says M will give (its pairing line)."""
         return str(self.page.locator("#pairing").get_attribute("data-id"))
 
-    def press(self, key: str) -> None:
-        """Press ``key`` once, counted."""
-        self.tally.add(key)
+    def press(self, key: str, role: str = "") -> None:
+        """Press ``key`` once, counted (``role``: the traverse the keys act on, if stepping)."""
+        self.tally.add(key, role)
         self.page.keyboard.press(key)
 
     def now(self, role: str) -> int:
@@ -158,7 +206,7 @@ class KeyboardAnnotator:
         return int(self.page.locator(f"#viewer-{role}").get_attribute("data-t-us"))
 
     def _wait(self, predicate: str, arg: Any) -> None:
-        self.page.wait_for_function(predicate, arg=arg, timeout=self.wait_ms)
+        poll(self.page, predicate, arg, self.wait_ms)
 
     def wait_time(self, role: str, t: int) -> None:
         """Wait until the page is at ``t`` in ``role``."""
@@ -186,7 +234,7 @@ class KeyboardAnnotator:
         goal = side.target(t_us)
         keys = side.path(self.now(role), goal)
         for k in keys:
-            self.press(k)
+            self.press(k, role)
         self.wait_time(role, goal)
         return len(keys)
 
@@ -200,6 +248,7 @@ class KeyboardAnnotator:
         for _ in range(speeds_up):
             self.press(".")
         self.press(" ")
+        self.tally.uncharged()
         for lid, q_t, _r in sorted(landmarks, key=lambda x: x[1]):
             while self.now("query") < q_t:
                 time.sleep(poll_s)
@@ -212,11 +261,28 @@ class KeyboardAnnotator:
             marked[lid] = t
             self.tally.query_error_us.append(t - q_t)
         self.press(" ")
+        self.tally.uncharged()
         return marked
 
     def _marked_at(self, role: str, lid: str) -> int:
         return int(self.page.evaluate(
             "([r, id]) => window.EvprDebug.rows()[r].find((x) => x.id === id).t_us", [role, lid]))
+
+    def shown_match(self) -> int | None:
+        """The reference frame the page shows as the match of the query's frame (None: none).
+
+        Waits until the match shown is that of the query's current frame.
+        """
+        deadline = time.monotonic() + self.wait_ms / 1000
+        while True:
+            q, go = self.page.evaluate(
+                "() => [document.querySelector('#preview').dataset.queryTUs,"
+                " document.querySelector('#preview').dataset.goTUs]")
+            if q == self.page.locator("#viewer-query").get_attribute("data-t-us"):
+                return int(go) if go else None
+            if time.monotonic() > deadline:
+                raise TimeoutError("the page never showed the match of the query's frame")
+            time.sleep(0.02)
 
     def select_marked(self, t_marked: int, marked: Sequence[int]) -> int:
         """Move the query to its landmark at ``t_marked`` with [ ] (and Home, End); presses."""
@@ -255,10 +321,20 @@ class KeyboardAnnotator:
             self.select_marked(marked[lid], list(marked.values()))
         else:
             self.step_to("query", q_t)
-            self.ids[lid] = self.next_id()
+        page_id = self.ids[lid] if lid in self.ids else self.next_id()
+        if self.accept and self.shown_match() == self.side["reference"].target(r_t):
+            # The page shows the landmark's own frame as the match: A marks it there.
+            self.ids[lid] = page_id
+            self.press("a")
+            self.wait_rows("query", page_id)
+            self.wait_rows("reference", page_id)
+            self.tally.reference_steps.append(0)
+            self.tally.charge(lid, self.tally.presses - before)
+            return
+        if lid not in self.ids:
+            self.ids[lid] = page_id
             self.press("m")
-            self.wait_rows("query", self.ids[lid])
-        page_id = self.ids[lid]
+            self.wait_rows("query", page_id)
         went = self.page.evaluate("Number(document.body.dataset.went || 0)")
         self.press("g")
         self._wait("(n) => Number(document.body.dataset.went || 0) > n", went)
@@ -327,17 +403,25 @@ def _start_page(pw: Any, cmd: list[str], profile: str
             break
     if url is None:
         raise RuntimeError("annotate did not start:\n" + "\n".join(lines[-20:]))
+    # The rest of its output (the indexing's progress on a first start) is kept, and the
+    # pipe drained so the server never blocks writing to it.
+    threading.Thread(target=lambda: lines.extend(ln.rstrip() for ln in proc.stdout or ()),
+                     daemon=True).start()
     t_server = time.monotonic()
     ctx = pw.chromium.launch_persistent_context(
         profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
         viewport={"width": 1600, "height": 1000})
-    page = ctx.new_page()
-    t_browser = time.monotonic()
-    page.goto(url)
-    page.wait_for_selector("body[data-ready='1']", timeout=600_000)
-    page.wait_for_function(
-        "['query', 'reference'].every((r) => document.querySelector(`#viewer-${r} .frame img`)"
-        ".dataset.tUs)", timeout=600_000)
+    try:
+        page = ctx.new_page()
+        t_browser = time.monotonic()
+        page.goto(url)
+        page.wait_for_selector("body[data-ready='1']", timeout=600_000)
+        poll(page, "() => ['query', 'reference'].every((r) => "
+                   "document.querySelector(`#viewer-${r} .frame img`).dataset.tUs)", None,
+             600_000)
+    except BaseException:
+        _stop(proc, ctx)
+        raise
     end = time.monotonic()
     took = {"s": end - t0, "server_s": t_server - t0, "browser_s": t_browser - t_server,
             "page_s": end - t_browser}
@@ -356,7 +440,7 @@ def _stop(proc: Any, ctx: Any) -> None:
 
 
 def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int, *,
-                play_speeds_up: int = 0) -> dict[str, Any]:
+                play_speeds_up: int = 0, accept: bool = True) -> dict[str, Any]:
     """Start-up twice, then mark ``n`` landmarks by keyboard; the figures as a dict."""
     import sys
     import tempfile
@@ -379,25 +463,28 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
             profile = tempfile.mkdtemp(prefix="evpr-bench-")
             proc, ctx, page, took, lines = _start_page(pw, cmd, profile)
             out["startup_s"].append({"run": run, **took,
-                                     "built_index": any("once" in ln for ln in lines)})
+                                     "built_index": any("index built now" in ln for ln in lines)})
             print(f"start-up ({run} run): {took['s']:.1f} s to a usable page (server "
                   f"{took['server_s']:.1f} s, Chromium {took['browser_s']:.1f} s, page "
                   f"{took['page_s']:.1f} s)", flush=True)
             if run == "first":
                 _stop(proc, ctx)
-        truth = _truth(specs, build, n)
-        with Traverse(by_role["query"], role="query") as q, \
-                Traverse(by_role["reference"], role="reference") as r:
-            sides = [Side(t.start_us, t.end_us, np.asarray(t.frame_times), 50_000) for t in (q, r)]
-        bot = KeyboardAnnotator(page, sides[0], sides[1], wait_ms=600_000)
-        t0 = time.monotonic()
-        marked = None
-        if play_speeds_up:
-            marked = bot.mark_query_by_playing(truth, play_speeds_up)
-        for name, q_t, r_t in guide_order(truth):
-            bot.pair(name, q_t, r_t, marked=marked)
-        wall = time.monotonic() - t0
-        _stop(proc, ctx)
+        try:  # the server stops however the marking ends
+            truth = _truth(specs, build, n)
+            with Traverse(by_role["query"], role="query") as q, \
+                    Traverse(by_role["reference"], role="reference") as r:
+                sides = [Side(t.start_us, t.end_us, np.asarray(t.frame_times), 50_000)
+                         for t in (q, r)]
+            bot = KeyboardAnnotator(page, sides[0], sides[1], wait_ms=600_000, accept=accept)
+            t0 = time.monotonic()
+            marked = None
+            if play_speeds_up:
+                marked = bot.mark_query_by_playing(truth, play_speeds_up)
+            for name, q_t, r_t in guide_order(truth):
+                bot.pair(name, q_t, r_t, marked=marked)
+            wall = time.monotonic() - t0
+        finally:
+            _stop(proc, ctx)
     per = bot.tally.per_landmark
     out |= {
         "landmarks": len(per), "presses": bot.tally.presses,
@@ -406,13 +493,16 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
             round(float(np.mean(per[2:])), 2) if len(per) > 2 else None,
         "reference_steps_after_g_mean": round(float(np.mean(bot.tally.reference_steps)), 2),
         "marking_wall_s": round(wall, 1), "keys": bot.tally.keys,
-        "mode": f"query by playing ({play_speeds_up} speed-ups)" if play_speeds_up
-                else "query by stepping",
+        "presses_by_kind_per_landmark": bot.tally.kinds_per_landmark(),
+        "presses_by_kind_per_landmark_after_first_two": bot.tally.kinds_per_landmark(2),
+        "mode": (f"query by playing ({play_speeds_up} speed-ups)" if play_speeds_up
+                 else "query by stepping") + ("" if accept else ", without A"),
     }
     if bot.tally.query_error_us:
         err = np.abs(np.asarray(bot.tally.query_error_us)) / 1e3
         out["query_mark_error_ms"] = {"median": round(float(np.median(err)), 1),
                                       "max": round(float(err.max()), 1)}
     print(f"{out['landmarks']} landmarks: {out['presses']} presses, "
-          f"{out['presses_per_landmark']} per landmark, {wall:.0f} s", flush=True)
+          f"{out['presses_per_landmark']} per landmark, {wall:.0f} s; per landmark by kind: "
+          f"{out['presses_by_kind_per_landmark']}", flush=True)
     return out

@@ -13,11 +13,15 @@ caching and cross-origin embedding), and:
 from __future__ import annotations
 
 import json
+import threading
 from dataclasses import dataclass
 from http import HTTPStatus
 from importlib import resources
+from types import TracebackType
+from typing import cast
 
 from evpr_dataset.annotation import match as match_mod
+from evpr_dataset.annotation.starting import StartState
 from evpr_dataset.annotation.traverse import DEFAULT_STEP_US
 from evpr_dataset.annotation.workbench import ROLES, ConflictError, Workbench
 from evpr_dataset.errors import AnnotationError
@@ -76,8 +80,17 @@ class _Handler(LocalHandler):
 
     # --- routes ---------------------------------------------------------------------
 
-    def _get(self, path: str) -> None:
+    def _bench(self) -> Workbench:
         bench = self.server.bench
+        if bench is None:
+            starting = self.server.starting
+            raise HttpError(HTTPStatus.SERVICE_UNAVAILABLE,
+                             "the recordings are being indexed (once); the page opens when "
+                             "they are ready",
+                             {"starting": starting.snapshot() if starting else {"tasks": []}})
+        return bench
+
+    def _get(self, path: str) -> None:
         if path == "/":
             self._check_token(self._query().get("token"))
             self._send(HTTPStatus.OK, _asset("index.html"), "text/html; charset=utf-8")
@@ -94,6 +107,7 @@ class _Handler(LocalHandler):
         if not path.startswith("/api/"):
             raise HttpError(HTTPStatus.NOT_FOUND, f"nothing at {path}")
         self._check_token(self.headers.get(TOKEN_HEADER))
+        bench = self._bench()
         q = self._query()
         if path == "/api/setup":
             self._json(HTTPStatus.OK, {
@@ -172,7 +186,7 @@ class _Handler(LocalHandler):
         meta = body.get("meta")
         if meta is not None and not isinstance(meta, dict):
             raise HttpError(HTTPStatus.BAD_REQUEST, "meta must be a JSON object")
-        snapshot = self.server.bench.update(base, {r: body.get(r) for r in ROLES if r in body},
+        snapshot = self._bench().update(base, {r: body.get(r) for r in ROLES if r in body},
                                             meta)
         self._json(HTTPStatus.OK, snapshot)
 
@@ -193,22 +207,25 @@ def _int(q: dict[str, str], key: str) -> int:
 
 
 class _Server(LocalHTTPServer):
-    def __init__(self, port: int, bench: Workbench, options: ServerOptions,
-                 token: str) -> None:
+    def __init__(self, port: int, bench: Workbench | None, options: ServerOptions,
+                 token: str, starting: StartState | None) -> None:
         super().__init__(port, _Handler, token=token, command="evpr-dataset annotate",
                          log_requests=options.log_requests)
         self.bench = bench
         self.options = options
+        self.starting = starting
 
 
 class AnnotationServer(LocalService):
     """Serve an :class:`Workbench` to the browser on ``127.0.0.1``.
 
     Args:
-        bench: the traverses and landmark files.
+        bench: the traverses and landmark files; None while they are being opened (the
+            API then answers 503 with how far ``starting`` is, until :meth:`attach`).
         port: TCP port; 0 picks a free one.
         options: stepping and logging.
         token: the access token (a fresh random one by default).
+        starting: how far the start is, while ``bench`` is None.
 
     Use as a context manager; :meth:`serve_forever` blocks, :meth:`start` serves from a
     background thread (for tests and embedding).
@@ -218,8 +235,36 @@ class AnnotationServer(LocalService):
 
     """
 
-    def __init__(self, bench: Workbench, *, port: int = 0,
-                 options: ServerOptions | None = None, token: str | None = None) -> None:
+    def __init__(self, bench: Workbench | None, *, port: int = 0,
+                 options: ServerOptions | None = None, token: str | None = None,
+                 starting: StartState | None = None) -> None:
         opts = options or ServerOptions()
-        super().__init__(lambda p, tok: _Server(p, bench, opts, tok), port=port, token=token,
-                         error=AnnotationError, thread_name="evpr-annotate")
+        super().__init__(lambda p, tok: _Server(p, bench, opts, tok, starting), port=port,
+                         token=token, error=AnnotationError, thread_name="evpr-annotate")
+        self._annotation_server = cast(_Server, self._server)
+
+    def attach(self, bench: Workbench) -> None:
+        """Serve ``bench`` from now on (the start is over)."""
+        self._annotation_server.bench = bench
+
+    def serve_while(self) -> _Serving:
+        """Serve from a daemon thread for a ``with`` block (the start, while indexing)."""
+        return _Serving(self._annotation_server)
+
+
+class _Serving:
+    """Serves ``server`` from a thread inside a ``with`` block; stops (socket kept) after."""
+
+    def __init__(self, server: _Server) -> None:
+        self._server = server
+        self._thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1},
+                                        name="evpr-annotate-start", daemon=True)
+
+    def __enter__(self) -> _Serving:
+        self._thread.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self._server.shutdown()
+        self._thread.join()

@@ -66,6 +66,10 @@
     query: rows.query.map((r) => Object.assign({}, r)),
     reference: rows.reference.map((r) => Object.assign({}, r)),
   });
+  // An undo step: the rows and the file details (traverse, annotator, stops) as they were.
+  const step_ = (rows) => Object.assign(clone(rows), {
+    meta: JSON.parse(JSON.stringify({ query: metaOf("query"), reference: metaOf("reference") })),
+  });
   const current = () => st.desired || { query: st.saved.query, reference: st.saved.reference };
   const info = (role) => st.setup[role];
   const rel = (role, t) => (t - info(role).start_us) / 1e6;
@@ -145,29 +149,50 @@
     mutate(next);
     next.query.sort(byTime);
     next.reference.sort(byTime);
-    st.undo.push(clone(before));
+    st.undo.push(step_(before));
     st.redo = [];
     st.desired = next;
     renderAll();
     flush();
   }
 
-  function undo() {
-    if (!st.undo.length) { banner("info", "Nothing to undo."); return; }
-    st.redo.push(clone(current()));
-    st.desired = st.undo.pop();
+  // Back to an undo step: its rows, and its file details where they differ from now (a
+  // step kept before the details were undoable has none: they stay as they are).
+  function restoreStep(entry) {
+    st.desired = clone(entry);
+    if (entry.meta) {
+      for (const role of ROLES) {
+        const now = metaOf(role);
+        const was = entry.meta[role] || {};
+        const diff = {};
+        for (const key of ["traverse", "annotator"]) {
+          if ((was[key] || "") !== (now[key] || "")) diff[key] = was[key] || "";
+        }
+        const stops = was.stationary === undefined ? now.stationary : was.stationary;
+        if (JSON.stringify(stops) !== JSON.stringify(now.stationary)) diff.stationary = stops;
+        if (Object.keys(diff).length) {
+          st.metaDesired = st.metaDesired || {};
+          st.metaDesired[role] = Object.assign({}, st.metaDesired[role] || {}, diff);
+        }
+      }
+    }
     st.pick = undefined;
     renderAll();
+    renderMeta();
+    for (const r of ROLES) drawTimeline(r);
     flush();
+  }
+
+  function undo() {
+    if (!st.undo.length) { banner("info", "Nothing to undo."); return; }
+    st.redo.push(step_(current()));
+    restoreStep(st.undo.pop());
   }
 
   function redo() {
     if (!st.redo.length) { banner("info", "Nothing to redo."); return; }
-    st.undo.push(clone(current()));
-    st.desired = st.redo.pop();
-    st.pick = undefined;
-    renderAll();
-    flush();
+    st.undo.push(step_(current()));
+    restoreStep(st.redo.pop());
   }
 
   // Undo and redo survive a reload: kept with the revision they lead from, and used only
@@ -228,7 +253,7 @@
       } else {
         if (st.desired === sending) st.desired = null;
         if (st.metaDesired === sendingMeta) st.metaDesired = null;
-        if (sentRows) st.undo.pop();
+        if (sentRows || sendingMeta) st.undo.pop();
         banner("error", "Not saved: " + plain(body.error));
         $("#banner").title = body.error;
       }
@@ -312,8 +337,15 @@
   async function goToMatch() {
     stopPlaying();
     const m = await requestMatch();
-    const t = m && m.reference_t_us !== null ? m.reference_t_us : m ? m.predicted_t_us : null;
-    if (st.active === "query") st.returnTo = "query";
+    const t = goTime(m);
+    if (st.active === "query") {
+      st.returnTo = "query";
+      // From a query landmark not paired yet (marked while playing): M in the reference
+      // pairs that one, whatever the nearest candidate is.
+      const rows = current();
+      const here = rows.query.find((r) => r.t_us === shownTime("query"));
+      if (here && !rows.reference.some((r) => r.id === here.id)) st.pick = here.id;
+    }
     setActive("reference");
     if (t === null || t === undefined) {
       // Still to the reference (M there comes back), but where it was: nothing to go by.
@@ -324,6 +356,55 @@
     }
     remember();
     document.body.dataset.went = String(Number(document.body.dataset.went || 0) + 1);
+  }
+
+  // Where G (and A) put the reference: the frame most like the query's near the match or
+  // the prediction when the server found one, else the match, else the prediction.
+  function goTime(m) {
+    if (!m) return null;
+    for (const t of [m.go_t_us, m.reference_t_us, m.predicted_t_us]) {
+      if (t !== null && t !== undefined) return t;
+    }
+    return null;
+  }
+
+  // A: accept the match shown under the images.  In the query it marks the landmark here
+  // (or takes the one already marked here) and marks the reference at the match, one
+  // change, one undo; the keys stay on the query for the next landmark.  In the reference
+  // it is M.
+  async function accept() {
+    if (st.active !== "query") { mark(); return; }
+    stopPlaying();
+    const tq = shownTime("query");
+    let m = st.match;
+    if (!m || m.query_t_us !== tq) m = await requestMatch();
+    const t = goTime(m);
+    if (!m || m.query_t_us !== tq || t === null) {
+      banner("info", "No match to accept yet: press G and mark the reference by hand (M).");
+      return;
+    }
+    const tr = nearestFrame("reference", t);
+    const rows = current();
+    const here = rows.query.find((r) => r.t_us === tq);
+    if (here && rows.reference.some((r) => r.id === here.id)) {
+      banner("info", `${here.id} is marked in both traverses already (Z undoes it).`);
+      return;
+    }
+    let id = here ? here.id : null;
+    change((next) => {
+      if (!id) {
+        const choice = Pairing.choose(next, "query", tq, st.pick);
+        id = choice.id;
+        next.query.push({ id, t_us: tq, label: "", note: "" });
+      }
+      const label = (next.query.find((r) => r.id === id) || {}).label || "";
+      next.reference.push({ id, t_us: tr, label, note: "" });
+    });
+    st.pick = undefined;
+    st.returnTo = null;
+    select(id);
+    moveTo("reference", tr, { noSync: true });
+    renderAll();
   }
 
   // N: the next pairing choice (Shift+N the previous one).
@@ -404,7 +485,7 @@
   }
 
   function setLabel(id, label, field) {
-    if (!st.desired) { st.undo.push(clone(current())); st.redo = []; }
+    if (!st.desired) { st.undo.push(step_(current())); st.redo = []; }
     const next = clone(current());
     for (const role of ROLES) {
       for (const r of next[role]) if (r.id === id) r[field || "label"] = label;
@@ -601,16 +682,23 @@
     const has = (v) => v !== null && v !== undefined;
     if (!m || (!has(m.reference_t_us) && !has(m.predicted_t_us))) {
       text.textContent = m ? (m.reason || "—") : "—";
+      $("#preview").dataset.queryTUs = m ? String(m.query_t_us) : "";
+      $("#preview").dataset.goTUs = "";
       img.removeAttribute("src");
       img.dataset.tUs = "";
       return;
     }
     const strong = document.createElement("strong");
+    const go = goTime(m);
+    const box = $("#preview");
+    box.dataset.queryTUs = String(m.query_t_us);
+    box.dataset.goTUs = String(nearestFrame("reference", go));
+    const looks = m.snapped ? ` The frame most like the query's is at ${fmt("reference", go)}: A accepts it.` : "";
     if (has(m.reference_t_us)) {
       strong.textContent = `query ${fmt("query", m.query_t_us)} → reference ${fmt("reference", m.reference_t_us)}`;
       const pm = m.uncertainty_us ? ` (± ${(m.uncertainty_us / 1e6).toFixed(1)} s)` : "";
-      text.append(strong, `${pm} between ${m.from_id} and ${m.to_id}; G moves the reference there.`);
-      wantImage("preview", "reference", m.reference_t_us);
+      text.append(strong, `${pm} between ${m.from_id} and ${m.to_id}; G moves the reference there.${looks}`);
+      wantImage("preview", "reference", go);
       return;
     }
     const sigma = (m.uncertainty_us / 1e6).toFixed(1);
@@ -618,9 +706,9 @@
       `${fmt("reference", m.predicted_t_us)} ± ${sigma} s`;
     const how = m.method === "gps" ? "from GPS"
       : `extrapolated from ${m.anchor_id}, stops left out`;
-    text.append(strong, ` (predicted ${how}; ${m.reason}). G goes there.`);
+    text.append(strong, ` (predicted ${how}; ${m.reason}). G goes there.${looks}`);
     text.dataset.predicted = String(m.predicted_t_us);
-    wantImage("preview", "reference", m.predicted_t_us);
+    wantImage("preview", "reference", go);
   }
 
   // --- drawing --------------------------------------------------------------------
@@ -857,6 +945,7 @@
     if (!st.saved) return;
     renderRows();
     renderStops();
+    renderMeta();
     for (const role of ROLES) { drawTimeline(role); renderTimes(role); }
     statusFromState();
     requestMatch();
@@ -937,6 +1026,7 @@
       case "y": case "Y": redo(); break;
       case "s": case "S": st.sync = !st.sync; $("#sync").checked = st.sync; break;
       case "g": case "G": goToMatch(); break;
+      case "a": case "A": accept(); break;
       case "l": case "L": editLabel("label"); break;
       case "t": case "T": editLabel("note"); break;
       case "r": case "R": editLabel("id"); break;
@@ -1024,6 +1114,9 @@
   }
 
   function setMeta(role, key, value) {
+    if (JSON.stringify(metaOf(role)[key] ?? null) === JSON.stringify(value ?? null)) return;
+    st.undo.push(step_(current()));  // the details are undone like the landmarks
+    st.redo = [];
     st.metaDesired = st.metaDesired || {};
     st.metaDesired[role] = Object.assign({}, st.metaDesired[role] || {}, { [key]: value });
     statusFromState();
@@ -1089,6 +1182,17 @@
       if (st.stopStart[role] !== null) state.textContent += ` · stop from ${fmt(role, st.stopStart[role])}…`;
       $(`#confirm-${role}`).hidden = !!m.stationary;
       $(`#redetect-${role}`).hidden = !m.stationary;
+    }
+  }
+
+  // The text fields show the details as they are (after an undo, a reload, another tab),
+  // except the one being typed in.
+  function renderMeta() {
+    for (const role of ROLES) {
+      for (const key of ["traverse", "annotator"]) {
+        const input = $(`#${key}-${role}`);
+        if (input && input !== document.activeElement) input.value = metaOf(role)[key] || "";
+      }
     }
   }
 
@@ -1227,9 +1331,28 @@
 
   // --- start ----------------------------------------------------------------------
 
+  // The first start indexes the recordings (minutes on long drives) while the server
+  // already answers: until the setup comes, show how far the indexing is.
+  async function waitForSetup() {
+    for (;;) {
+      const res = await api("/api/setup");
+      const body = await res.json();
+      if (res.ok) { document.body.dataset.starting = "0"; return body; }
+      if (res.status !== 503 || !body.starting) throw new Error(body.error || res.statusText);
+      document.body.dataset.starting = "1";
+      const tasks = body.starting.tasks.map((t) => t.fraction === null ? t.what
+        : `${t.what}: ${Math.floor(100 * t.fraction)} %`);
+      setStatus("loading", "indexing…");
+      banner("info", `Indexing the recordings, once (later starts take seconds) — ` +
+        `${tasks.join(" · ") || "starting"} (${Math.round(body.starting.elapsed_s)} s so far).`);
+      await new Promise((resolve) => setTimeout(resolve, 500));
+    }
+  }
+
   async function start() {
     try {
-      st.setup = await getJson("/api/setup");
+      st.setup = await waitForSetup();
+      banner(null, "");
       // Everything at once: on a long drive each answer is a moment, but they add up.
       const all = await Promise.all(ROLES.flatMap((role) => [
         getJson(`/api/frames?traverse=${role}`),

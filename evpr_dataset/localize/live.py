@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import os
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -85,7 +86,8 @@ class LocalizeObserver:
             self._proc: Any = ctx.Process(
                 target=_work, name="evpr-localize", daemon=True,
                 args=(plan, sensor_size, unix_clock, self._in, self._results, self._consumed))
-            self._proc.start()
+            with _worker_env():
+                self._proc.start()
         else:
             self._consumed = _Counter()
             self._in = queue.SimpleQueue()
@@ -186,6 +188,25 @@ class LocalizeObserver:
             dropped=int(w.get("dropped", 0)), places=w.get("places"),
             extra={"skipped_events": self.skipped_events, "restarts": w.get("restarts", 0),
                    "errors": errors, **({"error": w["error"]} if w.get("error") else {})})
+
+
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1"}
+"""Environment of the worker process (a user's own values win).  One place's matrix
+products (the SAD thumbnails) are small: on two loaded cores, OpenBLAS waking a second
+thread for them took 9x longer than one thread doing the arithmetic (72 against 8 ms
+per place), and the second thread takes CPU from the capture."""
+
+
+@contextlib.contextmanager
+def _worker_env() -> Iterator[None]:
+    """Set :data:`WORKER_ENV` while a spawned worker starts (it inherits the environment)."""
+    added = {k: v for k, v in WORKER_ENV.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
 
 
 class _Counter:

@@ -47,6 +47,12 @@ _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
 @click.option("--period", "period_s", type=click.FloatRange(min=0, min_open=True),
               default=1.0, show_default=True,
               help="Without --gt: seconds between places.")
+@click.option("--every-m", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Places every this many metres travelled, from the GNSS fixes: the "
+                   "--replay recording's /gps/fix, or live those of --gps.")
+@click.option("--gps", "gps_url", default=None, metavar="URL",
+              help="With --device: a GNSS receiver to read beside the camera (as record "
+                   "--gps), e.g. gpsd://127.0.0.1:2947; --every-m places by its fixes.")
 @click.option("--record", "record_to", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="With --device: record the query traverse here, answers "
                                  "included (/evpr/localization).")
@@ -61,7 +67,8 @@ _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
 def localize(reference: Path, url: str | None, query: Path | None, speed: float,
              gt: Path | None, config_path: Path | None, cache_dir: Path | None, mode: str,
              rule: str, approximate_window: str | None, period_s: float,
-             record_to: Path | None, overwrite: bool, duration: float | None,
+             every_m: float | None, gps_url: str | None, record_to: Path | None,
+             overwrite: bool, duration: float | None,
              budget_ms: float, out_path: Path | None, quiet: bool) -> None:
     """Answer, at every place time, which reference place the stream is at.
 
@@ -76,14 +83,19 @@ def localize(reference: Path, url: str | None, query: Path | None, speed: float,
         raise click.UsageError("give one of --device URL or --replay QUERY.mcap")
     if url is not None and gt is not None:
         raise click.UsageError("--gt goes with --replay (its places belong to a recording)")
-    if query is not None and (record_to is not None or duration is not None):
-        raise click.UsageError("--record and --duration go with --device")
+    if query is not None and (record_to is not None or duration is not None
+                              or gps_url is not None):
+        raise click.UsageError("--record, --duration and --gps go with --device")
+    if url is not None and every_m is not None and gps_url is None:
+        raise click.UsageError("--every-m with --device needs a GNSS receiver: add --gps URL")
+    if every_m is not None and gt is not None:
+        raise click.UsageError("--every-m and --gt both choose the places; give one")
     if record_to is not None and record_to.exists() and not overwrite:
         raise RecordingExistsError(record_to)
     configure_progress(enabled=not quiet)
     p = plan(reference, config_path=config_path, gt=gt, query=query, cache_dir=cache_dir,
              mode=mode, rule=rule, approximate_window=approximate_window, period_s=period_s,
-             progress=not quiet)
+             progress=not quiet, every_m=every_m)
     tally = Tally(budget_ms=budget_ms, tolerance=p.spec.config.tolerance_places)
     bus = AnswerBus()
     with contextlib.ExitStack() as stack:
@@ -97,7 +109,7 @@ def localize(reference: Path, url: str | None, query: Path | None, speed: float,
             summary = _replay(p, query, speed, bus, tally)
         else:
             assert url is not None
-            summary = _device(p, url, bus, tally, record_to, overwrite, duration)
+            summary = _device(p, url, bus, tally, record_to, overwrite, duration, gps_url)
         if show:
             click.echo("", err=True)
     click.echo("summary: " + json.dumps(summary), err=True)
@@ -125,26 +137,38 @@ def _replay(p: Plan, query: Path, speed: float, bus: AnswerBus, tally: Tally
 
 
 def _device(p: Plan, url: str, bus: AnswerBus, tally: Tally, record_to: Path | None,
-            overwrite: bool, duration: float | None) -> dict[str, Any]:
+            overwrite: bool, duration: float | None, gps_url: str | None
+            ) -> dict[str, Any]:
     import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
     from evpr_dataset.davis import DeviceConfig, capture, load_preset, open_device
+    from evpr_dataset.gps.logger import GpsLogger
     from evpr_dataset.recording import RecordingWriter
 
+    gps = None if gps_url is None else GpsLogger(gps_url)
     with open_device(url) as cam:
         cam.configure(DeviceConfig(biases=load_preset("libcaer")))
         sensor = cam.info.sensor_size
         # Device times are host µs since the Unix epoch: the latency runs from them.
         observer = LocalizeObserver(p, sensor, bus=bus, tally=tally,
                                     record=record_to is not None)
-        sink: Any = (RecordingWriter(record_to, sensor_size=sensor, overwrite=overwrite)
-                     if record_to is not None else NullSink())
+        rec: Any = (RecordingWriter(record_to, sensor_size=sensor, overwrite=overwrite)
+                    if record_to is not None else NullSink())
+        sink = rec
+        if gps is not None:
+            gps.on_fix = observer.on_fix  # places every N metres come from its fixes
+            sink = gps.start().sink(rec)
         try:
-            result = capture(cam, sink, duration_s=duration, observers=[observer])
+            result = capture(cam, sink, duration_s=duration,
+                             # The logger first: its last fixes reach the localiser
+                             # before the localiser finishes.
+                             observers=[*(() if gps is None else (gps,)), observer])
         except KeyboardInterrupt:
             observer.close()
             raise
         finally:
+            if gps is not None:
+                gps.close()
             if record_to is not None:
-                sink.close()
+                rec.close()
     return {**observer.summary(), "events": result.events,
             "dropped_events": result.dropped_events, "stop_reason": result.stop_reason}

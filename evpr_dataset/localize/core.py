@@ -38,6 +38,7 @@ import numpy.typing as npt
 from evpr_dataset.errors import EvalError
 from evpr_dataset.events import EventArray, SensorSize
 from evpr_dataset.localize.answers import Answer, Match
+from evpr_dataset.localize.distance import DistanceClock
 from evpr_dataset.vpr import ensembles as ens
 from evpr_dataset.vpr.config import EvalConfig
 from evpr_dataset.vpr.descriptors import make_descriptor
@@ -235,6 +236,10 @@ class PlaceClock:
         if self._t0 is None:
             self._t0 = first_t_us
 
+    def horizon_us(self) -> int | None:
+        """Return the earliest time a place not known yet can have (None: all are known)."""
+        return None
+
     def peek(self) -> tuple[int, int] | None:
         """``(place index, time)`` of the next place to answer, None when none is left."""
         if self.times is not None:
@@ -271,7 +276,7 @@ class Localizer:
     """
 
     def __init__(self, spec: LocalizeSpec, reference: Reference, sensor_size: SensorSize, *,
-                 places: PlaceClock | None = None,
+                 places: PlaceClock | DistanceClock | None = None,
                  wall_of: Callable[[int], float] | None = None,
                  truth: npt.ArrayLike | None = None,
                  reconstruction_config: dict[str, Any] | None = None) -> None:
@@ -298,7 +303,7 @@ class Localizer:
         if missing:
             raise EvalError(f"the reference has no descriptors of window sets {missing}")
         self.sensor_size = sensor_size
-        self.places = places or PlaceClock()
+        self.places: PlaceClock | DistanceClock = places or PlaceClock()
         self.wall_of = wall_of
         self.truth = None if truth is None else np.asarray(truth, dtype=np.int64)
         self.ring = EventRing(sensor_size)
@@ -335,6 +340,14 @@ class Localizer:
         except EvalError:
             return []  # shorter than one window of some set: nothing can be answered
         return self._answer_ready(final=tables)
+
+    def add_fix(self, t_us: int, latitude_deg: float, longitude_deg: float,
+                status: int = 0) -> list[Answer]:
+        """Take a GNSS fix (places every N metres); return the answers now decided."""
+        if not isinstance(self.places, DistanceClock):
+            return []
+        self.places.add_fix(t_us, latitude_deg, longitude_deg, status)
+        return self._answer_ready(final=None) if self.indexer.total else []
 
     def restart(self) -> None:
         """Events were lost: cut windows afresh from the next event on."""
@@ -378,8 +391,13 @@ class Localizer:
         self._since_trim = 0
         nxt = self.places.peek()
         if nxt is None:
-            self.ring.trim(1 << 62)
-            return
+            horizon = self.places.horizon_us()
+            if horizon is None:
+                self.ring.trim(1 << 62)
+                return
+            # Places every N metres: the next one is not known yet, but it cannot be
+            # before the last fix.
+            nxt = (-1, horizon)
         k = getattr(self.method, "warmup_windows", 0) or 0
         keep = 1 << 62
         for s in self.specs:

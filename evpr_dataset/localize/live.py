@@ -118,6 +118,16 @@ class LocalizeObserver:
         self._in.put(("events", events))
         self._sent += int(events.size)
 
+    def on_fix(self, fix: np.void) -> None:
+        """Hand a GNSS fix (``GPS_DTYPE``) to the worker: places every N metres.
+
+        Set as a :class:`~evpr_dataset.gps.logger.GpsLogger`'s ``on_fix``; it is called
+        on the capture thread, in order with the batches.
+        """
+        if not self._closed:
+            self._in.put(("fix", (int(fix["t"]), float(fix["latitude_deg"]),
+                                  float(fix["longitude_deg"]), int(fix["status"]))))
+
     def poll(self, sink: object) -> None:
         """Write the answers made since the last call into the recording."""
         write = getattr(sink, "write_localization", None) if self.record else None
@@ -243,6 +253,11 @@ def _work(plan: Plan, sensor_size: SensorSize, unix_clock: bool, inbox: Any, res
                 results.put(("answers", loc.finish()))
                 break
             kind, payload = item
+            if kind == "fix":
+                answers = loc.add_fix(*payload)
+                if answers:
+                    results.put(("answers", answers))
+                continue
             if kind == "gap":
                 loc.restart()
                 loc.skip_to(payload)

@@ -83,9 +83,10 @@ def localize(reference: Path, url: str | None, query: Path | None, speed: float,
         raise click.UsageError("give one of --device URL or --replay QUERY.mcap")
     if url is not None and gt is not None:
         raise click.UsageError("--gt goes with --replay (its places belong to a recording)")
-    if query is not None and (record_to is not None or duration is not None
-                              or gps_url is not None):
-        raise click.UsageError("--record, --duration and --gps go with --device")
+    if query is not None and (record_to is not None or duration is not None):
+        raise click.UsageError("--record and --duration go with --device")
+    if query is not None and gps_url is not None:
+        raise click.UsageError("--gps goes with --device (a replay's fixes are recorded)")
     if url is not None and every_m is not None and gps_url is None:
         raise click.UsageError("--every-m with --device needs a GNSS receiver: add --gps URL")
     if every_m is not None and gt is not None:

@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import os
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -85,7 +86,8 @@ class LocalizeObserver:
             self._proc: Any = ctx.Process(
                 target=_work, name="evpr-localize", daemon=True,
                 args=(plan, sensor_size, unix_clock, self._in, self._results, self._consumed))
-            self._proc.start()
+            with _worker_env():
+                self._proc.start()
         else:
             self._consumed = _Counter()
             self._in = queue.SimpleQueue()
@@ -115,6 +117,16 @@ class LocalizeObserver:
             self._gap_to_us = None
         self._in.put(("events", events))
         self._sent += int(events.size)
+
+    def on_fix(self, fix: np.void) -> None:
+        """Hand a GNSS fix (``GPS_DTYPE``) to the worker: places every N metres.
+
+        Set as a :class:`~evpr_dataset.gps.logger.GpsLogger`'s ``on_fix``; it is called
+        on the capture thread, in order with the batches.
+        """
+        if not self._closed:
+            self._in.put(("fix", (int(fix["t"]), float(fix["latitude_deg"]),
+                                  float(fix["longitude_deg"]), int(fix["status"]))))
 
     def poll(self, sink: object) -> None:
         """Write the answers made since the last call into the recording."""
@@ -188,6 +200,25 @@ class LocalizeObserver:
                    "errors": errors, **({"error": w["error"]} if w.get("error") else {})})
 
 
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1"}
+"""Environment of the worker process (a user's own values win).  One place's matrix
+products (the SAD thumbnails) are small: on two loaded cores, OpenBLAS waking a second
+thread for them took 9x longer than one thread doing the arithmetic (72 against 8 ms
+per place), and the second thread takes CPU from the capture."""
+
+
+@contextlib.contextmanager
+def _worker_env() -> Iterator[None]:
+    """Set :data:`WORKER_ENV` while a spawned worker starts (it inherits the environment)."""
+    added = {k: v for k, v in WORKER_ENV.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 class _Counter:
     """What a worker thread counts into (a process gets a shared ``Value``)."""
 
@@ -222,6 +253,11 @@ def _work(plan: Plan, sensor_size: SensorSize, unix_clock: bool, inbox: Any, res
                 results.put(("answers", loc.finish()))
                 break
             kind, payload = item
+            if kind == "fix":
+                answers = loc.add_fix(*payload)
+                if answers:
+                    results.put(("answers", answers))
+                continue
             if kind == "gap":
                 loc.restart()
                 loc.skip_to(payload)

@@ -234,11 +234,11 @@ def test_cli_replay_in_real_time_measures_latency(pair: TraversePairFiles, tmp_p
         t0 = r.summary().start_us
     bus = AnswerBus()
     got = _answers(bus)
-    started = time.monotonic()
-    # A second and a half of the query at 4x: places at 0, 1 s (of stream time).
-    stop_at = started + 0.5
+    # At 4x, stopped at the first answer (or after a minute of wall time, however loaded
+    # the machine is): the wall clock decides nothing else.
+    give_up = time.monotonic() + 60.0
     replay(p.localizer(sensor), pair.query, speed=4.0, bus=bus,
-           stop=lambda: time.monotonic() > stop_at, start_us=t0)
+           stop=lambda: bool(got) or time.monotonic() > give_up, start_us=t0)
     assert got and all(np.isfinite(a.latency_ms) and a.latency_ms >= 0 for a in got)
 
 

@@ -60,6 +60,19 @@ _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
               help="With --preset: FireNet warm-up windows before each place (default 20).")
 @click.option("--grey", is_flag=True,
               help="With --preset: FireNet in grey instead of the paper's colour mode.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Run on a Dask cluster: local:N (N worker processes here) or a scheduler "
+                   "address such as tcp://host:8786 (needs the `cluster` extra; see "
+                   "docs/scale.md).")
+@click.option("--scheduler-file", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Run on the Dask cluster whose scheduler wrote this file "
+                                 "(dask-jobqueue, dask-mpi, dask scheduler --scheduler-file).")
+@click.option("--worker-data", default=None, metavar="WHERE",
+              help="With a cluster: where workers find the recordings: a folder or URL "
+                   "(s3://bucket/runs) holding them by file name, or `send` (the client "
+                   "sends them; small runs). Default: the same paths as here.")
+@click.option("--scheduler-timeout", type=click.FloatRange(min=0.1), default=20.0,
+              show_default=True, help="With a cluster: seconds to try to reach the scheduler.")
 @click.option("--no-plots", is_flag=True, help="Skip the plots.")
 @click.option("--quiet", is_flag=True, help="No progress bars or progress lines.")
 @click.option("--json", "as_json", is_flag=True, help="Print report.json instead of tables.")
@@ -68,7 +81,8 @@ def eval_cmd(
     out: Path, cache_dir: Path | None, preset: str | None, data_dir: Path | None,
     firenet_weights: Path | None, netvlad_weights: Path | None, catalog_path: Path | None,
     queries: tuple[str, ...], offset_table: str | None, places: int | None,
-    warmup: int | None, grey: bool,
+    warmup: int | None, grey: bool, scheduler: str | None, scheduler_file: Path | None,
+    worker_data: str | None, scheduler_timeout: float,
     no_plots: bool, quiet: bool, as_json: bool,
 ) -> None:
     """Run the VPR benchmark and write a report to --out.
@@ -82,6 +96,11 @@ def eval_cmd(
     given = [reference, query, gt]
     if any(given) and not all(given):
         raise click.UsageError("--reference, --query and --gt go together; give all three")
+    if scheduler is not None and scheduler_file is not None:
+        raise click.UsageError("give --scheduler or --scheduler-file, not both")
+    on_cluster = scheduler is not None or scheduler_file is not None
+    if worker_data is not None and not on_cluster:
+        raise click.UsageError("--worker-data goes with --scheduler or --scheduler-file")
     shown = not quiet and not as_json
     if not shown:
         configure_progress(enabled=False)  # reading recordings too, not only describing
@@ -100,7 +119,14 @@ def eval_cmd(
         config = load_config(config_path, extra_pairs=extra)
     if cache_dir is not None:
         config = dataclasses.replace(config, cache_dir=cache_dir)
-    result = evaluate(config, progress=shown)
+    if on_cluster:
+        # imported only here: the in-process run never loads dask
+        from evpr_dataset.vpr.cluster import ClusterOptions, evaluate_on_cluster
+
+        options = ClusterOptions(scheduler, scheduler_file, worker_data, scheduler_timeout)
+        result = evaluate_on_cluster(config, options, progress=shown)
+    else:
+        result = evaluate(config, progress=shown)
     files = write_report(result, out, plots=not no_plots)
     reproduction = None
     if run is not None:

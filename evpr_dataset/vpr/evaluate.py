@@ -17,13 +17,17 @@ from __future__ import annotations
 import sys
 import time
 
+import numpy as np
+import numpy.typing as npt
+
 from evpr_dataset.errors import EvalConfigError
 from evpr_dataset.progress import track
-from evpr_dataset.vpr.config import EvalConfig
+from evpr_dataset.vpr.config import EvalConfig, TraversePair
+from evpr_dataset.vpr.distances import FloatMatrix
 from evpr_dataset.vpr.places import pair_place_times
 from evpr_dataset.vpr.reconstruction import shared_state_warning
 from evpr_dataset.vpr.results import EvalResult, PairResult, summarise
-from evpr_dataset.vpr.scoring import StageTimer, evaluate_descriptors
+from evpr_dataset.vpr.scoring import ModelMembers, StageTimer, evaluate_descriptors
 from evpr_dataset.vpr.traverse_descriptors import Describe, TraverseDescriptors, frame_descriptors
 
 
@@ -58,19 +62,7 @@ def evaluate(
     t_start = time.perf_counter()
     gts = {p.name: pair_place_times(p) for p in config.pairs}
     store = TraverseDescriptors(describe, cache_dir=config.cache_dir, progress=progress)
-    key_of: dict[str, str] = {}
-    for p in config.pairs:
-        q_t, r_t = gts[p.name]
-        if config.reference_windows:
-            store.request(p.reference, r_t, config.reference_windows, config.model)
-        if config.query_windows:
-            store.request(p.query, q_t, config.query_windows, config.model)
-        for spec in config.model_ensembles:
-            for model in spec.models:
-                store.request(p.reference, r_t, [spec.window], model)
-                store.request(p.query, q_t, [spec.window], model)
-        key_of.setdefault(str(p.reference.resolve()), f"{p.key}.reference")
-        key_of.setdefault(str(p.query.resolve()), f"{p.key}.query")
+    key_of = request_descriptors(config, gts, store)
     t0 = time.perf_counter()
     store.run(key_of)
     timer.add("describe", time.perf_counter() - t0)
@@ -80,15 +72,7 @@ def evaluate(
         "distances, ensembles, metrics"
     for p in track(config.pairs, scoring, unit="pairs", enabled=progress, announce=True):
         q_t, r_t = gts[p.name]
-        ref = {w: store.get(p.reference, r_t, w, config.model)
-               for w in config.reference_windows}
-        qry = {w: store.get(p.query, q_t, w, config.model) for w in config.query_windows}
-        members = {
-            spec.name: {label: (store.get(p.reference, r_t, spec.window, m),
-                                store.get(p.query, q_t, spec.window, m))
-                        for label, m in zip(spec.labels, spec.models, strict=True)}
-            for spec in config.model_ensembles
-        }
+        ref, qry, members = pair_descriptors(config, p, gts, store)
         aps = None
         if config.aps_frames:
             t0 = time.perf_counter()
@@ -102,6 +86,50 @@ def evaluate(
             timer.add(k, v)
     timer.add("total", time.perf_counter() - t_start)
     return EvalResult(config, tuple(results), summarise(results), dict(timer.totals))
+
+
+Descriptors = dict[str, FloatMatrix]
+"""Window set name -> (n_places, d) descriptors of one traverse."""
+
+PlaceTimes = dict[str, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]]
+"""Pair name -> (query, reference) place times, µs."""
+
+
+def request_descriptors(config: EvalConfig, gts: PlaceTimes,
+                        store: TraverseDescriptors) -> dict[str, str]:
+    """Register every traverse × model × window set the pairs need; return path -> pair key.
+
+    The pair key (``<pair>.reference``) is what errors about a recording name.
+    """
+    key_of: dict[str, str] = {}
+    for p in config.pairs:
+        q_t, r_t = gts[p.name]
+        if config.reference_windows:
+            store.request(p.reference, r_t, config.reference_windows, config.model)
+        if config.query_windows:
+            store.request(p.query, q_t, config.query_windows, config.model)
+        for spec in config.model_ensembles:
+            for model in spec.models:
+                store.request(p.reference, r_t, [spec.window], model)
+                store.request(p.query, q_t, [spec.window], model)
+        key_of.setdefault(str(p.reference.resolve()), f"{p.key}.reference")
+        key_of.setdefault(str(p.query.resolve()), f"{p.key}.query")
+    return key_of
+
+
+def pair_descriptors(config: EvalConfig, p: TraversePair, gts: PlaceTimes,
+                     store: TraverseDescriptors) -> tuple[Descriptors, Descriptors, ModelMembers]:
+    """One pair's rows: reference and query descriptors by window set, and model members."""
+    q_t, r_t = gts[p.name]
+    ref = {w: store.get(p.reference, r_t, w, config.model) for w in config.reference_windows}
+    qry = {w: store.get(p.query, q_t, w, config.model) for w in config.query_windows}
+    members = {
+        spec.name: {label: (store.get(p.reference, r_t, spec.window, m),
+                            store.get(p.query, q_t, spec.window, m))
+                    for label, m in zip(spec.labels, spec.models, strict=True)}
+        for spec in config.model_ensembles
+    }
+    return ref, qry, members
 
 
 def ensemble_warning(config: EvalConfig) -> str | None:

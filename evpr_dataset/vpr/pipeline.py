@@ -162,12 +162,15 @@ def describe_source(
     fingerprint: dict[str, Any] | None = None,
     progress: bool = True,
     total_events: int | None = None,
+    tables: Mapping[str, WindowTable] | None = None,
 ) -> dict[str, np.ndarray]:
     """:func:`describe_traverse` over any :class:`~evpr_dataset.vpr.windows.EventSource`.
 
     ``cache_path`` names the cache file itself (None: in memory); ``fingerprint``
     identifies the stream in it; ``total_events`` (when known) lets the progress of
-    indexing the windows show a percentage.
+    indexing the windows show a percentage.  ``tables`` gives window tables indexed
+    before (by window set name; a cluster indexes a traverse once for all its tasks);
+    the window sets it lacks are indexed here.
     """
     specs = parse_windows(windows)
     places = _check_places(place_times_us)
@@ -177,6 +180,10 @@ def describe_source(
     method = make_reconstruction(reconstruction, reconstruction_config, sensor_size=sensor)
     desc = make_descriptor(descriptor, descriptor_config, image_size=sensor)
     with FeatureCache(cache_path, fingerprint or {"source": "memory"}) as cache:
+        given = dict(tables or {})
+        for spec in specs:
+            if spec.name in given:
+                cache.store_table(given[spec.name])
         tables = _tables(cache, source, specs, progress, total_events)
         p_hash = places_hash(places)
         sets = [_PlaceSet(cache, tables[spec.name], places, p_hash, method, desc)

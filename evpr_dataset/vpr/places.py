@@ -66,9 +66,12 @@ def _check_against_recordings(pair: TraversePair, table: Any, q: npt.NDArray[np.
             )
 
 
-def pair_place_times(pair: TraversePair
+def pair_place_times(pair: TraversePair, *, check_recordings: bool = True,
                      ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
     """Return the pair's ``(query, reference)`` place times, µs, checked against its files.
+
+    ``check_recordings=False`` leaves out the check against the recordings' time spans
+    (a cluster's client that does not hold the recordings its workers read).
 
     Raises:
         EvalError: the ground truth cannot be read, holds no place, holds fewer places
@@ -95,5 +98,6 @@ def pair_place_times(pair: TraversePair
                 f"{q.size}; lower `places` or remove it"
             )
         q, r = q[: pair.places], r[: pair.places]
-    _check_against_recordings(pair, table, q, r)
+    if check_recordings:
+        _check_against_recordings(pair, table, q, r)
     return q, r

@@ -33,6 +33,16 @@ class _Need:
     windows: set[str] = field(default_factory=set)
 
 
+@dataclass(frozen=True)
+class DescribeJob:
+    """One recording described with one model at the union of its pairs' place times."""
+
+    path: str
+    model: ModelSpec
+    times: npt.NDArray[np.int64]
+    windows: tuple[str, ...]
+
+
 class TraverseDescriptors:
     """Describes each (recording, model) once, at the union of the place times asked for.
 
@@ -60,31 +70,46 @@ class TraverseDescriptors:
         need.times.append(np.asarray(times, dtype=np.int64))
         need.windows.update(windows)
 
+    def jobs(self) -> list[DescribeJob]:
+        """Return what :meth:`run` describes: one job per recording and model, in order."""
+        out = []
+        for (path, model_key), need in self._needs.items():
+            times = np.unique(np.concatenate(need.times))
+            out.append(DescribeJob(path, self._models[model_key], times,
+                                   tuple(sorted(need.windows))))
+        return out
+
+    def put(self, job: DescribeJob, out: Mapping[str, npt.NDArray[Any]]) -> None:
+        """Keep the descriptors ``describe`` returned for ``job``.
+
+        Checked: every window set is there, with one row per place.
+        """
+        got: dict[str, FloatMatrix] = {}
+        for w in job.windows:
+            if w not in out:
+                raise EvalError(f"describing {job.path} returned no window set {w}")
+            got[w] = check_rows(out[w], job.times.size, f"{job.path} {w} ({job.model.label})")
+        self._done[(job.path, job.model.key())] = (job.times, got)
+
     def run(self, key_of: Mapping[str, str] | None = None) -> None:
         """Describe every registered recording (once per model); errors name the pair key."""
-        for (path, model_key), need in self._needs.items():
-            model = self._models[model_key]
-            times = np.unique(np.concatenate(need.times))
-            windows = sorted(need.windows)
-            specs = [WindowSpec.from_name(w) for w in windows]
-            self.calls.append((Path(path), tuple(windows), int(times.size), model.label))
+        for job in self.jobs():
+            model = job.model
+            specs = [WindowSpec.from_name(w) for w in job.windows]
+            self.calls.append((Path(job.path), job.windows, int(job.times.size), model.label))
             try:
                 out = self._describe(
-                    path, times, windows=specs, reconstruction=model.reconstruction,
+                    job.path, job.times, windows=specs, reconstruction=model.reconstruction,
                     reconstruction_config=dict(model.reconstruction_config) or None,
                     descriptor=model.descriptor,
                     descriptor_config=dict(model.descriptor_config) or None,
                     cache_dir=self._cache_dir, progress=self._progress,
                 )
             except EvprError as exc:
-                where = (key_of or {}).get(path, path)
-                raise EvalError(f"{where}: describing {path} with {model.label}: {exc}") from exc
-            got: dict[str, FloatMatrix] = {}
-            for w in windows:
-                if w not in out:
-                    raise EvalError(f"describing {path} returned no window set {w}")
-                got[w] = check_rows(out[w], times.size, f"{path} {w} ({model.label})")
-            self._done[(path, model_key)] = (times, got)
+                where = (key_of or {}).get(job.path, job.path)
+                raise EvalError(f"{where}: describing {job.path} with {model.label}: "
+                                f"{exc}") from exc
+            self.put(job, out)
 
     def get(self, recording: Path, times: npt.NDArray[np.int64], window: str,
             model: ModelSpec) -> FloatMatrix:

@@ -1,0 +1,447 @@
+"""The benchmark on a Dask cluster (``eval --scheduler``): the same report, many workers.
+
+:func:`evaluate_on_cluster` runs what :func:`evpr_dataset.vpr.evaluate.evaluate` runs,
+as tasks of a ``dask.distributed`` cluster (:mod:`evpr_dataset.vpr.cluster_tasks`):
+
+1. per traverse and model, an *inspect* task (the recording's summary, the model's cache
+   keys), then one *index* task per traverse (the windows of every window set it needs,
+   one pass over the recording);
+2. *describe* tasks, one per traverse × window set × chunk of places (a chunk is cut at
+   a multiple of the describe batch, in distinct windows, so each task describes the
+   batches the in-process run describes).  Each traverse is described once, at the union
+   of the place times of every pair it is in.  A stream filter (``highpass_stream``) or a
+   network stepped from the stream start reads the stream from its start, so it cannot be
+   cut into chunks of places: one task per traverse (stream) or per window set;
+3. per pair, a *score* task: its distance matrices, ensembles and metrics.
+
+Tasks are deterministic functions of their arguments, so the report's numbers are those
+of the in-process run, bit for bit, and a task re-run after its worker died gives the
+same rows.  With a cache folder the client writes each task's rows as they arrive into
+one HDF5 file per traverse and window set (:class:`~evpr_dataset.vpr.cache.FeatureCache`
+layout: ``<stem>-<fingerprint>-<window set>.h5``), so a run stopped half-way resumes
+with the chunks it lacks.  This module and dask are imported only for ``--scheduler``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass
+from importlib.util import find_spec
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from evpr_dataset.errors import EvalConfigError, EvalError, EvprError
+from evpr_dataset.progress import Progress
+from evpr_dataset.vpr._common import stable_hash
+from evpr_dataset.vpr.cache import FeatureCache, Rows, places_hash
+from evpr_dataset.vpr.cluster_tasks import (
+    SEND,
+    Inspected,
+    RecordingRef,
+    describe_task,
+    frames_task,
+    index_task,
+    inspect_task,
+    score_task,
+)
+from evpr_dataset.vpr.config import EvalConfig
+from evpr_dataset.vpr.evaluate import (
+    PlaceTimes,
+    ensemble_warning,
+    pair_descriptors,
+    request_descriptors,
+)
+from evpr_dataset.vpr.places import pair_place_times
+from evpr_dataset.vpr.results import EvalResult, PairResult, summarise
+from evpr_dataset.vpr.scoring import StageTimer
+from evpr_dataset.vpr.traverse_descriptors import DescribeJob, TraverseDescriptors
+from evpr_dataset.vpr.windows import WindowSpec, WindowTable, align_places
+
+CHUNK_WINDOWS = 128
+"""Distinct place windows per describe task (rounded to the describe batch): a few
+seconds of work each for a classical method, enough tasks to keep 64 workers busy on a
+Brisbane traverse."""
+
+
+@dataclass(frozen=True)
+class ClusterOptions:
+    """Which cluster runs the benchmark and how its workers reach the recordings.
+
+    Attributes:
+        scheduler: ``local:N`` (a ``LocalCluster`` of N worker processes on this
+            machine) or a scheduler address (``tcp://host:8786``); None with
+            ``scheduler_file``.
+        scheduler_file: the JSON file a scheduler wrote (``dask scheduler
+            --scheduler-file``, dask-jobqueue, dask-mpi).
+        worker_data: where workers find recordings (:class:`RecordingRef`): None (the
+            client's paths), a folder or URL holding them by file name, or ``send``.
+        timeout_s: how long to try to reach the scheduler.
+        chunk_windows: distinct place windows per describe task.
+
+    """
+
+    scheduler: str | None = None
+    scheduler_file: Path | None = None
+    worker_data: str | None = None
+    timeout_s: float = 20.0
+    chunk_windows: int = CHUNK_WINDOWS
+
+    def where(self) -> str:
+        """Name the scheduler, in words for messages."""
+        if self.scheduler_file is not None:
+            return f"the scheduler of {self.scheduler_file}"
+        return f"the Dask scheduler at {self.scheduler}"
+
+
+def require_distributed() -> None:
+    """Raise a clear error when dask.distributed is not installed."""
+    if find_spec("distributed") is None:
+        raise EvalError("--scheduler needs dask.distributed: pip install "
+                        "'evpr-dataset[cluster]' (on the client and every worker)")
+
+
+@contextmanager
+def connect(options: ClusterOptions) -> Iterator[Any]:
+    """Yield a ``distributed.Client`` of the cluster ``options`` names (closed after).
+
+    Raises:
+        EvalError: no scheduler answers at the address (named) within the timeout.
+
+    """
+    require_distributed()
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    spec = options.scheduler
+    try:
+        if spec is not None and spec.startswith("local:"):
+            n = _local_workers(spec)
+            # one thread per worker: the describe tasks are CPU-bound numpy and the GIL
+            # would serialise threads; workers are processes, as on a real cluster
+            cluster = LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True,
+                dashboard_address=":0" if find_spec("bokeh") else None,
+                silence_logs=logging.CRITICAL)  # errors reach the client
+            client = Client(cluster, timeout=options.timeout_s)
+        elif options.scheduler_file is not None:
+            client = Client(scheduler_file=str(options.scheduler_file),
+                            timeout=options.timeout_s)
+        else:
+            client = Client(spec, timeout=options.timeout_s)
+    except (OSError, TimeoutError) as exc:
+        if cluster is not None:
+            cluster.close()
+        raise EvalError(f"cannot reach {options.where()}: {exc}; start it (`dask scheduler`) "
+                        "or check the address") from exc
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _local_workers(spec: str) -> int:
+    try:
+        n = int(spec.removeprefix("local:"))
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise EvalConfigError(f"--scheduler {spec}: give local:N with N >= 1 worker processes")
+    return n
+
+
+def evaluate_on_cluster(config: EvalConfig, options: ClusterOptions, *,
+                        progress: bool = True) -> EvalResult:
+    """:func:`~evpr_dataset.vpr.evaluate.evaluate` on a Dask cluster (module docstring).
+
+    Raises:
+        EvalConfigError: the configuration lists no pair.
+        EvalError: the scheduler cannot be reached; a worker cannot find or read a
+            recording (naming the worker and the path); a task failed.
+
+    """
+    if not config.pairs:
+        raise EvalConfigError("nothing to evaluate: give --reference, --query and --gt, or "
+                              "list `pairs` in the configuration")
+    warning = ensemble_warning(config)
+    if warning is not None:
+        print(warning, file=sys.stderr)
+    with connect(options) as client:
+        if progress:
+            _announce(client, options)
+        return _Run(client, config, options, progress).evaluate()
+
+
+def _announce(client: Any, options: ClusterOptions) -> None:
+    info = client.scheduler_info()
+    services = info.get("services", {})
+    board = client.dashboard_link if "dashboard" in services else \
+        "none (pip install bokeh on the scheduler for one)"
+    print(f"cluster: {len(info.get('workers', {}))} workers at {info.get('address')}; "
+          f"dashboard {board}", file=sys.stderr)
+
+
+class _Run:
+    """One benchmark run on one client."""
+
+    def __init__(self, client: Any, config: EvalConfig, options: ClusterOptions,
+                 progress: bool) -> None:
+        self.client = client
+        self.config = config
+        self.options = options
+        self.progress = progress
+        self.payloads: dict[str, Any] = {}
+
+    def evaluate(self) -> EvalResult:
+        config = self.config
+        timer = StageTimer()
+        t_start = time.perf_counter()
+        # workers that read recordings from elsewhere: the client may hold none of them
+        held = self.options.worker_data is None
+        gts = {p.name: pair_place_times(p, check_recordings=held) for p in config.pairs}
+        store = TraverseDescriptors(_no_describe, cache_dir=config.cache_dir,
+                                    progress=False)
+        key_of = request_descriptors(config, gts, store)
+        t0 = time.perf_counter()
+        self.describe(store, key_of)
+        timer.add("describe", time.perf_counter() - t0)
+        results = self.score(store, gts, timer)
+        timer.add("total", time.perf_counter() - t_start)
+        return EvalResult(config, tuple(results), summarise(results), dict(timer.totals))
+
+    # --- where the data is -----------------------------------------------------------
+
+    def ref(self, path: str) -> tuple[RecordingRef, Any]:
+        """Return the recording as workers find it, and its sent bytes (a future) or None."""
+        where = self.options.worker_data
+        ref = RecordingRef(path, where)
+        if where != SEND:
+            return ref, None
+        if path not in self.payloads:
+            try:
+                data = Path(path).read_bytes()
+            except OSError as exc:
+                raise EvalError(f"cannot read {path} to send it to the workers: {exc}") from exc
+            self.payloads[path] = self.client.scatter(data, broadcast=True, hash=False)
+        return ref, self.payloads[path]
+
+    # --- describe --------------------------------------------------------------------
+
+    def describe(self, store: TraverseDescriptors, key_of: Mapping[str, str]) -> None:
+        """Run every job of ``store`` as tasks and keep the rows in it."""
+        jobs = store.jobs()
+
+        def where(job: DescribeJob) -> str:
+            return f"{key_of.get(job.path, job.path)}: describing {job.path} with " \
+                   f"{job.model.label}"
+
+        inspected = self.wait({i: self.submit(inspect_task, *self.ref(j.path), j.model)
+                               for i, j in enumerate(jobs)},
+                              "cluster: inspecting", lambda i: where(jobs[i]))
+        tables = self.tables(jobs, inspected, key_of)
+        caches: dict[tuple[str, str], FeatureCache] = {}
+        try:
+            rows = {(i, w): self.rows(caches, job, inspected[i], tables[job.path][w])
+                    for i, job in enumerate(jobs) for w in job.windows}
+            futures: dict[Any, Any] = {}
+            places: dict[Any, npt.NDArray[np.int64]] = {}
+            for i, job in enumerate(jobs):
+                futures.update(self.describe_tasks(i, job, inspected[i], tables[job.path],
+                                                   rows, places))
+
+            def write(key: Any, out: Mapping[str, npt.NDArray[np.float32]]) -> None:
+                for w, values in out.items():
+                    rows[(key[0], w)].write(places[key], values)
+                for cache in caches.values():
+                    cache.flush()  # a stopped run resumes from what arrived
+
+            self.wait(futures, "cluster: describing", lambda k: where(jobs[k[0]]),
+                      on_result=write)
+            for i, job in enumerate(jobs):
+                store.put(job, {w: rows[(i, w)].read() for w in job.windows})
+        finally:
+            for cache in caches.values():
+                cache.close()
+
+    def tables(self, jobs: list[DescribeJob], inspected: Mapping[int, Inspected],
+               key_of: Mapping[str, str]) -> dict[str, dict[str, WindowTable]]:
+        """Return every traverse's window tables: from the cache, else one index task each."""
+        windows: dict[str, set[str]] = {}
+        fingerprints: dict[str, dict[str, Any]] = {}
+        for i, job in enumerate(jobs):
+            windows.setdefault(job.path, set()).update(job.windows)
+            fingerprints[job.path] = inspected[i].fingerprint
+        out: dict[str, dict[str, WindowTable]] = {p: {} for p in windows}
+        todo: dict[str, list[str]] = {}
+        for path, names in windows.items():
+            for w in sorted(names):
+                stored = None
+                if self.config.cache_dir is not None:
+                    with FeatureCache(self.cache_path(path, fingerprints[path], w),
+                                      fingerprints[path]) as cache:
+                        stored = cache.load_table(WindowSpec.from_name(w))
+                if stored is None:
+                    todo.setdefault(path, []).append(w)
+                else:
+                    out[path][w] = stored
+        got = self.wait({p: self.submit(index_task, *self.ref(p), ws) for p, ws in todo.items()},
+                        "cluster: indexing windows",
+                        lambda p: f"{key_of.get(p, p)}: indexing {p}")
+        for path, built in got.items():
+            for w, table in built.items():
+                out[path][w] = table
+                if self.config.cache_dir is not None:
+                    with FeatureCache(self.cache_path(path, fingerprints[path], w),
+                                      fingerprints[path]) as cache:
+                        cache.store_table(table)
+        return out
+
+    def cache_path(self, path: str, fingerprint: dict[str, Any], window: str) -> Path:
+        """``<cache_dir>/<stem>-<fingerprint>-<window set>.h5``."""
+        assert self.config.cache_dir is not None
+        return self.config.cache_dir / \
+            f"{Path(path).stem}-{stable_hash(fingerprint, 12)}-{window}.h5"
+
+    def rows(self, caches: dict[tuple[str, str], FeatureCache], job: DescribeJob,
+             facts: Inspected, table: WindowTable) -> Rows:
+        """Open the descriptor rows of one job's window set (cache file, or memory)."""
+        w = table.spec.name
+        key = (job.path, w)
+        if key not in caches:
+            path = None if self.config.cache_dir is None else \
+                self.cache_path(job.path, facts.fingerprint, w)
+            caches[key] = FeatureCache(path, facts.fingerprint)
+        return caches[key].descriptors(
+            facts.method_key, table.spec, places_hash(job.times), facts.descriptor_key,
+            int(job.times.size), facts.dim, {"model": job.model.to_dict()})
+
+    def describe_tasks(self, i: int, job: DescribeJob, facts: Inspected,
+                       tables: Mapping[str, WindowTable],
+                       rows: Mapping[tuple[int, str], Rows],
+                       places: dict[Any, npt.NDArray[np.int64]]) -> dict[Any, Any]:
+        """Submit the describe tasks of one job's pending places; key -> future.
+
+        ``places`` gets each task's place indices (rows of ``job.times``).
+        """
+        ref, payload = self.ref(job.path)
+        config = facts.reconstruction_config
+        out: dict[Any, Any] = {}
+        if facts.kind == "stream":  # one filter over the stream serves every window set
+            pending = np.zeros(job.times.size, dtype=bool)
+            for w in job.windows:
+                pending |= ~rows[(i, w)].done
+            idx = np.flatnonzero(pending)
+            if idx.size:
+                mine = {w: tables[w] for w in job.windows}
+                places[(i, "*", 0)] = idx
+                out[(i, "*", 0)] = self.submit(describe_task, ref, payload, job.model, config,
+                                               mine, job.times[idx])
+            return out
+        for w in job.windows:
+            todo = ~rows[(i, w)].done
+            if not todo.any():
+                continue
+            for n, idx in enumerate(self.chunks(tables[w], job.times, todo, facts)):
+                places[(i, w, n)] = idx
+                out[(i, w, n)] = self.submit(describe_task, ref, payload, job.model,
+                                                  config, {w: tables[w]}, job.times[idx])
+        return out
+
+    def chunks(self, table: WindowTable, times: npt.NDArray[np.int64],
+               todo: npt.NDArray[np.bool_], facts: Inspected) -> list[npt.NDArray[np.int64]]:
+        """Place indices of ``todo`` in chunks, cut between whole describe batches."""
+        if facts.kind == "sequential":  # stepped from the stream start: one task
+            return [np.flatnonzero(todo)]
+        window = align_places(table, times)
+        distinct = np.unique(window)
+        per = max(1, self.options.chunk_windows // facts.quantum) * facts.quantum
+        group = np.searchsorted(distinct, window) // per
+        return [idx for g in np.unique(group[todo])
+                if (idx := np.flatnonzero(todo & (group == g))).size]
+
+    # --- score -----------------------------------------------------------------------
+
+    def score(self, store: TraverseDescriptors, gts: PlaceTimes,
+              timer: StageTimer) -> list[PairResult]:
+        """One score task per pair (and APS-frame tasks when asked for)."""
+        config = self.config
+        t0 = time.perf_counter()
+        futures = {}
+        for n, p in enumerate(config.pairs):
+            q_t, r_t = gts[p.name]
+            ref, qry, members = pair_descriptors(config, p, gts, store)
+            aps = None
+            if config.aps_frames:
+                aps = (self.submit(frames_task, *self.ref(str(p.reference)), r_t, config.model,
+                                   f"{p.key}.reference"),
+                       self.submit(frames_task, *self.ref(str(p.query)), q_t, config.model,
+                                   f"{p.key}.query"))
+            data = self.client.scatter([ref, qry, members], hash=False)
+            futures[n] = self.submit(score_task, config, p, *data, aps)
+        got = self.wait(futures, "cluster: scoring", lambda n: config.pairs[n].key)
+        timer.add("scoring", time.perf_counter() - t0)
+        results = []
+        for n in range(len(config.pairs)):
+            result, stages = got[n]
+            results.append(result)
+            for k, v in stages.items():
+                timer.add(k, v)
+        return results
+
+    # --- tasks -----------------------------------------------------------------------
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Submit one task (not pure: keys are unique, so a re-run never reuses a stale one)."""
+        return self.client.submit(fn, *args, pure=False)
+
+    def wait(self, futures: Mapping[Any, Any], label: str, where: Callable[[Any], str],
+             on_result: Callable[[Any, Any], None] | None = None) -> dict[Any, Any]:
+        """Results by key as they complete, with progress; Ctrl-C or an error cancels all.
+
+        Errors name ``where(key)`` (the pair and recording) and the worker's own message.
+        """
+        from distributed import as_completed
+        from distributed.client import FutureCancelledError
+        from distributed.scheduler import KilledWorker
+
+        if not futures:
+            return {}
+        key_of = {f.key: k for k, f in futures.items()}
+        results: dict[Any, Any] = {}
+        try:
+            with Progress(label, total=len(futures), unit="task", enabled=self.progress) as bar:
+                for future in as_completed(list(futures.values())):
+                    key = key_of[future.key]
+                    try:
+                        value = future.result()
+                    except EvprError as exc:
+                        raise EvalError(f"{where(key)}: {exc}") from exc
+                    except KilledWorker as exc:
+                        raise EvalError(f"{where(key)}: the workers running it died again "
+                                        f"and again ({exc}); see their logs") from exc
+                    except FutureCancelledError as exc:
+                        raise EvalError(f"{where(key)}: the cluster cancelled the task "
+                                        f"({exc})") from exc
+                    if on_result is not None:
+                        on_result(key, value)
+                    else:
+                        results[key] = value
+                    bar.update(1)
+        except BaseException:
+            # Ctrl-C, an error: the cluster's tasks are cancelled, not left running
+            with suppress(Exception):
+                self.client.cancel(list(futures.values()), force=True)
+            raise
+        return results
+
+
+def _no_describe(*args: Any, **kwargs: Any) -> Mapping[str, npt.NDArray[Any]]:
+    raise AssertionError("the cluster run describes through its tasks")

@@ -154,10 +154,14 @@ def load_e2vid_checkpoint(path: str | Path) -> tuple[E2VidArchitecture, dict[str
 class TorchE2Vid:
     """UNetRecurrent forward pass with ``torch.nn.functional``."""
 
-    def __init__(self, arch: E2VidArchitecture, weights: dict[str, Any]) -> None:
+    def __init__(self, arch: E2VidArchitecture, weights: dict[str, Any],
+                 device: str = "cpu") -> None:
+        from evpr_dataset.vpr.firenet import torch_device
+
         self.torch = require_torch("reconstruction 'e2vid'")
         self.arch = arch
-        self.w = weights
+        self.device = torch_device(self.torch, device)
+        self.w = {k: v.to(self.device) for k, v in weights.items()}
 
     def _conv(self, x: Any, name: str, padding: int, stride: int = 1) -> Any:
         return self.torch.nn.functional.conv2d(x, self.w[name + ".weight"], self.w[name + ".bias"],
@@ -190,7 +194,8 @@ class TorchE2Vid:
         a = self.arch
         prev = states if states is not None else [None] * a.num_encoders
         with torch.inference_mode():
-            x = torch.relu(self._conv(torch.from_numpy(voxels)[None], "head.conv2d", 2))
+            x = torch.relu(self._conv(torch.from_numpy(voxels)[None].to(self.device),
+                                        "head.conv2d", 2))
             head = x
             blocks, new_states = [], []
             for i in range(a.num_encoders):
@@ -212,7 +217,7 @@ class TorchE2Vid:
                         x, self.w[name + ".weight"], self.w[name + ".bias"], stride=2,
                         padding=2, output_padding=1))
             img = torch.sigmoid(self._conv(self._skip(x, head), "pred.conv2d", 0))
-        out: F32 = img[0, 0].numpy()
+        out: F32 = img[0, 0].cpu().numpy()
         return out, new_states
 
 
@@ -232,6 +237,8 @@ class E2VidConfig:
             an ``(H, W, 3)`` RGB image; auto-HDR off.  The sub-grid passes are stepped one
             after the other (this engine takes one input at a time).
         color_filter: the colour filter layout; None: the recording's, else ``RGBG``.
+        device: where the network runs: ``cpu``, ``cuda`` or ``cuda:N`` (not part of the
+            cache key).
 
     """
 
@@ -243,6 +250,7 @@ class E2VidConfig:
     auto_hdr: bool = False
     color: bool = False
     color_filter: str | None = None
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         if self.color:
@@ -268,7 +276,7 @@ class E2VidReconstruction(RecurrentReconstruction):
         self.weights_sha256 = file_sha256(path)
         arch, weights = load_e2vid_checkpoint(path)
         self.arch = arch
-        self.engine = TorchE2Vid(arch, weights)
+        self.engine = TorchE2Vid(arch, weights, config.device)
         self.padding = Padding.for_size(*self.sensor_size, multiple=2 ** arch.num_encoders)
         self.colour = None if not config.color else self._colour_passes()
 
@@ -300,6 +308,7 @@ class E2VidReconstruction(RecurrentReconstruction):
         """Name, version, config with the weights identified by content."""
         cfg = config_dict(self.config)
         cfg["weights"] = self.weights_sha256
+        cfg.pop("device")  # where it ran, not what it computed
         if not cfg["color"]:  # grey images keep the key they had before colour mode
             cfg.pop("color")
             cfg.pop("color_filter")

@@ -505,11 +505,13 @@ class TorchFireNet:
     differ (~1e-7).
     """
 
-    def __init__(self, weights: Weights, *, channels_last: bool = True) -> None:
+    def __init__(self, weights: Weights, *, channels_last: bool = True,
+                 device: str = "cpu") -> None:
         torch = require_torch("the torch FireNet engine")
         self.torch = torch
+        self.device = torch_device(torch, device)
         self.layout = torch.channels_last if channels_last else torch.contiguous_format
-        self.w = {k: torch.from_numpy(v.copy()) for k, v in weights.items()}
+        self.w = {k: torch.from_numpy(v.copy()).to(self.device) for k, v in weights.items()}
         for k, v in self.w.items():
             if v.ndim == 4:
                 self.w[k] = v.contiguous(memory_format=self.layout)
@@ -540,7 +542,7 @@ class TorchFireNet:
         relu = torch.relu
         with torch.inference_mode():
             h0, h1 = (None, None) if states is None else states
-            v = torch.from_numpy(np.ascontiguousarray(voxels)).contiguous(
+            v = torch.from_numpy(np.ascontiguousarray(voxels)).to(self.device).contiguous(
                 memory_format=self.layout)
             x = relu(self._conv(v, "net.head.conv.conv2d"))
             s0 = self._gru("net.head.recurrent_block.", x, h0)
@@ -550,7 +552,7 @@ class TorchFireNet:
             z = relu(self._conv(s1, "net.resblocks.1.conv1"))
             z = relu(self._conv(z, "net.resblocks.1.conv2") + s1)
             img = self._conv(z, "net.pred.conv2d", padding=0)
-        out: F32 = np.ascontiguousarray(img[:, 0].numpy())
+        out: F32 = np.ascontiguousarray(img[:, 0].cpu().numpy())
         return out, [s0, s1]
 
     def forward(self, voxels: F32, states: list[Any] | None) -> tuple[F32, list[Any]]:
@@ -587,10 +589,41 @@ def auto_batch_size(padded_size: tuple[int, int]) -> int:
     return max(1, min(MAX_BATCH, BATCH_BYTES // per_sequence))
 
 
-def make_engine(weights: Weights, engine: Literal["auto", "numpy", "torch"] = "auto") -> Engine:
-    """Build the requested engine (``auto``: torch when installed, else numpy)."""
-    if engine == "torch" or (engine == "auto" and torch_available()):
-        return TorchFireNet(weights)
+def torch_device(torch: Any, device: str) -> Any:
+    """Return ``torch.device(device)``, refusing a GPU this machine does not have.
+
+    Raises:
+        EvalError: a malformed name, or ``cuda`` without a CUDA device (naming it).
+
+    """
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError) as exc:
+        raise EvalError(f"device {device!r} is not a torch device; give cpu, cuda or "
+                        "cuda:N") from exc
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise EvalError(f"device {device!r}: this machine (or this torch build) has no "
+                            "CUDA GPU; use device: cpu")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise EvalError(f"device {device!r}: only {torch.cuda.device_count()} CUDA "
+                            "devices here")
+    elif dev.type != "cpu":
+        raise EvalError(f"device {device!r}: only cpu and cuda devices are supported")
+    return dev
+
+
+def make_engine(weights: Weights, engine: Literal["auto", "numpy", "torch"] = "auto",
+                device: str = "cpu") -> Engine:
+    """Build the requested engine (``auto``: torch when installed, else numpy).
+
+    ``device`` (``cpu``, ``cuda``, ``cuda:1``) is the torch engine's; a GPU device picks
+    torch whatever ``engine`` says, and the numpy engine takes only ``cpu``.
+    """
+    if device != "cpu" and engine == "numpy":
+        raise EvalError(f"firenet device {device!r} needs engine torch (numpy runs on cpu)")
+    if engine == "torch" or device != "cpu" or (engine == "auto" and torch_available()):
+        return TorchFireNet(weights, device=device)
     return NumpyFireNet(weights)
 
 
@@ -629,6 +662,8 @@ class FireNetConfig:
             rpg_e2vid turns it off with ``--color``.
         color_filter: the layout of the colour filter (libcaer's name); None: the
             recording's (``eval``), else ``RGBG``, the DAVIS346 colour's.
+        device: where the torch engine runs: ``cpu``, ``cuda`` or ``cuda:N`` (a GPU
+            worker of a cluster); not part of the cache key, as the engines are not.
 
     """
 
@@ -644,6 +679,7 @@ class FireNetConfig:
     batch_places: int | None = None
     color: bool = False
     color_filter: str | None = None
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         if self.color:
@@ -680,7 +716,7 @@ class FireNetReconstruction(RecurrentReconstruction):
         path = require_file(config.weights, "reconstruction 'firenet'")
         self.weights_path = path
         self.weights_sha256 = file_sha256(path)
-        self.engine = make_engine(load_firenet_weights(path), config.engine)
+        self.engine = make_engine(load_firenet_weights(path), config.engine, config.device)
         self.padding = Padding.for_size(*self.sensor_size)
         self.colour = None if not config.color else self._colour_passes()
 
@@ -715,6 +751,7 @@ class FireNetReconstruction(RecurrentReconstruction):
         # one way serves the others
         cfg.pop("engine")
         cfg.pop("batch_places")
+        cfg.pop("device")
         if not cfg["color"]:  # grey images keep the key they had before colour mode
             cfg.pop("color")
             cfg.pop("color_filter")

@@ -26,7 +26,7 @@ from distributed import Client  # noqa: E402
 
 from benchmarks.synthetic_traverses import write_traverse_pair  # noqa: E402
 from evpr_dataset.vpr.cluster import ClusterOptions, evaluate_on_cluster  # noqa: E402
-from evpr_dataset.vpr.config import load_config  # noqa: E402
+from evpr_dataset.vpr.config import ModelSpec, load_config  # noqa: E402
 from evpr_dataset.vpr.evaluate import evaluate  # noqa: E402
 from tests.vpr.cluster_helpers import RegisterGate, register_gate  # noqa: E402
 from tests.vpr.test_cluster import numbers  # noqa: E402
@@ -83,8 +83,8 @@ def test_separate_processes_and_a_killed_worker(scheduler_file: Path, tmp_path: 
     gate.mkdir()
     cfg = load_config(None, extra_pairs=[(f.reference, f.query, f.gt)])
     cfg = dataclasses.replace(cfg, windows=("N0.1", "T44ms", "T120ms"), ensembles=("mean",),
-                              tolerance_places=1, reconstruction="gated_count",
-                              reconstruction_config={"gate": str(gate)})
+                              tolerance_places=1,
+                              model=ModelSpec("gated_count", {"gate": str(gate)}))
     options = ClusterOptions(scheduler_file=scheduler_file, timeout_s=WAIT_S)
     out: dict[str, Any] = {}
 

@@ -23,6 +23,12 @@ against ``scipy.spatial.distance.cdist(..., "cityblock")`` (on NaN-free copies: 
 skip NaN) and ``torch.cdist(p=1)`` when torch is installed; the cosine matrix (float32 GEMM)
 against ``cdist(..., "cosine")`` (float64).
 
+With ``--scheduler local:2`` (or any scheduler address) the benchmark instead runs the whole
+evaluation twice in the same run, in-process and on the cluster, each in a fresh child
+process: the describe stage's wall time of each, its speed-up, the peak RSS of the client
+and of each worker, the machine's load average before and after, and whether the two
+reports' numbers are identical.
+
 The last line printed is one JSON object with every figure.
 """
 
@@ -187,6 +193,59 @@ def stage_peers(work: Path, args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def _pair_config(work: Path) -> Any:
+    import dataclasses
+
+    from evpr_dataset.vpr.config import TraversePair
+
+    pair = TraversePair("synthetic", work / "reference.mcap", work / "query.mcap",
+                        work / "query_vs_reference.csv")
+    return dataclasses.replace(_config(), pairs=(pair,))
+
+
+def _numbers_digest(result: Any) -> str:
+    """The report's numbers (timings left out) as a hash: equal hashes, equal bits."""
+    import hashlib
+
+    from evpr_dataset.vpr.report import build_report
+
+    doc = build_report(result)
+    doc.pop("timings_s")
+    for p in doc["pairs"]:
+        p.pop("timings_s", None)
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def stage_eval_inprocess(work: Path, args: argparse.Namespace) -> dict[str, Any]:
+    from evpr_dataset.vpr.evaluate import evaluate
+
+    t0 = time.perf_counter()
+    result = evaluate(_pair_config(work), progress=False)
+    return {"wall_s": time.perf_counter() - t0, "timings_s": dict(result.timings_s),
+            "numbers": _numbers_digest(result)}
+
+
+def _worker_peak_rss_mb() -> float:
+    import resource as res
+
+    return res.getrusage(res.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def stage_eval_cluster(work: Path, args: argparse.Namespace) -> dict[str, Any]:
+    from evpr_dataset.vpr.cluster import ClusterOptions, connect, evaluate_with_client
+
+    options = ClusterOptions(scheduler=args.scheduler)
+    with connect(options) as client:
+        client.wait_for_workers(1)
+        workers = len(client.scheduler_info()["workers"])
+        t0 = time.perf_counter()
+        result = evaluate_with_client(client, _pair_config(work), options, progress=False)
+        wall = time.perf_counter() - t0
+        rss = client.run(_worker_peak_rss_mb)
+    return {"wall_s": wall, "timings_s": dict(result.timings_s), "workers": workers,
+            "worker_peak_rss_mb": sorted(rss.values()), "numbers": _numbers_digest(result)}
+
+
 STAGES = {
     "generate": stage_generate,
     "describe_reference": lambda w, a: stage_describe(w, a, "reference"),
@@ -194,6 +253,8 @@ STAGES = {
     "evaluate": stage_evaluate,
     "report": stage_report,
     "peers": stage_peers,
+    "eval_inprocess": stage_eval_inprocess,
+    "eval_cluster": stage_eval_cluster,
 }
 
 
@@ -201,6 +262,8 @@ def _child(stage: str, work: Path, args: argparse.Namespace) -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--stage", stage, "--work", str(work),
            "--minutes", str(args.minutes), "--rate-hz", str(args.rate_hz),
            "--reconstruction", args.reconstruction]
+    if args.scheduler:
+        cmd += ["--scheduler", args.scheduler]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         sys.stderr.write(proc.stderr)
@@ -216,6 +279,9 @@ def main() -> None:
     parser.add_argument("--rate-hz", type=float, default=30_000.0,
                         help="mean event rate of the synthetic camera")
     parser.add_argument("--reconstruction", default="highpass")
+    parser.add_argument("--scheduler", default=None,
+                        help="also run on this Dask cluster (local:N or an address) and "
+                             "compare the describe stage with the in-process run")
     parser.add_argument("--stage", choices=sorted(STAGES), help=argparse.SUPPRESS)
     parser.add_argument("--work", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -232,6 +298,9 @@ def main() -> None:
             "reconstruction": args.reconstruction, "descriptor": "sad",
             "cpu_count": os.cpu_count(),
         }
+        if args.scheduler:
+            print(json.dumps(_versus_cluster(work, args, figures)))
+            return
         for stage in ("generate", "describe_reference", "describe_query", "evaluate",
                       "report", "peers"):
             f = _child(stage, work, args)
@@ -266,6 +335,35 @@ def main() -> None:
         figures["p100r_best_window"] = best
         figures["p100r_ensemble_mean"] = mean.get("ensemble_mean")
     print(json.dumps(figures))
+
+
+def _versus_cluster(work: Path, args: argparse.Namespace,
+                    figures: dict[str, Any]) -> dict[str, Any]:
+    """In-process vs the cluster, one after the other in the same run."""
+    figures["scheduler"] = args.scheduler
+    figures["loadavg_before"] = Path("/proc/loadavg").read_text().split()[:3] \
+        if Path("/proc/loadavg").exists() else None
+    for stage in ("generate", "eval_inprocess", "eval_cluster"):
+        figures[stage] = f = _child(stage, work, args)
+        line = f"{stage:16s} {f['wall_s']:8.2f} s  CPU {f['cpu_s']:8.2f} s  client peak RSS " \
+               f"{f['peak_rss_mb']:6.0f} MB"
+        if "timings_s" in f:
+            line += f"  describe {f['timings_s']['describe']:.2f} s"
+        if "worker_peak_rss_mb" in f:
+            line += "  worker peak RSS " + ", ".join(f"{m:.0f}" for m in
+                                                     f["worker_peak_rss_mb"]) + " MB"
+        print(line, flush=True)
+    figures["loadavg_after"] = Path("/proc/loadavg").read_text().split()[:3] \
+        if Path("/proc/loadavg").exists() else None
+    ours, theirs = figures["eval_inprocess"], figures["eval_cluster"]
+    figures["describe_speedup"] = ours["timings_s"]["describe"] / \
+        theirs["timings_s"]["describe"]
+    figures["identical_numbers"] = ours["numbers"] == theirs["numbers"]
+    print(f"describe speed-up on {theirs['workers']} workers: "
+          f"{figures['describe_speedup']:.2f}x; identical report numbers: "
+          f"{figures['identical_numbers']}; load average before "
+          f"{figures['loadavg_before']}, after {figures['loadavg_after']}", flush=True)
+    return figures
 
 
 if __name__ == "__main__":

@@ -177,7 +177,16 @@ def evaluate_on_cluster(config: EvalConfig, options: ClusterOptions, *,
     with connect(options) as client:
         if progress:
             _announce(client, options)
-        return _Run(client, config, options, progress).evaluate()
+        return evaluate_with_client(client, config, options, progress=progress)
+
+
+def evaluate_with_client(client: Any, config: EvalConfig, options: ClusterOptions, *,
+                         progress: bool = True) -> EvalResult:
+    """:func:`evaluate_on_cluster` through a ``distributed.Client`` the caller holds.
+
+    ``options`` supplies ``worker_data`` and ``chunk_windows`` (its scheduler is not used).
+    """
+    return _Run(client, config, options, progress).evaluate()
 
 
 def _announce(client: Any, options: ClusterOptions) -> None:

@@ -5,32 +5,29 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import shutil
 import socket
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import h5py
-import numpy as np
 import pytest
 
 pytest.importorskip("distributed")
 
-from distributed import Client, LocalCluster  # noqa: E402
+from distributed import Client, LocalCluster
 
-from benchmarks.synthetic_traverses import write_traverse_pair  # noqa: E402
-from evpr_dataset.errors import EvalError  # noqa: E402
-from evpr_dataset.vpr.cluster import ClusterOptions, _Run, evaluate_on_cluster  # noqa: E402
-from evpr_dataset.vpr.config import EvalConfig, load_config  # noqa: E402
-from evpr_dataset.vpr.evaluate import evaluate  # noqa: E402
-from evpr_dataset.vpr.report import build_report  # noqa: E402
-from evpr_dataset.vpr.results import EvalResult  # noqa: E402
-from tests.vpr import cluster_helpers  # noqa: E402
+from benchmarks.synthetic_traverses import write_traverse_pair
+from evpr_dataset.errors import EvalError
+from evpr_dataset.vpr.cluster import ClusterOptions, _Run, evaluate_on_cluster
+from evpr_dataset.vpr.config import EvalConfig, load_config
+from evpr_dataset.vpr.evaluate import evaluate
+from evpr_dataset.vpr.report import build_report
+from evpr_dataset.vpr.results import EvalResult
+from tests.vpr import cluster_helpers
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -22,14 +22,14 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from distributed import Client  # noqa: E402
+from distributed import Client
 
-from benchmarks.synthetic_traverses import write_traverse_pair  # noqa: E402
-from evpr_dataset.vpr.cluster import ClusterOptions, evaluate_on_cluster  # noqa: E402
-from evpr_dataset.vpr.config import ModelSpec, load_config  # noqa: E402
-from evpr_dataset.vpr.evaluate import evaluate  # noqa: E402
-from tests.vpr.cluster_helpers import RegisterGate, register_gate  # noqa: E402
-from tests.vpr.test_cluster import numbers  # noqa: E402
+from benchmarks.synthetic_traverses import write_traverse_pair
+from evpr_dataset.vpr.cluster import ClusterOptions, evaluate_on_cluster
+from evpr_dataset.vpr.config import ModelSpec, load_config
+from evpr_dataset.vpr.evaluate import evaluate
+from tests.vpr.cluster_helpers import RegisterGate, register_gate
+from tests.vpr.test_cluster import numbers
 
 ROOT = Path(__file__).resolve().parents[2]
 DASK = Path(sys.executable).with_name("dask")

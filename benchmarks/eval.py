@@ -232,18 +232,37 @@ def _worker_peak_rss_mb() -> float:
 
 
 def stage_eval_cluster(work: Path, args: argparse.Namespace) -> dict[str, Any]:
+    from distributed import get_task_stream
+
     from evpr_dataset.vpr.cluster import ClusterOptions, connect, evaluate_with_client
 
     options = ClusterOptions(scheduler=args.scheduler)
     with connect(options) as client:
         client.wait_for_workers(1)
         workers = len(client.scheduler_info()["workers"])
-        t0 = time.perf_counter()
-        result = evaluate_with_client(client, _pair_config(work), options, progress=False)
-        wall = time.perf_counter() - t0
+        with get_task_stream(client) as stream:
+            t0 = time.perf_counter()
+            result = evaluate_with_client(client, _pair_config(work), options, progress=False)
+            wall = time.perf_counter() - t0
         rss = client.run(_worker_peak_rss_mb)
     return {"wall_s": wall, "timings_s": dict(result.timings_s), "workers": workers,
-            "worker_peak_rss_mb": sorted(rss.values()), "numbers": _numbers_digest(result)}
+            "worker_peak_rss_mb": sorted(rss.values()), "numbers": _numbers_digest(result),
+            "tasks": _task_costs(stream.data)}
+
+
+def _task_costs(records: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per kind of task (``describe_task``...): count, total and mean compute seconds."""
+    out: dict[str, dict[str, float]] = {}
+    for r in records:
+        kind = str(r["key"]).split("-")[0].strip("('")
+        compute = sum(s["stop"] - s["start"] for s in r["startstops"]
+                      if s["action"] == "compute")
+        o = out.setdefault(kind, {"n": 0, "total_s": 0.0})
+        o["n"] += 1
+        o["total_s"] += compute
+    for o in out.values():
+        o["mean_s"] = o["total_s"] / o["n"]
+    return out
 
 
 STAGES = {
@@ -349,6 +368,9 @@ def _versus_cluster(work: Path, args: argparse.Namespace,
                f"{f['peak_rss_mb']:6.0f} MB"
         if "timings_s" in f:
             line += f"  describe {f['timings_s']['describe']:.2f} s"
+        for kind, t in f.get("tasks", {}).items():
+            line += f"\n{'':16s} {kind}: {t['n']:.0f} tasks, {t['mean_s']:.3f} s each " \
+                    f"(wall, on the worker)"
         if "worker_peak_rss_mb" in f:
             line += "  worker peak RSS " + ", ".join(f"{m:.0f}" for m in
                                                      f["worker_peak_rss_mb"]) + " MB"

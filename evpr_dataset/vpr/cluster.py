@@ -6,12 +6,16 @@ as tasks of a ``dask.distributed`` cluster (:mod:`evpr_dataset.vpr.cluster_tasks
 1. per traverse and model, an *inspect* task (the recording's summary, the model's cache
    keys), then one *index* task per traverse (the windows of every window set it needs,
    one pass over the recording);
-2. *describe* tasks, one per traverse × window set × chunk of places (a chunk is cut at
-   a multiple of the describe batch, in distinct windows, so each task describes the
-   batches the in-process run describes).  Each traverse is described once, at the union
-   of the place times of every pair it is in.  A stream filter (``highpass_stream``) or a
-   network stepped from the stream start reads the stream from its start, so it cannot be
-   cut into chunks of places: one task per traverse (stream) or per window set;
+2. *describe* tasks, one per traverse × window set × chunk of places for a recurrent
+   network (FireNet, E2VID: a chunk is cut at a multiple of the describe and warm-up
+   batches, in distinct windows, so each task steps and describes the batches the
+   in-process run does), and one per traverse × chunk of places, every window set
+   together, for a window-local method (one pass over the chunk's stretch of recording
+   reads the windows of every set, as in-process; for these classical methods reading is
+   most of the cost).  Each traverse is described once, at the union of the place times
+   of every pair it is in.  A stream filter (``highpass_stream``) or a network stepped
+   from the stream start reads from the stream's start, so it is not cut into chunks:
+   one task per traverse (stream) or per window set;
 3. per pair, a *score* task: its distance matrices, ensembles and metrics.
 
 Tasks are deterministic functions of their arguments, so the report's numbers are those
@@ -343,26 +347,41 @@ class _Run:
         ref, payload = self.ref(job.path)
         config = facts.reconstruction_config
         out: dict[Any, Any] = {}
-        if facts.kind == "stream":  # one filter over the stream serves every window set
+        if facts.kind in ("stream", "window"):
+            # A stream filter serves every window set in one pass from the stream start;
+            # a window-local method reads the place windows of every set in one pass over
+            # the chunk's stretch of recording, as the in-process run does (for classical
+            # methods reading costs more than reconstructing: one task per set would read
+            # the stretch once per set)
             pending = np.zeros(job.times.size, dtype=bool)
             for w in job.windows:
                 pending |= ~rows[(i, w)].done
-            idx = np.flatnonzero(pending)
-            if idx.size:
-                mine = {w: tables[w] for w in job.windows}
-                places[(i, "*", 0)] = idx
-                out[(i, "*", 0)] = self.submit(describe_task, ref, payload, job.model, config,
+            mine = {w: tables[w] for w in job.windows}
+            if facts.kind == "stream":
+                groups = [np.flatnonzero(pending)] if pending.any() else []
+            else:
+                per = self.per_task(facts)
+                group = np.arange(job.times.size) // per
+                groups = [idx for g in np.unique(group[pending])
+                          if (idx := np.flatnonzero(pending & (group == g))).size]
+            for n, idx in enumerate(groups):
+                places[(i, "*", n)] = idx
+                out[(i, "*", n)] = self.submit(describe_task, ref, payload, job.model, config,
                                                mine, job.times[idx])
             return out
-        for w in job.windows:
+        for w in job.windows:  # a recurrent network: its windows cost more than reading
             todo = ~rows[(i, w)].done
             if not todo.any():
                 continue
             for n, idx in enumerate(self.chunks(tables[w], job.times, todo, facts)):
                 places[(i, w, n)] = idx
                 out[(i, w, n)] = self.submit(describe_task, ref, payload, job.model,
-                                                  config, {w: tables[w]}, job.times[idx])
+                                             config, {w: tables[w]}, job.times[idx])
         return out
+
+    def per_task(self, facts: Inspected) -> int:
+        """Places (or distinct windows) per describe task: a multiple of the batch."""
+        return max(1, self.options.chunk_windows // facts.quantum) * facts.quantum
 
     def chunks(self, table: WindowTable, times: npt.NDArray[np.int64],
                todo: npt.NDArray[np.bool_], facts: Inspected) -> list[npt.NDArray[np.int64]]:
@@ -371,8 +390,7 @@ class _Run:
             return [np.flatnonzero(todo)]
         window = align_places(table, times)
         distinct = np.unique(window)
-        per = max(1, self.options.chunk_windows // facts.quantum) * facts.quantum
-        group = np.searchsorted(distinct, window) // per
+        group = np.searchsorted(distinct, window) // self.per_task(facts)
         return [idx for g in np.unique(group[todo])
                 if (idx := np.flatnonzero(todo & (group == g))).size]
 

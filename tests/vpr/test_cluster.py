@@ -223,3 +223,18 @@ def test_eval_cli_on_a_scheduler(pair: Pair, cluster: str, tmp_path: Path) -> No
     assert res.exit_code == 1
     assert res.output.startswith("error: cannot reach the Dask scheduler at tcp://127.0.0.1:")
     assert res.output.count("\n") == 1 and "Traceback" not in res.output
+
+
+@pytest.mark.slow
+def test_firenet_chunks_per_window_set_give_the_in_process_report(
+        pair: Pair, cluster: str, shared_dir: Path) -> None:
+    weights = shared_dir / "weights" / "firenet" / "firenet_1000_state_dict.npz"
+    if not weights.is_file():
+        pytest.skip(f"{weights} is not here")
+    from evpr_dataset.vpr.config import ModelSpec
+
+    cfg = dataclasses.replace(
+        pair.config, approximate_window=None,
+        model=ModelSpec("firenet", {"weights": str(weights), "warmup_windows": 2}))
+    expected = numbers(evaluate(cfg, progress=False))
+    assert numbers(evaluate_on_cluster(cfg, on(cluster), progress=False)) == expected

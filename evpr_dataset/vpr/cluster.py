@@ -195,11 +195,17 @@ def evaluate_with_client(client: Any, config: EvalConfig, options: ClusterOption
 
 def _announce(client: Any, options: ClusterOptions) -> None:
     info = client.scheduler_info()
-    services = info.get("services", {})
-    board = client.dashboard_link if "dashboard" in services else \
+    # the scheduler lists a dashboard port even where it serves none (no bokeh there)
+    serving = "dashboard" in info.get("services", {}) and \
+        bool(client.run_on_scheduler(_has_bokeh))
+    board = client.dashboard_link if serving else \
         "none (pip install bokeh on the scheduler for one)"
     print(f"cluster: {len(info.get('workers', {}))} workers at {info.get('address')}; "
           f"dashboard {board}", file=sys.stderr)
+
+
+def _has_bokeh() -> bool:
+    return find_spec("bokeh") is not None
 
 
 class _Run:

@@ -217,6 +217,7 @@ def test_eval_cli_on_a_scheduler(pair: Pair, cluster: str, tmp_path: Path) -> No
     res = CliRunner().invoke(cli, [*args, "--scheduler", cluster])
     assert res.exit_code == 0, res.output
     assert "cluster: 2 workers at " + cluster in res.output
+    assert "dashboard none (pip install bokeh" in res.output  # bokeh is not a test dependency
     assert "report:" in res.output
     res = CliRunner().invoke(cli, [*args, "--scheduler", f"tcp://127.0.0.1:{_free_port()}",
                                    "--scheduler-timeout", "1"])

@@ -240,12 +240,15 @@ def stage_eval_cluster(work: Path, args: argparse.Namespace) -> dict[str, Any]:
     with connect(options) as client:
         client.wait_for_workers(1)
         workers = len(client.scheduler_info()["workers"])
+        cpu0 = client.run(_cpu_s)
         with get_task_stream(client) as stream:
             t0 = time.perf_counter()
             result = evaluate_with_client(client, _pair_config(work), options, progress=False)
             wall = time.perf_counter() - t0
         rss = client.run(_worker_peak_rss_mb)
+        cpu = {k: v - cpu0.get(k, 0.0) for k, v in client.run(_cpu_s).items()}
     return {"wall_s": wall, "timings_s": dict(result.timings_s), "workers": workers,
+            "worker_cpu_s": sorted(cpu.values()),
             "worker_peak_rss_mb": sorted(rss.values()), "numbers": _numbers_digest(result),
             "tasks": _task_costs(stream.data)}
 
@@ -371,6 +374,9 @@ def _versus_cluster(work: Path, args: argparse.Namespace,
         for kind, t in f.get("tasks", {}).items():
             line += f"\n{'':16s} {kind}: {t['n']:.0f} tasks, {t['mean_s']:.3f} s each " \
                     f"(wall, on the worker)"
+        if "worker_cpu_s" in f:
+            line += "\n" + " " * 17 + "worker CPU during the run " + ", ".join(
+                f"{c:.1f}" for c in f["worker_cpu_s"]) + " s"
         if "worker_peak_rss_mb" in f:
             line += "  worker peak RSS " + ", ".join(f"{m:.0f}" for m in
                                                      f["worker_peak_rss_mb"]) + " MB"

@@ -116,7 +116,9 @@ def eval_cmd(
     else:
         preset_options.check_unused()
         extra = [(reference, query, gt)] if reference and query and gt else []
-        config = load_config(config_path, extra_pairs=extra)
+        # workers that read recordings from elsewhere: the client need not hold them
+        held = worker_data is None or worker_data == "send"
+        config = load_config(config_path, extra_pairs=extra, check_files=held)
     if cache_dir is not None:
         config = dataclasses.replace(config, cache_dir=cache_dir)
     if on_cluster:

@@ -43,6 +43,7 @@ import numpy.typing as npt
 
 from evpr_dataset.errors import EvalConfigError, EvalError, EvprError
 from evpr_dataset.progress import Progress
+from evpr_dataset.runtime import MMAP_THRESHOLD, TRIM_THRESHOLD
 from evpr_dataset.vpr._common import stable_hash
 from evpr_dataset.vpr.cache import FeatureCache, Rows, places_hash
 from evpr_dataset.vpr.cluster_tasks import (
@@ -72,6 +73,14 @@ CHUNK_WINDOWS = 128
 """Distinct place windows per describe task (rounded to the describe batch): a few
 seconds of work each for a classical method, enough tasks to keep 64 workers busy on a
 Brisbane traverse."""
+
+
+WORKER_ENV = {"MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD),
+              "MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD)}
+"""The environment of local workers: glibc keeps freed buffers, as ``tune_for_streaming``
+asks in-process.  Dask's nanny sets a 64 KiB trim threshold instead, so every freed
+decode buffer went back to the kernel and was faulted in again (start remote workers
+with these variables too: docs/scale.md)."""
 
 
 @dataclass(frozen=True)
@@ -132,7 +141,8 @@ def connect(options: ClusterOptions) -> Iterator[Any]:
             cluster = LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True,
                 dashboard_address=":0" if find_spec("bokeh") else None,
-                silence_logs=logging.CRITICAL)  # errors reach the client
+                silence_logs=logging.CRITICAL,  # errors reach the client
+                env=WORKER_ENV)
             client = Client(cluster, timeout=options.timeout_s)
         elif options.scheduler_file is not None:
             client = Client(scheduler_file=str(options.scheduler_file),

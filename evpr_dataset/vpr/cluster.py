@@ -69,10 +69,10 @@ from evpr_dataset.vpr.scoring import StageTimer
 from evpr_dataset.vpr.traverse_descriptors import DescribeJob, TraverseDescriptors
 from evpr_dataset.vpr.windows import WindowSpec, WindowTable, align_places
 
-CHUNK_WINDOWS = 128
-"""Distinct place windows per describe task (rounded to the describe batch): a few
-seconds of work each for a classical method, enough tasks to keep 64 workers busy on a
-Brisbane traverse."""
+CHUNK_WINDOWS = 64
+"""Most distinct place windows (or places) per describe task, rounded to the describe
+batch: a few seconds of work for a classical method, and ~9 × 6 × 10 FireNet tasks on
+the Brisbane protocol, enough to keep 64 workers busy."""
 
 
 WORKER_ENV = {"MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD),
@@ -376,8 +376,7 @@ class _Run:
             if facts.kind == "stream":
                 groups = [np.flatnonzero(pending)] if pending.any() else []
             else:
-                per = self.per_task(facts)
-                group = np.arange(job.times.size) // per
+                group = np.arange(job.times.size) // self.per_task(facts, job.times.size)
                 groups = [idx for g in np.unique(group[pending])
                           if (idx := np.flatnonzero(pending & (group == g))).size]
             for n, idx in enumerate(groups):
@@ -395,9 +394,16 @@ class _Run:
                                              config, {w: tables[w]}, job.times[idx])
         return out
 
-    def per_task(self, facts: Inspected) -> int:
-        """Places (or distinct windows) per describe task: a multiple of the batch."""
-        return max(1, self.options.chunk_windows // facts.quantum) * facts.quantum
+    def per_task(self, facts: Inspected, n: int) -> int:
+        """Places (or distinct windows) per describe task, of ``n``: a multiple of the batch.
+
+        At most ``chunk_windows`` (rounded to the batch), and the chunks about equal, so
+        that no worker is left with a long last task while the others wait.
+        """
+        q = facts.quantum
+        most = max(1, self.options.chunk_windows // q) * q
+        chunks = max(1, -(-n // most))
+        return max(1, -(-n // (chunks * q))) * q
 
     def chunks(self, table: WindowTable, times: npt.NDArray[np.int64],
                todo: npt.NDArray[np.bool_], facts: Inspected) -> list[npt.NDArray[np.int64]]:
@@ -406,7 +412,7 @@ class _Run:
             return [np.flatnonzero(todo)]
         window = align_places(table, times)
         distinct = np.unique(window)
-        group = np.searchsorted(distinct, window) // self.per_task(facts)
+        group = np.searchsorted(distinct, window) // self.per_task(facts, distinct.size)
         return [idx for g in np.unique(group[todo])
                 if (idx := np.flatnonzero(todo & (group == g))).size]
 

@@ -148,7 +148,7 @@ def _free_port() -> int:
 def test_an_unreachable_scheduler_is_one_error_naming_it(tmp_path: Path) -> None:
     address = f"tcp://127.0.0.1:{_free_port()}"
     cfg = load_config(None, extra_pairs=[(tmp_path / "r.mcap", tmp_path / "q.mcap",
-                                          tmp_path / "gt.csv")])
+                                          tmp_path / "gt.csv")], check_files=False)
     with pytest.raises(EvalError, match=f"cannot reach the Dask scheduler at {address}"):
         evaluate_on_cluster(cfg, ClusterOptions(scheduler=address, timeout_s=1.0),
                             progress=False)

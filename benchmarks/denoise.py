@@ -16,10 +16,14 @@ What it does:
    whole chain, and the share of the signal lost (``evpr-dataset clean --score`` prints
    the same table);
 3. with ``--vpr``: runs the demo's two simulated traverses (reference and query, through
-   the mocked camera), cleans both raw recordings with each chain of ``--vpr-chains``
-   and runs the benchmark on them and on the raw recordings ("no cleaning"): the nine
-   window sets, highpass reconstruction, SAD; it prints the P@100R of the mean ensemble
-   per chain.  Minutes per chain.
+   the mocked camera; ``--vpr-route-m`` 1500 m gives about 165 places), cleans both raw
+   recordings with each chain of ``--vpr-chains`` and runs the benchmark on them and on
+   the raw recordings ("no cleaning"): the nine window sets, highpass reconstruction,
+   SAD; it prints the P@100R of the mean ensemble per chain and, since every chain is
+   scored on the same queries, the paired difference from "no cleaning": a 95 %
+   bootstrap interval (queries resampled, the same resamples for both) and the exact
+   McNemar test on the queries one gets right and the other wrong.  Many minutes per
+   chain on a long route.
 
 The last line printed is one JSON object with every figure.
 """
@@ -39,12 +43,16 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np
+import numpy.typing as npt
+
 from evpr_dataset.cleaning import CleanOptions, clean_events, clean_recording
 from evpr_dataset.cleaning.scoring import format_scores
 from evpr_dataset.demo.labelled import write_labelled_recording
 from evpr_dataset.labels import labels_path, read_labels
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.sim import DvsConfig, SensorConfig, Traverse, TraverseScene, make_route
+from evpr_dataset.vpr.statistics import bootstrap_shares, query_hits
 
 _OFF: dict[str, Any] = {"hot_pixels": False, "bursts": False}
 _FILTERS: dict[str, dict[str, Any]] = {
@@ -102,6 +110,7 @@ def vpr_effect(work: Path, args: argparse.Namespace) -> dict[str, Any]:
     demo = run_demo(DemoOptions(out_dir=out, route_m=args.vpr_route_m, keep_raw=True,
                                 plots=False), progress=False)
     results: dict[str, Any] = {}
+    hits: dict[str, npt.NDArray[np.bool_]] = {}
     for name in ["no cleaning", *args.vpr_chains]:
         start = time.perf_counter()
         tag = "".join(c if c.isalnum() else "_" for c in name)
@@ -118,7 +127,10 @@ def vpr_effect(work: Path, args: argparse.Namespace) -> dict[str, Any]:
                                    demo.gt_path)
         result, _files = run_benchmark(config, out / f"eval_{tag}", plots=False,
                                        progress=False)
-        ens = compare_ensemble(result.pairs[0], result.config.tolerance_places)
+        pair = result.pairs[0]
+        ens = compare_ensemble(pair, result.config.tolerance_places)
+        hits[name] = query_hits(pair.method(ens.ensemble).metrics.best_match, pair.gt,
+                                result.config.tolerance_places)
         results[name] = {"ensemble_p_at_100r": ens.ensemble_score,
                          "best_window": ens.best_window, "best_window_p_at_100r":
                          ens.best_window_score, "places": ens.places,
@@ -126,7 +138,34 @@ def vpr_effect(work: Path, args: argparse.Namespace) -> dict[str, Any]:
         print(f"  VPR {name:<36} ensemble P@100R {ens.ensemble_score:.3f} "
               f"(best window {ens.best_window} {ens.best_window_score:.3f}, "
               f"{ens.places} places)", flush=True)
+    for name in args.vpr_chains:
+        results[name]["vs_no_cleaning"] = paired_difference(hits[name], hits["no cleaning"])
+        d = results[name]["vs_no_cleaning"]
+        print(f"  {name:<40} minus no cleaning: {d['difference']:+.3f} "
+              f"(95 % CI {d['ci_low']:+.3f} to {d['ci_high']:+.3f}; {d['only_this']} queries "
+              f"right only with it, {d['only_other']} only without; McNemar p = "
+              f"{d['mcnemar_p']:.3f})", flush=True)
     return results
+
+
+def paired_difference(a: npt.NDArray[np.bool_], b: npt.NDArray[np.bool_], *,
+                      n_resamples: int = 10_000, seed: int = 0) -> dict[str, Any]:
+    """P@100R of ``a`` minus that of ``b`` on the same queries, with its uncertainty.
+
+    The interval resamples the queries (the same resamples for both, so the pairing is
+    kept); the exact McNemar test looks only at the discordant queries, right with one
+    and wrong with the other, which under "no difference" split evenly.
+    """
+    from scipy.stats import binomtest
+
+    shares = bootstrap_shares(np.stack([a, b]), n_resamples=n_resamples, seed=seed)
+    diff = shares[:, 0] - shares[:, 1]
+    low, high = np.quantile(diff, [0.025, 0.975])
+    only_a, only_b = int(np.count_nonzero(a & ~b)), int(np.count_nonzero(b & ~a))
+    p = 1.0 if only_a + only_b == 0 else float(binomtest(only_a, only_a + only_b).pvalue)
+    return {"difference": float(a.mean() - b.mean()), "ci_low": float(low),
+            "ci_high": float(high), "only_this": only_a, "only_other": only_b,
+            "mcnemar_p": p, "queries": int(a.size)}
 
 
 def main() -> None:
@@ -139,7 +178,8 @@ def main() -> None:
     parser.add_argument("--vpr", action="store_true",
                         help="also the P@100R of the demo's ensemble per chain (slow)")
     parser.add_argument("--only-vpr", action="store_true", help="skip the scoring part")
-    parser.add_argument("--vpr-route-m", type=float, default=400.0)
+    parser.add_argument("--vpr-route-m", type=float, default=1500.0,
+                        help="route of the VPR part (m); 1500 m gives about 165 places")
     parser.add_argument("--vpr-chains", nargs="+", choices=list(CHAINS), default=[
         "default (hot pixels, bursts)", "default + background activity 2 ms",
         "default + fast decay 10 ms", "default + k-noise 1 ms"],

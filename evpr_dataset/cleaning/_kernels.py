@@ -156,3 +156,29 @@ def knoise(t: I64, data: U32, col_t: I64, col_a: I64, row_t: I64, row_a: I64, de
         col_a[x] = col_want
         row_t[y] = ti
         row_a[y] = row_want
+
+
+@_compiled
+def drop_rejected(t: I64, data: U32, keep: BOOL, counts: I64, timeline: I64, origin: int,
+                  bin_us: int, width: int, plane: int, t_out: I64,
+                  data_out: U32) -> int:  # pragma: no cover - compiled
+    """Copy the kept events to ``t_out``/``data_out`` and account for the others.
+
+    Each rejected event is taken off ``counts`` (flat ``(2, H, W)``: ``plane = H·W``) and
+    added to ``timeline`` (bin ``(t - origin) // bin_us``).  One pass instead of numpy's
+    six (two compressions, the inverted mask, the rejected words, their cells, their
+    bins).  Returns how many events were kept.
+    """
+    n = 0
+    for i in range(t.size):
+        if keep[i]:
+            t_out[n] = t[i]
+            data_out[n] = data[i]
+            n += 1
+        else:
+            w = data[i]
+            cell = (np.int64((w >> 1) & 1) * plane + np.int64((w >> 2) & 0x7FFF) * width
+                    + np.int64(w >> 17))
+            counts[cell] -= 1
+            timeline[(t[i] - origin) // bin_us] += 1
+    return n

@@ -66,6 +66,13 @@ class _WordFilter:
         return self._keep(np.ascontiguousarray(t, dtype=np.int64),
                           np.ascontiguousarray(data, dtype=np.uint32))
 
+    def keep_mask_checked(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
+        """:meth:`keep_mask_words` for words already known to lie inside the sensor."""
+        return self._keep(np.ascontiguousarray(t, dtype=np.int64),
+                          np.ascontiguousarray(data, dtype=np.uint32))
+
     def __call__(self, events: EventArray) -> EventArray:
         """Return the kept events of a batch (state carried to the next call)."""
         return compress(events, self.keep_mask(events))

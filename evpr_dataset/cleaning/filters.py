@@ -143,6 +143,19 @@ class _PixelTimerFilter:
         return self._keep_compiled(np.ascontiguousarray(t, dtype=np.int64),
                                    np.ascontiguousarray(data, dtype=np.uint32))
 
+    def keep_mask_checked(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> npt.NDArray[np.bool_]:
+        """:meth:`keep_mask_words` for words already known to lie inside the sensor.
+
+        For a caller that checked them itself (the cleaning pipeline does, once per
+        batch): the check reads every word once more.
+        """
+        if self.engine == "numpy":
+            return self._keep_numpy(libcaer_events(t, data))
+        return self._keep_compiled(np.ascontiguousarray(t, dtype=np.int64),
+                                   np.ascontiguousarray(data, dtype=np.uint32))
+
     _what = "noise filter"
 
     def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:

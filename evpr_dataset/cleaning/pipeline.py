@@ -360,10 +360,12 @@ class Cleaner:
         ``fate`` (when scoring): the piece's fates so far; the events given are those
         still marked kept, in order, and the filters' removals are marked in it.
         """
-        idx = None if fate is None or not self._filters else np.flatnonzero(fate == 0)
+        if fate is None:
+            return self._filter_unscored(t, data)
+        idx = None if not self._filters else np.flatnonzero(fate == 0)
         for stage, filt in self._filters:
             if t.size:
-                kept = filt.keep_mask_words(t, data)
+                kept = filt.keep_mask_checked(t, data)
                 dropped = int(t.size - np.count_nonzero(kept))
                 if dropped:
                     self.removed[stage] += dropped
@@ -373,6 +375,31 @@ class Cleaner:
                     t, data = t[kept], data[kept]
                     if idx is not None:
                         idx = idx[kept]
+        return t, data
+
+    def _filter_unscored(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> Words:
+        """:meth:`_filter` without scoring: each filter's rejects dropped and counted at once.
+
+        The words were checked by :meth:`prepare` (or :meth:`_clean`), so the filters
+        skip their own check.  The output counts and the stage's timeline take the
+        rejected events in the same kernel pass that copies out the kept ones.
+        """
+        if not self._filters:
+            return t, data
+        from evpr_dataset.cleaning._kernels import drop_rejected
+
+        width, height = self._size
+        for stage, filt in self._filters:
+            if t.size == 0:
+                break
+            kept = filt.keep_mask_checked(t, data)
+            t_out = np.empty_like(t)
+            data_out = np.empty_like(data)
+            n = drop_rejected(np.ascontiguousarray(t), np.ascontiguousarray(data), kept,
+                              self._after, self._log.timelines[stage], self._log.origin_us,
+                              self._log.bin_us, width, width * height, t_out, data_out)
+            self.removed[stage] += int(t.size - n)
+            t, data = t_out[:n], data_out[:n]
         return t, data
 
     def _clean(

@@ -1,0 +1,105 @@
+"""Cleaning a recording at the camera's rate: a compiled pass-1 count, a cleaning thread.
+
+Cleaning a recording is read (decompress, decode), clean, write (encode, compress).
+The reader decompresses and decodes on its worker threads and the writer compresses on
+its own, so what is left on the calling thread is cleaning the chunks in order (the
+noise filters' kernels are sequential) and packing the kept events into messages.
+:func:`run_ahead` puts the first on a thread of its own, so the two overlap: the
+compiled kernels release the GIL, and on two cores the filter no longer waits for the
+writer nor the writer for the filter.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from typing import TypeVar
+
+import numpy as np
+import numpy.typing as npt
+
+from evpr_dataset.cleaning.hotpixels import check_words_inside
+from evpr_dataset.events import SensorSize
+
+_T = TypeVar("_T")
+_R = TypeVar("_R")
+
+RUN_AHEAD = 4
+"""Results :func:`run_ahead` holds at most (chunk-sized: memory stays bounded)."""
+
+ChunkCount = tuple[int, int, int, npt.NDArray[np.int64], tuple[int, npt.NDArray[np.int64]] | None]
+"""Pass 1's count of a chunk: first and last time, events, per-cell counts, bin counts."""
+
+
+def count_chunk(
+    t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], size: SensorSize,
+    origin: int | None, bin_us: int,
+) -> ChunkCount:
+    """Count one chunk of sorted events for pass 1 with the compiled kernel.
+
+    Returns what numpy's count gives (``plane_counts_of_words`` and ``bin_counts``), in
+    one pass over the words instead of five.  Raises
+    :class:`~evpr_dataset.cleaning.CleaningError` for a pixel outside the sensor.
+    """
+    from evpr_dataset.cleaning._kernels import count_words
+
+    width, height = size
+    first, last = int(t[0]), int(t[-1])
+    counts = np.zeros(2 * width * height, dtype=np.int64)
+    n_bins = 0 if origin is None else (last - origin) // bin_us - (first - origin) // bin_us + 1
+    bins = np.zeros(n_bins, dtype=np.int64)
+    if not count_words(t, data, counts, width, height, bins, 0 if origin is None else origin,
+                       bin_us):
+        check_words_inside(data, size)  # raises, naming the pixel
+    binned = None if origin is None else ((first - origin) // bin_us, bins)
+    return first, last, int(t.size), counts, binned
+
+
+def run_ahead(items: Iterable[_T], work: Callable[[_T], _R], *,
+              depth: int = RUN_AHEAD) -> Iterator[_R]:
+    """Yield ``work(item)`` for each item in order, computed on a thread of its own.
+
+    The thread iterates ``items`` itself and stays at most ``depth`` results ahead of
+    the caller.  An exception there is raised here, at its place in the sequence; when
+    the caller stops early (or fails), the thread stops after the item at hand and
+    ``items`` is closed.  ``work`` may keep state: it runs on that one thread, in order.
+    """
+    results: queue.Queue[tuple[bool, _R | BaseException | None]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(entry: tuple[bool, _R | BaseException | None]) -> bool:
+        while not stop.is_set():
+            try:
+                results.put(entry, timeout=0.1)
+            except queue.Full:
+                continue
+            return True
+        return False
+
+    def run() -> None:
+        try:
+            for item in items:
+                if not put((True, work(item))):
+                    return
+            put((False, None))
+        except BaseException as exc:  # handed to the caller, who raises it
+            put((False, exc))
+        finally:
+            close = getattr(items, "close", None)
+            if close is not None:
+                close()  # a generator: stop reading ahead
+
+    thread = threading.Thread(target=run, name="evpr-clean", daemon=True)
+    thread.start()
+    try:
+        while True:
+            more, value = results.get()
+            if not more:
+                if isinstance(value, BaseException):
+                    raise value
+                return
+            yield value  # type: ignore[misc]
+    finally:
+        stop.set()
+        thread.join()

@@ -16,14 +16,14 @@ What it does:
    whole chain, and the share of the signal lost (``evpr-dataset clean --score`` prints
    the same table);
 3. with ``--vpr``: runs the demo's two simulated traverses (reference and query, through
-   the mocked camera; ``--vpr-route-m`` 1500 m gives about 165 places), cleans both raw
-   recordings with each chain of ``--vpr-chains`` and runs the benchmark on them and on
-   the raw recordings ("no cleaning"): the nine window sets, highpass reconstruction,
-   SAD; it prints the P@100R of the mean ensemble per chain and, since every chain is
-   scored on the same queries, the paired difference from "no cleaning": a 95 %
-   bootstrap interval (queries resampled, the same resamples for both) and the exact
-   McNemar test on the queries one gets right and the other wrong.  Many minutes per
-   chain on a long route.
+   the mocked camera) for ``--vpr-pairs`` drive pairs (5 pairs of 300 m, 33 places each:
+   165 places), cleans both raw recordings of each with each chain of ``--vpr-chains``
+   and runs the benchmark on them and on the raw recordings ("no cleaning"): the nine
+   window sets, highpass reconstruction, SAD; it prints the P@100R of the mean ensemble
+   per chain and pair and, pooling the queries of all pairs (every chain is scored on
+   the same queries), the paired difference from "no cleaning": a 95 % bootstrap
+   interval (queries resampled, the same resamples for both) and the exact McNemar test
+   on the queries one gets right and the other wrong.  Minutes per chain and pair.
 
 The last line printed is one JSON object with every figure.
 """
@@ -35,6 +35,7 @@ import dataclasses
 import json
 import os
 import platform
+import shutil
 import sys
 import tempfile
 import time
@@ -97,7 +98,13 @@ def score_chains(path: Path) -> dict[str, Any]:
 
 
 def vpr_effect(work: Path, args: argparse.Namespace) -> dict[str, Any]:
-    """P@100R of the demo's mean ensemble with each chain cleaning both recordings."""
+    """P@100R of the demo's mean ensemble with each chain cleaning both recordings.
+
+    ``--vpr-pairs`` drive pairs (demo seeds 0, 10, 20, ...: each its own route and
+    drives), one after the other; the queries of all pairs are pooled for the paired
+    comparison with "no cleaning", printed again after every pair (a run stopped early
+    still reports the pairs it finished).
+    """
     from evpr_dataset.demo.pipeline import (
         DemoOptions,
         run_benchmark,
@@ -106,45 +113,56 @@ def vpr_effect(work: Path, args: argparse.Namespace) -> dict[str, Any]:
     )
     from evpr_dataset.demo.report import compare_ensemble
 
-    out = work / "demo"
-    demo = run_demo(DemoOptions(out_dir=out, route_m=args.vpr_route_m, keep_raw=True,
-                                plots=False), progress=False)
-    results: dict[str, Any] = {}
-    hits: dict[str, npt.NDArray[np.bool_]] = {}
-    for name in ["no cleaning", *args.vpr_chains]:
-        start = time.perf_counter()
-        tag = "".join(c if c.isalnum() else "_" for c in name)
-        cleaned = []
-        for t in (demo.reference, demo.query):
-            assert t.raw_path is not None
-            if name == "no cleaning":  # the recordings as the camera gave them
-                cleaned.append(dataclasses.replace(t, path=t.raw_path))
-                continue
-            dst = out / f"{t.spec.name}.{tag}.mcap"
-            clean_recording(t.raw_path, dst, CHAINS[name], overwrite=True, progress=False)
-            cleaned.append(dataclasses.replace(t, path=dst))
-        config = write_eval_config(out / f"eval_{tag}.yaml", cleaned[0], cleaned[1],
-                                   demo.gt_path)
-        result, _files = run_benchmark(config, out / f"eval_{tag}", plots=False,
-                                       progress=False)
-        pair = result.pairs[0]
-        ens = compare_ensemble(pair, result.config.tolerance_places)
-        hits[name] = query_hits(pair.method(ens.ensemble).metrics.best_match, pair.gt,
-                                result.config.tolerance_places)
-        results[name] = {"ensemble_p_at_100r": ens.ensemble_score,
-                         "best_window": ens.best_window, "best_window_p_at_100r":
-                         ens.best_window_score, "places": ens.places,
-                         "seconds": time.perf_counter() - start}
-        print(f"  VPR {name:<36} ensemble P@100R {ens.ensemble_score:.3f} "
-              f"(best window {ens.best_window} {ens.best_window_score:.3f}, "
-              f"{ens.places} places)", flush=True)
-    for name in args.vpr_chains:
-        results[name]["vs_no_cleaning"] = paired_difference(hits[name], hits["no cleaning"])
-        d = results[name]["vs_no_cleaning"]
-        print(f"  {name:<40} minus no cleaning: {d['difference']:+.3f} "
-              f"(95 % CI {d['ci_low']:+.3f} to {d['ci_high']:+.3f}; {d['only_this']} queries "
-              f"right only with it, {d['only_other']} only without; McNemar p = "
-              f"{d['mcnemar_p']:.3f})", flush=True)
+    names = ["no cleaning", *args.vpr_chains]
+    results: dict[str, Any] = {"pairs": [], "pooled": {}}
+    hits: dict[str, list[npt.NDArray[np.bool_]]] = {name: [] for name in names}
+    for k in range(args.vpr_pairs):
+        out = work / f"demo_{k}"
+        demo = run_demo(DemoOptions(out_dir=out, route_m=args.vpr_route_m, seed=10 * k,
+                                    keep_raw=True, plots=False), progress=False)
+        row: dict[str, Any] = {"seed": 10 * k}
+        for name in names:
+            start = time.perf_counter()
+            tag = "".join(c if c.isalnum() else "_" for c in name)
+            cleaned = []
+            for t in (demo.reference, demo.query):
+                assert t.raw_path is not None
+                if name == "no cleaning":  # the recordings as the camera gave them
+                    cleaned.append(dataclasses.replace(t, path=t.raw_path))
+                    continue
+                dst = out / f"{t.spec.name}.{tag}.mcap"
+                clean_recording(t.raw_path, dst, CHAINS[name], overwrite=True, progress=False)
+                cleaned.append(dataclasses.replace(t, path=dst))
+            config = write_eval_config(out / f"eval_{tag}.yaml", cleaned[0], cleaned[1],
+                                       demo.gt_path)
+            result, _files = run_benchmark(config, out / f"eval_{tag}", plots=False,
+                                           progress=False)
+            pair = result.pairs[0]
+            ens = compare_ensemble(pair, result.config.tolerance_places)
+            hits[name].append(query_hits(pair.method(ens.ensemble).metrics.best_match,
+                                         pair.gt, result.config.tolerance_places))
+            row[name] = {"ensemble_p_at_100r": ens.ensemble_score,
+                         "best_window": ens.best_window,
+                         "best_window_p_at_100r": ens.best_window_score,
+                         "places": ens.places, "seconds": time.perf_counter() - start}
+            print(f"  pair {k} VPR {name:<36} ensemble P@100R {ens.ensemble_score:.3f} "
+                  f"(best window {ens.best_window} {ens.best_window_score:.3f}, "
+                  f"{ens.places} places)", flush=True)
+        results["pairs"].append(row)
+        shutil.rmtree(out, ignore_errors=True)  # a few GB per pair
+        base = np.concatenate(hits["no cleaning"])
+        print(f"  pooled over {k + 1} pair(s), {base.size} queries: no cleaning "
+              f"P@100R {base.mean():.3f}", flush=True)
+        for name in args.vpr_chains:
+            mine = np.concatenate(hits[name])
+            d = paired_difference(mine, base)
+            results["pooled"][name] = {"p_at_100r": float(mine.mean()), **d}
+            print(f"  {name:<40} {mine.mean():.3f}, minus no cleaning {d['difference']:+.3f} "
+                  f"(95 % CI {d['ci_low']:+.3f} to {d['ci_high']:+.3f}; {d['only_this']} "
+                  f"queries right only with it, {d['only_other']} only without; McNemar "
+                  f"p = {d['mcnemar_p']:.3f})", flush=True)
+        results["pooled"]["no cleaning"] = {"p_at_100r": float(base.mean()),
+                                            "queries": int(base.size)}
     return results
 
 
@@ -178,8 +196,10 @@ def main() -> None:
     parser.add_argument("--vpr", action="store_true",
                         help="also the P@100R of the demo's ensemble per chain (slow)")
     parser.add_argument("--only-vpr", action="store_true", help="skip the scoring part")
-    parser.add_argument("--vpr-route-m", type=float, default=1500.0,
-                        help="route of the VPR part (m); 1500 m gives about 165 places")
+    parser.add_argument("--vpr-route-m", type=float, default=300.0,
+                        help="route of each drive pair of the VPR part (m; 300 m: 33 places)")
+    parser.add_argument("--vpr-pairs", type=int, default=5,
+                        help="drive pairs of the VPR part, pooled (5 x 300 m: 165 places)")
     parser.add_argument("--vpr-chains", nargs="+", choices=list(CHAINS), default=[
         "default (hot pixels, bursts)", "default + background activity 2 ms",
         "default + fast decay 10 ms", "default + k-noise 1 ms"],

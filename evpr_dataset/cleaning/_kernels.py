@@ -183,27 +183,3 @@ def drop_rejected(t: I64, data: U32, keep: BOOL, counts: I64, timeline: I64, ori
             timeline[(t[i] - origin) // bin_us] += 1
     return n
 
-
-@_compiled
-def count_words(t: I64, data: U32, counts: I64, width: int, height: int, bins: I64, origin: int,
-                bin_us: int) -> bool:  # pragma: no cover - compiled
-    """Count sorted events per cell of a flat ``(2, H, W)`` image and per time bin.
-
-    ``bins[k]`` counts the events of bin ``(t - origin) // bin_us - b0``, ``b0`` the bin of
-    ``t[0]`` (no bins counted when ``bins`` is empty).  Returns False, having counted
-    nothing, when a pixel lies outside the sensor (it would count on another pixel).
-    """
-    for i in range(data.size):
-        w = data[i]
-        if np.int64(w >> 17) >= width or np.int64((w >> 2) & 0x7FFF) >= height:
-            return False
-    plane = width * height
-    for i in range(data.size):
-        w = data[i]
-        counts[np.int64((w >> 1) & 1) * plane + np.int64((w >> 2) & 0x7FFF) * width
-               + np.int64(w >> 17)] += 1
-    if bins.size and t.size:
-        b0 = (t[0] - origin) // bin_us
-        for i in range(t.size):
-            bins[(t[i] - origin) // bin_us - b0] += 1
-    return True

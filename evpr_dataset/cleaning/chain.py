@@ -58,11 +58,10 @@ def warm_up(options: CleanOptions, sensor_size: SensorSize) -> threading.Thread 
         t, data = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint32)
         for _stage, filt in filters:
             filt.keep_mask_words(t, data)
-        from evpr_dataset.cleaning._kernels import count_words, drop_rejected
+        from evpr_dataset.cleaning._kernels import drop_rejected
 
         counts = np.zeros(2, dtype=np.int64)
         drop_rejected(t, data, np.zeros(0, dtype=bool), counts, counts, 0, 1, 1, 1, t, data)
-        count_words(t, data, counts, 1, 1, counts[:0], 0, 1)
 
     thread = threading.Thread(target=run, name="evpr-kernels", daemon=True)
     thread.start()

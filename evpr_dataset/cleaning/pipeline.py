@@ -59,7 +59,7 @@ from evpr_dataset.cleaning.hotpixels import (
 from evpr_dataset.cleaning.options import STAGES, CleanOptions
 from evpr_dataset.cleaning.result import CleanResult, Detection
 from evpr_dataset.cleaning.scoring import Scorer
-from evpr_dataset.cleaning.streaming import count_chunk, run_ahead
+from evpr_dataset.cleaning.streaming import run_ahead
 from evpr_dataset.events import (
     EventArray,
     SensorSize,
@@ -510,18 +510,12 @@ def _progress(
 def _scan_recording(
     reader: RecordingReader, opts: CleanOptions, hot_pixels: HotPixels | None,
     total: int, progress: bool | None, batch_us: int = DEFAULT_BATCH_US,
-    warming: threading.Thread | None = None,
 ) -> Detection:
     """Pass 1 over a recording.
 
     Counting needs only each event's pixel, polarity and time, so the reader's worker
     threads count the stored words chunk by chunk and no event array is built; the
     active-pixel burst rule needs the events themselves and takes the general path.
-
-    ``warming``: the thread loading the noise filters' kernels (:func:`warm_up`).  Once
-    it is done, chunks are counted by a compiled kernel too (one pass instead of
-    numpy's five; the same counts); until then, and without filters (numba is not
-    loaded for the default rules alone), by numpy.
     """
     size = reader.sensor_size
     pass_1 = f"pass 1/2 over {reader.path.name} (statistics)"
@@ -545,8 +539,6 @@ def _scan_recording(
     def count(
         t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
     ) -> tuple[int, int, int, npt.NDArray[np.int64], tuple[int, npt.NDArray[np.int64]] | None]:
-        if warming is not None and not warming.is_alive():
-            return count_chunk(t, data, size, origin, bin_us)
         bins = None if origin is None else bin_counts(t, origin, bin_us)
         return int(t[0]), int(t[-1]), int(t.size), plane_counts_of_words(data, size), bins
 
@@ -629,7 +621,7 @@ def clean_recording(
         size = reader.sensor_size
         warming = warm_up(opts, size)  # the filters' kernels load during pass 1
         det = _scan_recording(reader, opts, _hot_from_file(opts, size), total, progress,
-                              batch_us, warming)
+                              batch_us)
         _join(warming)
         span_us = det.last_event_us - det.first_event_us
         if opts.drop_first_us > span_us:

@@ -1,4 +1,4 @@
-"""Cleaning a recording at the camera's rate: a compiled pass-1 count, a cleaning thread.
+"""Cleaning a recording at the camera's rate: the chunks are cleaned on a thread of their own.
 
 Cleaning a recording is read (decompress, decode), clean, write (encode, compress).
 The reader decompresses and decodes on its worker threads and the writer compresses on
@@ -16,45 +16,11 @@ import threading
 from collections.abc import Callable, Iterable, Iterator
 from typing import TypeVar
 
-import numpy as np
-import numpy.typing as npt
-
-from evpr_dataset.cleaning.hotpixels import check_words_inside
-from evpr_dataset.events import SensorSize
-
 _T = TypeVar("_T")
 _R = TypeVar("_R")
 
 RUN_AHEAD = 4
 """Results :func:`run_ahead` holds at most (chunk-sized: memory stays bounded)."""
-
-ChunkCount = tuple[int, int, int, npt.NDArray[np.int64], tuple[int, npt.NDArray[np.int64]] | None]
-"""Pass 1's count of a chunk: first and last time, events, per-cell counts, bin counts."""
-
-
-def count_chunk(
-    t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], size: SensorSize,
-    origin: int | None, bin_us: int,
-) -> ChunkCount:
-    """Count one chunk of sorted events for pass 1 with the compiled kernel.
-
-    Returns what numpy's count gives (``plane_counts_of_words`` and ``bin_counts``), in
-    one pass over the words instead of five.  Raises
-    :class:`~evpr_dataset.cleaning.CleaningError` for a pixel outside the sensor.
-    """
-    from evpr_dataset.cleaning._kernels import count_words
-
-    width, height = size
-    first, last = int(t[0]), int(t[-1])
-    counts = np.zeros(2 * width * height, dtype=np.int64)
-    n_bins = 0 if origin is None else (last - origin) // bin_us - (first - origin) // bin_us + 1
-    bins = np.zeros(n_bins, dtype=np.int64)
-    if not count_words(t, data, counts, width, height, bins, 0 if origin is None else origin,
-                       bin_us):
-        check_words_inside(data, size)  # raises, naming the pixel
-    binned = None if origin is None else ((first - origin) // bin_us, bins)
-    return first, last, int(t.size), counts, binned
-
 
 def run_ahead(items: Iterable[_T], work: Callable[[_T], _R], *,
               depth: int = RUN_AHEAD) -> Iterator[_R]:

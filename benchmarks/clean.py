@@ -3,6 +3,7 @@
     python benchmarks/clean.py                       # 10 M and 100 M events
     python benchmarks/clean.py --sizes 1e6 1e7       # quicker
     python benchmarks/clean.py --in-memory 3e6       # size of the in-memory comparison
+    python benchmarks/clean.py --baseline /tmp/base  # also another checkout's code, same run
 
 What it does:
 
@@ -19,7 +20,9 @@ What it does:
    ``--compare-allocator`` also cleans with glibc's default allocator settings;
    ``--chains`` also cleans with noise filters (``ba``: the background-activity filter
    after the default rules; ``all``: refractory, background activity, fast decay and
-   k-noise after them);
+   k-noise after them); ``--baseline CHECKOUT`` runs each cleaning mode a second time
+   with that checkout's code, right after, on the same input (a change measured against
+   the code before it on the same, possibly busy, machine);
 3. on one in-memory array: our hot-pixel and burst detection and noise filters next to
    tonic's ``DropPixel``/``RefractoryPeriod`` and dv-processing's ``EventMaskFilter`` /
    ``BackgroundActivityNoiseFilter``, with the agreement of their outputs;
@@ -90,6 +93,12 @@ def _peak_rss_mb() -> float:
             if line.startswith("VmHWM:"):
                 return int(line.split()[1]) / 1024
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _cpu_s() -> float:
+    """CPU seconds this process has used, all threads (what a busy machine inflates least)."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _rss_mb() -> float:
@@ -184,6 +193,7 @@ def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
     # As the `evpr-dataset` command does at start (see evpr_dataset.runtime).
     tuned = tune_for_streaming() if tune else False
     rss_start = _rss_mb()
+    cpu_start = _cpu_s()
     start = time.perf_counter()
     n = 0
     out: dict[str, Any] = {"mode": mode, "allocator_tuned": tuned}
@@ -202,6 +212,7 @@ def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
         result = clean_recording(src, dst, CHAINS[mode], overwrite=True, progress=False)
         n = result.events_in
         elapsed = time.perf_counter() - start
+        cpu = _cpu_s() - cpu_start
         peak = _peak_rss_mb()  # before the report, which loads matplotlib
         report_start = time.perf_counter()
         write_report(result, dst.parent / f"{dst.stem}_report")
@@ -211,20 +222,23 @@ def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
             bursts=[(b.start_us, b.end_us) for b in result.bursts],
             peak_rss_with_report_mb=_peak_rss_mb(),
         )
-        out.update(events=n, wall_s=elapsed, mev_s=n / elapsed / 1e6,
+        out.update(events=n, wall_s=elapsed, mev_s=n / elapsed / 1e6, cpu_s=cpu,
                    peak_rss_mb=peak, rss_at_start_mb=rss_start)
         return out
     else:
         raise SystemExit(f"unknown mode {mode}")
     elapsed = time.perf_counter() - start
-    out.update(events=n, wall_s=elapsed, mev_s=n / elapsed / 1e6, peak_rss_mb=_peak_rss_mb(),
-               rss_at_start_mb=rss_start)
+    out.update(events=n, wall_s=elapsed, mev_s=n / elapsed / 1e6, cpu_s=_cpu_s() - cpu_start,
+               peak_rss_mb=_peak_rss_mb(), rss_at_start_mb=rss_start)
     return out
 
 
-def run_child(mode: str, src: Path, dst: Path, tune: bool = True) -> dict[str, Any]:
+def run_child(mode: str, src: Path, dst: Path, tune: bool = True,
+              checkout: Path | None = None) -> dict[str, Any]:
+    """Run one streaming mode in a fresh process (``checkout``: with that copy's code)."""
+    script = __file__ if checkout is None else str(checkout / "benchmarks" / "clean.py")
     proc = subprocess.run(
-        [sys.executable, __file__, "--child", mode, str(src), str(dst)]
+        [sys.executable, script, "--child", mode, str(src), str(dst)]
         + ([] if tune else ["--default-allocator"]),
         check=True, capture_output=True, text=True,
         env={**PROCESS_ENV, **os.environ},  # as the command starts (a user's values win)
@@ -502,6 +516,9 @@ def main() -> None:
                         help="only the streaming runs and the filters side by side")
     parser.add_argument("--compare-allocator", action="store_true",
                         help="also clean with glibc's default allocator settings")
+    parser.add_argument("--baseline", type=Path, default=None, metavar="CHECKOUT",
+                        help="also run the cleaning modes with the code of another checkout "
+                             "(e.g. `git worktree add /tmp/base main`), side by side")
     parser.add_argument("--child", nargs=3, metavar=("MODE", "SRC", "DST"))
     parser.add_argument("--default-allocator", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -527,7 +544,7 @@ def main() -> None:
             for mode in ("read", "copy", "clean", *args.chains):
                 dst = work / f"{mode}_{size}.mcap"
                 r = run_child(mode, src, dst)
-                row[mode] = {k: r[k] for k in ("wall_s", "mev_s", "peak_rss_mb",
+                row[mode] = {k: r[k] for k in ("wall_s", "mev_s", "cpu_s", "peak_rss_mb",
                                                "rss_at_start_mb")}
                 if mode in args.chains:
                     row[mode].update(events_out=r["events_out"], removed=r["removed"])
@@ -541,9 +558,21 @@ def main() -> None:
                                                            - row["copy"]["peak_rss_mb"])
                     row["planted"] = check_planted(r, planted, args.seed)
                 print(f"    {mode:5s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  "
-                      f"peak RSS {r['peak_rss_mb']:7.1f} MB", flush=True)
+                      f"CPU {r['cpu_s']:6.1f} s  peak RSS {r['peak_rss_mb']:7.1f} MB", flush=True)
                 if dst.exists():
                     dst.unlink()
+                if args.baseline is not None and mode not in ("read", "copy"):
+                    # The same mode with another checkout's code, in the same run.
+                    b = run_child(mode, src, dst, checkout=args.baseline)
+                    row[f"{mode}_baseline"] = {k: b.get(k) for k in (
+                        "wall_s", "mev_s", "cpu_s", "peak_rss_mb", "events_out", "removed")}
+                    row[f"{mode}_baseline"]["same_counts"] = (
+                        b["events_out"] == r["events_out"] and b["removed"] == r["removed"])
+                    cpu_b = "     -" if b.get("cpu_s") is None else f"{b['cpu_s']:6.1f}"
+                    print(f"    {mode:5s} {b['wall_s']:7.1f} s  {b['mev_s']:6.2f} Mev/s  "
+                          f"CPU {cpu_b} s  peak RSS {b['peak_rss_mb']:7.1f} MB  (baseline: "
+                          f"{args.baseline})", flush=True)
+                    dst.unlink(missing_ok=True)
             row["allocator_tuned"] = r["allocator_tuned"]
             if args.compare_allocator:
                 dst = work / f"clean_default_{size}.mcap"

@@ -19,7 +19,7 @@ from typing import TypeVar
 _T = TypeVar("_T")
 _R = TypeVar("_R")
 
-RUN_AHEAD = 4
+RUN_AHEAD = 2
 """Results :func:`run_ahead` holds at most (chunk-sized: memory stays bounded)."""
 
 def run_ahead(items: Iterable[_T], work: Callable[[_T], _R], *,

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import queue
 import threading
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable
 from typing import TypeVar
 
 _T = TypeVar("_T")
@@ -23,7 +23,7 @@ RUN_AHEAD = 2
 """Results :func:`run_ahead` holds at most (chunk-sized: memory stays bounded)."""
 
 def run_ahead(items: Iterable[_T], work: Callable[[_T], _R], *,
-              depth: int = RUN_AHEAD) -> Iterator[_R]:
+              depth: int = RUN_AHEAD) -> Generator[_R, None, None]:
     """Yield ``work(item)`` for each item in order, computed on a thread of its own.
 
     The thread iterates ``items`` itself and stays at most ``depth`` results ahead of

@@ -19,6 +19,7 @@ from evpr_dataset.cleaning import (
     clean_recording,
 )
 from evpr_dataset.cleaning.bursts import bin_counts
+from evpr_dataset.cleaning.chain import NoiseFilter
 from evpr_dataset.cleaning.streaming import run_ahead
 from evpr_dataset.events import EventArray
 from evpr_dataset.recording import RecordingReader, RecordingWriter
@@ -82,7 +83,7 @@ def test_run_ahead_closes_its_items_when_the_caller_stops_early() -> None:
 def _reference_chain(events: EventArray) -> tuple[EventArray, dict[str, EventArray]]:
     """The default rules, then each filter with its reference engine where it has one."""
     kept, _result = clean_events(events, SENSOR, CleanOptions())
-    filters = [
+    filters: list[NoiseFilter] = [
         RefractoryFilter(SENSOR, 800, refresh="kept", engine="numpy"),
         BackgroundActivityFilter(SENSOR, 2500, engine="numpy"),
         FastDecayFilter(SENSOR, 10_000),

@@ -16,9 +16,10 @@ What it does:
    whole chain, and the share of the signal lost (``evpr-dataset clean --score`` prints
    the same table);
 3. with ``--vpr``: runs the demo's two simulated traverses (reference and query, through
-   the mocked camera) for ``--vpr-pairs`` drive pairs (5 pairs of 300 m, 33 places each:
-   165 places), cleans both raw recordings of each with each chain of ``--vpr-chains``
-   and runs the benchmark on them and on the raw recordings ("no cleaning"): the nine
+   the mocked camera) for ``--vpr-pairs`` drive pairs (300 m each; the places depend on
+   each route's landmarks: seeds 0, 10, 20, 30 give 33, 24, 22 and 52), cleans both raw
+   recordings of each with each chain of ``--vpr-chains`` and runs the benchmark on them
+   and on the raw recordings ("no cleaning"): the nine
    window sets, highpass reconstruction, SAD; it prints the P@100R of the mean ensemble
    per chain and pair and, pooling the queries of all pairs (every chain is scored on
    the same queries), the paired difference from "no cleaning": a 95 % bootstrap
@@ -199,7 +200,7 @@ def main() -> None:
     parser.add_argument("--vpr-route-m", type=float, default=300.0,
                         help="route of each drive pair of the VPR part (m; 300 m: 33 places)")
     parser.add_argument("--vpr-pairs", type=int, default=5,
-                        help="drive pairs of the VPR part, pooled (5 x 300 m: 165 places)")
+                        help="drive pairs of the VPR part, pooled (22-52 places each at 300 m)")
     parser.add_argument("--vpr-chains", nargs="+", choices=list(CHAINS), default=[
         "default (hot pixels, bursts)", "default + background activity 2 ms",
         "default + fast decay 10 ms", "default + k-noise 1 ms"],

@@ -335,15 +335,27 @@ class RecordingReader:
 
         From the ``color_filter`` key of the ``evpr.sensor`` record, else from the
         camera's ``COLOR_FILTER`` in the ``evpr.device`` record (:mod:`evpr_dataset.color_filter`).
+        In a recording of several cameras these are the camera's own records
+        (``evpr.dvs1.sensor``, ``evpr.dvs1.device`` for ``camera="dvs1"``); a recording-wide
+        ``evpr.sensor`` applies to a camera that names no layout of its own.
 
         Raises:
             RecordingError: the file names a layout libcaer does not have.
 
         """
-        name = self._metadata.get(COLOR_FILTER_RECORD, {}).get(COLOR_FILTER_KEY)
-        if name is None:
-            device = self._metadata.get("evpr.device", {}).get("device")
-            name = device.get("color_filter") if isinstance(device, dict) else None
+        records = [COLOR_FILTER_RECORD, "evpr.device"]
+        if self.camera is not None:
+            records = [ch.camera_metadata(r, self.camera) for r in records] + records[:1]
+        name = None
+        for record in records:
+            data = self._metadata.get(record, {})
+            if record.endswith(".device"):
+                device = data.get("device")
+                name = device.get("color_filter") if isinstance(device, dict) else None
+            else:
+                name = data.get(COLOR_FILTER_KEY)
+            if name is not None:
+                break
         if name is None:
             return None
         try:

@@ -110,3 +110,16 @@ def test_a_cable_pulled_during_the_drive_is_reported(tmp_path: Path) -> None:
         sync_record = r.metadata["evpr.sync"]
     assert sync_record["offsets_us"] == {"B": 0}  # locked at the start
     assert set(sync_record["lost_lock_us"]) == {"B"} and not sync_record["all_locked"]
+
+
+def test_each_camera_of_two_has_its_own_colour_filter(tmp_path: Path) -> None:
+    out = tmp_path / "colour.mcap"
+    result = CliRunner().invoke(cli, [
+        "record", str(out), "--device", _url("A", "colour") + "&color=1",
+        "--device", _url("B", "colour"), "--duration", "0.3", "--no-realtime",
+        "--min-free", "0"])
+    assert result.exit_code == 0, result.output
+    with RecordingReader(out) as first, RecordingReader(out, camera="dvs1") as second:
+        assert "evpr.device" not in first.metadata  # only evpr.dvs0.*, evpr.dvs1.*
+        assert first.color_filter is not None and first.color_filter.name == "RGBG"
+        assert second.color_filter is not None and second.color_filter.name == "mono"

@@ -170,10 +170,12 @@ def interpolate_cmd(query_path: Path, reference_path: Path, query_recording: Pat
 
 
 @gt.command("from-gps")
-@click.option("--query", "query_nmea", required=True, type=_FILE,
-              help="Query NMEA log, or a recording made with record --gps.")
-@click.option("--reference", "reference_nmea", required=True, type=_FILE,
-              help="Reference NMEA log, or a recording made with record --gps.")
+@click.option("--query", "query_nmea", required=True, type=RECORDING,
+              help="Query NMEA log, or a recording made with record --gps (a "
+                   "split set's folder too).")
+@click.option("--reference", "reference_nmea", required=True, type=RECORDING,
+              help="Reference NMEA log, or a recording made with record --gps (a "
+                   "split set's folder too).")
 @click.option("--query-offset-s", type=float, default=0.0, show_default=True,
               help="Query recording time minus GPS (UTC) time, s.")
 @click.option("--reference-offset-s", type=float, default=0.0, show_default=True,

@@ -24,7 +24,9 @@ MCAP_MAGIC = b"\x89MCAP"
 
 
 def is_recording(path: str | os.PathLike[str]) -> bool:
-    """Whether ``path`` is an MCAP file (a recording) rather than a text log."""
+    """Whether ``path`` is a recording (an MCAP file, a split set's folder), not a text log."""
+    if Path(path).is_dir():  # a text log is one file; a folder can only be a recording set
+        return True
     try:
         with open(path, "rb") as f:
             return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC

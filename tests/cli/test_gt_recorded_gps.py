@@ -71,3 +71,51 @@ def test_gt_from_gps_refuses_an_offset_for_a_recording(tmp_path: Path) -> None:
                                       "--reference", str(tmp_path / "q.mcap"),
                                       "--query-offset-s", "3", "-o", str(tmp_path / "gt.csv")])
     assert result.exit_code == 2 and "is a recording" in result.stderr
+
+
+def _split_copy(source: Path, folder: Path) -> None:
+    """Write ``source`` again as a set of 10 s parts: events each second, NMEA between."""
+    from evpr_dataset.recording import RecordingReader
+    from evpr_dataset.recording.split import SplitRecordingWriter
+
+    with RecordingReader(source) as r:
+        t = r.read_events()["t"]
+        sentences = r.read_nmea()
+        meta = r.metadata.get(GPS_METADATA)
+    ev = np.zeros(1, dtype=EVENT_DTYPE)
+    ticks = list(range(int(t[0]), int(t[-1]) + 1, 1_000_000)) + [int(t[-1])]
+    with SplitRecordingWriter(folder, split_us=10_000_000, warm_messages=False) as rec:
+        k = 0
+        for tick in ticks:
+            while k < len(sentences) and sentences[k][0] < tick:
+                rec.write_nmea(sentences[k][0], sentences[k][1], frame_id="gps")
+                k += 1
+            ev["t"] = tick
+            rec.write_events(ev)
+        if meta is not None:
+            rec.set_metadata(GPS_METADATA, meta)
+    assert len(list(folder.glob("*.mcap"))) >= 3
+
+
+def test_gt_from_gps_reads_split_recording_sets(tmp_path: Path) -> None:
+    start = dt.datetime(2025, 6, 1, 8, 0, tzinfo=dt.UTC)
+    _drive(tmp_path / "q.mcap", start, 5_000_000, 0.0, with_fit=False)
+    _drive(tmp_path / "r.mcap", start + dt.timedelta(days=1), -2_000_000, 100.0, with_fit=True)
+    _split_copy(tmp_path / "q.mcap", tmp_path / "q")
+    _split_copy(tmp_path / "r.mcap", tmp_path / "r")
+
+    def table(query: Path, reference: Path, out: Path) -> dict[str, object]:
+        result = CliRunner().invoke(cli, ["gt", "from-gps", "--query", str(query),
+                                          "--reference", str(reference), "-o", str(out),
+                                          "--json"])
+        assert result.exit_code == 0, result.output
+        return dict(json.loads(result.stdout))
+
+    whole = table(tmp_path / "q.mcap", tmp_path / "r.mcap", tmp_path / "whole.csv")
+    split = table(tmp_path / "q", tmp_path / "r", tmp_path / "split.csv")
+    assert split["query_clock"] == whole["query_clock"]
+    assert split["reference_clock"] == whole["reference_clock"]
+    a, b = read_ground_truth(tmp_path / "whole.csv"), read_ground_truth(tmp_path / "split.csv")
+    assert len(a) > 100 and len(b) == len(a)
+    assert np.array_equal(a.query_t_us, b.query_t_us)
+    assert np.array_equal(a.reference_t_us, b.reference_t_us)

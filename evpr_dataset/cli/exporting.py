@@ -16,7 +16,7 @@ _ORIGIN = click.option(
 )
 _OVERWRITE = click.option("--overwrite", is_flag=True, help="Replace TARGET if it exists.")
 _JSON = click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
-_SOURCE = click.argument("source", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+_SOURCE = click.argument("source", type=click.Path(exists=True, path_type=Path))
 
 
 def _print(report: Any, as_json: bool) -> None:

@@ -12,12 +12,16 @@ from evpr_dataset.recording import recording_is_finished
 
 
 def recovered_name(path: Path) -> Path:
-    """Return a name beside ``path``, not taken yet, for its recovered copy."""
-    suffix = path.suffix or ".mcap"
-    target = path.with_name(f"{path.stem}.recovered{suffix}")
+    """Return a name beside ``path``, not taken yet, for its recovered copy.
+
+    A split set's folder gets a folder name (``drive`` → ``drive.recovered``).
+    """
+    suffix = "" if path.is_dir() else path.suffix or ".mcap"
+    stem = path.name if path.is_dir() else path.stem
+    target = path.with_name(f"{stem}.recovered{suffix}")
     n = 2
     while target.exists():
-        target = path.with_name(f"{path.stem}.recovered-{n}{suffix}")
+        target = path.with_name(f"{stem}.recovered-{n}{suffix}")
         n += 1
     return target
 
@@ -35,7 +39,7 @@ def warn_if_unfinished(paths: Iterable[Path]) -> None:
     valid; but it may lack the recording's end, and `recover` would finish the input.
     """
     for path in dict.fromkeys(paths):
-        if path.is_file() and not recording_is_finished(path):
+        if path.exists() and not recording_is_finished(path):
             click.echo(
                 f"warning: {path} is unfinished (no summary: its writer did not finish), so "
                 f"it was read up to its last complete chunk; `{recover_command(path)}` "

@@ -24,7 +24,11 @@ import yaml
 from evpr_dataset.errors import RecordingError
 from evpr_dataset.events import EventArray
 from evpr_dataset.recording.mcap_io import is_finished
-from evpr_dataset.recording.reader import RecordingReader, RecordingSummary
+from evpr_dataset.recording.reader import (
+    RecordingReader,
+    RecordingSummary,
+    recording_is_finished,
+)
 from evpr_dataset.recording.split import SET_METADATA
 from evpr_dataset.samples import VehicleSignal
 
@@ -129,9 +133,20 @@ class RecordingSet(RecordingReader):
         self.camera = camera
         self._what = str(self.path)
         self.parts: list[RecordingReader] = []
+        self._empty_tail = ""  # why a last part with nothing readable in it was left out
         try:
-            for part in set_parts(self.path):
-                self.parts.append(RecordingReader(part, verify_crc=verify_crc, camera=camera))
+            paths = set_parts(self.path)
+            for i, part in enumerate(paths):
+                try:
+                    self.parts.append(RecordingReader(part, verify_crc=verify_crc,
+                                                      camera=camera))
+                except RecordingError as exc:
+                    # A writer stopped just as it opened a new part leaves it without a
+                    # complete chunk: the parts before it are the recording.
+                    if (i == 0 or i != len(paths) - 1 or recording_is_finished(part)
+                            or part in (_listed_parts(self.path) or [])):
+                        raise
+                    self._empty_tail = f"{part.name}: {exc}"
         except BaseException:
             self.close()
             raise
@@ -157,7 +172,7 @@ class RecordingSet(RecordingReader):
     @property
     def complete(self) -> bool:
         """Whether every part is finished."""
-        return all(r.complete for r in self.parts)
+        return not self._empty_tail and all(r.complete for r in self.parts)
 
     @property
     def stop_reason(self) -> str:
@@ -165,7 +180,7 @@ class RecordingSet(RecordingReader):
         for r in self.parts:
             if not r.complete:
                 return f"{r.path.name}: {r.stop_reason}"
-        return ""
+        return self._empty_tail
 
     @property
     def topics(self) -> dict[str, str]:

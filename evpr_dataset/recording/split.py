@@ -173,34 +173,14 @@ class SplitRecordingWriter:
         self._write_set_metadata()
 
     def _account(self, part: Path) -> None:
-        from evpr_dataset.recording.reader import RecordingReader
-
-        with RecordingReader(part) as reader:
-            summary = reader.summary()
-        start_ns = (summary.start_us or 0) * 1000
-        end_ns = (summary.last_message_us or 0) * 1000
-        messages = 0
-        for topic, info in summary.channels.items():
-            msgtype, n = self._topic_counts.get(topic, (str(info["type"]), 0))
-            self._topic_counts[topic] = (msgtype, n + int(info["messages"]))
-            messages += int(info["messages"])
-        self._part_infos.append({
-            "path": part.name, "starting_time": {"nanoseconds_since_epoch": start_ns},
-            "duration": {"nanoseconds": max(0, end_ns - start_ns)}, "message_count": messages})
+        info, counts = _part_info(part)
+        for topic, (msgtype, n) in counts.items():
+            self._topic_counts[topic] = (msgtype, self._topic_counts.get(topic, (msgtype, 0))[1]
+                                         + n)
+        self._part_infos.append(info)
 
     def _write_set_metadata(self) -> None:
-        infos = [p for p in self._part_infos if p["message_count"]] or self._part_infos[:1]
-        starts = [p["starting_time"]["nanoseconds_since_epoch"] for p in infos]
-        ends = [s + p["duration"]["nanoseconds"] for s, p in zip(starts, infos, strict=True)]
-        start = min(starts) if starts else 0
-        info = rosbag2_info(
-            file_name=self._closed_parts[0], starting_ns=start,
-            duration_ns=(max(ends) if ends else 0) - start, counts=self._topic_counts,
-            message_count=sum(n for _t, n in self._topic_counts.values()))
-        info["relative_file_paths"] = list(self._closed_parts)
-        info["files"] = list(self._part_infos)
-        atomic_write_text(self.path / SET_METADATA, rosbag2_metadata_yaml(info),
-                          error=RecordingError)
+        _write_set_metadata(self.path, self._closed_parts, self._part_infos, self._topic_counts)
 
     # --- the sink ----------------------------------------------------------------------
 
@@ -307,3 +287,50 @@ def recording_bytes(out: Path) -> int:
         return out.stat().st_size
     except OSError:
         return 0
+
+
+def _part_info(part: Path) -> tuple[dict[str, Any], dict[str, tuple[str, int]]]:
+    """Return a part's entry in metadata.yaml's ``files`` and its message count per topic."""
+    from evpr_dataset.recording.reader import RecordingReader
+
+    with RecordingReader(part) as reader:
+        summary = reader.summary()
+    start_ns = (summary.start_us or 0) * 1000
+    end_ns = (summary.last_message_us or 0) * 1000
+    counts = {topic: (str(info["type"]), int(info["messages"]))
+              for topic, info in summary.channels.items()}
+    return {"path": part.name, "starting_time": {"nanoseconds_since_epoch": start_ns},
+            "duration": {"nanoseconds": max(0, end_ns - start_ns)},
+            "message_count": sum(n for _t, n in counts.values())}, counts
+
+
+def _write_set_metadata(folder: Path, names: list[str], part_infos: list[dict[str, Any]],
+                        topic_counts: dict[str, tuple[str, int]]) -> None:
+    infos = [p for p in part_infos if p["message_count"]] or part_infos[:1]
+    starts = [p["starting_time"]["nanoseconds_since_epoch"] for p in infos]
+    ends = [s + p["duration"]["nanoseconds"] for s, p in zip(starts, infos, strict=True)]
+    start = min(starts) if starts else 0
+    info = rosbag2_info(
+        file_name=names[0], starting_ns=start,
+        duration_ns=(max(ends) if ends else 0) - start, counts=topic_counts,
+        message_count=sum(n for _t, n in topic_counts.values()))
+    info["relative_file_paths"] = list(names)
+    info["files"] = list(part_infos)
+    atomic_write_text(folder / SET_METADATA, rosbag2_metadata_yaml(info), error=RecordingError)
+
+
+def write_set_metadata(folder: str | os.PathLike[str], parts: list[Path]) -> None:
+    """Write ``folder``'s metadata.yaml listing ``parts`` (finished recordings in it), in order."""
+    infos: list[dict[str, Any]] = []
+    counts: dict[str, tuple[str, int]] = {}
+    for part in parts:
+        info, part_counts = _part_info(part)
+        infos.append(info)
+        for topic, (msgtype, n) in part_counts.items():
+            counts[topic] = (msgtype, counts.get(topic, (msgtype, 0))[1] + n)
+    _write_set_metadata(Path(folder), [p.name for p in parts], infos, counts)
+
+
+def prepare_set_folder(folder: Path, *, overwrite: bool) -> None:
+    """Create a set's folder, or empty an earlier set there when ``overwrite``."""
+    _prepare_folder(folder, overwrite=overwrite)

@@ -19,7 +19,7 @@ from click.testing import CliRunner
 
 from evpr_dataset.cli.main import cli
 from evpr_dataset.events import EVENT_DTYPE
-from evpr_dataset.recording import RecordingReader
+from evpr_dataset.recording import RecordingReader, recording_is_finished
 
 MOCK = "mock://?scene=bars&seed=1&rate=3e5"
 
@@ -236,11 +236,12 @@ CHILD = textwrap.dedent("""
 class Recorder:
     """`evpr-dataset record` in a session of its own, with its stderr read as it comes."""
 
-    def __init__(self, out: Path, *, sighup: str = "default", hold: str = "") -> None:
+    def __init__(self, out: Path, *, sighup: str = "default", hold: str = "",
+                 extra: tuple[str, ...] = ()) -> None:
         self.out = out
         self.proc = subprocess.Popen(
             [sys.executable, "-c", CHILD, sighup, hold or "-", "record", str(out),
-             "--device", REALTIME_MOCK, "--progress"],
+             "--device", REALTIME_MOCK, "--progress", *extra],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
         self._err = bytearray()
         self._lock = threading.Lock()
@@ -374,3 +375,38 @@ def test_a_second_interrupt_quits_and_prints_the_recover_command(
     with RecordingReader(target) as r:
         assert r.complete
         assert np.array_equal(r.read_events(), kept)
+
+
+def test_a_second_interrupt_leaves_a_split_set_that_the_printed_command_recovers(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "drive"
+    rec = Recorder(out, hold="camera-stop", extra=("--split-duration", "300ms"))
+    rec.wait_for(STATUS)
+    rec.wait_for_events_on_disk(20_000)
+    while len(list(out.glob("drive_*.mcap"))) < 3:  # a finished part or two, one open
+        assert rec.proc.poll() is None, rec.stderr
+        time.sleep(0.1)
+    rec.send(signal.SIGINT)
+    rec.wait_for("[test] holding")
+    rec.send(signal.SIGINT)
+    code, _stdout, stderr = rec.finish()
+    assert code == 128 + signal.SIGINT, stderr
+    assert f"SIGINT again: quit at once, so {out} is unfinished" in stderr
+    found = re.search(r"`(evpr-dataset recover [^`]+)`", stderr)
+    assert found is not None, stderr
+    argv = shlex.split(found.group(1))
+    assert argv[:3] == ["evpr-dataset", "recover", str(out)]
+    target = Path(argv[3])
+    assert target == tmp_path / "drive.recovered" and not target.exists()
+    with RecordingReader(out) as r:
+        assert not r.complete
+        kept, frames = r.read_events(), [f.t_us for f in r.iter_frames()]
+    result = CliRunner().invoke(cli, argv[1:])
+    assert result.exit_code == 0, result.output
+    assert "was unfinished" in result.stdout and f"wrote the set {target}" in result.stdout
+    assert recording_is_finished(target)
+    with RecordingReader(target) as r:
+        assert r.complete
+        assert np.array_equal(r.read_events(), kept)  # event for event
+        assert [f.t_us for f in r.iter_frames()] == frames

@@ -236,3 +236,73 @@ def test_sizes_and_durations_parse() -> None:
             parse_size(bad)
     result = CliRunner().invoke(cli, ["record", "x", "--split-size", "lots"])
     assert result.exit_code == 2 and "not a size" in result.output
+
+
+def _crash(split: Path, crashed: Path, tmp_path: Path, *, empty_tail: bool = False) -> None:
+    """Copy ``split`` as a writer killed in its last part leaves it (see the test above).
+
+    ``empty_tail``: killed as it opened one more part (a header, no complete chunk).
+    """
+    shutil.copytree(split, crashed)
+    meta = yaml.safe_load((crashed / "metadata.yaml").read_text())
+    names = meta["rosbag2_bagfile_information"]["relative_file_paths"]
+    meta["rosbag2_bagfile_information"]["relative_file_paths"] = names[:-1]
+    (crashed / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    with RecordingReader(split / names[-1]) as r:
+        last = r.read_events()
+    # The last part as its writer left it: complete chunks on disk, no summary.
+    writer = RecordingWriter(tmp_path / "open.mcap", chunk_bytes=16 * 1024, warm_messages=False)
+    writer.write_events(last)
+    writer.flush()
+    (crashed / names[-1]).write_bytes((tmp_path / "open.mcap").read_bytes())
+    writer.close()
+    if empty_tail:
+        header = (crashed / names[-1]).read_bytes()[:600]
+        (crashed / f"{crashed.name}_{len(names)}.mcap").write_bytes(header)
+
+
+@pytest.mark.parametrize("empty_tail", [False, True], ids=["cut", "cut+empty"])
+def test_recover_finishes_a_killed_set_event_for_event(
+        pair: tuple[Path, Path], tmp_path: Path, empty_tail: bool) -> None:
+    _whole, split = pair
+    crashed = tmp_path / "drive"
+    _crash(split, crashed, tmp_path, empty_tail=empty_tail)
+    with RecordingReader(crashed) as r:
+        assert not r.complete
+        kept = r.read_events()
+        frames = [(f.t_us, f.image.tobytes()) for f in r.iter_frames()]
+        imu = r.read_imu()
+        meta = r.metadata
+    with RecordingReader(split) as full:
+        assert 0 < kept.size < full.count_events()
+    target = tmp_path / "drive.recovered"
+    result = CliRunner().invoke(cli, ["recover", str(crashed), str(target)])
+    assert result.exit_code == 0, result.output
+    assert "was unfinished" in result.stdout and f"{kept.size:,} events" in result.stdout
+    assert ("left out" in result.stderr) == empty_tail
+    assert recording_is_finished(target)
+    names = sorted(p.name for p in target.glob("*.mcap"))
+    listed = yaml.safe_load((target / "metadata.yaml").read_text())[
+        "rosbag2_bagfile_information"]["relative_file_paths"]
+    assert sorted(listed) == names and listed[0] == "drive.recovered_0.mcap"
+    # The finished parts are copied as they are; only the cut one is rewritten.
+    assert (target / listed[0]).read_bytes() == (crashed / "drive_0.mcap").read_bytes()
+    with RecordingReader(target) as r:
+        assert r.complete
+        assert np.array_equal(r.read_events(), kept)
+        assert [(f.t_us, f.image.tobytes()) for f in r.iter_frames()] == frames
+        assert np.array_equal(r.read_imu(), imu)
+        assert r.metadata["evpr.device"] == meta["evpr.device"]
+    again = CliRunner().invoke(cli, ["recover", str(crashed), str(target)])
+    assert again.exit_code == 1 and "--overwrite" in again.stderr
+
+
+def test_export_takes_a_set_as_the_unsplit_file(pair: tuple[Path, Path], tmp_path: Path) -> None:
+    whole, split = pair
+    texts = []
+    for source, name in ((whole, "whole.txt"), (split, "split.txt")):
+        result = CliRunner().invoke(cli, ["export", "e2vid", str(source), str(tmp_path / name),
+                                          "--time-origin", "first"])
+        assert result.exit_code == 0, result.output
+        texts.append((tmp_path / name).read_text())
+    assert texts[0] == texts[1] and texts[0].count("\n") > 10_000

@@ -83,7 +83,7 @@ def _split_copy(source: Path, folder: Path) -> None:
         sentences = r.read_nmea()
         meta = r.metadata.get(GPS_METADATA)
     ev = np.zeros(1, dtype=EVENT_DTYPE)
-    ticks = list(range(int(t[0]), int(t[-1]) + 1, 1_000_000)) + [int(t[-1])]
+    ticks = [*range(int(t[0]), int(t[-1]) + 1, 1_000_000), int(t[-1])]
     with SplitRecordingWriter(folder, split_us=10_000_000, warm_messages=False) as rec:
         k = 0
         for tick in ticks:

@@ -6,7 +6,9 @@ The cameras are put on the timestamp master's clock over their sync cable
 locked), and each is captured on a thread of its own into the same file
 (:class:`~evpr_dataset.recording.multi.MultiCameraWriter`: ``/dvs0/...``, ``/dvs1/...``,
 in the order of the ``--device`` options).  The ``evpr.sync`` metadata record holds the
-master, the slaves and the measured offsets.
+master, the slaves and the measured offsets.  A GPS receiver (``--gps``) is the rig's: it
+rides along the master's capture, into the whole recording's ``/gps/...`` channels, and
+its health goes into the master's stats.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from evpr_dataset.cli.record_output import DISK_GUARD_EXIT
 from evpr_dataset.davis import CaptureResult, Davis346, DeviceConfig, capture, open_device
 from evpr_dataset.davis.sync import SYNC_METADATA, SyncState, check_lock, synchronise
 from evpr_dataset.errors import RecordingError
+from evpr_dataset.gps import GPS_METADATA
+from evpr_dataset.gps.logger import GpsLogger, gps_summary
 from evpr_dataset.recording.channels import camera_name
 from evpr_dataset.recording.disk_guard import DiskGuard
 from evpr_dataset.recording.multi import MultiCameraWriter
@@ -80,6 +84,31 @@ class _ResetWatch:
         self.sink.write_special(specials)
 
 
+class _RigGpsSink:
+    """The master camera's sink; the rig's GPS sentences, fixes and record go to the recording."""
+
+    def __init__(self, camera: Any, rec: MultiCameraWriter) -> None:
+        self.camera = camera
+        self.rec = rec
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.camera, name)
+
+    def write_nmea(self, t_us: int, sentence: str, *, frame_id: str | None = None) -> None:
+        """Append one NMEA sentence to the whole recording."""
+        self.rec.write_nmea(t_us, sentence, frame_id=frame_id)
+
+    def write_gps(self, fixes: npt.NDArray[np.void], *,
+                  covariance: npt.NDArray[np.float64] | None = None,
+                  frame_id: str | None = None) -> None:
+        """Append GNSS fixes to the whole recording."""
+        self.rec.write_gps(fixes, covariance=covariance, frame_id=frame_id)
+
+    def set_metadata(self, name: str, data: Any) -> None:
+        """Store ``evpr.gps`` for the whole recording, any other record for the camera."""
+        (self.rec if name == GPS_METADATA else self.camera).set_metadata(name, data)
+
+
 def _durations(devices: Sequence[Davis346], duration: float | None) -> list[float | None]:
     """Per camera, the duration that ends every camera at the same instant.
 
@@ -95,10 +124,17 @@ def _durations(devices: Sequence[Davis346], duration: float | None) -> list[floa
 
 def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter, urls: Sequence[str], *,
                  duration: float | None, stop_requested: Callable[[], bool],
-                 master: Davis346, state: SyncState) -> list[CaptureResult]:
-    """Capture every camera on a thread of its own; one that fails stops the others."""
+                 master: Davis346, state: SyncState,
+                 gps: GpsLogger | None = None) -> list[CaptureResult]:
+    """Capture every camera on a thread of its own; one that fails stops the others.
+
+    ``gps`` (started) rides along the master's capture.
+    """
     results: list[CaptureResult | None] = [None] * len(devices)
-    sinks = [_ResetWatch(rec.camera(i)) for i in range(len(devices))]
+    lead = list(devices).index(master)
+    sinks = [_ResetWatch(rec.camera(i) if i != lead or gps is None
+                         else gps.sink(_RigGpsSink(rec.camera(i), rec)))
+             for i in range(len(devices))]
     durations = _durations(devices, duration)
     errors: list[BaseException] = []
     stop = threading.Event()
@@ -107,6 +143,7 @@ def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter, urls: Sequ
         try:
             result = capture(devices[i], sinks[i], duration_s=durations[i],
                              stop_requested=lambda: stop.is_set(),
+                             observers=[gps] if gps is not None and i == lead else [],
                              extra_metadata={"url": urls[i], "camera": camera_name(i)})
             results[i] = result
             if result.stop_reason != "duration":
@@ -119,7 +156,7 @@ def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter, urls: Sequ
                for i in range(len(devices))]
     for t in threads:
         t.start()
-    master_thread = threads[list(devices).index(master)]
+    master_thread = threads[lead]
     master_done: float | None = None
     while any(t.is_alive() for t in threads):
         for t in threads:
@@ -140,7 +177,7 @@ def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter, urls: Sequ
 def several_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
                     config: DeviceConfig, duration: float | None, realtime: bool,
                     overwrite: bool, as_json: bool, stops: Any, guard: DiskGuard,
-                    split: bool) -> None:
+                    split: bool, gps: GpsLogger | None = None) -> None:
     """``record`` with several ``--device``: the signal handlers and the disk guard too."""
     if split:
         raise click.UsageError("--split-size/--split-duration record one camera; record "
@@ -149,7 +186,7 @@ def several_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
         stops.install()
     try:
         record_cameras(ctx, out, urls, config=config, duration=duration, realtime=realtime,
-                       overwrite=overwrite, as_json=as_json,
+                       overwrite=overwrite, as_json=as_json, gps=gps,
                        stop_requested=lambda: stops.requested() or guard.requested())
     except BaseException as exc:
         signum = getattr(exc, "signum", None)  # a second stop signal: quit at once
@@ -167,8 +204,12 @@ def several_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
 
 def record_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
                    config: DeviceConfig, duration: float | None, realtime: bool,
-                   overwrite: bool, as_json: bool, stop_requested: Callable[[], bool]) -> None:
-    """Record the cameras ``urls`` on one clock into ``out`` and report the lock."""
+                   overwrite: bool, as_json: bool, stop_requested: Callable[[], bool],
+                   gps: GpsLogger | None = None) -> None:
+    """Record the cameras ``urls`` on one clock into ``out`` and report the lock.
+
+    ``gps``: the rig's receiver, logged along the master camera (not started yet).
+    """
     with ExitStack() as stack:
         devices = [stack.enter_context(open_device(u, realtime=realtime)) for u in urls]
         sizes = {d.info.sensor_size for d in devices}
@@ -181,19 +222,28 @@ def record_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
         with MultiCameraWriter(out, len(devices), sensor_size=devices[0].info.sensor_size,
                                overwrite=overwrite) as rec:
             rec.set_metadata(SYNC_METADATA, state.to_dict())
-            results = _capture_all(devices, rec, urls, duration=duration,
-                                   stop_requested=stop_requested, master=state.master,
-                                   state=state)
+            try:
+                results = _capture_all(devices, rec, urls, duration=duration,
+                                       stop_requested=stop_requested, master=state.master,
+                                       state=state,
+                                       gps=None if gps is None else gps.start())
+            finally:
+                if gps is not None:
+                    gps.close()
             rec.set_metadata(SYNC_METADATA, state.to_dict())  # with what the drive showed
+    gps_meta = None if gps is None else gps.metadata()
     if as_json:
         click.echo(json.dumps({"path": str(out), "sync": state.to_dict(),
-                               "cameras": [r.to_dict() for r in results]}))
+                               "cameras": [r.to_dict() for r in results],
+                               **({} if gps_meta is None else {"gps": gps_meta})}))
     else:
         for i, r in enumerate(results):
             click.echo(f"{out} {camera_name(i)} ({devices[i].info.serial}): "
                        f"{r.duration_s:.2f} s, {r.events:,} events, {r.frames} frames, "
                        f"{r.imu_samples:,} IMU samples; dropped {r.dropped_transfers} "
                        f"transfers ({r.stop_reason})")
+        if gps_meta is not None:
+            click.echo(gps_summary(gps_meta))
     for line in _sync_lines(state):
         click.echo(line, err=True)
     failed = [r for r in results if r.stop_reason in ("disconnected", "error")]

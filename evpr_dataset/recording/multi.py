@@ -6,7 +6,8 @@ Camera ``i`` gets its own channels, the single-camera ones with ``/dvs/`` rename
 (``evpr.dvs1.device``).  A single-camera recording is unchanged.  Each camera writes
 through its own :meth:`MultiCameraWriter.camera` sink, from a thread of its own: the
 sinks share the file under one lock.  ``RecordingReader(path, camera="dvs1")`` reads one
-camera; without ``camera`` a reader reads camera 0.
+camera; without ``camera`` a reader reads camera 0.  The rig's GPS receiver is the whole
+recording's (``/gps/nmea``, ``/gps/fix``, ``evpr.gps``), read alike with any ``camera``.
 """
 
 from __future__ import annotations
@@ -121,12 +122,15 @@ class _Owner(RecordingWriter):
 
     def _rosbag2_metadata(self) -> dict[str, str]:
         counts: dict[str, tuple[str, int]] = {}
+        for c in ch.ALL_CHANNELS:  # the recording's own channels (the rig's GPS)
+            if c.key in self._channel_ids:
+                counts[c.topic] = (c.msgtype, self._counts[c.key])
         for view in self.views:
             for c in ch.ALL_CHANNELS:
                 if c.key in view._channel_ids:
                     counts[camera_topic(c.topic, view.camera)] = (c.msgtype, view._counts[c.key])
-        firsts = [v._first_ns for v in self.views if v._first_ns is not None]
-        lasts = [v._last_ns for v in self.views if v._last_ns is not None]
+        firsts = [v._first_ns for v in (self, *self.views) if v._first_ns is not None]
+        lasts = [v._last_ns for v in (self, *self.views) if v._last_ns is not None]
         first = min(firsts) if firsts else 0
         info = rosbag2_info(file_name=self.path.name, starting_ns=first,
                             duration_ns=(max(lasts) if lasts else 0) - first, counts=counts,
@@ -162,6 +166,18 @@ class MultiCameraWriter:
         """Store a metadata record of the whole recording (e.g. ``evpr.sync``)."""
         with self._lock:
             self._owner.set_metadata(name, data)
+
+    def write_nmea(self, t_us: int, sentence: str, *, frame_id: str | None = None) -> None:
+        """Append one raw NMEA sentence of the rig's receiver (``/gps/nmea``, thread-safe)."""
+        with self._lock:
+            self._owner.write_nmea(t_us, sentence, frame_id=frame_id)
+
+    def write_gps(self, fixes: npt.NDArray[np.void], *,
+                  covariance: npt.NDArray[np.float64] | None = None,
+                  frame_id: str | None = None) -> None:
+        """Append GNSS fixes of the rig's receiver (``/gps/fix``, thread-safe)."""
+        with self._lock:
+            self._owner.write_gps(fixes, covariance=covariance, frame_id=frame_id)
 
     def close(self) -> None:
         """Write every camera's last events, the summary, and finish the file."""

@@ -204,8 +204,8 @@ class RecordingReader:
         """Map our channel keys to channel ids, checking that schemas match ours."""
         found: dict[str, int] = {}
         by_topic = {c.topic: c for c in self._index.channels.values()}
-        if self.camera is None and ch.EVENTS.topic not in by_topic and (
-                ch.camera_topic(ch.EVENTS.topic, ch.camera_name(0)) in by_topic):
+        if self.camera is None and not any(t.startswith("/dvs/") for t in by_topic) and (
+                ch.camera_name(0) in self.cameras):
             self.camera = ch.camera_name(0)  # several cameras: camera 0 unless asked
         if self.camera is not None and self.camera not in self.cameras:
             raise RecordingError(f"{self._what} has no camera {self.camera!r}; it has "
@@ -365,9 +365,18 @@ class RecordingReader:
 
     @property
     def cameras(self) -> list[str]:
-        """The cameras of a recording of several (``dvs0``, ``dvs1``…); [] for one camera."""
-        names = {c.topic.split("/")[1] for c in self._index.channels.values()
-                 if c.topic.startswith("/dvs") and c.topic.endswith("/events")}
+        """The cameras of a recording of several (``dvs0``, ``dvs1``…); [] for one camera.
+
+        A camera is known by any channel of its own (``/dvs1/…``, ``/evpr/dvs1/stats``), not
+        only its events: a covered or starved sensor may have sent none.
+        """
+        names = set()
+        for c in self._index.channels.values():
+            parts = c.topic.split("/")
+            if len(parts) > 2 and parts[1].startswith("dvs"):
+                names.add(parts[1])
+            elif len(parts) > 3 and parts[1] == "evpr" and parts[2].startswith("dvs"):
+                names.add(parts[2])
         return sorted(n for n in names if n[3:].isdigit())
 
     @property

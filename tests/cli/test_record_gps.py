@@ -67,3 +67,38 @@ def test_a_bad_rig_file_is_bad_input_with_one_line_per_problem(tmp_path: Path) -
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 2 and lines[0].startswith(f"error: rig file {rig}: ")
     assert "Traceback" not in result.output
+
+
+def test_two_cameras_record_the_rigs_one_gps_receiver(tmp_path: Path) -> None:
+    rx = PtyReceiver(synthetic_epochs(hz=10), interval_s=0.1).start()
+    out = tmp_path / "two.mcap"
+    try:
+        urls = [f"mock://?scene=bars&seed=5&rate=2e5&serial={s}&sync=gpsrig" for s in "AB"]
+        result = CliRunner().invoke(cli, [
+            "record", str(out), "--device", urls[0], "--device", urls[1],
+            "--gps", f"serial://{rx.path}?baud=9600", "--duration", "1.0", "--min-free", "0",
+            "--json"])
+    finally:
+        rx.close()
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["gps"]["url"] == f"serial://{rx.path}?baud=9600"
+    assert "camera B is locked to master A (offset 0 µs)" in result.stderr
+    with RecordingReader(out) as first, RecordingReader(out, camera="dvs1") as second:
+        # Both cameras are there, even one that a loaded machine left without events.
+        assert first.cameras == ["dvs0", "dvs1"] and first.camera == "dvs0"
+        assert first.summary().frames > 0 and second.summary().frames > 0
+        meta = first.metadata
+        channels = first.summary().channels
+        assert {"/dvs0/image_raw", "/dvs1/image_raw", "/gps/nmea", "/gps/fix"} <= set(channels)
+        assert "/dvs0/gps/nmea" not in channels and "evpr.dvs0.gps" not in meta
+        nmea = first.read_nmea()
+        assert len(nmea) >= 2 and meta[GPS_METADATA]["sentences"] == len(nmea)
+        assert meta[GPS_METADATA]["fixes"] == len(first.read_gps()) >= 1
+        assert second.read_nmea() == nmea  # the rig's receiver, whichever camera is read
+        assert channels["/gps/nmea"]["messages"] == len(nmea)
+        # Its health rides in the master's stats.
+        assert sum(s.gps_sentences for s in first.iter_stats()) >= 1
+        assert sum(s.gps_sentences for s in second.iter_stats()) == 0
+    with open(out, "rb") as f:  # the rosbag2 record counts the GPS topics too
+        assert b"/gps/nmea" in f.read()

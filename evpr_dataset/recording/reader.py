@@ -216,7 +216,10 @@ class RecordingReader:
             chan = by_topic.get(topic)
             if chan is None:
                 # Other ROS 2 writers name topics differently (e.g. /event_camera/events):
-                # fall back to the one channel of the right type, if there is exactly one.
+                # fall back to the one channel of the right type, if there is exactly one
+                # (never in a recording of several cameras: it would be another camera's).
+                if self.camera is not None:
+                    continue
                 typed = [
                     c
                     for c in self._index.channels.values()

@@ -246,7 +246,7 @@ def record(ctx: click.Context, out: Path, urls: tuple[str, ...], biases: str,
     if len(urls) > 1:
         several_cameras(ctx, out, urls, config=config, duration=duration, realtime=realtime,
                         overwrite=overwrite, as_json=as_json, stops=stops, guard=guard,
-                        split=split_bytes is not None or split_us is not None, gps=gps)
+                        split_bytes=split_bytes, split_us=split_us, gps=gps)
         return
     url = urls[0]
     try:

@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from evpr_dataset.cli.record_output import DISK_GUARD_EXIT
+from evpr_dataset.cli.unfinished import recover_command
 from evpr_dataset.davis import CaptureResult, Davis346, DeviceConfig, capture, open_device
 from evpr_dataset.davis.sync import SYNC_METADATA, SyncState, check_lock, synchronise
 from evpr_dataset.errors import RecordingError
@@ -35,6 +36,7 @@ from evpr_dataset.gps.logger import GpsLogger, gps_summary
 from evpr_dataset.recording.channels import camera_name
 from evpr_dataset.recording.disk_guard import DiskGuard
 from evpr_dataset.recording.multi import MultiCameraWriter
+from evpr_dataset.recording.multi_split import SplitMultiCameraWriter
 from evpr_dataset.samples import SpecialKind
 
 _SLAVE_GRACE_S = 5.0
@@ -87,7 +89,7 @@ class _ResetWatch:
 class _RigGpsSink:
     """The master camera's sink; the rig's GPS sentences, fixes and record go to the recording."""
 
-    def __init__(self, camera: Any, rec: MultiCameraWriter) -> None:
+    def __init__(self, camera: Any, rec: MultiCameraWriter | SplitMultiCameraWriter) -> None:
         self.camera = camera
         self.rec = rec
 
@@ -122,7 +124,8 @@ def _durations(devices: Sequence[Davis346], duration: float | None) -> list[floa
     return [max(1e-6, duration - (t - first) / 1e6) for t in t0]
 
 
-def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter, urls: Sequence[str], *,
+def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter | SplitMultiCameraWriter,
+                 urls: Sequence[str], *,
                  duration: float | None, stop_requested: Callable[[], bool],
                  master: Davis346, state: SyncState,
                  gps: GpsLogger | None = None) -> list[CaptureResult]:
@@ -177,23 +180,22 @@ def _capture_all(devices: Sequence[Davis346], rec: MultiCameraWriter, urls: Sequ
 def several_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
                     config: DeviceConfig, duration: float | None, realtime: bool,
                     overwrite: bool, as_json: bool, stops: Any, guard: DiskGuard,
-                    split: bool, gps: GpsLogger | None = None) -> None:
+                    split_bytes: int | None = None, split_us: int | None = None,
+                    gps: GpsLogger | None = None) -> None:
     """``record`` with several ``--device``: the signal handlers and the disk guard too."""
-    if split:
-        raise click.UsageError("--split-size/--split-duration record one camera; record "
-                               "several cameras without them")
     with contextlib.suppress(ValueError):
         stops.install()
     try:
         record_cameras(ctx, out, urls, config=config, duration=duration, realtime=realtime,
                        overwrite=overwrite, as_json=as_json, gps=gps,
+                       split_bytes=split_bytes, split_us=split_us,
                        stop_requested=lambda: stops.requested() or guard.requested())
     except BaseException as exc:
         signum = getattr(exc, "signum", None)  # a second stop signal: quit at once
         if not isinstance(signum, int):
             raise
         click.echo(f"signal {signum} again: quit at once; {out} is unfinished "
-                   "(`evpr-dataset recover` finishes it)", err=True)
+                   f"(`{recover_command(out)}` finishes camera dvs0 of it)", err=True)
         ctx.exit(128 + signum)
     finally:
         stops.restore()
@@ -205,10 +207,12 @@ def several_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
 def record_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
                    config: DeviceConfig, duration: float | None, realtime: bool,
                    overwrite: bool, as_json: bool, stop_requested: Callable[[], bool],
-                   gps: GpsLogger | None = None) -> None:
+                   gps: GpsLogger | None = None, split_bytes: int | None = None,
+                   split_us: int | None = None) -> None:
     """Record the cameras ``urls`` on one clock into ``out`` and report the lock.
 
     ``gps``: the rig's receiver, logged along the master camera (not started yet).
+    ``split_bytes``/``split_us``: write ``out`` as a set of parts, each of every camera.
     """
     with ExitStack() as stack:
         devices = [stack.enter_context(open_device(u, realtime=realtime)) for u in urls]
@@ -219,8 +223,15 @@ def record_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
         for device in devices:
             device.configure(config)
         state = check_lock(synchronise(devices))
-        with MultiCameraWriter(out, len(devices), sensor_size=devices[0].info.sensor_size,
-                               overwrite=overwrite) as rec:
+        rec: MultiCameraWriter | SplitMultiCameraWriter
+        if split_bytes is None and split_us is None:
+            rec = MultiCameraWriter(out, len(devices), sensor_size=devices[0].info.sensor_size,
+                                    overwrite=overwrite)
+        else:
+            rec = SplitMultiCameraWriter(out, len(devices), split_bytes=split_bytes,
+                                         split_us=split_us, overwrite=overwrite,
+                                         sensor_size=devices[0].info.sensor_size)
+        with rec:
             rec.set_metadata(SYNC_METADATA, state.to_dict())
             try:
                 results = _capture_all(devices, rec, urls, duration=duration,

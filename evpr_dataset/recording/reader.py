@@ -158,6 +158,9 @@ class RecordingReader:
 
     """
 
+    _require_camera = True
+    """Whether a ``camera`` the file lacks is an error (a set's part may lack one)."""
+
     def __new__(cls, path: str | os.PathLike[str], *, verify_crc: bool = True,
                 camera: str | None = None) -> RecordingReader:
         """Open a folder as a recording set: its parts read as one (``RecordingSet``)."""
@@ -207,7 +210,8 @@ class RecordingReader:
         if self.camera is None and not any(t.startswith("/dvs/") for t in by_topic) and (
                 ch.camera_name(0) in self.cameras):
             self.camera = ch.camera_name(0)  # several cameras: camera 0 unless asked
-        if self.camera is not None and self.camera not in self.cameras:
+        if self.camera is not None and self.camera not in self.cameras and (
+                self._require_camera):
             raise RecordingError(f"{self._what} has no camera {self.camera!r}; it has "
                                  f"{self.cameras or 'one camera, read without camera='}")
         for cdef in ch.ALL_CHANNELS:

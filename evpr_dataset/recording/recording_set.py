@@ -118,6 +118,12 @@ def set_is_finished(folder: str | os.PathLike[str]) -> bool:
     return True
 
 
+class _Part(RecordingReader):
+    """A part of a set: a camera that wrote nothing in it yet (a slave starting) is no error."""
+
+    _require_camera = False
+
+
 class RecordingSet(RecordingReader):
     """A recording set read as one recording (made by ``RecordingReader(folder)``).
 
@@ -138,8 +144,7 @@ class RecordingSet(RecordingReader):
             paths = set_parts(self.path)
             for i, part in enumerate(paths):
                 try:
-                    self.parts.append(RecordingReader(part, verify_crc=verify_crc,
-                                                      camera=camera))
+                    self.parts.append(_Part(part, verify_crc=verify_crc, camera=camera))
                 except RecordingError as exc:
                     # A writer stopped just as it opened a new part leaves it without a
                     # complete chunk: the parts before it are the recording.
@@ -147,9 +152,15 @@ class RecordingSet(RecordingReader):
                             or part in (_listed_parts(self.path) or [])):
                         raise
                     self._empty_tail = f"{part.name}: {exc}"
+            if camera is not None and camera not in self.cameras:
+                raise RecordingError(
+                    f"{self._what} has no camera {camera!r}; it has "
+                    f"{self.cameras or 'one camera, read without camera='}")
         except BaseException:
             self.close()
             raise
+        # Without camera=, a set of several cameras reads camera 0, as its parts do.
+        self.camera = next((r.camera for r in self.parts if r.camera is not None), camera)
         self._metadata: dict[str, dict[str, Any]] = {}
         self._topic_ids: dict[str, int] = {}
         for reader in self.parts:  # later parts' records supersede earlier ones
@@ -181,6 +192,11 @@ class RecordingSet(RecordingReader):
             if not r.complete:
                 return f"{r.path.name}: {r.stop_reason}"
         return self._empty_tail
+
+    @property
+    def cameras(self) -> list[str]:
+        """The cameras of a set of several (``dvs0``, ``dvs1``…), in any part; [] for one."""
+        return sorted({c for r in self.parts for c in r.cameras})
 
     @property
     def topics(self) -> dict[str, str]:

@@ -71,12 +71,6 @@ def test_without_the_cable_the_offset_is_reported_not_locked(tmp_path: Path) -> 
         assert r.metadata["evpr.sync"] == sync
 
 
-def test_several_cameras_are_not_split(tmp_path: Path) -> None:
-    code, _stdout, stderr = _record(tmp_path / "x.mcap", cable=True,
-                                    extra=("--split-size", "1GiB"))
-    assert code == 2 and "record one camera" in stderr
-
-
 def test_a_cable_pulled_during_the_drive_is_reported(tmp_path: Path) -> None:
     from evpr_dataset.mock import sync
 
@@ -123,3 +117,33 @@ def test_each_camera_of_two_has_its_own_colour_filter(tmp_path: Path) -> None:
         assert "evpr.device" not in first.metadata  # only evpr.dvs0.*, evpr.dvs1.*
         assert first.color_filter is not None and first.color_filter.name == "RGBG"
         assert second.color_filter is not None and second.color_filter.name == "mono"
+
+
+def test_two_cameras_into_a_split_set_each_part_holding_both(tmp_path: Path) -> None:
+    out = tmp_path / "pair.mcap"
+    code, stdout, stderr = _record(out, cable=True,
+                                   extra=("--split-duration", "150ms", "--json"))
+    assert code == 0, stdout + stderr
+    folder = tmp_path / "pair"  # a set's folder drops the .mcap suffix
+    assert not out.exists() and (folder / "metadata.yaml").is_file()
+    report = json.loads(stdout)
+    assert report["path"] == str(folder)
+    parts = sorted(folder.glob("pair_*.mcap"))
+    assert len(parts) >= 3
+    for part in parts[1:]:  # the slave may start after the first part
+        with RecordingReader(part) as r:
+            assert r.cameras == ["dvs0", "dvs1"]
+            assert r.metadata["evpr.dvs1.device"]["device"]["serial"] == "B"
+            assert r.metadata["evpr.sync"]["master"] == "A"
+    for i, camera in enumerate(("dvs0", "dvs1")):
+        with RecordingReader(folder, camera=camera) as r:
+            assert r.complete and r.camera == camera and r.cameras == ["dvs0", "dvs1"]
+            captured = report["cameras"][i]
+            events = r.read_events()
+            assert events.size == captured["events"] == r.summary().events
+            assert np.all(np.diff(events["t"]) >= 0)  # in time order across the parts
+            frames = list(r.iter_frames())
+            assert len(frames) == captured["frames"]
+            assert [f.index for f in frames] == list(range(len(frames)))
+    with RecordingReader(folder) as r:
+        assert r.camera == "dvs0"

@@ -1,13 +1,16 @@
-"""A recording of several cameras: each camera is found by any channel of its own."""
+"""Recordings of several cameras, one file or a split set: each camera read on its own."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from evpr_dataset.errors import RecordingError
 from evpr_dataset.recording import RecordingReader
 from evpr_dataset.recording.multi import MultiCameraWriter
+from evpr_dataset.recording.multi_split import SplitMultiCameraWriter
 from evpr_dataset.samples import Frame
 from tests.conftest import random_events
 
@@ -24,3 +27,29 @@ def test_a_camera_that_sent_no_events_is_still_a_camera(tmp_path: Path) -> None:
         assert first.cameras == ["dvs0", "dvs1"] and first.camera == "dvs0"
         assert first.read_events().size == 0 and len(list(first.iter_frames())) == 1
         assert np.array_equal(second.read_events(), events)
+
+
+def test_a_set_of_two_cameras_reads_a_camera_that_started_in_a_later_part(
+        tmp_path: Path) -> None:
+    events = random_events(20_000, span_us=1_000_000)
+    late = events[events["t"] >= events["t"][0] + 500_000]
+    folder = tmp_path / "rig"
+    with SplitMultiCameraWriter(folder, 2, split_us=200_000) as rec:
+        rec.camera(1).set_metadata("evpr.device", {"serial": "B"})
+        rec.set_metadata("evpr.sync", {"master": "A"})
+        for batch in np.array_split(events, 20):
+            rec.camera(0).write_events(batch)
+            mine = late[(late["t"] >= batch["t"][0]) & (late["t"] <= batch["t"][-1])]
+            rec.camera(1).write_events(mine)  # the slave starts half-way
+    assert len(rec.parts) >= 4
+    with RecordingReader(rec.parts[0]) as first_part:
+        assert first_part.cameras == ["dvs0"]
+    with RecordingReader(rec.parts[-1]) as last_part:  # every part carries every record
+        assert last_part.metadata["evpr.dvs1.device"] == {"serial": "B"}
+        assert last_part.metadata["evpr.sync"] == {"master": "A"}
+    with RecordingReader(folder) as a, RecordingReader(folder, camera="dvs1") as b:
+        assert a.cameras == ["dvs0", "dvs1"] and a.camera == "dvs0"
+        assert np.array_equal(a.read_events(), events)
+        assert np.array_equal(b.read_events(), late)
+    with pytest.raises(RecordingError, match="has no camera 'dvs2'"):
+        RecordingReader(folder, camera="dvs2")

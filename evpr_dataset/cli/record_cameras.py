@@ -195,7 +195,7 @@ def several_cameras(ctx: click.Context, out: Path, urls: Sequence[str], *,
         if not isinstance(signum, int):
             raise
         click.echo(f"signal {signum} again: quit at once; {out} is unfinished "
-                   f"(`{recover_command(out)}` finishes camera dvs0 of it)", err=True)
+                   f"(`{recover_command(out)}` finishes it)", err=True)
         ctx.exit(128 + signum)
     finally:
         stops.restore()

@@ -103,11 +103,15 @@ class ChannelCopy:
 
     ``counts`` says what was copied: ``frames``, ``imu_samples``, ``special_events``,
     ``stats_records``, ``gps_fixes``, ``camera_infos``, ``signal_samples``; ``events``
-    how many events were written.
+    how many events were written, ``nmea_sentences`` how many NMEA
+    sentences.  ``shared=False`` leaves
+    out the channels a recording of several cameras holds once for all of them (GNSS
+    fixes, NMEA sentences), for the copies of its cameras but one.
     """
 
     def __init__(
-        self, reader: RecordingReader, writer: RecordingWriter, *, span_us: int = MERGE_SPAN_US
+        self, reader: RecordingReader, writer: RecordingWriter, *, span_us: int = MERGE_SPAN_US,
+        shared: bool = True,
     ) -> None:
         self._writer = writer
         self._span_us = span_us
@@ -115,6 +119,7 @@ class ChannelCopy:
         self.counts = dict.fromkeys(
             ("frames", "imu_samples", "special_events", "stats_records", "gps_fixes",
              "camera_infos", "signal_samples"), 0)
+        self.nmea_sentences = 0
         w = writer
         streams: list[Iterator[tuple[int, _Write]]] = [
             ((f.t_us, ("frames", partial(w.write_frame, f), 1)) for f in reader.iter_frames()),
@@ -123,10 +128,15 @@ class ChannelCopy:
              for s in reader.iter_special()),
             ((s.interval_end_us, ("stats_records", partial(w.write_stats, s), 1))
              for s in reader.iter_stats()),
-            _split([reader.read_gps()], "gps_fixes", w.write_gps, span_us),
             ((t, ("camera_infos", partial(w.write_camera_info, info, t_us=t), 1))
              for t, info in reader.read_camera_info()),
         ]
+        if shared:
+            streams += [
+                _split([reader.read_gps()], "gps_fixes", w.write_gps, span_us),
+                ((t, ("nmea_sentences", partial(w.write_nmea, t, s), 1))
+                 for t, s in reader.read_nmea()),
+            ]
         for name in reader.signal_names():
             streams.append(self._signal(reader, name))
         self._rest = TimeMerge(streams)
@@ -160,4 +170,7 @@ class ChannelCopy:
     def _write(self, items: Iterable[_Write]) -> None:
         for key, write, n in items:
             write()
-            self.counts[key] += n
+            if key == "nmea_sentences":  # not in counts, which reports keep as they were
+                self.nmea_sentences += n
+            else:
+                self.counts[key] += n

@@ -90,3 +90,23 @@ def test_recover_writes_nothing_from_a_file_without_a_complete_chunk(tmp_path: P
     with pytest.raises(RecordingError, match=r"is truncated.*cannot restore anything"):
         recover(cut, out)
     assert not out.exists()
+
+
+def test_recover_keeps_the_nmea_sentences(tmp_path: Path) -> None:
+    from evpr_dataset.recording import RecordingWriter
+    from tests.conftest import random_events
+
+    path = tmp_path / "gps.mcap"
+    events = random_events(50_000, span_us=3_000_000)
+    with RecordingWriter(path, chunk_bytes=64 * 1024) as rec:
+        for k, part in enumerate(np.array_split(events, 30)):
+            rec.write_events(part)
+            rec.write_nmea(int(part["t"][0]), f"$GPTXT,{k}*00", frame_id="gps")
+    data = path.read_bytes()
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "fixed.mcap"
+    result = recover(killed, out)
+    with RecordingReader(killed) as cut, RecordingReader(out) as r:
+        kept = cut.read_nmea()
+        assert 0 < len(kept) == result.nmea_sentences and r.read_nmea() == kept

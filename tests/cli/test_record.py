@@ -377,6 +377,7 @@ def test_a_second_interrupt_quits_and_prints_the_recover_command(
         assert np.array_equal(r.read_events(), kept)
 
 
+@pytest.mark.slow  # a real-time recording in a subprocess; the set's recovery is in test_split
 def test_a_second_interrupt_leaves_a_split_set_that_the_printed_command_recovers(
     tmp_path: Path,
 ) -> None:

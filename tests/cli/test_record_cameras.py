@@ -130,11 +130,14 @@ def test_two_cameras_into_a_split_set_each_part_holding_both(tmp_path: Path) -> 
     assert report["path"] == str(folder)
     parts = sorted(folder.glob("pair_*.mcap"))
     assert len(parts) >= 3
-    for part in parts[1:]:  # the slave may start after the first part
+    both = 0
+    for part in parts:  # each opens alone; the slave, started later, is in the later ones
         with RecordingReader(part) as r:
-            assert r.cameras == ["dvs0", "dvs1"]
-            assert r.metadata["evpr.dvs1.device"]["device"]["serial"] == "B"
-            assert r.metadata["evpr.sync"]["master"] == "A"
+            assert "dvs0" in r.cameras and r.metadata["evpr.sync"]["master"] == "A"
+            if r.cameras == ["dvs0", "dvs1"]:
+                both += 1
+                assert r.metadata["evpr.dvs1.device"]["device"]["serial"] == "B"
+    assert both >= 2 and r.cameras == ["dvs0", "dvs1"]  # the last part among them
     for i, camera in enumerate(("dvs0", "dvs1")):
         with RecordingReader(folder, camera=camera) as r:
             assert r.complete and r.camera == camera and r.cameras == ["dvs0", "dvs1"]

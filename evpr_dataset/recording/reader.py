@@ -158,6 +158,9 @@ class RecordingReader:
 
     """
 
+    _require_camera = True
+    """Whether a ``camera`` the file lacks is an error (a set's part may lack one)."""
+
     def __new__(cls, path: str | os.PathLike[str], *, verify_crc: bool = True,
                 camera: str | None = None) -> RecordingReader:
         """Open a folder as a recording set: its parts read as one (``RecordingSet``)."""
@@ -204,10 +207,11 @@ class RecordingReader:
         """Map our channel keys to channel ids, checking that schemas match ours."""
         found: dict[str, int] = {}
         by_topic = {c.topic: c for c in self._index.channels.values()}
-        if self.camera is None and ch.EVENTS.topic not in by_topic and (
-                ch.camera_topic(ch.EVENTS.topic, ch.camera_name(0)) in by_topic):
+        if self.camera is None and not any(t.startswith("/dvs/") for t in by_topic) and (
+                ch.camera_name(0) in self.cameras):
             self.camera = ch.camera_name(0)  # several cameras: camera 0 unless asked
-        if self.camera is not None and self.camera not in self.cameras:
+        if self.camera is not None and self.camera not in self.cameras and (
+                self._require_camera):
             raise RecordingError(f"{self._what} has no camera {self.camera!r}; it has "
                                  f"{self.cameras or 'one camera, read without camera='}")
         for cdef in ch.ALL_CHANNELS:
@@ -216,7 +220,10 @@ class RecordingReader:
             chan = by_topic.get(topic)
             if chan is None:
                 # Other ROS 2 writers name topics differently (e.g. /event_camera/events):
-                # fall back to the one channel of the right type, if there is exactly one.
+                # fall back to the one channel of the right type, if there is exactly one
+                # (never in a recording of several cameras: it would be another camera's).
+                if self.camera is not None:
+                    continue
                 typed = [
                     c
                     for c in self._index.channels.values()
@@ -335,15 +342,27 @@ class RecordingReader:
 
         From the ``color_filter`` key of the ``evpr.sensor`` record, else from the
         camera's ``COLOR_FILTER`` in the ``evpr.device`` record (:mod:`evpr_dataset.color_filter`).
+        In a recording of several cameras these are the camera's own records
+        (``evpr.dvs1.sensor``, ``evpr.dvs1.device`` for ``camera="dvs1"``); a recording-wide
+        ``evpr.sensor`` applies to a camera that names no layout of its own.
 
         Raises:
             RecordingError: the file names a layout libcaer does not have.
 
         """
-        name = self._metadata.get(COLOR_FILTER_RECORD, {}).get(COLOR_FILTER_KEY)
-        if name is None:
-            device = self._metadata.get("evpr.device", {}).get("device")
-            name = device.get("color_filter") if isinstance(device, dict) else None
+        records = [COLOR_FILTER_RECORD, "evpr.device"]
+        if self.camera is not None:
+            records = [ch.camera_metadata(r, self.camera) for r in records] + records[:1]
+        name = None
+        for record in records:
+            data = self._metadata.get(record, {})
+            if record.endswith(".device"):
+                device = data.get("device")
+                name = device.get("color_filter") if isinstance(device, dict) else None
+            else:
+                name = data.get(COLOR_FILTER_KEY)
+            if name is not None:
+                break
         if name is None:
             return None
         try:
@@ -353,9 +372,18 @@ class RecordingReader:
 
     @property
     def cameras(self) -> list[str]:
-        """The cameras of a recording of several (``dvs0``, ``dvs1``…); [] for one camera."""
-        names = {c.topic.split("/")[1] for c in self._index.channels.values()
-                 if c.topic.startswith("/dvs") and c.topic.endswith("/events")}
+        """The cameras of a recording of several (``dvs0``, ``dvs1``…); [] for one camera.
+
+        A camera is known by any channel of its own (``/dvs1/…``, ``/evpr/dvs1/stats``), not
+        only its events: a covered or starved sensor may have sent none.
+        """
+        names = set()
+        for c in self._index.channels.values():
+            parts = c.topic.split("/")
+            if len(parts) > 2 and parts[1].startswith("dvs"):
+                names.add(parts[1])
+            elif len(parts) > 3 and parts[1] == "evpr" and parts[2].startswith("dvs"):
+                names.add(parts[2])
         return sorted(n for n in names if n[3:].isdigit())
 
     @property

@@ -71,12 +71,6 @@ def test_without_the_cable_the_offset_is_reported_not_locked(tmp_path: Path) -> 
         assert r.metadata["evpr.sync"] == sync
 
 
-def test_several_cameras_are_not_split(tmp_path: Path) -> None:
-    code, _stdout, stderr = _record(tmp_path / "x.mcap", cable=True,
-                                    extra=("--split-size", "1GiB"))
-    assert code == 2 and "record one camera" in stderr
-
-
 def test_a_cable_pulled_during_the_drive_is_reported(tmp_path: Path) -> None:
     from evpr_dataset.mock import sync
 
@@ -110,3 +104,49 @@ def test_a_cable_pulled_during_the_drive_is_reported(tmp_path: Path) -> None:
         sync_record = r.metadata["evpr.sync"]
     assert sync_record["offsets_us"] == {"B": 0}  # locked at the start
     assert set(sync_record["lost_lock_us"]) == {"B"} and not sync_record["all_locked"]
+
+
+def test_each_camera_of_two_has_its_own_colour_filter(tmp_path: Path) -> None:
+    out = tmp_path / "colour.mcap"
+    result = CliRunner().invoke(cli, [
+        "record", str(out), "--device", _url("A", "colour") + "&color=1",
+        "--device", _url("B", "colour"), "--duration", "0.3", "--no-realtime",
+        "--min-free", "0"])
+    assert result.exit_code == 0, result.output
+    with RecordingReader(out) as first, RecordingReader(out, camera="dvs1") as second:
+        assert "evpr.device" not in first.metadata  # only evpr.dvs0.*, evpr.dvs1.*
+        assert first.color_filter is not None and first.color_filter.name == "RGBG"
+        assert second.color_filter is not None and second.color_filter.name == "mono"
+
+
+def test_two_cameras_into_a_split_set_each_part_holding_both(tmp_path: Path) -> None:
+    out = tmp_path / "pair.mcap"
+    code, stdout, stderr = _record(out, cable=True,
+                                   extra=("--split-duration", "150ms", "--json"))
+    assert code == 0, stdout + stderr
+    folder = tmp_path / "pair"  # a set's folder drops the .mcap suffix
+    assert not out.exists() and (folder / "metadata.yaml").is_file()
+    report = json.loads(stdout)
+    assert report["path"] == str(folder)
+    parts = sorted(folder.glob("pair_*.mcap"))
+    assert len(parts) >= 3
+    both = 0
+    for part in parts:  # each opens alone; the slave, started later, is in the later ones
+        with RecordingReader(part) as r:
+            assert "dvs0" in r.cameras and r.metadata["evpr.sync"]["master"] == "A"
+            if r.cameras == ["dvs0", "dvs1"]:
+                both += 1
+                assert r.metadata["evpr.dvs1.device"]["device"]["serial"] == "B"
+    assert both >= 2 and r.cameras == ["dvs0", "dvs1"]  # the last part among them
+    for i, camera in enumerate(("dvs0", "dvs1")):
+        with RecordingReader(folder, camera=camera) as r:
+            assert r.complete and r.camera == camera and r.cameras == ["dvs0", "dvs1"]
+            captured = report["cameras"][i]
+            events = r.read_events()
+            assert events.size == captured["events"] == r.summary().events
+            assert np.all(np.diff(events["t"]) >= 0)  # in time order across the parts
+            frames = list(r.iter_frames())
+            assert len(frames) == captured["frames"]
+            assert [f.index for f in frames] == list(range(len(frames)))
+    with RecordingReader(folder) as r:
+        assert r.camera == "dvs0"

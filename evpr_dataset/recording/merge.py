@@ -104,9 +104,9 @@ class ChannelCopy:
     ``counts`` says what was copied: ``frames``, ``imu_samples``, ``special_events``,
     ``stats_records``, ``gps_fixes``, ``camera_infos``, ``signal_samples``; ``events``
     how many events were written, ``nmea_sentences`` how many NMEA
-    sentences.  ``shared=False`` leaves
+    sentences, ``localization_answers`` how many live localisation answers.  ``shared=False`` leaves
     out the channels a recording of several cameras holds once for all of them (GNSS
-    fixes, NMEA sentences), for the copies of its cameras but one.
+    fixes, NMEA sentences, localisation answers), for the copies of its cameras but one.
     """
 
     def __init__(
@@ -120,6 +120,7 @@ class ChannelCopy:
             ("frames", "imu_samples", "special_events", "stats_records", "gps_fixes",
              "camera_infos", "signal_samples"), 0)
         self.nmea_sentences = 0
+        self.localization_answers = 0
         w = writer
         streams: list[Iterator[tuple[int, _Write]]] = [
             ((f.t_us, ("frames", partial(w.write_frame, f), 1)) for f in reader.iter_frames()),
@@ -136,6 +137,9 @@ class ChannelCopy:
                 _split([reader.read_gps()], "gps_fixes", w.write_gps, span_us),
                 ((t, ("nmea_sentences", partial(w.write_nmea, t, s), 1))
                  for t, s in reader.read_nmea()),
+                ((a["t_us"], ("localization_answers",
+                              partial(w.write_localization, a["t_us"], a), 1))
+                 for a in reader.read_localization()),
             ]
         for name in reader.signal_names():
             streams.append(self._signal(reader, name))
@@ -172,5 +176,7 @@ class ChannelCopy:
             write()
             if key == "nmea_sentences":  # not in counts, which reports keep as they were
                 self.nmea_sentences += n
+            elif key == "localization_answers":
+                self.localization_answers += n
             else:
                 self.counts[key] += n

@@ -246,6 +246,11 @@ def write_every_channel(path: Path, *, seconds: int = 2) -> EventArray:
                 fix["latitude_deg"], fix["longitude_deg"] = -27.47 - k * 1e-5, 153.02
                 fix["status"] = 0
                 rec.write_gps(fix)
+                rec.write_nmea(lo + 40_000, "$GPZDA,201530.00,04,07,2002,00,00*60")
+                rec.write_localization(lo + 60_000, {
+                    "place": k // 10, "reference_place": k // 10 + 1,
+                    "reference_t_us": lo - 5_000_000, "distance": 0.25 * k, "margin": 0.5,
+                    "latency_ms": 12.5, "method": "ensemble_mean"})
             if k == 3:
                 rec.write_camera_info(CAMERA_INFO, t_us=lo + 1)
             rec.write_signal("vehicle_speed", [lo + 30_000, lo + 80_000], [k, k + 0.5],

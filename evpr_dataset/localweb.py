@@ -29,6 +29,7 @@ import threading
 from collections.abc import Callable
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
 from types import TracebackType
 from typing import Any, Self
 from urllib.parse import parse_qs, urlsplit
@@ -131,6 +132,30 @@ class LocalHandler(BaseHTTPRequestHandler):
     def _query(self) -> dict[str, str]:
         parsed = parse_qs(urlsplit(self.path).query, keep_blank_values=True)
         return {k: v[-1] for k, v in parsed.items()}
+
+    def _serve_page(self, path: str, package: str, static: dict[str, str]) -> bool:
+        """Answer ``/`` (the page, token in the query), the favicon and ``/static/NAME``.
+
+        The files are ``package``'s ``static/`` resources; ``static`` maps each name that may
+        be served to its content type.  Returns False for any other path (the API's).
+        """
+        def asset(name: str) -> bytes:
+            return resources.files(package).joinpath("static", name).read_bytes()
+
+        if path == "/":
+            self._check_token(self._query().get("token"))
+            self._send(HTTPStatus.OK, asset("index.html"), "text/html; charset=utf-8")
+            return True
+        if path == "/favicon.ico":
+            self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
+            return True
+        if path.startswith("/static/"):
+            name = path.removeprefix("/static/")
+            if name not in static:
+                raise HttpError(HTTPStatus.NOT_FOUND, f"no asset {name!r}")
+            self._send(HTTPStatus.OK, asset(name), static[name])
+            return True
+        return False
 
     def _route(self, method: str, path: str) -> None:
         """Answer one request whose ``Host`` was checked (subclasses: their routes)."""

@@ -16,7 +16,6 @@ import json
 import threading
 from dataclasses import dataclass
 from http import HTTPStatus
-from importlib import resources
 from types import TracebackType
 from typing import cast
 
@@ -45,10 +44,6 @@ _STATIC = {
     "timeline.js": "text/javascript; charset=utf-8",
     "app.css": "text/css; charset=utf-8",
 }
-
-
-def _asset(name: str) -> bytes:
-    return resources.files("evpr_dataset.annotation").joinpath("static", name).read_bytes()
 
 
 @dataclass(frozen=True)
@@ -91,18 +86,7 @@ class _Handler(LocalHandler):
         return bench
 
     def _get(self, path: str) -> None:
-        if path == "/":
-            self._check_token(self._query().get("token"))
-            self._send(HTTPStatus.OK, _asset("index.html"), "text/html; charset=utf-8")
-            return
-        if path == "/favicon.ico":
-            self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
-            return
-        if path.startswith("/static/"):
-            name = path.removeprefix("/static/")
-            if name not in _STATIC:
-                raise HttpError(HTTPStatus.NOT_FOUND, f"no asset {name!r}")
-            self._send(HTTPStatus.OK, _asset(name), _STATIC[name])
+        if self._serve_page(path, "evpr_dataset.annotation", _STATIC):
             return
         if not path.startswith("/api/"):
             raise HttpError(HTTPStatus.NOT_FOUND, f"nothing at {path}")

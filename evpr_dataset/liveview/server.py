@@ -18,7 +18,6 @@ import contextlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from http import HTTPStatus
-from importlib import resources
 from pathlib import Path
 
 from evpr_dataset.davis.capture import CaptureObserver, CaptureStatus
@@ -43,10 +42,6 @@ class LiveViewError(EvprError):
     """The live view cannot be served (its port cannot be bound)."""
 
 
-def _asset(name: str) -> bytes:
-    return resources.files("evpr_dataset.liveview").joinpath("static", name).read_bytes()
-
-
 class _Handler(LocalHandler):
     server: _Server
     server_version = "evpr-record-view"
@@ -55,18 +50,7 @@ class _Handler(LocalHandler):
         if method not in ("GET", "HEAD"):
             raise HttpError(HTTPStatus.METHOD_NOT_ALLOWED,
                             f"{method} is not supported: the live view only reads")
-        if path == "/":
-            self._check_token(self._query().get("token"))
-            self._send(HTTPStatus.OK, _asset("index.html"), "text/html; charset=utf-8")
-            return
-        if path == "/favicon.ico":
-            self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
-            return
-        if path.startswith("/static/"):
-            name = path.removeprefix("/static/")
-            if name not in _STATIC:
-                raise HttpError(HTTPStatus.NOT_FOUND, f"no asset {name!r}")
-            self._send(HTTPStatus.OK, _asset(name), _STATIC[name])
+        if self._serve_page(path, "evpr_dataset.liveview", _STATIC):
             return
         if not path.startswith("/api/"):
             raise HttpError(HTTPStatus.NOT_FOUND, f"nothing at {path}")

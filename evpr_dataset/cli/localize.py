@@ -5,13 +5,14 @@ from __future__ import annotations
 import contextlib
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
 import click
 
 from evpr_dataset.errors import EvalError, RecordingExistsError
-from evpr_dataset.localize.answers import Answer, AnswerBus, Tally, json_lines
+from evpr_dataset.localize.answers import Answer, AnswerBus, Tally, json_lines, live_view
 from evpr_dataset.localize.core import MODES
 from evpr_dataset.localize.live import LocalizeObserver, replay
 from evpr_dataset.localize.session import NullSink, Plan, plan
@@ -63,13 +64,19 @@ _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
               help="An answer later than this after its place time counts as late.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Write the answers as JSON lines here (default: stdout).")
+@click.option("--view", is_flag=True,
+              help="With --device: serve the live view on 127.0.0.1 (events, rates, drops) "
+                   "with the latest answer; its URL is printed.")
+@click.option("--view-port", type=click.IntRange(0, 65535), default=0, show_default=True,
+              help="The live view's port (0: a free one).")
 @click.option("--quiet", is_flag=True, help="No status line.")
 def localize(reference: Path, url: str | None, query: Path | None, speed: float,
              gt: Path | None, config_path: Path | None, cache_dir: Path | None, mode: str,
              rule: str, approximate_window: str | None, period_s: float,
              every_m: float | None, gps_url: str | None, record_to: Path | None,
              overwrite: bool, duration: float | None,
-             budget_ms: float, out_path: Path | None, quiet: bool) -> None:
+             budget_ms: float, out_path: Path | None, view: bool, view_port: int,
+             quiet: bool) -> None:
     """Answer, at every place time, which reference place the stream is at.
 
     The reference is described once (through the eval cache); the live stream, from
@@ -87,6 +94,8 @@ def localize(reference: Path, url: str | None, query: Path | None, speed: float,
         raise click.UsageError("--record and --duration go with --device")
     if query is not None and gps_url is not None:
         raise click.UsageError("--gps goes with --device (a replay's fixes are recorded)")
+    if query is not None and view:
+        raise click.UsageError("--view goes with --device (the live view of a camera)")
     if url is not None and every_m is not None and gps_url is None:
         raise click.UsageError("--every-m with --device needs a GNSS receiver: add --gps URL")
     if every_m is not None and gt is not None:
@@ -110,10 +119,20 @@ def localize(reference: Path, url: str | None, query: Path | None, speed: float,
             summary = _replay(p, query, speed, bus, tally)
         else:
             assert url is not None
-            summary = _device(p, url, bus, tally, record_to, overwrite, duration, gps_url)
+            summary = _device(p, url, bus, tally, record_to, overwrite, duration, gps_url,
+                              view_port if view else None)
         if show:
             click.echo("", err=True)
     click.echo("summary: " + json.dumps(summary), err=True)
+
+
+def _both(first: Callable[[Any], None], second: Callable[[Any], None]
+          ) -> Callable[[Any], None]:
+    """Return a callback that calls ``first`` then ``second``."""
+    def call(x: Any) -> None:
+        first(x)
+        second(x)
+    return call
 
 
 def _status_line(answer: Answer) -> None:
@@ -138,31 +157,42 @@ def _replay(p: Plan, query: Path, speed: float, bus: AnswerBus, tally: Tally
 
 
 def _device(p: Plan, url: str, bus: AnswerBus, tally: Tally, record_to: Path | None,
-            overwrite: bool, duration: float | None, gps_url: str | None
-            ) -> dict[str, Any]:
+            overwrite: bool, duration: float | None, gps_url: str | None,
+            view_port: int | None) -> dict[str, Any]:
     import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
     from evpr_dataset.davis import DeviceConfig, capture, load_preset, open_device
     from evpr_dataset.gps.logger import GpsLogger
+    from evpr_dataset.liveview import record_view
     from evpr_dataset.recording import RecordingWriter
 
     gps = None if gps_url is None else GpsLogger(gps_url)
-    with open_device(url) as cam:
+    with open_device(url) as cam, contextlib.ExitStack() as stack:
         cam.configure(DeviceConfig(biases=load_preset("libcaer")))
         sensor = cam.info.sensor_size
+        # The page first: a busy --view-port is refused before anything is written.
+        live = stack.enter_context(record_view(
+            view_port is not None, sensor, record_to, port=view_port or 0,
+            announce=lambda u: click.echo(f"live view: {u}", err=True)))
         # Device times are host µs since the Unix epoch: the latency runs from them.
         observer = LocalizeObserver(p, sensor, bus=bus, tally=tally,
                                     record=record_to is not None)
+        if live.view is not None:  # the page shows the latest answer
+            bus.subscribe(live_view(live.view.show_localization, tally,
+                                    lambda: observer.skipped_events))
         rec: Any = (RecordingWriter(record_to, sensor_size=sensor, overwrite=overwrite)
                     if record_to is not None else NullSink())
         sink = rec
         if gps is not None:
-            gps.on_fix = observer.on_fix  # places every N metres come from its fixes
+            # Places every N metres come from its fixes; the page shows the latest.
+            gps.on_fix = (observer.on_fix if live.view is None
+                          else _both(observer.on_fix, live.view.show_gps))
             sink = gps.start().sink(rec)
         try:
-            result = capture(cam, sink, duration_s=duration,
+            result = capture(cam, sink, duration_s=duration, on_status=live.on_status,
                              # The logger first: its last fixes reach the localiser
                              # before the localiser finishes.
-                             observers=[*(() if gps is None else (gps,)), observer])
+                             observers=[*(() if gps is None else (gps,)), observer,
+                                        *live.observers])
         except KeyboardInterrupt:
             observer.close()
             raise

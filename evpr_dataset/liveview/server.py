@@ -130,14 +130,15 @@ class ViewHookup:
 
 
 @contextlib.contextmanager
-def record_view(enabled: bool, sensor_size: SensorSize, out: Path, *, port: int = 0,
+def record_view(enabled: bool, sensor_size: SensorSize, out: Path | None, *, port: int = 0,
                 on_status: Callable[[CaptureStatus], None] | None = None,
                 announce: Callable[[str], None] | None = None) -> Iterator[ViewHookup]:
     """Serve a live view of a capture for the ``with`` block (``enabled=False``: none).
 
     Yields the observers and the status callback to give :func:`capture`: the view's
     own, then ``on_status`` (the status line) if given.  ``announce`` is called with the
-    page's URL once it is served.
+    page's URL once it is served.  ``out`` is the recording being written (None: none;
+    the page then shows no file).
     """
     if not enabled:
         yield ViewHookup((), on_status)

@@ -119,6 +119,7 @@ class LiveView:
         self._frame: Frame | None = None
         self._frame_png: tuple[int, bytes] | None = None
         self._gps: dict[str, Any] | None = None
+        self._localization: dict[str, Any] | None = None
         self._history: deque[tuple[float, CaptureStatus]] = deque()
         self._before: CaptureStatus | None = None  # the last status older than the minute
         self._finished = False
@@ -165,6 +166,15 @@ class LiveView:
         Any thread may call it (a GPS logger's reader, an observer's ``poll``).
         """
         self._gps = None if fix is None else gps_fields(fix)
+
+    def show_localization(self, fields: Mapping[str, Any] | None) -> None:
+        """Show this live localisation answer (JSON-ready fields; None: none).
+
+        Any thread may call it (``evpr-dataset localize`` calls it for each answer); the
+        page shows the fields it knows (reference place, distance, margin, latency, the
+        answered and dropped counts) and the state carries them all.
+        """
+        self._localization = None if fields is None else dict(fields)
 
     # --- the server's threads -------------------------------------------------------
 
@@ -217,6 +227,7 @@ class LiveView:
             "status": _status_fields(history[-1][1]) if history else None,
             "minute": _minute(history, self._before),
             "gps": self._gps,
+            "localization": self._localization,
             "disk": self._disk(),
             "finished": self._finished,
             "view_errors": self.errors,

@@ -52,6 +52,8 @@ class Answer:
     latency_ms: float
     truth: int | None
     reference_t_us: npt.NDArray[np.int64] = field(repr=False, compare=False)
+    dropped: int = field(default=0, compare=False)
+    """Places of the stream dropped unanswered before this one (lost events, a gap)."""
 
     @property
     def best(self) -> Match:
@@ -136,6 +138,22 @@ def json_lines(stream: IO[str]) -> Subscriber:
         stream.write(json.dumps(answer.to_dict()) + "\n")
         stream.flush()
     return write
+
+
+def live_view(show: Callable[[dict[str, Any]], None], tally: Tally,
+              skipped_events: Callable[[], int] | None = None) -> Subscriber:
+    """Return a subscriber that hands each answer to a live view page (``show``).
+
+    ``show`` (e.g. :meth:`~evpr_dataset.liveview.LiveView.show_localization`) gets the
+    answer's JSON fields (:meth:`Answer.to_dict`) and the run's counts so far: places
+    ``answered`` (``tally`` must count each answer before it is published), ``dropped``
+    and ``late``, and the events the localiser was not handed (``skipped_events``).
+    """
+    def put(answer: Answer) -> None:
+        show({**answer.to_dict(), "answered": tally.answered, "dropped": answer.dropped,
+              "late": tally.late, "budget_ms": tally.budget_ms,
+              "skipped_events": 0 if skipped_events is None else skipped_events()})
+    return put
 
 
 def percentiles(values: list[float]) -> dict[str, float | None]:

@@ -470,7 +470,8 @@ class Localizer:
             truth = int(self.truth[place])
         return Answer(place=place, t_us=t_us, matches=tuple(matches), members=members,
                       windows=wins, compute_ms=compute_ms, latency_ms=latency_ms,
-                      truth=truth, reference_t_us=self.reference.place_times_us)
+                      truth=truth, reference_t_us=self.reference.place_times_us,
+                      dropped=self.dropped)
 
 
 def _match(method: str, d: FloatMatrix) -> Match:

@@ -76,6 +76,30 @@ function drawHistory(rates) {
   ctx.stroke();
 }
 
+function num(x, digits) {
+  return x === null || x === undefined ? "–" : Number(x).toPrecision(digits);
+}
+
+// The latest answer of `evpr-dataset localize` (absent while only recording).
+function showLocalization(a) {
+  const panel = $("localization");
+  panel.hidden = !a;
+  if (!a) { return; }
+  $("loc-place").textContent = `${a.place} · ${a.method}`;
+  $("loc-reference").textContent = String(a.reference_place);
+  $("loc-distance").textContent = `${num(a.distance, 4)} · ${num(a.margin, 3)}`;
+  const late = a.latency_ms !== null && a.latency_ms > a.budget_ms;
+  const lat = $("loc-latency");
+  lat.textContent = `${a.latency_ms === null ? "–" : a.latency_ms.toFixed(0) + " ms"} · ` +
+    `${a.compute_ms.toFixed(0)} ms`;
+  lat.className = late ? "bad" : "";
+  const counts = $("loc-counts");
+  counts.textContent = `${a.answered} · ${a.dropped}` +
+    (a.skipped_events ? ` (${a.skipped_events.toLocaleString()} events not handed over)` : "");
+  counts.className = a.dropped ? "bad" : "";
+  panel.dataset.place = String(a.place);
+}
+
 function show(st) {
   const s = st.status;
   const m = st.minute;
@@ -102,6 +126,7 @@ function show(st) {
   if (f) {
     $("frame-info").textContent = `#${f.index} · exposure ${(f.exposure_us / 1000).toFixed(1)} ms`;
   }
+  showLocalization(st.localization);
   document.body.dataset.snapshot = String(st.snapshot);
   document.body.dataset.events = String(st.events_seen);
 }

@@ -11,7 +11,9 @@ as Scheerlinck et al. (ACCV 2018, ``pure_event_reconstruction``) do, and breaks 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -108,21 +110,36 @@ class HighPassFilter(StreamReconstruction):
         if not events.size:
             return
         cfg: HighPassConfig = self.config
-        width, _height = self.sensor_size
-        if self.t_last_us is None:
-            self.t_pixel_us[:] = int(events["t"][0])
-        self.t_last_us = int(events["t"][-1])
-        idx = pixel_index(events, width)
+        idx = pixel_index(events, self.sensor_size[0])
         order = _stable_argsort(idx)
         if cfg.skip_border:
             # Dropping border events after sorting keeps the order stable and gathers each
             # field once, instead of copying whole event records through a mask.
             order = order[((events["x"] > 0) & (events["y"] > 0))[order]]
-            if not order.size:
-                return
+        self.feed_sorted(events["t"], events["p"], idx, order)
+
+    def feed_sorted(self, t: npt.NDArray[np.int64], p: npt.NDArray[Any],
+                    idx: npt.NDArray[np.int64], order: npt.NDArray[np.intp], *,
+                    first: int = 0, last: int | None = None) -> None:
+        """Apply the filter to events ``first..last`` (inclusive) of ``t``, ``p``, ``idx``.
+
+        ``order`` lists those of them to apply (the border's dropped) stably sorted by
+        pixel index ``idx``: what :meth:`feed` computes, or the part of a longer stretch's
+        order that falls in ``first..last`` (a stable order stays one on a subset), so
+        overlapping windows share one sort (:meth:`WindowHighPass.reconstruct_spans`).
+        """
+        last = t.size - 1 if last is None else last
+        if last < first:
+            return
+        cfg: HighPassConfig = self.config
+        if self.t_last_us is None:
+            self.t_pixel_us[:] = int(t[first])
+        self.t_last_us = int(t[last])
+        if not order.size:
+            return
         idx_s = idx[order]
-        t_s = events["t"][order]
-        c_s = np.where(events["p"][order] > 0, cfg.contrast_on, cfg.contrast_off)
+        t_s = t[order]
+        c_s = np.where(p[order] > 0, cfg.contrast_on, cfg.contrast_off)
         starts = np.flatnonzero(np.r_[True, idx_s[1:] != idx_s[:-1]])
         counts = np.diff(np.r_[starts, idx_s.size])
         group = np.repeat(np.arange(starts.size), counts)
@@ -260,3 +277,28 @@ class WindowHighPass(WindowReconstruction):
         self._filter.feed(events)
         t_us = int(events["t"][-1]) if events.size else 0
         return self._filter.image(t_us)
+
+    def reconstruct_spans(self, events: EventArray, spans: Sequence[tuple[int, int]]
+                          ) -> list[FloatImage]:
+        """Images of the windows ``events[lo:hi]``, their events sorted by pixel once.
+
+        The sort of a window's events by pixel is most of the filter's cost that does
+        not depend on the window; the stable sort of the whole stretch, cut to a window,
+        is that window's own stable sort, so every image equals :meth:`reconstruct`'s.
+        """
+        if len(spans) < 2:
+            return [self.reconstruct(events[lo:hi]) for lo, hi in spans]
+        filt = self._filter
+        cfg: HighPassConfig = self.config
+        t, p = events["t"], events["p"]
+        idx = pixel_index(events, self.sensor_size[0])
+        order = _stable_argsort(idx)
+        if cfg.skip_border:
+            order = order[((events["x"] > 0) & (events["y"] > 0))[order]]
+        images = []
+        for lo, hi in spans:
+            filt.reset()
+            filt.feed_sorted(t, p, idx, order[(order >= lo) & (order < hi)],
+                             first=lo, last=hi - 1)
+            images.append(filt.image(int(t[hi - 1]) if hi > lo else 0))
+        return images

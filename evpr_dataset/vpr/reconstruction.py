@@ -54,6 +54,7 @@ from evpr_dataset.errors import EvalError
 from evpr_dataset.events import EventArray, SensorSize
 from evpr_dataset.vpr._common import config_dict, stable_hash
 from evpr_dataset.vpr.registry import Registry
+from evpr_dataset.vpr.window_groups import iter_window_groups
 from evpr_dataset.vpr.windows import (
     EventSource,
     K,
@@ -115,6 +116,17 @@ class WindowReconstruction(Reconstruction):
     @abc.abstractmethod
     def reconstruct(self, events: EventArray) -> FloatImage:
         """Return the image of one window's events."""
+
+    def reconstruct_spans(self, events: EventArray, spans: Sequence[tuple[int, int]]
+                          ) -> list[FloatImage]:
+        """Return the image of each window ``events[lo:hi]`` of ``spans`` (they may overlap).
+
+        Each image must equal :meth:`reconstruct` of that slice alone.  A method whose
+        work on overlapping windows can be shared overrides this (and
+        :func:`window_images` then reads overlapping windows together); the default
+        reconstructs each slice.
+        """
+        return [self.reconstruct(events[lo:hi]) for lo, hi in spans]
 
 
 class StreamReconstruction(Reconstruction):
@@ -490,13 +502,23 @@ def window_images(
         targets: ``(table, window, key)``; ``key`` is passed back.
 
     Yields:
-        ``(key, image)`` in increasing order of the window's last event; each image is
+        ``(key, image)`` in increasing order of the window's last event (for a method
+        that overrides :meth:`~WindowReconstruction.reconstruct_spans`: per group of
+        overlapping windows, :func:`~evpr_dataset.vpr.window_groups.iter_window_groups`);
+        each image is
         ``method.reconstruct`` of exactly that window's events, as if it were read alone
         (:func:`~evpr_dataset.vpr.windows.iter_window_events`).
 
     """
-    for key, events in iter_window_events(source, targets):
-        yield key, method.reconstruct(events)
+    if type(method).reconstruct_spans is WindowReconstruction.reconstruct_spans:
+        for key, events in iter_window_events(source, targets):
+            yield key, method.reconstruct(events)
+        return
+    # The method shares work between overlapping windows (those of one place).
+    for events, members in iter_window_groups(source, targets):
+        images = method.reconstruct_spans(events, [(lo, hi) for _k, lo, hi in members])
+        for (key, _lo, _hi), image in zip(members, images, strict=True):
+            yield key, image
 
 
 def _stream(

@@ -115,39 +115,48 @@ class HighPassFilter(StreamReconstruction):
         if cfg.skip_border:
             # Dropping border events after sorting keeps the order stable and gathers each
             # field once, instead of copying whole event records through a mask.
-            order = order[((events["x"] > 0) & (events["y"] > 0))[order]]
-        self.feed_sorted(events["t"], events["p"], idx, order)
+            order = order.take(np.flatnonzero(((events["x"] > 0) & (events["y"] > 0))[order]))
+        t = events["t"]
+        self.feed_sorted(idx[order], t[order],
+                         np.where(events["p"][order] > 0, cfg.contrast_on, cfg.contrast_off),
+                         t_first_us=int(t[0]), t_last_us=int(t[-1]))
 
-    def feed_sorted(self, t: npt.NDArray[np.int64], p: npt.NDArray[Any],
-                    idx: npt.NDArray[np.int64], order: npt.NDArray[np.intp], *,
-                    first: int = 0, last: int | None = None) -> None:
-        """Apply the filter to events ``first..last`` (inclusive) of ``t``, ``p``, ``idx``.
+    def feed_sorted(self, idx_s: npt.NDArray[np.int64], t_s: npt.NDArray[np.int64],
+                    c_s: npt.NDArray[np.float64], *, t_first_us: int, t_last_us: int
+                    ) -> None:
+        """Apply the filter to events given sorted by pixel, stably (what :meth:`feed` does).
 
-        ``order`` lists those of them to apply (the border's dropped) stably sorted by
-        pixel index ``idx``: what :meth:`feed` computes, or the part of a longer stretch's
-        order that falls in ``first..last`` (a stable order stays one on a subset), so
-        overlapping windows share one sort (:meth:`WindowHighPass.reconstruct_spans`).
+        ``idx_s``, ``t_s`` and ``c_s`` are the pixel index, time and contrast step of the
+        events to apply (the border's dropped) in a stable order by pixel; ``t_first_us``
+        and ``t_last_us`` the times of the first and last event of the stretch they come
+        from, border included.  A stable order stays one on a subset, so overlapping
+        windows share one sort (:meth:`WindowHighPass.reconstruct_spans`).
         """
-        last = t.size - 1 if last is None else last
-        if last < first:
-            return
         cfg: HighPassConfig = self.config
         if self.t_last_us is None:
-            self.t_pixel_us[:] = int(t[first])
-        self.t_last_us = int(t[last])
-        if not order.size:
+            self.t_pixel_us[:] = t_first_us
+        self.t_last_us = t_last_us
+        if not idx_s.size:
             return
-        idx_s = idx[order]
-        t_s = t[order]
-        c_s = np.where(p[order] > 0, cfg.contrast_on, cfg.contrast_off)
         starts = np.flatnonzero(np.r_[True, idx_s[1:] != idx_s[:-1]])
         counts = np.diff(np.r_[starts, idx_s.size])
         group = np.repeat(np.arange(starts.size), counts)
         ends = starts + counts - 1
         t_end = t_s[ends]
-        rank_from_end = ends[group] - np.arange(idx_s.size)  # n - i
         a, b = self.alpha_per_us, cfg.per_event_decay
-        terms = c_s * np.exp(-a * (t_end[group] - t_s).astype(np.float64) - b * rank_from_end)
+        # terms = c·exp(−α·(t_end − t) − β·(n − i)), evaluated in place: the same
+        # operations on the same operands (so the same bits) without five temporaries.
+        rank_from_end = ends[group]
+        rank_from_end -= np.arange(idx_s.size)  # n - i
+        dt = t_end[group]
+        dt -= t_s
+        terms = dt.astype(np.float64)
+        terms *= -a
+        decay = rank_from_end.astype(np.float64)
+        decay *= b
+        terms -= decay
+        np.exp(terms, out=terms)
+        terms *= c_s
         pix = idx_s[starts]
         old = self.log_intensity[pix] * np.exp(
             -a * (t_end - self.t_pixel_us[pix]).astype(np.float64) - b * counts
@@ -290,15 +299,32 @@ class WindowHighPass(WindowReconstruction):
             return [self.reconstruct(events[lo:hi]) for lo, hi in spans]
         filt = self._filter
         cfg: HighPassConfig = self.config
-        t, p = events["t"], events["p"]
+        t = events["t"]
         idx = pixel_index(events, self.sensor_size[0])
         order = _stable_argsort(idx)
         if cfg.skip_border:
-            order = order[((events["x"] > 0) & (events["y"] > 0))[order]]
+            order = order.take(np.flatnonzero(((events["x"] > 0) & (events["y"] > 0))[order]))
+        # The stretch's fields in pixel order, once: each window then takes its events
+        # in order instead of reading them scattered over the stretch.
+        idx_u, t_u = idx[order], t[order]
+        c_u = np.where(events["p"][order] > 0, cfg.contrast_on, cfg.contrast_off)
+        # Each event's piece of the stretch between window bounds, as one byte: a window
+        # is a run of pieces, picked by comparing bytes instead of event indices.
+        bounds = np.unique(np.array([0, events.size, *(b for sp in spans for b in sp)]))
+        piece: npt.NDArray[Any] = np.repeat(
+            np.arange(bounds.size - 1, dtype=np.uint8 if bounds.size <= 256 else np.int64),
+            np.diff(bounds))[order]
         images = []
         for lo, hi in spans:
+            if hi <= lo:
+                images.append(self.reconstruct(events[lo:hi]))
+                continue
+            first, stop = int(np.searchsorted(bounds, lo)), int(np.searchsorted(bounds, hi))
+            # Indices, then three in-order takes: a boolean pick per array costs several
+            # times more (its branches follow the mask's pattern).
+            keep = np.flatnonzero((piece >= first) & (piece < stop))
             filt.reset()
-            filt.feed_sorted(t, p, idx, order[(order >= lo) & (order < hi)],
-                             first=lo, last=hi - 1)
-            images.append(filt.image(int(t[hi - 1]) if hi > lo else 0))
+            filt.feed_sorted(idx_u.take(keep), t_u.take(keep), c_u.take(keep),
+                             t_first_us=int(t[lo]), t_last_us=int(t[hi - 1]))
+            images.append(filt.image(int(t[hi - 1])))
         return images

@@ -17,11 +17,13 @@ import pytest
 from click.testing import CliRunner
 
 import evpr_dataset.liveview as liveview
+import evpr_dataset.mock  # noqa: F401 - registers the mock:// device URLs
 from evpr_dataset.cli import localize as localize_cli
 from evpr_dataset.cli.main import cli
 from evpr_dataset.davis import DeviceConfig, capture, load_preset, open_device
 from evpr_dataset.liveview import LiveView, LiveViewServer
 from evpr_dataset.localize.answers import Answer, AnswerBus, Match, Tally, live_view
+from evpr_dataset.localize.live import LocalizeObserver
 from evpr_dataset.recording import RecordingWriter
 
 MOCK = "mock://?scene=bars&seed=1&rate=3e5"
@@ -99,7 +101,7 @@ def test_cli_device_view_prints_its_url_and_the_page_gets_the_answers(
     monkeypatch.setattr(liveview, "record_view", spy)
     # The worker as a thread: the child process is tested elsewhere, and costs seconds.
     monkeypatch.setattr(localize_cli, "LocalizeObserver",
-                        functools.partial(localize_cli.LocalizeObserver, process=False))
+                        functools.partial(LocalizeObserver, process=False))
     cfg = tmp_path / "live.yaml"
     cfg.write_text("windows: [T44ms]\n")
     out = tmp_path / "answers.jsonl"

@@ -20,10 +20,13 @@ from evpr_dataset.vpr.window_groups import iter_window_groups
 from evpr_dataset.vpr.windows import (
     ArraySource,
     WindowSpec,
+    WindowTable,
     align_places,
     build_window_tables,
     iter_windows,
 )
+
+Setup = tuple[ArraySource, list[tuple[WindowTable, int, tuple[str, int]]]]
 
 SENSOR = (40, 30)
 SPECS = [WindowSpec("count", 0.5), WindowSpec("count", 2.0), WindowSpec("duration", 4.0),
@@ -41,17 +44,17 @@ def stream(n: int = 20_000, seed: int = 5) -> EventArray:
 
 
 @pytest.fixture(scope="module")
-def setup() -> tuple[ArraySource, list[tuple[object, int, tuple[str, int]]]]:
+def setup() -> Setup:
     src = ArraySource(stream(), SENSOR)
     tables = build_window_tables(src, SPECS)
     places = np.arange(5_000, 75_000, 10_000, dtype=np.int64)
     targets = [(t, w, (name, w)) for name, t in tables.items()
                for w in sorted(set(align_places(t, places).tolist()))]
-    return src, targets  # type: ignore[return-value]
+    return src, targets
 
 
 @pytest.mark.parametrize("max_group_events", [1 << 22, 3_000])
-def test_each_window_of_a_group_is_its_events_read_alone(setup: tuple, max_group_events: int
+def test_each_window_of_a_group_is_its_events_read_alone(setup: Setup, max_group_events: int
                                                         ) -> None:
     src, targets = setup
     seen = {}
@@ -82,7 +85,7 @@ def test_highpass_spans_equal_windows_reconstructed_alone() -> None:
 
 
 def test_window_images_sort_each_group_of_highpass_windows_once(
-        setup: tuple, monkeypatch: pytest.MonkeyPatch) -> None:
+        setup: Setup, monkeypatch: pytest.MonkeyPatch) -> None:
     src, targets = setup
     method = make_reconstruction("highpass", sensor_size=SENSOR)
     assert isinstance(method, WindowReconstruction)

@@ -34,7 +34,14 @@ ALLOWED: dict[str, set[str]] = {
     # as ground truth.  A rig file names cameras, biases and a GPS receiver.
     "gps": {"davis", "recording", "groundtruth"},
     "rig": {"davis", "gps"},
+    # Live place recognition: the benchmark's own windows, descriptors and matching on the
+    # events a capture hands over (an observer by shape, so not the driver) or a replay reads.
+    "localize": {"recording", "groundtruth", "vpr"},
+    # `render`: a recording's events and frames into a video, drawn as the live view does.
+    "video": {"recording", "vpr"},
 }
+# Areas above every other: only they may import anything.
+TOP = {"cli", "demo"}
 # Which driver modules the mock may use (DESIGN §2: mock → davis constants and encoder):
 # the word formats and the encoder it streams with, the driver errors it raises, and what
 # opens a mocked camera the way a real one is opened.  Never the decoder: the mock must not
@@ -67,6 +74,11 @@ def test_every_subpackage_is_listed_in_pyproject() -> None:
     found = {".".join(p.parent.relative_to(ROOT).parts) for p in PKG.rglob("__init__.py")}
     assert found - listed == set(), "add these sub-packages to [tool.setuptools] packages"
     assert "evpr_dataset.schemas" in listed
+
+
+def test_every_area_has_its_layering_rule() -> None:
+    areas = {_area(path) for path in PKG.rglob("*.py")} - {"__init__"}
+    assert areas - BASE - set(ALLOWED) - TOP == set(), "say in ALLOWED what these may import"
 
 
 def test_layering() -> None:

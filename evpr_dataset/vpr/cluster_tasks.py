@@ -29,7 +29,7 @@ from evpr_dataset.recording import RecordingReader
 from evpr_dataset.vpr._common import stable_hash
 from evpr_dataset.vpr.config import EvalConfig, ModelSpec, TraversePair
 from evpr_dataset.vpr.descriptors import make_descriptor
-from evpr_dataset.vpr.pipeline import _DESCRIBE_BATCH, _with_color_filter, describe_source
+from evpr_dataset.vpr.pipeline import _DESCRIBE_BATCH, color_filter_config, describe_source
 from evpr_dataset.vpr.reconstruction import (
     RecurrentReconstruction,
     StreamReconstruction,
@@ -187,7 +187,7 @@ def inspect_task(ref: RecordingRef, payload: bytes | None, model: ModelSpec) -> 
         fingerprint = {"name": ref.name, "bytes": summary.file_bytes,
                        "start_us": summary.start_us, "end_us": summary.end_us,
                        "events": summary.events}
-        config = dict(_with_color_filter(dict(model.reconstruction_config) or None, reader)
+        config = dict(color_filter_config(dict(model.reconstruction_config) or None, reader)
                       or {})
         sensor = reader.sensor_size
     method = make_reconstruction(model.reconstruction, config or None, sensor_size=sensor)

@@ -45,17 +45,19 @@ _ENV = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")
 _tuned = False
 
 
-def tune_for_streaming() -> bool:
+def tune_for_streaming(*, force: bool = False) -> bool:
     """Set glibc's mmap and trim thresholds for streaming work; return whether it did.
 
     Safe to call more than once and from any thread (it only sets two numbers).
+    ``force`` sets them even where ``MALLOC_*_`` variables are set (for a process whose
+    launcher, not its user, chose them: a Dask worker).
     """
     global _tuned
     if _tuned:
         return True
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return False
-    if any(name in os.environ for name in _ENV):
+    if not force and any(name in os.environ for name in _ENV):
         return False  # the user chose
     mallopt = _mallopt()
     if mallopt is None:

@@ -76,11 +76,20 @@ the Brisbane protocol, enough to keep 64 workers busy."""
 
 
 WORKER_ENV = {"MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD),
-              "MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD)}
-"""The environment of local workers: glibc keeps freed buffers, as ``tune_for_streaming``
-asks in-process.  Dask's nanny sets a 64 KiB trim threshold instead, so every freed
-decode buffer went back to the kernel and was faulted in again (start remote workers
-with these variables too: docs/scale.md)."""
+              "MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD),
+              "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+              "NUMBA_NUM_THREADS": "1"}
+"""The environment local workers start with (before their interpreter does).
+
+glibc keeps freed buffers, as ``tune_for_streaming`` asks in-process: Dask's nanny starts
+workers with a 64 KiB trim threshold, so every freed decode buffer went back to the
+kernel and was faulted in again (a highpass describe task took ~10x the page faults and
+~1.3x the CPU of the same work in-process).  One thread per numeric library: a worker
+runs one task at a time and there is a worker per core.  glibc reads its variables when
+the process starts, so they go into Dask's ``pre-spawn-environ``; a Nanny's ``env``
+is applied inside the worker, too late.  Workers started by ``dask worker`` get the
+thresholds from their tasks (:func:`~evpr_dataset.vpr.cluster_tasks.tune_worker`); start
+them with these variables for the thread counts (docs/scale.md)."""
 
 
 @dataclass(frozen=True)
@@ -129,7 +138,7 @@ def connect(options: ClusterOptions) -> Iterator[Any]:
 
     """
     require_distributed()
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     cluster = None
     spec = options.scheduler
@@ -138,11 +147,7 @@ def connect(options: ClusterOptions) -> Iterator[Any]:
             n = _local_workers(spec)
             # one thread per worker: the describe tasks are CPU-bound numpy and the GIL
             # would serialise threads; workers are processes, as on a real cluster
-            cluster = LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True,
-                dashboard_address=":0" if find_spec("bokeh") else None,
-                silence_logs=logging.CRITICAL,  # errors reach the client
-                env=WORKER_ENV)
+            cluster = _local_cluster(n)
             client = Client(cluster, timeout=options.timeout_s)
         elif options.scheduler_file is not None:
             client = Client(scheduler_file=str(options.scheduler_file),
@@ -160,6 +165,21 @@ def connect(options: ClusterOptions) -> Iterator[Any]:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _local_cluster(n: int) -> Any:
+    """Start a ``LocalCluster`` of ``n`` one-thread worker processes with WORKER_ENV."""
+    import dask
+    from distributed import LocalCluster
+
+    # the nanny sets these in this process's environment too before it spawns a worker
+    # (Dask's own defaults included): later child processes of the client inherit them
+    pre = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENV}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": pre}):
+        return LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True,
+            dashboard_address=":0" if find_spec("bokeh") else None,
+            silence_logs=logging.CRITICAL)  # errors reach the client
 
 
 def _local_workers(spec: str) -> int:

@@ -15,6 +15,7 @@ import hashlib
 import os
 import shutil
 import socket
+import sys
 import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ import numpy.typing as npt
 
 from evpr_dataset.errors import EvalError, EvprError
 from evpr_dataset.recording import RecordingReader
+from evpr_dataset.runtime import tune_for_streaming
 from evpr_dataset.vpr._common import stable_hash
 from evpr_dataset.vpr.config import EvalConfig, ModelSpec, TraversePair
 from evpr_dataset.vpr.descriptors import make_descriptor
@@ -42,6 +44,28 @@ from evpr_dataset.vpr.windows import WindowSpec, WindowTable, build_window_table
 SEND = "send"
 """``--worker-data send``: the client ships each recording's bytes to the workers."""
 
+DASK_TRIM_THRESHOLD = "65536"
+"""The ``MALLOC_TRIM_THRESHOLD_`` Dask's nanny starts its workers with (its default)."""
+
+
+def tune_worker() -> bool:
+    """Keep freed buffers in this process, as the in-process run does; return whether set.
+
+    Each task calls it (once per process does the work).  Dask starts workers with
+    glibc's trim threshold at 64 KiB, so every freed decode buffer went back to the kernel
+    and was faulted in again: the same describe work took ~1.3x its in-process CPU time,
+    the extra in the kernel.  glibc's settings can change at run time (``mallopt``), so a
+    worker the user started (``dask worker``) is tuned by its first task.  A value of the
+    user's own (any other than Dask's default, or an mmap threshold) wins.  Outside a
+    worker (a task function called in-process) it does nothing.
+    """
+    if not _in_worker():
+        return False
+    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    mine = (trim is not None and trim != DASK_TRIM_THRESHOLD) or \
+        "MALLOC_MMAP_THRESHOLD_" in os.environ
+    return tune_for_streaming(force=not mine)
+
 
 def worker_name() -> str:
     """Return the address of the Dask worker running this code, else the host's name."""
@@ -51,6 +75,17 @@ def worker_name() -> str:
         return str(get_worker().address)
     except (ImportError, ValueError):
         return socket.gethostname()
+
+
+def _in_worker() -> bool:
+    """Tell whether this code runs in a Dask worker (dask is imported by then, not by us)."""
+    if "distributed" not in sys.modules:
+        return False
+    try:
+        sys.modules["distributed"].get_worker()
+    except ValueError:
+        return False
+    return True
 
 
 @dataclass(frozen=True)
@@ -179,6 +214,7 @@ class Inspected:
 
 def inspect_task(ref: RecordingRef, payload: bytes | None, model: ModelSpec) -> Inspected:
     """Read a recording's summary and build the model once: the facts to plan tasks by."""
+    tune_worker()
     path = ref.local_path(payload)
     with RecordingReader(path) as reader:
         if not reader.has("events"):
@@ -208,6 +244,7 @@ def inspect_task(ref: RecordingRef, payload: bytes | None, model: ModelSpec) -> 
 def index_task(ref: RecordingRef, payload: bytes | None,
                windows: Sequence[str]) -> dict[str, WindowTable]:
     """Index the windows of ``windows`` in one pass over the recording."""
+    tune_worker()
     specs = [WindowSpec.from_name(w) for w in windows]
     with RecordingReader(ref.local_path(payload)) as reader:
         return build_window_tables(reader, specs)
@@ -223,6 +260,7 @@ def describe_task(
     The images are those of :func:`~evpr_dataset.vpr.pipeline.describe_source` given the
     same tables, so a chunk's rows are the in-process run's rows of those places.
     """
+    tune_worker()
     path = ref.local_path(payload)
     specs = [t.spec for t in tables.values()]
     try:
@@ -241,6 +279,7 @@ def describe_task(
 def frames_task(ref: RecordingRef, payload: bytes | None, times: npt.NDArray[np.int64],
                 model: ModelSpec, key: str) -> npt.NDArray[Any]:
     """Descriptors of the APS frames nearest ``times`` (the ``aps_frames`` member)."""
+    tune_worker()
     from evpr_dataset.vpr.traverse_descriptors import frame_descriptors
 
     return frame_descriptors(ref.local_path(payload), times, model, key)
@@ -252,6 +291,7 @@ def score_task(
     aps: tuple[npt.NDArray[Any], npt.NDArray[Any]] | None,
 ) -> tuple[PairResult, dict[str, float]]:
     """One pair's distance matrices, ensembles and metrics, with the seconds of each stage."""
+    tune_worker()
     timer = StageTimer()
     result = evaluate_descriptors(config, pair, reference, query, model_members=members,
                                   aps=aps, timer=timer)

@@ -29,6 +29,7 @@ with the chunks it lacks.  This module and dask are imported only for ``--schedu
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -172,14 +173,25 @@ def _local_cluster(n: int) -> Any:
     import dask
     from distributed import LocalCluster
 
-    # the nanny sets these in this process's environment too before it spawns a worker
-    # (Dask's own defaults included): later child processes of the client inherit them
+    # The nanny takes these from Dask's config, where this process's environment wins
+    # over it, and sets them in this environment before it spawns a worker; an earlier
+    # cluster's nanny (Dask's defaults) may have set them here already: set ours for the
+    # start, then put back what was there (a restarted worker gets the nanny's copy)
     pre = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENV}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": pre}):
-        return LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True,
-            dashboard_address=":0" if find_spec("bokeh") else None,
-            silence_logs=logging.CRITICAL)  # errors reach the client
+    saved = {k: os.environ.get(k) for k in WORKER_ENV}
+    os.environ.update(WORKER_ENV)
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": pre}):
+            return LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True,
+                dashboard_address=":0" if find_spec("bokeh") else None,
+                silence_logs=logging.CRITICAL)  # errors reach the client
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _local_workers(spec: str) -> int:

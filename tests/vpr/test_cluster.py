@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import platform
 import shutil
 import socket
 import subprocess
@@ -239,3 +240,71 @@ def test_firenet_chunks_per_window_set_give_the_in_process_report(
         model=ModelSpec("firenet", {"weights": str(weights), "warmup_windows": 2}))
     expected = numbers(evaluate(cfg, progress=False))
     assert numbers(evaluate_on_cluster(cfg, on(cluster), progress=False)) == expected
+
+
+GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+
+
+def test_tasks_set_the_malloc_thresholds_in_a_worker_started_by_dask(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from evpr_dataset import runtime
+    from evpr_dataset.vpr import cluster_tasks
+
+    if not GLIBC:
+        pytest.skip("glibc's allocator settings: Linux with glibc only")
+    calls: list[tuple[int, int]] = []
+
+    def mallopt(param: int, value: int) -> int:
+        calls.append((param, value))
+        return 1
+
+    monkeypatch.setattr(runtime, "_mallopt", lambda: mallopt)
+    monkeypatch.setattr(runtime, "_tuned", False)
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", cluster_tasks.DASK_TRIM_THRESHOLD)
+    assert cluster_tasks.tune_worker() is False  # not in a worker: this process is left be
+    assert calls == []
+    monkeypatch.setattr(cluster_tasks, "_in_worker", lambda: True)
+    assert cluster_tasks.tune_worker() is True  # Dask's 64 KiB default is overridden
+    assert calls == [(-3, runtime.MMAP_THRESHOLD), (-1, runtime.TRIM_THRESHOLD)]
+    calls.clear()
+    monkeypatch.setattr(runtime, "_tuned", False)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")  # the user's own value wins
+    assert cluster_tasks.tune_worker() is False
+    assert calls == []
+
+
+def _tuned() -> bool:
+    from evpr_dataset import runtime
+
+    return runtime._tuned
+
+
+def _start_environ() -> dict[str, str]:
+    """The environment this process started with (what glibc read), not os.environ now."""
+    raw = Path("/proc/self/environ").read_bytes().split(b"\0")
+    return dict(e.decode().split("=", 1) for e in raw if b"=" in e)
+
+
+@pytest.mark.slow
+def test_workers_keep_freed_buffers_and_run_one_numeric_thread(pair: Pair,
+                                                                cluster: str) -> None:
+    from evpr_dataset.runtime import MMAP_THRESHOLD, TRIM_THRESHOLD
+    from evpr_dataset.vpr.cluster import connect
+    from evpr_dataset.vpr.cluster_tasks import RecordingRef, inspect_task
+
+    if not GLIBC:
+        pytest.skip("glibc's allocator settings: Linux with glibc only")
+    # local:N workers start with the thresholds and one thread per numeric library
+    with connect(ClusterOptions(scheduler="local:1")) as client:
+        env = next(iter(client.run(_start_environ).values()))
+    assert env["MALLOC_TRIM_THRESHOLD_"] == str(TRIM_THRESHOLD)
+    assert env["MALLOC_MMAP_THRESHOLD_"] == str(MMAP_THRESHOLD)
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                 "NUMBA_NUM_THREADS"):
+        assert env[name] == "1"
+    # workers started with Dask's defaults are tuned by their first task
+    with Client(cluster) as client:
+        ref = RecordingRef(str(pair.config.pairs[0].reference))
+        client.submit(inspect_task, ref, None, pair.config.model, pure=False).result()
+        assert True in client.run(_tuned).values()

@@ -27,7 +27,10 @@ With ``--scheduler local:2`` (or any scheduler address) the benchmark instead ru
 evaluation twice in the same run, in-process and on the cluster, each in a fresh child
 process: the describe stage's wall time of each, its speed-up, the peak RSS of the client
 and of each worker, the machine's load average before and after, and whether the two
-reports' numbers are identical.
+reports' numbers are identical.  The workers' start-up (imports) is timed apart, before
+the run.  Each task's CPU seconds (``time.process_time`` around it, on its worker) are set
+against the same tasks called in-process (``tasks_inprocess``: the cluster run's own
+planning, the calls made here): a comparison that holds on a loaded machine.
 
 The last line printed is one JSON object with every figure.
 """
@@ -231,15 +234,60 @@ def _worker_peak_rss_mb() -> float:
     return res.getrusage(res.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _warm_worker() -> float:
+    """Import what the tasks run (a fresh worker process has imported none of it)."""
+    t0 = time.perf_counter()
+    import evpr_dataset.vpr.cluster_tasks
+    import evpr_dataset.vpr.highpass
+    import evpr_dataset.vpr.scoring  # noqa: F401
+
+    return time.perf_counter() - t0
+
+
+def _metered(fn: Any) -> Any:
+    """``fn`` as a task that adds its process CPU seconds to its worker's tally by name.
+
+    A worker runs one task at a time (one thread), so the process's CPU time during a task
+    is the task's, its helper threads (decompression) and the worker's own upkeep included:
+    what the same call costs in-process, where ``tasks_inprocess`` measures it alike.
+    """
+    def task(*args: Any) -> Any:
+        from distributed import get_worker
+
+        c0 = time.process_time()
+        value = fn(*args)
+        tally = get_worker().__dict__.setdefault("evpr_task_cpu", {})
+        n, cpu = tally.get(fn.__name__, (0, 0.0))
+        tally[fn.__name__] = (n + 1, cpu + time.process_time() - c0)
+        return value
+
+    task.__name__ = fn.__name__  # the tasks' keys (and the task stream) keep its name
+    return task
+
+
+def _task_cpu(dask_worker: Any) -> dict[str, tuple[int, float]]:
+    """Tasks run and their CPU seconds, by kind, on this worker (``_metered``)."""
+    return dict(dask_worker.__dict__.get("evpr_task_cpu", {}))
+
+
 def stage_eval_cluster(work: Path, args: argparse.Namespace) -> dict[str, Any]:
     from distributed import get_task_stream
 
+    from evpr_dataset.vpr import cluster
     from evpr_dataset.vpr.cluster import ClusterOptions, connect, evaluate_with_client
 
+    for name in ("inspect_task", "index_task", "describe_task", "score_task"):
+        setattr(cluster, name, _metered(getattr(cluster, name)))
     options = ClusterOptions(scheduler=args.scheduler)
     with connect(options) as client:
-        client.wait_for_workers(1)
+        want = int(args.scheduler.removeprefix("local:")) \
+            if args.scheduler.startswith("local:") else 1
+        client.wait_for_workers(want)
         workers = len(client.scheduler_info()["workers"])
+        # a worker's start (its imports) is timed apart: once per worker, not per run
+        t0 = time.perf_counter()
+        warm = client.run(_warm_worker)
+        warm_wall = time.perf_counter() - t0
         cpu0 = client.run(_cpu_s)
         with get_task_stream(client) as stream:
             t0 = time.perf_counter()
@@ -247,10 +295,54 @@ def stage_eval_cluster(work: Path, args: argparse.Namespace) -> dict[str, Any]:
             wall = time.perf_counter() - t0
         rss = client.run(_worker_peak_rss_mb)
         cpu = {k: v - cpu0.get(k, 0.0) for k, v in client.run(_cpu_s).items()}
+        task_cpu: dict[str, float] = {}
+        for kinds in client.run(_task_cpu).values():
+            for kind, (_, v) in kinds.items():
+                task_cpu[kind] = task_cpu.get(kind, 0.0) + v
+    tasks = _task_costs(stream.data)
+    for kind, t in tasks.items():
+        if kind in task_cpu:
+            t["cpu_s"] = task_cpu[kind]
     return {"wall_s": wall, "timings_s": dict(result.timings_s), "workers": workers,
+            "warmup_wall_s": warm_wall, "warmup_import_s": sorted(warm.values()),
             "worker_cpu_s": sorted(cpu.values()),
             "worker_peak_rss_mb": sorted(rss.values()), "numbers": _numbers_digest(result),
-            "tasks": _task_costs(stream.data)}
+            "tasks": tasks}
+
+
+def stage_tasks_inprocess(work: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """The cluster's inspect, index and describe tasks, run here: CPU seconds of each."""
+    from evpr_dataset.vpr.cache import FeatureCache
+    from evpr_dataset.vpr.cluster import ClusterOptions, _Run
+    from evpr_dataset.vpr.cluster_tasks import index_task, inspect_task
+    from evpr_dataset.vpr.evaluate import request_descriptors
+    from evpr_dataset.vpr.places import pair_place_times
+    from evpr_dataset.vpr.traverse_descriptors import TraverseDescriptors
+
+    cfg = _pair_config(work)
+    gts = {p.name: pair_place_times(p) for p in cfg.pairs}
+    store = TraverseDescriptors(lambda *a, **k: {}, cache_dir=None, progress=False)
+    request_descriptors(cfg, gts, store)
+    out: dict[str, dict[str, float]] = {}
+
+    def timed(fn: Any, *a: Any) -> Any:
+        c0 = time.process_time()
+        value = fn(*a)
+        o = out.setdefault(fn.__name__, {"n": 0, "cpu_s": 0.0})
+        o["n"] += 1
+        o["cpu_s"] += time.process_time() - c0
+        return value
+
+    # the cluster run's own planning, its tasks called here instead of submitted
+    run = _Run(None, cfg, ClusterOptions(), False)
+    run.submit = timed  # type: ignore[method-assign]
+    for i, job in enumerate(store.jobs()):
+        facts = run.submit(inspect_task, *run.ref(job.path), job.model)
+        tables = run.submit(index_task, *run.ref(job.path), sorted(job.windows))
+        caches: dict[tuple[str, str], FeatureCache] = {}
+        rows = {(i, w): run.rows(caches, job, facts, tables[w]) for w in job.windows}
+        run.describe_tasks(i, job, facts, tables, rows, {})
+    return {"wall_s": 0.0, "tasks": out}
 
 
 def _task_costs(records: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
@@ -277,6 +369,7 @@ STAGES = {
     "peers": stage_peers,
     "eval_inprocess": stage_eval_inprocess,
     "eval_cluster": stage_eval_cluster,
+    "tasks_inprocess": stage_tasks_inprocess,
 }
 
 
@@ -365,15 +458,25 @@ def _versus_cluster(work: Path, args: argparse.Namespace,
     figures["scheduler"] = args.scheduler
     figures["loadavg_before"] = Path("/proc/loadavg").read_text().split()[:3] \
         if Path("/proc/loadavg").exists() else None
-    for stage in ("generate", "eval_inprocess", "eval_cluster"):
+    for stage in ("generate", "eval_inprocess", "eval_cluster", "tasks_inprocess"):
         figures[stage] = f = _child(stage, work, args)
+        if stage == "tasks_inprocess":
+            line = "the same tasks in-process, CPU: " + "; ".join(
+                f"{k} {t['n']:.0f} x {t['cpu_s'] / t['n']:.2f} s" for k, t in f["tasks"].items())
+            print(line, flush=True)
+            continue
         line = f"{stage:16s} {f['wall_s']:8.2f} s  CPU {f['cpu_s']:8.2f} s  client peak RSS " \
                f"{f['peak_rss_mb']:6.0f} MB"
         if "timings_s" in f:
             line += f"  describe {f['timings_s']['describe']:.2f} s"
+        if "warmup_wall_s" in f:
+            line += f"\n{'':16s} worker start-up (imports, before the run) " \
+                    f"{f['warmup_wall_s']:.2f} s"
         for kind, t in f.get("tasks", {}).items():
             line += f"\n{'':16s} {kind}: {t['n']:.0f} tasks, {t['mean_s']:.3f} s each " \
                     f"(wall, on the worker)"
+            if "cpu_s" in t:
+                line += f", CPU {t['cpu_s'] / t['n']:.3f} s each"
         if "worker_cpu_s" in f:
             line += "\n" + " " * 17 + "worker CPU during the run " + ", ".join(
                 f"{c:.1f}" for c in f["worker_cpu_s"]) + " s"
@@ -387,6 +490,13 @@ def _versus_cluster(work: Path, args: argparse.Namespace,
     figures["describe_speedup"] = ours["timings_s"]["describe"] / \
         theirs["timings_s"]["describe"]
     figures["identical_numbers"] = ours["numbers"] == theirs["numbers"]
+    # CPU per describe task in a worker over the same task in-process: load-independent
+    here = figures["tasks_inprocess"]["tasks"].get("describe_task")
+    there = theirs["tasks"].get("describe_task")
+    if here and there and "cpu_s" in there:
+        figures["describe_task_cpu_ratio"] = there["cpu_s"] / here["cpu_s"]
+        print(f"describe task CPU, worker / in-process: "
+              f"{figures['describe_task_cpu_ratio']:.2f}", flush=True)
     print(f"describe speed-up on {theirs['workers']} workers: "
           f"{figures['describe_speedup']:.2f}x; identical report numbers: "
           f"{figures['identical_numbers']}; load average before "

@@ -219,8 +219,17 @@ def _numbers_digest(result: Any) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
+def _as_the_command() -> None:
+    """Set glibc's allocator as the ``evpr-dataset`` command does (``PROCESS_ENV``: _child)."""
+    from evpr_dataset.runtime import tune_for_streaming
+
+    tune_for_streaming()
+
+
 def stage_eval_inprocess(work: Path, args: argparse.Namespace) -> dict[str, Any]:
     from evpr_dataset.vpr.evaluate import evaluate
+
+    _as_the_command()  # the baseline is what `evpr-dataset eval` does in-process
 
     t0 = time.perf_counter()
     result = evaluate(_pair_config(work), progress=False)
@@ -319,6 +328,7 @@ def stage_tasks_inprocess(work: Path, args: argparse.Namespace) -> dict[str, Any
     from evpr_dataset.vpr.places import pair_place_times
     from evpr_dataset.vpr.traverse_descriptors import TraverseDescriptors
 
+    _as_the_command()
     cfg = _pair_config(work)
     gts = {p.name: pair_place_times(p) for p in cfg.pairs}
     store = TraverseDescriptors(lambda *a, **k: {}, cache_dir=None, progress=False)
@@ -379,7 +389,10 @@ def _child(stage: str, work: Path, args: argparse.Namespace) -> dict[str, Any]:
            "--reconstruction", args.reconstruction]
     if args.scheduler:
         cmd += ["--scheduler", args.scheduler]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    from evpr_dataset.runtime import PROCESS_ENV
+
+    env = {**PROCESS_ENV, **os.environ}  # as the command sets them (a user's own win)
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     if proc.returncode != 0:
         sys.stderr.write(proc.stderr)
         raise SystemExit(f"stage {stage} failed with exit code {proc.returncode}")

@@ -70,24 +70,38 @@ def test_saturated_and_black_frames_are_bounded_steps() -> None:
 
 
 def test_auto_exposure_during_a_capture_records_its_changes() -> None:
-    # The scene darkens 4x at 0.4 s; the camera streams as fast as the host reads, so
-    # frames reach the controller a few frames late: those are skipped, not acted on.
+    # The scene darkens 4x at 0.4 s.  The camera streams as fast as the host reads, so how
+    # many frames it has already taken with an old exposure when a new one is set depends
+    # on the machine: those frames are skipped, not acted on.  What does not depend on it
+    # is the controller's own steps, so the capture runs until it has settled (three frames
+    # taken at its last value with no change) and the test counts steps, not frames.
     scene = SyntheticScene(SyntheticConfig(edge_rate_hz=2e4, noise_rate_hz=0, pattern="checker",
                                            brightness_changes=((400_000, 0.25),)), seed=1)
     cam = open_mock(MockCamera(scene, speed=0))
     with cam:
         cam.configure(DeviceConfig(exposure_us=4000))
         sink = ListSink()
-        capture(cam, sink, duration_s=1.6, observers=[AutoExposure(cam)])
+        ae = AutoExposure(cam)
+        last = {"changes": -1, "used": 0}
+
+        def settled() -> bool:
+            if ae.changes_total != last["changes"]:
+                last["changes"], last["used"] = ae.changes_total, ae.frames_used
+            return ae.changes_total > 0 and ae.frames_used - last["used"] >= 3
+
+        capture(cam, sink, duration_s=60.0, observers=[ae], stop_requested=settled)
+    assert settled()
     exposures = [f.exposure_us for f in sink.frames]
     assert exposures[:10] == [4000] * 10
-    first_dark = 10  # the frame starting at 400 ms
-    assert settled_after(exposures, first_dark) <= 12
-    assert set(np.sign(np.diff(exposures)).tolist()) <= {0, 1}
-    assert exposures[-1] == pytest.approx(16_000, rel=0.1)
-    assert frame_mean(sink.frames[-1].image) == pytest.approx(0.5, abs=0.06)
+    dark_t = sink.frames[10].t_us  # the frame starting at 400 ms
     meta = sink.metadata[AUTOEXPOSURE_METADATA]
-    assert meta["initial_exposure_us"] == 4000 and meta["final_exposure_us"] == exposures[-1]
+    steps = [c for c in meta["changes"] if c["frame_t_us"] >= dark_t]
+    assert 1 <= len(steps) <= 6 and len(steps) == len(meta["changes"])
+    assert set(np.sign(np.diff(exposures)).tolist()) <= {0, 1}  # never back: no oscillation
+    assert meta["final_exposure_us"] == pytest.approx(16_000, rel=0.1)
+    assert exposures[-1] == pytest.approx(meta["final_exposure_us"], abs=2)
+    assert frame_mean(sink.frames[-1].image) == pytest.approx(0.5, abs=0.06)
+    assert meta["initial_exposure_us"] == 4000
     assert meta["changes_total"] == len(meta["changes"]) >= 2 and meta["errors"] == 0
     assert [c["from_us"] for c in meta["changes"][1:]] == [c["to_us"] for c in
                                                           meta["changes"][:-1]]

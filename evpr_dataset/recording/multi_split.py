@@ -27,6 +27,7 @@ from evpr_dataset.events import DAVIS346_SENSOR_SIZE, EventArray, SensorSize
 from evpr_dataset.recording.multi import MultiCameraWriter
 from evpr_dataset.recording.split import (
     SPLIT_METADATA,
+    part_is_full,
     part_name,
     prepare_set_folder,
     write_set_metadata,
@@ -154,13 +155,8 @@ class SplitMultiCameraWriter:
         if self._part_start_us is None:
             self._part_start_us = t_us
             return
-        due = self.split_us is not None and t_us - self._part_start_us >= self.split_us
-        if not due and self.split_bytes is not None:
-            try:
-                due = self._part.path.stat().st_size >= self.split_bytes
-            except OSError:
-                due = False
-        if due:
+        if part_is_full(self._part.path, self._part_start_us, t_us, split_us=self.split_us,
+                        split_bytes=self.split_bytes):
             previous = self._part
             self._finish_part()
             self._part = self._open_part(previous)

@@ -96,7 +96,7 @@ class SplitRecordingWriter:
         self.split_bytes = split_bytes
         self.split_us = split_us
         self._options = dict(writer_options)
-        _prepare_folder(self.path, overwrite=overwrite)
+        prepare_set_folder(self.path, overwrite=overwrite)
         self._metadata: dict[str, dict[str, Any]] = {}
         self._closed_parts: list[str] = []
         self._part_infos: list[dict[str, Any]] = []
@@ -145,18 +145,12 @@ class SplitRecordingWriter:
         return writer
 
     def _due(self, t_us: int) -> bool:
-        """Whether the open part is full: by size on disk, or by its span of time."""
+        """Whether the open part is full (the first message only starts its span)."""
         if self._part_start_us is None:
             self._part_start_us = t_us
             return False
-        if self.split_us is not None and t_us - self._part_start_us >= self.split_us:
-            return True
-        if self.split_bytes is not None:
-            try:
-                return self._writer.path.stat().st_size >= self.split_bytes
-            except OSError:
-                return False
-        return False
+        return part_is_full(self._writer.path, self._part_start_us, t_us,
+                            split_us=self.split_us, split_bytes=self.split_bytes)
 
     def _rotate_if_due(self, t_us: int) -> None:
         if self._due(t_us):
@@ -256,7 +250,7 @@ class SplitRecordingWriter:
         self._finish_part()
 
 
-def _prepare_folder(folder: Path, *, overwrite: bool) -> None:
+def prepare_set_folder(folder: Path, *, overwrite: bool) -> None:
     """Create the set's folder, or empty an earlier set there when ``overwrite``."""
     if folder.exists() or folder.is_symlink():
         if not overwrite:
@@ -277,6 +271,19 @@ def _prepare_folder(folder: Path, *, overwrite: bool) -> None:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise RecordingError(f"cannot create {folder}: {exc.strerror}") from exc
+
+
+def part_is_full(part: Path, start_us: int, t_us: int, *, split_us: int | None,
+                 split_bytes: int | None) -> bool:
+    """Whether a part begun at ``start_us`` is full at ``t_us``: by its span, or its size."""
+    if split_us is not None and t_us - start_us >= split_us:
+        return True
+    if split_bytes is not None:
+        try:
+            return part.stat().st_size >= split_bytes
+        except OSError:
+            return False
+    return False
 
 
 def recording_bytes(out: Path) -> int:
@@ -330,7 +337,3 @@ def write_set_metadata(folder: str | os.PathLike[str], parts: list[Path]) -> Non
             counts[topic] = (msgtype, counts.get(topic, (msgtype, 0))[1] + n)
     _write_set_metadata(Path(folder), [p.name for p in parts], infos, counts)
 
-
-def prepare_set_folder(folder: Path, *, overwrite: bool) -> None:
-    """Create a set's folder, or empty an earlier set there when ``overwrite``."""
-    _prepare_folder(folder, overwrite=overwrite)

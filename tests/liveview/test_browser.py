@@ -69,9 +69,15 @@ def live(tmp_path: Path) -> Iterator[Live]:
                 thread.join(timeout=HANG_GUARD_MS / 1000)
     assert not thread.is_alive()
     done = result["capture"]
-    assert done.stop_reason == "interrupted" and done.dropped_transfers == 0
+    # Whether a real-time camera loses transfers depends on how busy the machine is (the
+    # cost of the view at camera rate is what benchmarks/record_mock.py --view measures);
+    # what must hold everywhere is that the file is complete and every drop is accounted
+    # for in its stats.
+    assert done.stop_reason == "interrupted"
     with RecordingReader(out) as r:
         assert r.summary().complete and r.summary().events == done.events > 0
+        stats = list(r.iter_stats())
+    assert sum(st.dropped_words for st in stats) == done.dropped_bytes // 2
 
 
 def snapshot_of(page: Page) -> int:

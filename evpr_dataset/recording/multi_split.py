@@ -137,8 +137,8 @@ class SplitMultiCameraWriter:
         if previous is not None:
             # Frame and packet numbers go on across the parts, camera by camera.
             for old, new in zip(previous._owner.views, part._owner.views, strict=True):
-                new._seq, new._frame_index = old._seq, old._frame_index
-            part._owner._seq = previous._owner._seq
+                new.continue_numbering(old)
+            part._owner.continue_numbering(previous._owner)
         part.set_metadata(SPLIT_METADATA, {
             "set": self.path.name, "part": index, "split_bytes": self.split_bytes,
             "split_us": self.split_us})

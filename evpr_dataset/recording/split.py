@@ -130,11 +130,7 @@ class SplitRecordingWriter:
         index = len(self._closed_parts)
         writer = RecordingWriter(self.path / part_name(self.path, index), **self._options)
         if index:
-            # Frame numbers and packet sequence numbers go on across the parts, as in one
-            # file (the writer numbers from 0; its constructor has no say in it).
-            previous = self._writer
-            writer._frame_index = previous._frame_index
-            writer._seq = previous._seq
+            writer.continue_numbering(self._writer)
         writer.set_metadata(SPLIT_METADATA, {
             "set": self.path.name, "part": index, "split_bytes": self.split_bytes,
             "split_us": self.split_us})

@@ -554,6 +554,13 @@ class RecordingWriter:
             raise RecordingError(f"metadata name {name!r} is reserved for the format itself")
         self._mcap.add_metadata(name, encode_metadata(name, data))
 
+    def continue_numbering(self, previous: RecordingWriter) -> None:
+        """Continue the frame and event-packet numbers from where ``previous`` stopped.
+
+        For the next part of a split recording, so the numbers run on as in one file.
+        """
+        self._frame_index, self._seq = previous._frame_index, previous._seq
+
     def flush(self) -> None:
         """Write every message so far (the reorder window too) and hand it to the OS.
 

@@ -118,8 +118,9 @@ class SplitRecordingWriter:
 
     @property
     def parts(self) -> list[Path]:
-        """The part files written so far, the open one last."""
-        return [self.path / name for name in self._closed_parts] + [self._writer.path]
+        """The part files written so far, the open one last (once closed, each part once)."""
+        closed = [self.path / name for name in self._closed_parts]
+        return closed if self._closed else [*closed, self._writer.path]
 
     @property
     def current_part(self) -> Path:

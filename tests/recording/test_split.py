@@ -153,30 +153,56 @@ def test_a_missing_part_is_one_clear_error(pair: tuple[Path, Path], tmp_path: Pa
         RecordingReader(empty)
 
 
+def _crash(split: Path, crashed: Path, tmp_path: Path, *,
+           empty_tail: bool = False) -> tuple[str, np.ndarray]:
+    """Copy ``split`` as a writer killed in its last part with events leaves it.
+
+    metadata.yaml lists the parts before it only, and that part has complete chunks but no
+    summary.  Which part holds the last event depends on how the camera's transfers were
+    batched (a part begins at the first batch past its time), so a last part holding only a
+    frame or the final stats is dropped from the copy as if the writer had died before it.
+    ``empty_tail``: killed as it opened one more part (a header, no complete chunk).
+    Returns the cut part's name and the events the whole part had.
+    """
+    shutil.copytree(split, crashed)
+    meta = yaml.safe_load((crashed / "metadata.yaml").read_text())
+    names = meta["rosbag2_bagfile_information"]["relative_file_paths"]
+    counts = []
+    for name in names:
+        with RecordingReader(split / name) as r:
+            counts.append(r.count_events())
+    cut = max(i for i, n in enumerate(counts) if n)
+    assert cut > 0, f"the set has events in its first part only: {counts}"
+    for name in names[cut + 1:]:
+        (crashed / name).unlink()
+    meta["rosbag2_bagfile_information"]["relative_file_paths"] = names[:cut]
+    (crashed / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    with RecordingReader(split / names[cut]) as r:
+        last = r.read_events()
+    # The part as its writer left it: complete chunks on disk, no summary; the events of the
+    # still-open packet cell are lost, as a killed writer loses them.
+    writer = RecordingWriter(tmp_path / "open.mcap", chunk_bytes=16 * 1024, warm_messages=False)
+    writer.write_events(last)
+    writer.flush()
+    (crashed / names[cut]).write_bytes((tmp_path / "open.mcap").read_bytes())
+    writer.close()
+    if empty_tail:
+        header = (crashed / names[cut]).read_bytes()[:600]
+        (crashed / f"{crashed.name}_{cut + 1}.mcap").write_bytes(header)
+    return names[cut], last
+
+
 def test_a_part_the_writer_did_not_finish_is_read_and_the_set_is_unfinished(
         pair: tuple[Path, Path], tmp_path: Path) -> None:
     _whole, split = pair
     crashed = tmp_path / "drive"
-    shutil.copytree(split, crashed)
-    # As a writer killed in the last part leaves it: metadata.yaml lists the parts before
-    # it only, and the last part has complete chunks but no summary.
-    meta = yaml.safe_load((crashed / "metadata.yaml").read_text())
-    names = meta["rosbag2_bagfile_information"]["relative_file_paths"]
-    last_name = names[-1]
-    meta["rosbag2_bagfile_information"]["relative_file_paths"] = names[:-1]
-    (crashed / "metadata.yaml").write_text(yaml.safe_dump(meta))
-    with RecordingReader(split / last_name) as r:
-        last = r.read_events()
-    writer = RecordingWriter(tmp_path / "open.mcap", chunk_bytes=16 * 1024, warm_messages=False)
-    writer.write_events(last)
-    writer.flush()
-    (crashed / last_name).write_bytes((tmp_path / "open.mcap").read_bytes())
-    writer.close()
+    cut_name, cut = _crash(split, crashed, tmp_path)
     assert not recording_is_finished(crashed)
     with RecordingReader(crashed) as r, RecordingReader(split) as full:
-        assert not r.complete and last_name in r.stop_reason
+        assert not r.complete and cut_name in r.stop_reason
         got = r.read_events()
-        assert full.count_events() > got.size > full.count_events() - last.size
+        # Parts after the cut one hold no events (see _crash).
+        assert full.count_events() > got.size > full.count_events() - cut.size
         assert np.array_equal(got, full.read_events()[: got.size])
 
 
@@ -192,7 +218,7 @@ def test_split_by_size_keeps_frame_numbers_and_every_event(tmp_path: Path) -> No
             rec.write_events(batch)
             rec.write_frame(Frame(int(batch["t"][-1]), image + k, int(batch["t"][-1]),
                                   int(batch["t"][-1]), "mono16", 0))
-    assert len(rec.parts) > 3
+    assert len(rec.parts) > 3 and len(set(rec.parts)) == len(rec.parts)  # each part once
     for part in rec.parts:
         # A part ends at the first write after it reached the size on disk: over it by
         # what the writer still held (a batch in the reorder window, chunks in flight).
@@ -236,29 +262,6 @@ def test_sizes_and_durations_parse() -> None:
             parse_size(bad)
     result = CliRunner().invoke(cli, ["record", "x", "--split-size", "lots"])
     assert result.exit_code == 2 and "not a size" in result.output
-
-
-def _crash(split: Path, crashed: Path, tmp_path: Path, *, empty_tail: bool = False) -> None:
-    """Copy ``split`` as a writer killed in its last part leaves it (see the test above).
-
-    ``empty_tail``: killed as it opened one more part (a header, no complete chunk).
-    """
-    shutil.copytree(split, crashed)
-    meta = yaml.safe_load((crashed / "metadata.yaml").read_text())
-    names = meta["rosbag2_bagfile_information"]["relative_file_paths"]
-    meta["rosbag2_bagfile_information"]["relative_file_paths"] = names[:-1]
-    (crashed / "metadata.yaml").write_text(yaml.safe_dump(meta))
-    with RecordingReader(split / names[-1]) as r:
-        last = r.read_events()
-    # The last part as its writer left it: complete chunks on disk, no summary.
-    writer = RecordingWriter(tmp_path / "open.mcap", chunk_bytes=16 * 1024, warm_messages=False)
-    writer.write_events(last)
-    writer.flush()
-    (crashed / names[-1]).write_bytes((tmp_path / "open.mcap").read_bytes())
-    writer.close()
-    if empty_tail:
-        header = (crashed / names[-1]).read_bytes()[:600]
-        (crashed / f"{crashed.name}_{len(names)}.mcap").write_bytes(header)
 
 
 @pytest.mark.parametrize("empty_tail", [False, True], ids=["cut", "cut+empty"])

@@ -95,7 +95,8 @@ def test_each_part_is_a_complete_recording_and_the_folder_a_rosbag2_bag(
     info = yaml.safe_load((split / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     names = info["relative_file_paths"]
     # 0.6 s in parts of 200 ms, each starting at the first batch past its time
-    assert names == [f"drive_{i}.mcap" for i in range(len(names))] and 2 <= len(names) <= 3
+    # (a fourth only when the final stats or frame fall just past 600 ms)
+    assert names == [f"drive_{i}.mcap" for i in range(len(names))] and 2 <= len(names) <= 4
     assert sorted(p.name for p in split.iterdir()) == sorted([*names, "metadata.yaml"])
     events = 0
     for name in names:

@@ -12,8 +12,13 @@ Runs what ``evpr-dataset localize --reference REF.mcap --device mock://?rate=2e6
 Printed: events recorded and lost (host queue drops, the camera's own drop counter,
 events the localiser was not handed), answers made, dropped and late (over
 ``--budget-ms``), the latency from place time to answer (p50/p90/p99/max), the compute
-time per place, and the 1-minute load average before and after; the last line is one
-JSON object.  ``--mode approximate`` describes one query window set per place instead
+time per place, where the latency went (percentiles per stage: the wait for the last
+member window to close, the capture and the hand-over to the worker, indexing, the
+reconstruction and description of the members left after the last window closed, the
+matching, and the trip of the answer back to the recording process; see
+:data:`evpr_dataset.localize.answers.STAGES`), and the 1-minute load average before and
+after; the last line is one JSON object.  ``--no-pipeline`` describes all members once
+the last window has closed, instead of each as soon as its own has.  ``--mode approximate`` describes one query window set per place instead
 of every one (the approximate ensemble), ``--model firenet`` uses FireNet members
 (warm-up sequences batched through the network) instead of the high-pass filter.
 """
@@ -21,6 +26,7 @@ of every one (the approximate ensemble), ``--model firenet`` uses FireNet member
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import tempfile
@@ -80,6 +86,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                  approximate_window=args.approximate_window or
                  (windows[0] if args.mode != "full" else None),
                  overrides=overrides)
+        p = dataclasses.replace(p, pipeline=not args.no_pipeline)
         # Device times are host µs since the Unix epoch: the latency runs from them.
         observer = LocalizeObserver(p, (346, 260), tally=Tally(budget_ms=args.budget_ms),
                                     record=True, process=not args.thread)
@@ -144,6 +151,9 @@ def main() -> None:
     ap.add_argument("--thread", action="store_true",
                     help="run the localiser in a thread of the recording process instead "
                          "of a child process")
+    ap.add_argument("--no-pipeline", action="store_true",
+                    help="describe a place's members all together once the last window "
+                         "has closed, instead of each as soon as its own has")
     ap.add_argument("--baseline", action="store_true",
                     help="first record the same stream without the localiser (its losses)")
     ap.add_argument("--compare-modes", action="store_true",
@@ -168,6 +178,8 @@ def main() -> None:
           f"than {args.budget_ms:g} ms")
     print(f"latency ms: p50 {lat['p50']} p90 {lat['p90']} p99 {lat['p99']} max {lat['max']}")
     print(f"compute ms per place: p50 {comp['p50']} p90 {comp['p90']} max {comp['max']}")
+    for name, q in out.get("stages_ms", {}).items():
+        print(f"  {name:>12} ms: p50 {q['p50']} p90 {q['p90']} max {q['max']}")
     if "baseline_without_localiser" in out:
         b = out["baseline_without_localiser"]
         print(f"without the localiser: {b['events']:,} events, {b['events_lost']} lost")

@@ -54,6 +54,11 @@ class Answer:
     reference_t_us: npt.NDArray[np.int64] = field(repr=False, compare=False)
     dropped: int = field(default=0, compare=False)
     """Places of the stream dropped unanswered before this one (lost events, a gap)."""
+    stages: dict[str, float] = field(default_factory=dict, compare=False)
+    """Where the latency went, ms, in the order things happen (see :data:`STAGES`); only
+    the stages the run could time (none without a wall clock but the compute ones)."""
+    made_s: float = field(default=math.nan, compare=False)
+    """Wall-clock time (``time.time()``) the answer was made; NaN without a wall clock."""
 
     @property
     def best(self) -> Match:
@@ -92,6 +97,23 @@ class Answer:
         lat = "" if math.isnan(self.latency_ms) else f", {self.latency_ms:.0f} ms"
         return (f"place {self.place} -> reference {m.reference_place} "
                 f"(d {m.distance:.4g}, margin {m.margin:.3g}{lat})")
+
+
+STAGES: dict[str, str] = {
+    "wait_windows": "from the place time to the event closing the last member window "
+                    "it needs (stream time: the windows' own length)",
+    "capture": "from that event to its batch being handed to the worker (the camera's "
+               "transfer and the capture loop)",
+    "handover": "from the hand-over to the worker taking the batch (the queue, and the "
+                "worker still busy with earlier work)",
+    "index": "from the worker taking the batch to the last members' reconstruction "
+             "(windows indexed, earlier places)",
+    "reconstruct": "reconstructing the member windows left after the last one closed",
+    "describe": "describing them",
+    "match": "distances to the reference, the ensemble rule, the approximate ensemble",
+    "emit": "from the answer made in the worker to the recording process having it",
+}
+"""The stages of :attr:`Answer.stages`; ``latency_ms`` spans all of them but ``emit``."""
 
 
 def _num(x: float) -> float | None:
@@ -176,6 +198,7 @@ class Tally:
     late: int = 0
     latencies: list[float] = field(default_factory=list)
     computes: list[float] = field(default_factory=list)
+    stages: dict[str, list[float]] = field(default_factory=dict)
     _columns: dict[str, list[npt.NDArray[np.float32]]] = field(default_factory=dict)
     _truth: list[int] = field(default_factory=list)
 
@@ -184,6 +207,8 @@ class Tally:
         self.answered += 1
         self.latencies.append(answer.latency_ms)
         self.computes.append(answer.compute_ms)
+        for name, ms in answer.stages.items():
+            self.stages.setdefault(name, []).append(ms)
         if math.isfinite(answer.latency_ms) and answer.latency_ms > self.budget_ms:
             self.late += 1
         if answer.truth is not None:
@@ -209,6 +234,10 @@ class Tally:
             "latency_ms": percentiles(self.latencies),
             "compute_ms": percentiles(self.computes),
         }
+        if self.stages:
+            order = [k for k in STAGES if k in self.stages] + \
+                [k for k in self.stages if k not in STAGES]
+            out["stages_ms"] = {k: percentiles(self.stages[k]) for k in order}
         if places is not None:
             out["places"] = places
         scores = self.p100r()

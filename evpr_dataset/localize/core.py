@@ -272,6 +272,9 @@ class Localizer:
         wall_of: the wall-clock time (s, ``time.time()``) at which a stream time
             happened, for the latency; None when there is none (replay at full speed).
         truth: per place, the reference place it truly is (-1: none), for the summary.
+        reconstruction_config: overrides the model's reconstruction configuration.
+        pipeline: describe each member as soon as its window has closed (the default),
+            instead of all of them once the last has; the answers are the same.
 
     """
 
@@ -279,7 +282,8 @@ class Localizer:
                  places: PlaceClock | DistanceClock | None = None,
                  wall_of: Callable[[int], float] | None = None,
                  truth: npt.ArrayLike | None = None,
-                 reconstruction_config: dict[str, Any] | None = None) -> None:
+                 reconstruction_config: dict[str, Any] | None = None,
+                 pipeline: bool = True) -> None:
         model = spec.config.model
         self.spec = spec
         self.reference = reference
@@ -312,14 +316,22 @@ class Localizer:
         self.restarts = 0
         self.events = 0
         self.last_t_us: int | None = None
+        self.pipeline = pipeline
         self._since_trim = 0
+        self._pending: _Pending | None = None
+        self._received_s = self._sent_s = math.nan
 
     # --- the stream ---------------------------------------------------------------------
 
-    def feed(self, events: EventArray) -> list[Answer]:
-        """Take the next batch of events; return the answers for places now decided."""
+    def feed(self, events: EventArray, *, sent_s: float = math.nan) -> list[Answer]:
+        """Take the next batch of events; return the answers for places now decided.
+
+        ``sent_s``: when the batch was handed over (``time.time()``), for the stages of
+        the latency.
+        """
         if not events.size:
             return []
+        self._received_s, self._sent_s = time.time(), sent_s
         self.places.start(int(events["t"][0]))
         self.ring.append(events)
         self.indexer.feed(events["t"])
@@ -335,6 +347,7 @@ class Localizer:
         """Answer the places the stream covers that are still open (it has ended)."""
         if self.indexer.total == 0:
             return []
+        self._received_s, self._sent_s = time.time(), math.nan
         try:
             tables = self.indexer.finish()
         except EvalError:
@@ -353,6 +366,7 @@ class Localizer:
         """Events were lost: cut windows afresh from the next event on."""
         self.ring.clear()
         self.indexer = WindowIndexer(self.specs, self.sensor_size)
+        self._pending = None  # its members were described from windows now gone
         self.restarts += 1
 
     def skip_to(self, t_us: int) -> int:
@@ -366,25 +380,67 @@ class Localizer:
 
     # --- answering ----------------------------------------------------------------------
 
-    def _ready(self, t_us: int) -> bool:
-        return all(self.indexer.last_closed_us(s.name) >= t_us for s in self.specs)
-
     def _answer_ready(self, final: dict[str, WindowTable] | None) -> list[Answer]:
         out = []
         last_t = self.last_t_us if final is not None else None
         while (nxt := self.places.peek()) is not None:
             i, t = nxt
-            if final is None and not self._ready(t):
-                break
             if last_t is not None and self.places.total is None and t > last_t:
                 break  # a regular grid ends with the stream
-            tables = final or {s.name: self.indexer.complete(s.name) for s in self.specs}
+            pending = self._pending
+            if pending is None or pending.place != i:
+                pending = self._pending = _Pending(i, t)
             try:
-                out.append(self._answer(i, t, tables))
+                if not self._describe_closed(pending, final):
+                    break
+                out.append(self._answer(pending))
             except LostEventsError:
                 self.dropped += 1
+            self._pending = None
             self.places.pop()
         return out
+
+    def _describe_closed(self, pending: _Pending, final: dict[str, WindowTable] | None
+                         ) -> bool:
+        """Describe the place's members whose window has closed; True once all have.
+
+        A member's window is final once its set has closed a window ending at or after
+        the place time (see the module docstring), so each is described as soon as that
+        happens (``pipeline``) and only the last to close is left for after it; without
+        ``pipeline``, all of them together once the last has closed.  The members that
+        closed in one batch of events are reconstructed together (they share one sort).
+        """
+        t = pending.t_us
+        todo = [s.name for s in self.specs if s.name not in pending.wins]
+        if final is None:
+            closed = [w for w in todo if self.indexer.last_closed_us(w) >= t]
+            if not self.pipeline and len(closed) < len(todo):
+                closed = []
+        else:
+            closed = todo
+        if closed:
+            t0 = time.perf_counter()
+            tables = final or {w: self.indexer.complete(w) for w in closed}
+            wins: dict[str, int] = {}
+            for w in closed:
+                table = tables[w]
+                wins[w] = int(align_places(table, np.array([t]))[0])
+                # The event that closed the window this place needs: its set's first
+                # window ending at or after the place (or the stream's last event).
+                k = min(int(np.searchsorted(table.t_last_us, t, side="left")), len(table) - 1)
+                pending.close_us = max(pending.close_us, int(table.t_last_us[k]))
+            start = time.time()
+            images = self._images(tables, wins)
+            t1 = time.perf_counter()
+            rows = self.desc.describe(np.stack([to_uint8(images[w]) for w in closed]))
+            t2 = time.perf_counter()
+            pending.wins.update(wins)
+            pending.rows.update({w: rows[k:k + 1] for k, w in enumerate(closed)})
+            pending.compute_s += t2 - t0
+            # The last round is the one the answer waited for.
+            pending.last_round = (self._received_s, self._sent_s, start,
+                                  t1 - t0, t2 - t1)
+        return len(pending.wins) == len(self.specs)
 
     def _trim(self) -> None:
         """Let go of events no open place can need any more."""
@@ -433,15 +489,11 @@ class Localizer:
     def _sequence(self, table: WindowTable, first: int, last: int) -> Iterator[EventArray]:
         return (events for _w, events in iter_windows(self.ring, table, first, last))
 
-    def _answer(self, place: int, t_us: int, tables: dict[str, WindowTable]) -> Answer:
+    def _answer(self, pending: _Pending) -> Answer:
         t0 = time.perf_counter()
         spec = self.spec
-        wins = {s.name: int(align_places(tables[s.name], np.array([t_us]))[0])
-                for s in self.specs}
-        images = self._images(tables, wins)
-        names = list(wins)
-        rows = self.desc.describe(np.stack([to_uint8(images[w]) for w in names]))
-        query = {w: rows[k:k + 1] for k, w in enumerate(names)}
+        place, t_us = pending.place, pending.t_us
+        query = pending.rows
         ref = self.reference.descriptors
         metric = spec.metric
         matches: list[Match] = []
@@ -461,17 +513,48 @@ class Localizer:
                                          rule=spec.config.approximate_rule, known=known)
             matches.append(_match(f"approximate_{w}", d))
         members = {w: int(np.argmin(c[:, 0])) for w, c in columns.items()}
-        compute_ms = (time.perf_counter() - t0) * 1e3
+        match_s = time.perf_counter() - t0
+        compute_ms = (pending.compute_s + match_s) * 1e3
         latency_ms = math.nan
+        made_s = math.nan
+        stages: dict[str, float] = {}
+        received_s, sent_s, started_s, reconstruct_s, describe_s = pending.last_round
         if self.wall_of is not None:
-            latency_ms = (time.time() - self.wall_of(t_us)) * 1e3
+            made_s = time.time()
+            latency_ms = (made_s - self.wall_of(t_us)) * 1e3
+            closed_s = self.wall_of(pending.close_us)
+            stages["wait_windows"] = (closed_s - self.wall_of(t_us)) * 1e3
+            if math.isfinite(sent_s):
+                stages["capture"] = (sent_s - closed_s) * 1e3
+                stages["handover"] = (received_s - sent_s) * 1e3
+            else:  # no hand-over timed (a replay): all of it is the arrival
+                stages["handover"] = (received_s - closed_s) * 1e3
+            stages["index"] = (started_s - received_s) * 1e3
+        stages.update(reconstruct=reconstruct_s * 1e3, describe=describe_s * 1e3,
+                      match=match_s * 1e3)
         truth = None
         if self.truth is not None and place < self.truth.size:
             truth = int(self.truth[place])
         return Answer(place=place, t_us=t_us, matches=tuple(matches), members=members,
-                      windows=wins, compute_ms=compute_ms, latency_ms=latency_ms,
+                      windows={s.name: pending.wins[s.name] for s in self.specs},
+                      compute_ms=compute_ms, latency_ms=latency_ms,
                       truth=truth, reference_t_us=self.reference.place_times_us,
-                      dropped=self.dropped)
+                      dropped=self.dropped, stages=stages, made_s=made_s)
+
+
+@dataclass
+class _Pending:
+    """The place being answered: the members described so far, and the times to report."""
+
+    place: int
+    t_us: int
+    wins: dict[str, int] = field(default_factory=dict)
+    rows: dict[str, FloatMatrix] = field(default_factory=dict)
+    compute_s: float = 0.0
+    close_us: int = -(1 << 62)
+    # received, handed over (NaN: not timed), started (wall s), reconstruct, describe (s)
+    last_round: tuple[float, float, float, float, float] = (
+        math.nan, math.nan, math.nan, 0.0, 0.0)
 
 
 def _match(method: str, d: FloatMatrix) -> Match:

@@ -18,6 +18,8 @@ on the calling thread, so nothing is ever dropped and the answers are those of `
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import math
 import multiprocessing as mp
 import os
 import queue
@@ -115,7 +117,8 @@ class LocalizeObserver:
         if self._gap_to_us is not None:
             self._in.put(("gap", self._gap_to_us))
             self._gap_to_us = None
-        self._in.put(("events", events))
+        # The hand-over time goes along, for the stages of the latency.
+        self._in.put(("events", events, time.time()))
         self._sent += int(events.size)
 
     def on_fix(self, fix: np.void) -> None:
@@ -185,7 +188,11 @@ class LocalizeObserver:
             if kind == "done":
                 self.worker = payload
                 return
+            now = time.time()
             for a in payload:
+                if math.isfinite(a.made_s):
+                    a = dataclasses.replace(a, stages={**a.stages,
+                                                       "emit": (now - a.made_s) * 1e3})
                 self.tally.add(a)
                 self.bus.publish(a)
                 self._out.put(a)
@@ -252,7 +259,7 @@ def _work(plan: Plan, sensor_size: SensorSize, unix_clock: bool, inbox: Any, res
             if item is None:
                 results.put(("answers", loc.finish()))
                 break
-            kind, payload = item
+            kind, payload, *more = item
             if kind == "fix":
                 answers = loc.add_fix(*payload)
                 if answers:
@@ -262,7 +269,7 @@ def _work(plan: Plan, sensor_size: SensorSize, unix_clock: bool, inbox: Any, res
                 loc.restart()
                 loc.skip_to(payload)
                 continue
-            answers = loc.feed(payload)
+            answers = loc.feed(payload, sent_s=more[0] if more else math.nan)
             with consumed.get_lock():
                 consumed.value += int(payload.size)
             if answers:

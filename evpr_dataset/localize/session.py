@@ -41,6 +41,8 @@ class Plan:
     truth: npt.NDArray[np.int64] | None
     period_us: int
     every_m: float | None = None
+    pipeline: bool = True
+    """Describe each member as soon as its window has closed (see :class:`Localizer`)."""
 
     def localizer(self, sensor_size: SensorSize, *,
                   reconstruction_config: dict[str, Any] | None = None) -> Localizer:
@@ -51,7 +53,8 @@ class Plan:
         else:
             places = PlaceClock(self.query_times_us, period_us=self.period_us)
         return Localizer(self.spec, self.reference, sensor_size, places=places,
-                         truth=self.truth, reconstruction_config=reconstruction_config)
+                         truth=self.truth, reconstruction_config=reconstruction_config,
+                         pipeline=self.pipeline)
 
 
 def plan(reference: Path, *, config_path: Path | None = None, gt: Path | None = None,

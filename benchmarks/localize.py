@@ -30,6 +30,7 @@ import dataclasses
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -90,8 +91,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         # Device times are host µs since the Unix epoch: the latency runs from them.
         observer = LocalizeObserver(p, (346, 260), tally=Tally(budget_ms=args.budget_ms),
                                     record=True, process=not args.thread)
+        cpu0 = time.process_time()
         result = _record(scene, folder / "query.mcap", args.seconds, realtime=True,
                          observers=[observer])
+        recording_cpu_s = time.process_time() - cpu0
         summary = observer.summary()
     lost = result.dropped_events + result.device_dropped_events
     return {
@@ -99,7 +102,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "model": args.model, "windows": list(windows),
         "events": result.events, "events_lost": lost,
         "dropped_transfers": result.dropped_transfers,
-        **summary,
+        **summary, "recording_cpu_s": round(recording_cpu_s, 3),
         **({"baseline_without_localiser": baseline} if baseline else {}),
         "load_1min_before": round(load0, 2), "load_1min_after": round(os.getloadavg()[0], 2),
         "cpus": os.cpu_count(),
@@ -178,6 +181,10 @@ def main() -> None:
           f"than {args.budget_ms:g} ms")
     print(f"latency ms: p50 {lat['p50']} p90 {lat['p90']} p99 {lat['p99']} max {lat['max']}")
     print(f"compute ms per place: p50 {comp['p50']} p90 {comp['p90']} max {comp['max']}")
+    if out.get("worker_cpu_s") is not None:
+        print(f"CPU s: worker process {out['worker_cpu_s']}, recording process "
+              f"{out['recording_cpu_s']}")
+    print("where the latency went (see evpr_dataset.localize.answers.STAGES):")
     for name, q in out.get("stages_ms", {}).items():
         print(f"  {name:>12} ms: p50 {q['p50']} p90 {q['p90']} max {q['max']}")
     if "baseline_without_localiser" in out:

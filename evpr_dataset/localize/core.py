@@ -419,7 +419,7 @@ class Localizer:
         else:
             closed = todo
         if closed:
-            t0 = time.perf_counter()
+            t0, start = time.perf_counter(), time.time()
             tables = final or {w: self.indexer.complete(w) for w in closed}
             wins: dict[str, int] = {}
             for w in closed:
@@ -429,7 +429,6 @@ class Localizer:
                 # window ending at or after the place (or the stream's last event).
                 k = min(int(np.searchsorted(table.t_last_us, t, side="left")), len(table) - 1)
                 pending.close_us = max(pending.close_us, int(table.t_last_us[k]))
-            start = time.time()
             images = self._images(tables, wins)
             t1 = time.perf_counter()
             rows = self.desc.describe(np.stack([to_uint8(images[w]) for w in closed]))

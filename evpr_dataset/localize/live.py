@@ -204,14 +204,20 @@ class LocalizeObserver:
         return self.tally.summary(
             dropped=int(w.get("dropped", 0)), places=w.get("places"),
             extra={"skipped_events": self.skipped_events, "restarts": w.get("restarts", 0),
+                   "worker_cpu_s": w.get("cpu_s"),
                    "errors": errors, **({"error": w["error"]} if w.get("error") else {})})
 
 
-WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1"}
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1",
+              "MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(64 << 20)}
 """Environment of the worker process (a user's own values win).  One place's matrix
 products (the SAD thumbnails) are small: on two loaded cores, OpenBLAS waking a second
 thread for them took 9x longer than one thread doing the arithmetic (72 against 8 ms
-per place), and the second thread takes CPU from the capture."""
+per place), and the second thread takes CPU from the capture.  A window's temporaries
+are arrays of a few MB, which glibc's malloc maps fresh from the kernel and unmaps
+again each time: the high-pass image of a 280 000-event window (the paper's T140ms at
+2 Mev/s) took some 3 900 page faults and about 9 ms of system time on top of 30 ms;
+keeping such blocks on the heap (below 32 MiB, up to 64 MiB of it free) takes none."""
 
 
 @contextlib.contextmanager
@@ -253,6 +259,7 @@ def _work(plan: Plan, sensor_size: SensorSize, unix_clock: bool, inbox: Any, res
         results.put(("done", stats))
         return
     results.put(("ready", None))
+    cpu0 = time.process_time()  # from here on: the stream's work, not the start-up
     while True:
         item = inbox.get()
         try:
@@ -280,6 +287,10 @@ def _work(plan: Plan, sensor_size: SensorSize, unix_clock: bool, inbox: Any, res
             if item is None:
                 break
     stats.update(dropped=loc.dropped, restarts=loc.restarts, places=loc.places.total)
+    if isinstance(inbox, queue.SimpleQueue):  # a thread: the process's time is not its own
+        stats["cpu_s"] = None
+    else:
+        stats["cpu_s"] = round(time.process_time() - cpu0, 3)
     results.put(("done", stats))
 
 

@@ -4,6 +4,7 @@ import dataclasses
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from evpr_dataset.cli.main import cli
 from evpr_dataset.davis import DeviceConfig, capture, load_preset
 from evpr_dataset.errors import EvalError
 from evpr_dataset.localize.answers import Answer, AnswerBus, Tally
-from evpr_dataset.localize.core import EventRing, LostEventsError
+from evpr_dataset.localize.core import EventRing, LostEventsError, describe_places
 from evpr_dataset.localize.live import LOCALIZATION_METADATA, LocalizeObserver, replay
 from evpr_dataset.localize.session import plan
 from evpr_dataset.mock import MockCamera, open_mock
@@ -87,6 +88,42 @@ def test_replay_at_full_speed_gives_the_matches_of_eval(
     replay(p_vote.localizer(sensor), pair.query, speed=0, bus=bus2)
     assert [a.best.reference_place for a in votes] == \
         result.method("ensemble_majority_vote").metrics.best_match.tolist()
+
+
+def test_each_member_is_described_once_its_own_window_has_closed(
+        pair: TraversePairFiles, config_file: Path, tmp_path: Path) -> None:
+    """Pipelined, the members that close first are described before the last closes;
+    the answers are those of describing all of them after the last window closed."""
+    p = plan(pair.reference, config_path=config_file, gt=pair.gt, query=pair.query,
+             cache_dir=tmp_path / "cache", mode="both")
+    with RecordingReader(pair.query) as r:
+        sensor = r.sensor_size
+        batches = list(r.iter_events(batch_us=2_000))
+    runs: dict[bool, tuple[list[Answer], list[int]]] = {}
+    for pipeline in (False, True):
+        loc = dataclasses.replace(p, pipeline=pipeline).localizer(sensor)
+        calls: list[int] = []  # images described per call
+        describe = loc.desc.describe
+
+        def counted(images: np.ndarray, describe: Any = describe, calls: list[int] = calls
+                    ) -> np.ndarray:
+            calls.append(len(images))
+            return describe(images)  # type: ignore[no-any-return]
+
+        loc.desc.describe = counted  # type: ignore[method-assign]
+        runs[pipeline] = (describe_places(loc, batches), calls)
+    (whole, whole_calls), (piped, piped_calls) = runs[False], runs[True]
+    n = len(WINDOWS)
+    assert len(piped) == len(whole) == 10
+    assert whole_calls == [n] * len(whole)  # all members together, after the last closed
+    assert sum(piped_calls) == n * len(piped)  # each member once...
+    assert len(piped_calls) > len(whole_calls)  # ...and not all at the same time
+    for a, b in zip(piped, whole, strict=True):
+        assert (a.place, a.windows, a.members) == (b.place, b.windows, b.members)
+        for ma, mb in zip(a.matches, b.matches, strict=True):
+            assert ma.method == mb.method and ma.reference_place == mb.reference_place
+            assert np.array_equal(ma.column, mb.column)
+        assert set(a.stages) == {"reconstruct", "describe", "match"}  # no wall clock
 
 
 def test_open_windows_are_final_rows_of_the_whole_table() -> None:
@@ -240,6 +277,17 @@ def test_cli_replay_in_real_time_measures_latency(pair: TraversePairFiles, tmp_p
     replay(p.localizer(sensor), pair.query, speed=4.0, bus=bus,
            stop=lambda: bool(got) or time.monotonic() > give_up, start_us=t0)
     assert got and all(np.isfinite(a.latency_ms) and a.latency_ms >= 0 for a in got)
+    # Where the latency went: stages one after the other, within the latency.
+    tally = Tally()
+    for a in got:
+        assert set(a.stages) == {"wait_windows", "handover", "index", "reconstruct",
+                                 "describe", "match"}
+        assert all(v >= -1e-3 for v in a.stages.values())
+        assert sum(a.stages.values()) <= a.latency_ms + 1e-3
+        tally.add(a)
+    stages = tally.summary(dropped=0)["stages_ms"]
+    assert list(stages) == ["wait_windows", "handover", "index", "reconstruct", "describe",
+                            "match"]
 
 
 @pytest.mark.parametrize("args, code, text", [

@@ -17,10 +17,12 @@ member window to close, the capture and the hand-over to the worker, indexing, t
 reconstruction and description of the members left after the last window closed, the
 matching, and the trip of the answer back to the recording process; see
 :data:`evpr_dataset.localize.answers.STAGES`), and the 1-minute load average before and
-after; the last line is one JSON object.  ``--no-pipeline`` describes all members once
-the last window has closed, instead of each as soon as its own has.  ``--mode approximate`` describes one query window set per place instead
-of every one (the approximate ensemble), ``--model firenet`` uses FireNet members
-(warm-up sequences batched through the network) instead of the high-pass filter.
+after, and the CPU seconds of the worker and the recording process; the last line is
+one JSON object.  ``--no-pipeline`` describes all members once the last window has
+closed, instead of each as soon as its own has.  ``--mode approximate`` describes one
+query window set per place instead of every one (the approximate ensemble), ``--model
+firenet`` uses FireNet members (warm-up sequences batched through the network) instead
+of the high-pass filter; without the weights it says so and exits.
 """
 
 from __future__ import annotations

@@ -140,6 +140,43 @@ def compare_modes(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def compare_pipeline(args: argparse.Namespace) -> dict[str, Any]:
+    """CPU per place and the work left after the last window closes, pipelined or not.
+
+    Replays one recorded stream as fast as possible (no capture beside it), describing
+    each place's members all together once the last window has closed, then each as soon
+    as its own has; run it with the worker's environment
+    (:data:`evpr_dataset.localize.live.WORKER_ENV`) to measure what the worker does.
+    """
+    from evpr_dataset.localize.live import replay
+
+    windows = tuple(args.windows.split(",")) if args.windows else \
+        tuple(s.name for s in PAPER_WINDOWS)
+    scene = f"mock://?scene=bars&rate={args.rate:.0f}&seed=1"
+    out: dict[str, Any] = {"load_1min_before": round(os.getloadavg()[0], 2)}
+    with tempfile.TemporaryDirectory(prefix="evpr-localize-") as tmp:
+        folder = Path(tmp)
+        ref, qry = folder / "reference.mcap", folder / "query.mcap"
+        _record(scene, ref, args.ref_s, realtime=False)
+        _record(scene.replace("seed=1", "seed=2"), qry, args.seconds, realtime=False)
+        p = plan(ref, cache_dir=folder / "cache", mode=args.mode,
+                 approximate_window=args.approximate_window or
+                 (windows[0] if args.mode != "full" else None),
+                 overrides={"windows": windows, "model": _model(args)})
+        for name, pipeline in (("all_at_once", False), ("pipelined", True)):
+            loc = dataclasses.replace(p, pipeline=pipeline).localizer((346, 260))
+            cpu0 = time.process_time()
+            tally = replay(loc, qry, speed=0)
+            cpu_s = time.process_time() - cpu0
+            summary = tally.summary(dropped=0)
+            out[name] = {"places": tally.answered,
+                         "cpu_ms_per_place": round(cpu_s * 1e3 / max(1, tally.answered), 1),
+                         "compute_ms": summary["compute_ms"],
+                         "after_last_close_ms": summary.get("stages_ms", {})}
+    out["load_1min_after"] = round(os.getloadavg()[0], 2)
+    return out
+
+
 def main() -> None:
     """Parse the options, run, print the figures."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -164,7 +201,23 @@ def main() -> None:
     ap.add_argument("--compare-modes", action="store_true",
                     help="only the compute per place of the full and the approximate "
                          "ensemble, replaying a recorded stream as fast as possible")
+    ap.add_argument("--compare-pipeline", action="store_true",
+                    help="only the CPU per place and the work left after the last window "
+                         "closes, all members at once against pipelined, replaying a "
+                         "recorded stream as fast as possible")
     args = ap.parse_args()
+    if args.compare_pipeline:
+        cmp = compare_pipeline(args)
+        for name in ("all_at_once", "pipelined"):
+            c = cmp[name]
+            after = ", ".join(f"{k} {q['p50']}/{q['p90']}"
+                              for k, q in c["after_last_close_ms"].items())
+            print(f"{name}: {c['places']} places, CPU {c['cpu_ms_per_place']} ms per place "
+                  f"(reading included); after the last window closed, ms p50/p90: {after}")
+        print(f"load average (1 min): {cmp['load_1min_before']} before, "
+              f"{cmp['load_1min_after']} after")
+        print(json.dumps(cmp))
+        return
     if args.compare_modes:
         cmp = compare_modes(args)
         for mode in ("full", "approximate"):

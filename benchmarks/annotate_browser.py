@@ -157,6 +157,19 @@ class Tally:
         names = sorted({k for r in rows for k in r})
         return {k: round(sum(r.get(k, 0) for r in rows) / max(len(rows), 1), 2) for k in names}
 
+    def table(self) -> str:
+        """The presses of each landmark by kind, one row each in marking order, then the mean."""
+        rows = list(self.kinds.items())
+        names = sorted({k for _lid, r in rows for k in r})
+        head = ["landmark", "all", *names]
+        body = [[lid, str(self.by_id.get(lid, 0)), *(str(r.get(k, 0)) for k in names)]
+                for lid, r in rows]
+        mean = self.kinds_per_landmark()
+        body.append(["mean", f"{np.mean(self.per_landmark):.2f}" if rows else "0",
+                     *(f"{mean.get(k, 0):.2f}" for k in names)])
+        widths = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
+        return "\n".join("  ".join(c.rjust(w) for c, w in zip(x, widths, strict=True))
+                         for x in [head, *body])
 
     @property
     def per_landmark(self) -> list[int]:
@@ -502,6 +515,7 @@ def run_browser(cache: Any, specs: Sequence[Any], build: dict[str, Any], n: int,
         err = np.abs(np.asarray(bot.tally.query_error_us)) / 1e3
         out["query_mark_error_ms"] = {"median": round(float(np.median(err)), 1),
                                       "max": round(float(err.max()), 1)}
+    print("presses per landmark, by kind (in the order marked):\n" + bot.tally.table(), flush=True)
     print(f"{out['landmarks']} landmarks: {out['presses']} presses, "
           f"{out['presses_per_landmark']} per landmark, {wall:.0f} s; per landmark by kind: "
           f"{out['presses_by_kind_per_landmark']}", flush=True)

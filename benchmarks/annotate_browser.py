@@ -5,14 +5,17 @@ page's keys only, the way the annotation guide describes: the first and the last
 landmark first, then the rest front to back.  For each landmark it
 
 1. reaches the landmark's frame in the query, either by stepping (the fewest presses of
-   ← → with Shift (10) and Ctrl (100), PgUp/PgDn, found by a breadth-first search over
-   what each key does in the page) or, with ``play_speed``, by playing the query and
-   pressing M as the frame goes by (the page marks the frame shown and plays on);
+   the page's moving keys: ← → with Shift (10) and Ctrl (100), ↑ ↓ (5), PgUp/PgDn,
+   Home/End, [ ] (the landmarks marked) and 1-9 (the thumbnails of the strip), found by a
+   breadth-first search over what each key does in the page) or, with ``play_speed``,
+   by playing the query and pressing M as the frame goes by (the page marks the frame
+   shown and plays on);
 2. when the match the page shows under the images (``#preview``'s frame) is the
    landmark's frame in the reference, presses A, which marks both; otherwise
-3. presses M (unless marked while playing) and G: the reference goes to the match or,
-   beyond the pairs, to the prediction (snapped to the frame most like the query's), and
-   the keys act on it;
+3. presses Enter (M and G in one; marked while playing: Enter goes to the next unpaired
+   landmark and on to the reference when that is the one, else [ ] and Enter): the
+   reference goes to the match or, beyond the pairs, to the prediction (snapped to the
+   frame most like the query's), and the keys act on it (``enter=False``: M and G);
 4. steps the reference to the landmark's frame (the same search), and presses M, which
    pairs the mark and returns to the query.
 
@@ -36,6 +39,10 @@ import numpy.typing as npt
 BIG_JUMP_US = 10_000_000
 """PgUp / PgDn in the page."""
 _STEPS = (("ArrowRight", 1), ("Shift+ArrowRight", 10), ("Control+ArrowRight", 100))
+_FINE = (("ArrowUp", 5), ("ArrowDown", -5))
+"""↑ ↓ in the page: five frames on, back."""
+THUMBS_SHOWN = 9
+"""The page's thumbnail strip; keys 1-9 go to its thumbnails."""
 
 
 def poll(page: Any, predicate: str, arg: Any, timeout_ms: int) -> None:
@@ -54,38 +61,67 @@ def poll(page: Any, predicate: str, arg: Any, timeout_ms: int) -> None:
 
 @dataclass
 class Side:
-    """What the annotator knows of one traverse: its frames (or its step without them)."""
+    """What the annotator knows of one traverse: its frames (or its step without them).
+
+    ``thumbs``: the times of its thumbnails (the strip's keys 1-9 go to them; none: the
+    keys are not used).
+    """
 
     start_us: int
     end_us: int
     frames: npt.NDArray[np.int64]
     step_us: int
+    thumbs: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def _at(self, t: int) -> int:
-        i = int(np.searchsorted(self.frames, t, side="right")) - 1
-        return max(i, 0)
+        """The page's frame index at ``t``: the last frame at or before it (-1: none)."""
+        return int(np.searchsorted(self.frames, t, side="right")) - 1
 
-    def moves(self, t: int) -> list[tuple[str, int]]:
-        """Each key and where it takes the page from time ``t`` (as app.js moves)."""
+    def _clamp(self, v: int) -> int:
+        return min(max(int(v), self.start_us), self.end_us)
+
+    def _jump(self, t: int) -> int:
+        """Where the page's jump to ``t`` lands (app.js ``jump``)."""
+        t = self._clamp(t)
+        return int(self.frames[max(self._at(t), 0)]) if self.frames.size else t
+
+    def _shown(self, t: int) -> int:
+        return int(self.frames[max(self._at(t), 0)]) if self.frames.size else t
+
+    def _step(self, t: int, n: int) -> int:
+        """Where ``n`` frames on (back when negative) from ``t`` lands (app.js ``step``)."""
+        if not self.frames.size:
+            return self._clamp(t + n * self.step_us)
+        i = self._at(t)
+        j = max(n - 1, 0) if i < 0 else i + n
+        return int(self.frames[min(max(j, 0), self.frames.size - 1)])
+
+    def moves(self, t: int, marks: Sequence[int] = ()) -> list[tuple[str, int]]:
+        """Each key and where it takes the page from time ``t`` (as app.js moves).
+
+        ``marks``: the landmark times of this traverse ([ ] go to them).
+        """
         out: list[tuple[str, int]] = []
-
-        def clamp(v: int) -> int:
-            return min(max(int(v), self.start_us), self.end_us)
-
-        if self.frames.size:
-            i = self._at(t)
-            last = self.frames.size - 1
-            for key, n in _STEPS:
-                out.append((key, int(self.frames[min(i + n, last)])))
-                out.append((key.replace("Right", "Left"), int(self.frames[max(i - n, 0)])))
-            for key, d in (("PageDown", BIG_JUMP_US), ("PageUp", -BIG_JUMP_US)):
-                out.append((key, int(self.frames[self._at(clamp(t + d))])))
-        else:
-            for key, n in _STEPS:
-                out.append((key, clamp(t + n * self.step_us)))
-                out.append((key.replace("Right", "Left"), clamp(t - n * self.step_us)))
-            out.append(("PageDown", clamp(t + BIG_JUMP_US)))
-            out.append(("PageUp", clamp(t - BIG_JUMP_US)))
+        for key, n in _STEPS:
+            out.append((key, self._step(t, n)))
+            out.append((key.replace("Right", "Left"), self._step(t, -n)))
+        out.extend((key, self._step(t, n)) for key, n in _FINE)
+        out.append(("PageDown", self._jump(t + BIG_JUMP_US)))
+        out.append(("PageUp", self._jump(t - BIG_JUMP_US)))
+        out.append(("Home", self.start_us))
+        out.append(("End", self.end_us))
+        shown = self._shown(t)
+        later = [m for m in marks if m > shown]
+        earlier = [m for m in marks if m < shown]
+        if later:
+            out.append(("]", min(later)))
+        if earlier:
+            out.append(("[", max(earlier)))
+        if self.thumbs.size:
+            k = max(int(np.searchsorted(self.thumbs, t, side="right")) - 1, 0)
+            first = min(max(k - THUMBS_SHOWN // 2, 0), max(self.thumbs.size - THUMBS_SHOWN, 0))
+            for place in range(min(THUMBS_SHOWN, self.thumbs.size - first)):
+                out.append((str(place + 1), self._jump(int(self.thumbs[first + place]))))
         return out
 
     def target(self, t_us: int) -> int:
@@ -97,7 +133,8 @@ class Side:
         k = round((t_us - self.start_us) / self.step_us)
         return min(self.start_us + k * self.step_us, self.end_us)
 
-    def path(self, start: int, goal: int, limit: int = 400_000) -> list[str]:
+    def path(self, start: int, goal: int, marks: Sequence[int] = (),
+             limit: int = 400_000) -> list[str]:
         """The fewest keys from ``start`` to ``goal`` (breadth-first over the key moves)."""
         if start == goal:
             return []
@@ -105,7 +142,7 @@ class Side:
         todo: deque[int] = deque([start])
         while todo and len(prev) < limit:
             t = todo.popleft()
-            for key, u in self.moves(t):
+            for key, u in self.moves(t, marks):
                 if u in prev:
                     continue
                 prev[u] = (t, key)
@@ -178,9 +215,11 @@ class Tally:
 
 
 def kind_of(key: str, role: str) -> str:
-    """What a press is for: stepping in a traverse, or the key itself (M, G, N, ], ...)."""
+    """What a press is for: stepping in a traverse, a thumbnail, or the key (M, G, N, ], ...)."""
     if "Arrow" in key or key in ("PageUp", "PageDown"):
         return f"{role or 'page'} steps"
+    if key.isdigit():
+        return f"{role or 'page'} thumbnails"
     return {" ": "Space"}.get(key, key.lower() if len(key) == 1 else key)
 
 
@@ -195,11 +234,17 @@ class KeyboardAnnotator:
     """
 
     def __init__(self, page: Any, query: Side, reference: Side, *, wait_ms: int = 120_000,
-                 accept: bool = True):
+                 accept: bool = True, enter: bool = True, thumbnails: bool = True):
         self.page = page
         self.accept = accept
         """Press A when the match the page shows is the landmark's frame (else G and step)."""
+        self.enter = enter
+        """Enter for M then G (and to the next unpaired landmark); else M and G apart."""
         self.side = {"query": query, "reference": reference}
+        if thumbnails:  # the strip's times, as the page has them (keys 1-9)
+            for role, sd in self.side.items():
+                sd.thumbs = np.asarray(page.evaluate(
+                    "(r) => window.EvprDebug.thumbs(r)", role), dtype=np.int64)
         self.wait_ms = wait_ms
         self.tally = Tally()
         self.ids: dict[str, str] = {}
@@ -245,7 +290,7 @@ class KeyboardAnnotator:
         """Step ``role`` to the frame nearest ``t_us``; returns the presses it took."""
         side = self.side[role]
         goal = side.target(t_us)
-        keys = side.path(self.now(role), goal)
+        keys = side.path(self.now(role), goal, self.marks(role))
         for k in keys:
             self.press(k, role)
         self.wait_time(role, goal)
@@ -276,6 +321,37 @@ class KeyboardAnnotator:
         self.press(" ")
         self.tally.uncharged()
         return marked
+
+    def rows(self) -> dict[str, list[dict[str, Any]]]:
+        """The page's landmarks of both traverses (saved or not)."""
+        return dict(self.page.evaluate("() => window.EvprDebug.rows()"))
+
+    def marks(self, role: str) -> list[int]:
+        """The times of the landmarks marked in ``role``."""
+        return [int(r["t_us"]) for r in self.rows()[role]]
+
+    def enter_goes_to(self) -> int | None:
+        """Where Enter takes the query when it goes to a landmark already marked (app.js
+        ``goOn``): the unpaired one here, else the next unpaired (the first when none
+        follows); None when it would mark this frame or has nowhere to go."""
+        rows = self.rows()
+        paired = {r["id"] for r in rows["reference"]}
+        shown = self.side["query"]._shown(self.now("query"))
+        here = [r for r in rows["query"] if int(r["t_us"]) == shown]
+        if not here:
+            return None
+        if here[0]["id"] not in paired:
+            return shown
+        todo = sorted(int(r["t_us"]) for r in rows["query"] if r["id"] not in paired)
+        later = [t for t in todo if t > shown]
+        return (later or todo or [None])[0]
+
+    def go(self, key: str) -> None:
+        """Press ``key`` (G or Enter) and wait until the reference is where it went."""
+        went = self.page.evaluate("Number(document.body.dataset.went || 0)")
+        self.press(key)
+        self._wait("(n) => Number(document.body.dataset.went || 0) > n", went)
+        self.wait_active("reference")
 
     def _marked_at(self, role: str, lid: str) -> int:
         return int(self.page.evaluate(
@@ -330,12 +406,18 @@ class KeyboardAnnotator:
         """
         before = self.tally.presses
         self.wait_active("query")
+        gone = False  # the reference is at the match already (Enter went there)
         if marked is not None and lid in marked:
-            self.select_marked(marked[lid], list(marked.values()))
+            if self.enter and self.enter_goes_to() == marked[lid]:
+                self.go("Enter")
+                gone = True
+            else:
+                self.select_marked(marked[lid], list(marked.values()))
         else:
             self.step_to("query", q_t)
         page_id = self.ids[lid] if lid in self.ids else self.next_id()
-        if self.accept and self.shown_match() == self.side["reference"].target(r_t):
+        if not gone and self.accept and \
+                self.shown_match() == self.side["reference"].target(r_t):
             # The page shows the landmark's own frame as the match: A marks it there.
             self.ids[lid] = page_id
             self.press("a")
@@ -344,14 +426,17 @@ class KeyboardAnnotator:
             self.tally.reference_steps.append(0)
             self.tally.charge(lid, self.tally.presses - before)
             return
-        if lid not in self.ids:
+        if not gone:
+            new = lid not in self.ids
             self.ids[lid] = page_id
-            self.press("m")
+            if self.enter:  # marks (when new) and goes in one press
+                self.go("Enter")
+            else:
+                if new:
+                    self.press("m")
+                    self.wait_rows("query", page_id)
+                self.go("g")
             self.wait_rows("query", page_id)
-        went = self.page.evaluate("Number(document.body.dataset.went || 0)")
-        self.press("g")
-        self._wait("(n) => Number(document.body.dataset.went || 0) > n", went)
-        self.wait_active("reference")
         self.tally.reference_steps.append(self.step_to("reference", r_t))
         # The pairing line says which landmark M pairs with; N cycles when it is another.
         for _ in range(len(self.ids) + 1):

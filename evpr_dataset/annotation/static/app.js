@@ -8,6 +8,7 @@
   const OTHER = { query: "reference", reference: "query" };
   const JUMP_US = 1000000;
   const BIG_JUMP_US = 10000000;
+  const FINE_STEP = 5;  // frames, ↑ ↓
   const LABEL_SAVE_MS = 400;
 
   const st = {
@@ -356,6 +357,34 @@
     }
     remember();
     document.body.dataset.went = String(Number(document.body.dataset.went || 0) + 1);
+  }
+
+  // Enter, the next step of a landmark in one key.  In the query: a frame without a
+  // landmark is marked (as M) and the reference goes to its match (as G); an unpaired
+  // landmark goes there at once; from a paired one, the next unpaired landmark (the first
+  // one when none follows) and its match.  In the reference: M.
+  async function goOn() {
+    if (st.active !== "query") { mark(); return; }
+    stopPlaying();
+    const rows = current();
+    const paired = (id) => rows.reference.some((r) => r.id === id);
+    const tq = shownTime("query");
+    const here = rows.query.find((r) => r.t_us === tq);
+    if (!here) {
+      mark();
+      if (current().reference.some((r) => r.id === st.selected)) return;  // M paired it
+    } else if (paired(here.id)) {
+      const todo = rows.query.filter((r) => !paired(r.id));
+      const next = todo.find((r) => r.t_us > tq) || todo[0];
+      if (!next) {
+        banner("info", "Every landmark of the query is paired: step to the next one and press Enter.");
+        return;
+      }
+      select(next.id);
+      moveTo("query", next.t_us);
+      renderRows();
+    }
+    await goToMatch();
   }
 
   // Where G (and A) put the reference: the frame most like the query's near the match or
@@ -1005,6 +1034,13 @@
     switch (e.key) {
       case "ArrowRight": step(role, +n); break;
       case "ArrowLeft": step(role, -n); break;
+      // Half a Shift step: with 1, 10 and 100 every frame within a thumbnail's half
+      // second is at most three presses away.
+      case "ArrowUp": step(role, +FINE_STEP); break;
+      case "ArrowDown": step(role, -FINE_STEP); break;
+      case "1": case "2": case "3": case "4": case "5": case "6": case "7": case "8": case "9":
+        toThumb(role, Number(e.key) - 1); break;
+      case "Enter": goOn(); break;
       case "PageDown": jump(role, BIG_JUMP_US); break;
       case "PageUp": jump(role, -BIG_JUMP_US); break;
       case "Home": moveTo(role, info(role).start_us); break;
@@ -1221,14 +1257,29 @@
 
   const THUMBS_SHOWN = 9;
 
+  // The strip: the thumbnail at the cursor in the middle, its neighbours either side.
+  // Returns [index of the first shown, index of the one at the cursor].
+  function thumbsShown(role) {
+    const times = st.thumbs[role];
+    let k = 0;
+    while (k + 1 < times.length && times[k + 1] <= st.t[role]) k++;
+    const first = Math.min(Math.max(k - (THUMBS_SHOWN >> 1), 0), Math.max(times.length - THUMBS_SHOWN, 0));
+    return [first, k];
+  }
+
+  // 1-9: to the thumbnail in that place of the strip, as a click on it does.
+  function toThumb(role, place) {
+    const times = st.thumbs[role];
+    const i = thumbsShown(role)[0] + place;
+    if (place >= THUMBS_SHOWN || i >= times.length) return;
+    jump(role, times[i] - st.t[role]);
+  }
+
   function renderThumbs(role) {
     const strip = $(".thumbs", viewer(role));
     const times = st.thumbs[role];
     if (!strip || !times.length) return;
-    // The thumbnail at the cursor in the middle, its neighbours either side.
-    let k = 0;
-    while (k + 1 < times.length && times[k + 1] <= st.t[role]) k++;
-    const first = Math.min(Math.max(k - (THUMBS_SHOWN >> 1), 0), Math.max(times.length - THUMBS_SHOWN, 0));
+    const [first, k] = thumbsShown(role);
     if (strip.dataset.first === String(first) && strip.dataset.here === String(k)) return;
     strip.dataset.first = String(first);
     strip.dataset.here = String(k);
@@ -1413,7 +1464,7 @@
     for (const role of ROLES) { requestImage(role); renderThumbs(role); viewer(role).dataset.tUs = String(st.t[role]); }
     renderAll();
     // Read-only views for scripts driving the page (tests, benchmarks).
-    window.EvprDebug = { rows: () => clone(current()) };
+    window.EvprDebug = { rows: () => clone(current()), thumbs: (role) => st.thumbs[role].slice() };
     document.body.dataset.ready = "1";
   }
 

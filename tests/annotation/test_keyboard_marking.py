@@ -127,3 +127,26 @@ def test_past_the_last_pair_g_goes_to_the_prediction_and_says_so(
     expect(page.locator("#viewer-reference")).to_have_attribute("data-t-us", str(shown))
     # One pair: the same speed is assumed, 1.5 s on from A.
     assert abs(predicted - (r0 + 1_500_000)) <= 50_000
+
+
+@pytest.mark.slow
+def test_marked_while_playing_then_paired_with_enter(
+    browser: BrowserContext, served: tuple[Workbench, str]
+) -> None:
+    """M as the playing query passes each landmark, then Enter goes from one to the next."""
+    bench, url = served
+    page = open_page(browser, url)
+    q, r = bench.traverse("query"), bench.traverse("reference")
+    truth = [(f"P{i}", q.start_us + round(_query_s(px) * 1e6),
+              r.start_us + round(_reference_s(px) * 1e6)) for i, px in enumerate(PLACES_PX)]
+    bot = KeyboardAnnotator(page, side(q), side(r), wait_ms=HANG_GUARD_MS)
+    marked = bot.mark_query_by_playing(truth, 1)
+    for name, q_t, r_t in guide_order(truth):
+        bot.pair(name, q_t, r_t, marked=marked)
+    got_q = {lm.id: lm.t_us for lm in read_landmarks(bench.landmarks_path("query")).landmarks}
+    got_r = {lm.id: lm.t_us for lm in read_landmarks(bench.landmarks_path("reference")).landmarks}
+    assert got_q == {bot.ids[name]: marked[name] for name, _q, _r in truth}
+    assert got_r == {bot.ids[name]: bot.side["reference"].target(rt) for name, _q, rt in truth}
+    # From a paired landmark Enter went on to the next one to pair, and to its match.
+    assert bot.tally.keys.get("Enter", 0) >= 2 and "g" not in bot.tally.keys
+    expect(page.locator("#counts")).to_have_text("5 · 5 paired")

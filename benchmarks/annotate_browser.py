@@ -344,7 +344,7 @@ class KeyboardAnnotator:
             return shown
         todo = sorted(int(r["t_us"]) for r in rows["query"] if r["id"] not in paired)
         later = [t for t in todo if t > shown]
-        return (later or todo or [None])[0]
+        return (later or todo)[0] if todo else None
 
     def go(self, key: str) -> None:
         """Press ``key`` (G or Enter) and wait until the reference is where it went."""

@@ -15,7 +15,7 @@ pytest.importorskip("playwright.sync_api",
 from playwright.sync_api import BrowserContext, expect
 
 from benchmarks.annotate_browser import KeyboardAnnotator, Side
-from evpr_dataset.annotation.server import DEFAULT_STEP_US
+from evpr_dataset.annotation.traverse import DEFAULT_STEP_US
 from evpr_dataset.groundtruth import read_landmarks
 from tests.annotation.conftest import HANG_GUARD_MS, REFERENCE_OFFSET_US, Running
 from tests.annotation.test_browser import open_page, rows, saved

@@ -6,7 +6,8 @@ landmark first, then the rest front to back.  For each landmark it
 
 1. reaches the landmark's frame in the query, either by stepping (the fewest presses of
    the page's moving keys: ← → with Shift (10) and Ctrl (100), ↑ ↓ (5), PgUp/PgDn,
-   Home/End, [ ] (the landmarks marked) and 1-9 (the thumbnails of the strip), found by a
+   Home/End, [ ] (the landmarks marked), J (on by their spacing) and 1-9 (the
+   thumbnails of the strip), found by a
    breadth-first search over what each key does in the page) or, with ``play_speed``,
    by playing the query and pressing M as the frame goes by (the page marks the frame
    shown and plays on);
@@ -57,6 +58,17 @@ def poll(page: Any, predicate: str, arg: Any, timeout_ms: int) -> None:
         if time.monotonic() > deadline:
             raise TimeoutError(f"the page never got to: {predicate}")
         time.sleep(0.01)
+
+
+def spacing(marks: Sequence[int]) -> int | None:
+    """J's jump in the page (app.js ``spacing``): the median gap between neighbouring
+    landmarks, the longest gap left out; None with fewer than three."""
+    ts = sorted(int(m) for m in marks)
+    if len(ts) < 3:
+        return None
+    gaps = sorted(b - a for a, b in zip(ts, ts[1:], strict=False))[:-1]
+    h = len(gaps) // 2
+    return gaps[h] if len(gaps) % 2 else (gaps[h - 1] + gaps[h]) // 2
 
 
 @dataclass
@@ -117,6 +129,10 @@ class Side:
             out.append(("]", min(later)))
         if earlier:
             out.append(("[", max(earlier)))
+        d = spacing(marks)
+        if d is not None:
+            out.append(("j", self._jump(t + d)))
+            out.append(("Shift+J", self._jump(t - d)))
         if self.thumbs.size:
             k = max(int(np.searchsorted(self.thumbs, t, side="right")) - 1, 0)
             first = min(max(k - THUMBS_SHOWN // 2, 0), max(self.thumbs.size - THUMBS_SHOWN, 0))
@@ -220,6 +236,8 @@ def kind_of(key: str, role: str) -> str:
         return f"{role or 'page'} steps"
     if key.isdigit():
         return f"{role or 'page'} thumbnails"
+    if key in ("j", "Shift+J"):
+        return "j"
     return {" ": "Space"}.get(key, key.lower() if len(key) == 1 else key)
 
 

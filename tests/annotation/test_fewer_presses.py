@@ -28,19 +28,26 @@ TWO_PAIRS = {
                   {"id": "L002", "t_us": R0_US + 4_800_000}],
 }
 
+THREE_PAIRS = {  # J's spacing: 1 s in both (the longest gap left out)
+    "query": [*TWO_PAIRS["query"][:1], {"id": "L003", "t_us": T0_US + 1_500_000},
+              *TWO_PAIRS["query"][1:]],
+    "reference": [*TWO_PAIRS["reference"][:1], {"id": "L003", "t_us": R0_US + 1_300_000},
+                  *TWO_PAIRS["reference"][1:]],
+}
 KEYS = ("End", "PageUp", "1", "9", "ArrowUp", "ArrowDown", "Home", "ArrowDown", "ArrowUp",
-        "Shift+ArrowRight", "5", "Control+ArrowLeft", "]", "]", "[", "ArrowRight", "2", "8")
+        "Shift+ArrowRight", "5", "Control+ArrowLeft", "]", "]", "[", "ArrowRight", "2", "8",
+        "j", "Shift+J", "j")
 
 
 def test_every_moving_key_goes_where_the_keyboard_annotator_expects(
         browser: BrowserContext, running: Running) -> None:
     """The benchmark's count is only right if its model of each key is the page's."""
-    running.bench.update(0, TWO_PAIRS)
+    running.bench.update(0, THREE_PAIRS)
     page = open_page(browser, running)
     saved(page, 1)
     help_text = page.locator("#help").inner_text()
     assert "↑ ↓ 5" in help_text and "to that thumbnail of the strip" in help_text
-    assert "M then G in one" in help_text
+    assert "M then G in one" in help_text and "spacing" in help_text
     q, r = running.bench.traverse("query"), running.bench.traverse("reference")
     step_us = DEFAULT_STEP_US  # what the page steps without frames (the server's default)
     sides = [Side(t.start_us, t.end_us, np.asarray(t.frame_times), step_us) for t in (q, r)]
@@ -62,6 +69,8 @@ def test_every_moving_key_goes_where_the_keyboard_annotator_expects(
     bot.wait_time("query", int(frames[40]))
     page.keyboard.press("ArrowUp")
     bot.wait_time("query", int(frames[45]))
+    page.keyboard.press("j")  # on by the 1 s spacing of the query's landmarks
+    bot.wait_time("query", int(frames[65]))
 
 
 def test_enter_marks_goes_to_the_match_pairs_and_goes_on(

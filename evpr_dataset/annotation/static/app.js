@@ -1041,6 +1041,7 @@
       case "1": case "2": case "3": case "4": case "5": case "6": case "7": case "8": case "9":
         toThumb(role, Number(e.key) - 1); break;
       case "Enter": goOn(); break;
+      case "j": case "J": bySpacing(role, e.shiftKey ? -1 : 1); break;
       case "PageDown": jump(role, BIG_JUMP_US); break;
       case "PageUp": jump(role, -BIG_JUMP_US); break;
       case "Home": moveTo(role, info(role).start_us); break;
@@ -1265,6 +1266,27 @@
     while (k + 1 < times.length && times[k + 1] <= st.t[role]) k++;
     const first = Math.min(Math.max(k - (THUMBS_SHOWN >> 1), 0), Math.max(times.length - THUMBS_SHOWN, 0));
     return [first, k];
+  }
+
+  // The typical spacing of the landmarks of a traverse: the median gap between neighbours,
+  // the longest gap left out (with the first and last marked first, it is the stretch
+  // still to mark).  Null with fewer than three landmarks.
+  function spacing(role) {
+    const ts = current()[role].map((r) => r.t_us).sort((a, b) => a - b);
+    if (ts.length < 3) return null;
+    const gaps = ts.slice(1).map((t, i) => t - ts[i]).sort((a, b) => a - b).slice(0, -1);
+    const h = gaps.length >> 1;
+    return gaps.length % 2 ? gaps[h] : Math.floor((gaps[h - 1] + gaps[h]) / 2);
+  }
+
+  // J: on by the spacing of the landmarks so far, where the next one is likely (Shift+J back).
+  function bySpacing(role, dir) {
+    const d = spacing(role);
+    if (d === null) {
+      banner("info", `J jumps by the spacing of the landmarks: mark three in the ${role} first.`);
+      return;
+    }
+    jump(role, dir * d);
   }
 
   // 1-9: to the thumbnail in that place of the strip, as a click on it does.

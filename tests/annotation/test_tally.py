@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from benchmarks.annotate_browser import Tally, kind_of
+from benchmarks.annotate_browser import Tally, kind_of, spacing
 
 
 def test_presses_are_counted_per_landmark_and_per_kind() -> None:
@@ -21,3 +21,12 @@ def test_presses_are_counted_per_landmark_and_per_kind() -> None:
     assert t.kinds_per_landmark(1) == {"a": 1.0}
     assert kind_of("Control+ArrowLeft", "reference") == "reference steps"
     assert (kind_of("]", "query"), kind_of("End", "query"), kind_of("M", "")) == ("]", "End", "m")
+
+
+def test_the_spacing_j_jumps_by_leaves_the_longest_gap_out() -> None:
+    assert spacing([0, 100]) is None  # fewer than three landmarks
+    assert spacing([0, 10, 100]) == 10
+    assert spacing([100, 0, 30, 10]) == 15  # gaps 10, 20 (70 left out): their middle
+    assert spacing([0, 10, 30, 60, 1000]) == 20
+    assert kind_of("Shift+J", "query") == kind_of("j", "query") == "j"
+    assert kind_of("3", "reference") == "reference thumbnails"

@@ -32,6 +32,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -66,7 +67,7 @@ def spacing(marks: Sequence[int]) -> int | None:
     ts = sorted(int(m) for m in marks)
     if len(ts) < 3:
         return None
-    gaps = sorted(b - a for a, b in zip(ts, ts[1:], strict=False))[:-1]
+    gaps = sorted(b - a for a, b in pairwise(ts))[:-1]
     h = len(gaps) // 2
     return gaps[h] if len(gaps) % 2 else (gaps[h - 1] + gaps[h]) // 2
 

@@ -77,6 +77,41 @@ def background_activity(t: I64, data: U32, surface: I64, width: int, duration: i
 
 
 @_compiled
+def background_activity_drop(t: I64, data: U32, surface: I64, width: int, duration: int,
+                             counts: I64, timeline: I64, origin: int, bin_us: int, plane: int,
+                             t_out: I64, data_out: U32) -> int:  # pragma: no cover - compiled
+    """:func:`background_activity` and :func:`drop_rejected` in one pass.
+
+    The same decision per event and the same time surface afterwards; the kept events are
+    copied out and the rejected ones accounted as :func:`drop_rejected` does, without the
+    keep mask between the two loops.  Returns how many events were kept.
+    """
+    row = width + 2
+    n = 0
+    for i in range(t.size):
+        w = data[i]
+        y = np.int64((w >> 2) & 0x7FFF)
+        x = np.int64(w >> 17)
+        c = (y + 1) * row + x + 1
+        ti = t[i]
+        since = ti - duration
+        up = c - row
+        down = c + row
+        if (surface[up - 1] > since or surface[up] > since or surface[up + 1] > since
+                or surface[c - 1] > since or surface[c + 1] > since
+                or surface[down - 1] > since or surface[down] > since
+                or surface[down + 1] > since):
+            t_out[n] = ti
+            data_out[n] = w
+            n += 1
+        else:
+            counts[np.int64((w >> 1) & 1) * plane + y * width + x] -= 1
+            timeline[(ti - origin) // bin_us] += 1
+        surface[c] = ti
+    return n
+
+
+@_compiled
 def refractory(t: I64, data: U32, last: I64, width: int, period: int, refresh_all: bool,
                keep: BOOL) -> None:  # pragma: no cover - compiled
     """Keep an event when ``t - last >= period`` at its pixel.

@@ -58,6 +58,8 @@ def warm_up(options: CleanOptions, sensor_size: SensorSize) -> threading.Thread 
         t, data = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint32)
         for _stage, filt in filters:
             filt.keep_mask_words(t, data)
+            if isinstance(filt, BackgroundActivityFilter):  # no events: the state stays
+                filt.drop_checked(t, data, t, t, 0, 1, t, data)
         from evpr_dataset.cleaning._kernels import drop_rejected
 
         counts = np.zeros(2, dtype=np.int64)

@@ -348,6 +348,27 @@ class BackgroundActivityFilter(_PixelTimerFilter):
                                      self.duration_us, keep)
         return keep
 
+    def drop_checked(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32],
+        counts: npt.NDArray[np.int64], timeline: npt.NDArray[np.int64], origin_us: int,
+        bin_us: int, t_out: npt.NDArray[np.int64], data_out: npt.NDArray[np.uint32],
+    ) -> int | None:
+        """Filter checked events straight into ``t_out``/``data_out``; return how many.
+
+        What :meth:`keep_mask_checked` followed by ``_kernels.drop_rejected`` does, in one
+        compiled pass: each rejected event is taken off ``counts`` (flat ``(2, H, W)``)
+        and added to ``timeline`` (bins of ``bin_us`` from ``origin_us``).  Returns None
+        (and does nothing) with the numpy engine.
+        """
+        if self.engine != "compiled":
+            return None
+        from evpr_dataset.cleaning import _kernels
+
+        width, height = self.sensor_size
+        return int(_kernels.background_activity_drop(
+            t, data, self._padded, width, self.duration_us, counts, timeline, origin_us,
+            bin_us, width * height, t_out, data_out))
+
     def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:
         n = events.size
         if n == 0:

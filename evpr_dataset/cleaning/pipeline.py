@@ -47,6 +47,7 @@ from evpr_dataset.cleaning.bursts import (
     bin_counts,
 )
 from evpr_dataset.cleaning.chain import StageLog, noise_filters, warm_up
+from evpr_dataset.cleaning.filters import BackgroundActivityFilter
 from evpr_dataset.cleaning.hotpixels import (
     HotPixels,
     PixelCounter,
@@ -70,6 +71,7 @@ from evpr_dataset.labels import read_labels
 from evpr_dataset.progress import track
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
+from evpr_dataset.recording.mcap_writer import parse_compression
 from evpr_dataset.recording.merge import ChannelCopy
 from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 
@@ -393,12 +395,19 @@ class Cleaner:
         for stage, filt in self._filters:
             if t.size == 0:
                 break
-            kept = filt.keep_mask_checked(t, data)
+            t, data = np.ascontiguousarray(t), np.ascontiguousarray(data)
             t_out = np.empty_like(t)
             data_out = np.empty_like(data)
-            n = drop_rejected(np.ascontiguousarray(t), np.ascontiguousarray(data), kept,
-                              self._after, self._log.timelines[stage], self._log.origin_us,
-                              self._log.bin_us, width, width * height, t_out, data_out)
+            timeline = self._log.timelines[stage]
+            origin, bin_us = self._log.origin_us, self._log.bin_us
+            # The background-activity filter decides and drops in one compiled pass.
+            n = (filt.drop_checked(t, data, self._after, timeline, origin, bin_us, t_out,
+                                   data_out)
+                 if isinstance(filt, BackgroundActivityFilter) else None)
+            if n is None:
+                kept = filt.keep_mask_checked(t, data)
+                n = drop_rejected(t, data, kept, self._after, timeline, origin, bin_us,
+                                  width, width * height, t_out, data_out)
             self.removed[stage] += int(t.size - n)
             t, data = t_out[:n], data_out[:n]
         return t, data
@@ -569,7 +578,7 @@ def clean_recording(
     source: str | os.PathLike[str], target: str | os.PathLike[str],
     options: CleanOptions | None = None, *, report_dir: str | os.PathLike[str] | None = None,
     overwrite: bool = False, batch_us: int = DEFAULT_BATCH_US, progress: bool | None = None,
-    labels: str | os.PathLike[str] | None = None,
+    labels: str | os.PathLike[str] | None = None, compression: str = "zstd",
 ) -> CleanResult:
     """Clean a recording into a new one, in two streaming passes.
 
@@ -594,9 +603,17 @@ def clean_recording(
         labels: the labels file of ``source`` (``REC.labels.npy``, see
             :mod:`evpr_dataset.labels`): score every stage against it
             (``result.scores``).
+        compression: the output's chunk compression, as :class:`RecordingWriter` takes
+            it: ``"zstd"`` (the default, the recorder's tuned setting), ``"zstd:LEVEL"``,
+            ``"lz4"`` or ``"none"``.  Faster ones clean faster and write larger files;
+            the events are the same (``benchmarks/clean.py`` measures both).
 
     """
     opts = options if options is not None else CleanOptions()
+    try:
+        parse_compression(compression)
+    except ValueError as exc:
+        raise CleaningError(f"{exc} (--compression)") from None
     check_number("batch_us", batch_us, unit="µs", minimum=1, strict=False, integer=True)
     src, dst = Path(source), Path(target)
     if dst.exists() and src.exists() and os.path.samefile(src, dst):
@@ -635,7 +652,8 @@ def clean_recording(
         meta = reader.metadata
         with staged_path(dst, error=CleaningError) as tmp:
             writer = RecordingWriter(tmp, sensor_size=size, packet_us=reader.packet_us or 1000,
-                                     overwrite=True, warm_messages=False)
+                                     overwrite=True, warm_messages=False,
+                                     compression=compression)
             with writer:
                 for name, record in meta.items():
                     if name not in _RESERVED:

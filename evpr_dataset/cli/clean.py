@@ -142,6 +142,9 @@ def _describe(result: CleanResult) -> list[str]:
                    "recording): precision, recall and F1 per noise kind, signal lost.")
 @click.option("--report", "report_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Write the report (summary.json, hot_pixels.txt, plots) here.")
+@click.option("--compression", default="zstd", show_default=True, metavar="CODEC",
+              help="TARGET's chunk compression: zstd (the recorder's tuned setting), "
+                   "zstd:LEVEL (e.g. zstd:1: faster, larger), lz4 (fastest, largest) or none.")
 @click.option("--overwrite", is_flag=True, help="Replace TARGET if it exists.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
 def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
@@ -151,7 +154,7 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
           refractory_us: int | None, refractory_refresh: str, ba_us: int | None,
           fast_decay_us: int | None, fast_decay_subdivision: int, fast_decay_threshold: float,
           knoise_us: int | None, labels: Path | None, report_dir: Path | None,
-          overwrite: bool, as_json: bool) -> None:
+          compression: str, overwrite: bool, as_json: bool) -> None:
     """Clean SOURCE of hot pixels and bursts into a new recording TARGET.
 
     Two streaming passes (memory bounded whatever the length): the first learns the
@@ -173,7 +176,8 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
         fast_decay_threshold=fast_decay_threshold, knoise_us=knoise_us,
     )
     result = clean_recording(source, target, options, report_dir=report_dir,
-                             overwrite=overwrite, labels=labels)
+                             overwrite=overwrite, labels=labels,
+                             compression=compression)
     warn_if_unfinished([source])
     if as_json:
         summary = result.summary()

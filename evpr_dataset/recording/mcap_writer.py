@@ -94,7 +94,50 @@ _local = threading.local()
 _NO_TIME = 1 << 64
 
 
-def _compress(parts: list[bytes | memoryview], compression: str) -> tuple[bytes, int]:
+ZSTD_LEVELS = range(-7, 23)
+"""The zstd levels ``compression="zstd:LEVEL"`` takes (negative: faster, larger)."""
+
+
+def parse_compression(compression: str) -> tuple[str, int | None]:
+    """Split a compression name into the chunk codec and the zstd level (None: the default).
+
+    ``"zstd"`` is this writer's tuned fast setting (see the module docstring),
+    ``"zstd:LEVEL"`` zstd at one of its standard levels (:data:`ZSTD_LEVELS`; lower is
+    faster and larger), ``"lz4"`` LZ4 frames and ``"none"`` no compression.  Any MCAP
+    reader reads each of them: the level is the writer's business only.  Raises
+    ``ValueError`` with the accepted names for anything else.
+    """
+    codec, sep, level = compression.partition(":")
+    if codec in ("zstd", "lz4", "none") and not sep:
+        return codec, None
+    if codec == "zstd" and sep:
+        try:
+            value = int(level)
+        except ValueError:
+            value = None
+        if value is not None and value in ZSTD_LEVELS:
+            return codec, value
+    raise ValueError(
+        f"compression {compression!r} is unknown; use zstd, zstd:LEVEL (LEVEL "
+        f"{ZSTD_LEVELS.start}..{ZSTD_LEVELS.stop - 1}), lz4 or none"
+    )
+
+
+def _zstd_compressor(level: int | None) -> zstandard.ZstdCompressor:
+    """This thread's compressor for ``level`` (None: the tuned default); made once each."""
+    cache: dict[int | None, zstandard.ZstdCompressor] | None = getattr(_local, "cctx", None)
+    if cache is None:
+        cache = _local.cctx = {}
+    cctx = cache.get(level)
+    if cctx is None:
+        cctx = cache[level] = (
+            zstandard.ZstdCompressor(compression_params=_zstd_params()) if level is None
+            else zstandard.ZstdCompressor(level=level, write_checksum=True))
+    return cctx
+
+
+def _compress(parts: list[bytes | memoryview], compression: str,
+              level: int | None = None) -> tuple[bytes, int]:
     """Join and compress one chunk's records; returns ``(data, crc32 of the records or 0)``.
 
     The records arrive as the list of buffers they were added as (message headers and
@@ -106,10 +149,7 @@ def _compress(parts: list[bytes | memoryview], compression: str) -> tuple[bytes,
     """
     records = b"".join(parts)
     if compression == "zstd":
-        cctx = getattr(_local, "cctx", None)
-        if cctx is None:
-            cctx = _local.cctx = zstandard.ZstdCompressor(compression_params=_zstd_params())
-        return cctx.compress(records), 0
+        return _zstd_compressor(level).compress(records), 0
     crc = zlib.crc32(records)
     if compression == "lz4":
         import lz4.frame
@@ -276,7 +316,7 @@ class McapFileWriter:
         """Messages handed over after a newer one had already been put into a chunk."""
         self.max_lateness_ns = 0
         """The most a late message trailed the newest one already in a chunk (ns)."""
-        self._compression = compression
+        self._compression, self._level = parse_compression(compression)
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mcap-zstd",
                                         initializer=_lower_priority)
         self._max_pending = max_pending
@@ -397,7 +437,7 @@ class McapFileWriter:
         stats.message_count += chunk.count
         for ch_id, entries in chunk.index.items():
             stats.channel_message_counts[ch_id] += len(entries) // 2
-        future = self._pool.submit(_compress, chunk.parts, self._compression)
+        future = self._pool.submit(_compress, chunk.parts, self._compression, self._level)
         self._queue.append(
             _PendingChunk(future, chunk.size, chunk.start_ns, chunk.end_ns, chunk.index)
         )

@@ -44,7 +44,7 @@ from evpr_dataset.events import (
 )
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording import messages as msgs
-from evpr_dataset.recording.mcap_writer import McapFileWriter
+from evpr_dataset.recording.mcap_writer import McapFileWriter, parse_compression
 from evpr_dataset.recording.metadata import encode_metadata
 from evpr_dataset.samples import (
     GPS_DTYPE,
@@ -58,8 +58,6 @@ from evpr_dataset.samples import (
 DEFAULT_PACKET_US = 1000
 DEFAULT_MAX_PACKET_EVENTS = 131_072  # 1 MiB of libcaer words, libcaer_driver's cap
 DEFAULT_CHUNK_BYTES = 1 << 20
-
-_COMPRESSION = ("zstd", "lz4", "none")
 
 
 _NO_EVENTS: tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]] = (
@@ -91,7 +89,9 @@ class RecordingWriter:
         max_packet_events: size cap of one packet.
         chunk_bytes: uncompressed MCAP chunk size; a crash loses at most the open chunk
             and the reorder window (the last 0.5 s of log time; :meth:`flush` writes both).
-        compression: ``"zstd"`` (default), ``"lz4"`` or ``"none"``.
+        compression: ``"zstd"`` (default: a tuned fast setting), ``"zstd:LEVEL"`` (one
+            of zstd's levels, e.g. ``"zstd:1"``: faster, larger), ``"lz4"`` or ``"none"``
+            (see :func:`~evpr_dataset.recording.mcap_writer.parse_compression`).
         frame_id: ``header.frame_id`` of every message.
         overwrite: replace an existing file instead of refusing.
         created_utc: the ``created_utc`` of the ``evpr.recording`` metadata record;
@@ -125,10 +125,10 @@ class RecordingWriter:
             )
         if packet_us <= 0 or max_packet_events <= 0:
             raise RecordingError("packet_us and max_packet_events must be positive")
-        if compression not in _COMPRESSION:
-            raise RecordingError(
-                f"compression {compression!r} is unknown; use one of {sorted(_COMPRESSION)}"
-            )
+        try:
+            parse_compression(compression)
+        except ValueError as exc:
+            raise RecordingError(str(exc)) from None
         if self.path.exists() and not overwrite:
             raise RecordingExistsError(self.path)
         created = _created(created_utc)  # before the file exists: it may raise

@@ -189,9 +189,16 @@ CHAINS = {
 """The cleaning runs of the streaming part: the default rules, and with noise filters."""
 
 
-def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
+def child(mode: str, src: Path, dst: Path, tune: bool,
+          compression: str = "zstd") -> dict[str, Any]:
     # As the `evpr-dataset` command does at start (see evpr_dataset.runtime).
     tuned = tune_for_streaming() if tune else False
+    profiled = mode == "profile"
+    if profiled:  # the ba run, with each stage's CPU time taken (benchmarks/clean_stages.py)
+        from benchmarks import clean_stages
+
+        clean_stages.install()
+        mode = "ba"
     rss_start = _rss_mb()
     cpu_start = _cpu_s()
     start = time.perf_counter()
@@ -209,10 +216,13 @@ def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
                 w.write_event_words(t, data)
                 n += t.size
     elif mode in CHAINS:
-        result = clean_recording(src, dst, CHAINS[mode], overwrite=True, progress=False)
+        result = clean_recording(src, dst, CHAINS[mode], overwrite=True, progress=False,
+                                 compression=compression)
         n = result.events_in
         elapsed = time.perf_counter() - start
         cpu = _cpu_s() - cpu_start
+        if profiled:
+            out["stages"] = clean_stages.breakdown(n, cpu, elapsed)
         peak = _peak_rss_mb()  # before the report, which loads matplotlib
         report_start = time.perf_counter()
         write_report(result, dst.parent / f"{dst.stem}_report")
@@ -220,7 +230,7 @@ def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
             report_s=time.perf_counter() - report_start, events_out=result.events_out,
             removed=result.removed, hot_pixels=sorted(result.hot_pixels.pixels()),
             bursts=[(b.start_us, b.end_us) for b in result.bursts],
-            peak_rss_with_report_mb=_peak_rss_mb(),
+            peak_rss_with_report_mb=_peak_rss_mb(), output_bytes=dst.stat().st_size,
         )
         out.update(events=n, wall_s=elapsed, mev_s=n / elapsed / 1e6, cpu_s=cpu,
                    peak_rss_mb=peak, rss_at_start_mb=rss_start)
@@ -234,12 +244,13 @@ def child(mode: str, src: Path, dst: Path, tune: bool) -> dict[str, Any]:
 
 
 def run_child(mode: str, src: Path, dst: Path, tune: bool = True,
-              checkout: Path | None = None) -> dict[str, Any]:
+              checkout: Path | None = None, compression: str = "zstd") -> dict[str, Any]:
     """Run one streaming mode in a fresh process (``checkout``: with that copy's code)."""
     script = __file__ if checkout is None else str(checkout / "benchmarks" / "clean.py")
     proc = subprocess.run(
         [sys.executable, script, "--child", mode, str(src), str(dst)]
-        + ([] if tune else ["--default-allocator"]),
+        + ([] if tune else ["--default-allocator"])
+        + ([] if compression == "zstd" else ["--compression", compression]),
         check=True, capture_output=True, text=True,
         env={**PROCESS_ENV, **os.environ},  # as the command starts (a user's values win)
     )
@@ -499,6 +510,47 @@ def print_side_by_side(rows: list[dict[str, Any]]) -> None:
               f"{f(r.get('dv_mev_s'))}  {ratio}  {same}", flush=True)
 
 
+def profile(work: Path, n: int, args: argparse.Namespace) -> dict[str, Any]:
+    """Time each stage of one ba clean of a planted recording of ``n`` events."""
+    src = work / f"profile_{n}.mcap"
+    write_planted(src, n, args)
+    dst = work / "profile_out.mcap"
+    try:
+        r = run_child("profile", src, dst)
+    finally:
+        src.unlink(missing_ok=True)
+        dst.unlink(missing_ok=True)
+    from benchmarks.clean_stages import print_breakdown
+
+    print_breakdown(r["stages"])
+    print(f"      (load average {os.getloadavg()[0]:.2f}: other work on the machine adds to "
+          "every stage's CPU time and to the wall time)", flush=True)
+    stages: dict[str, Any] = r["stages"]
+    return stages
+
+
+def compressed(row: dict[str, Any], mode: str, comp: str, src: Path, work: Path, size: int,
+               args: argparse.Namespace) -> None:
+    """Clean with ``mode`` into an output of compression ``comp``; add and print the row.
+
+    The rate of the default (zstd) output is the row ``mode`` itself; the events are the
+    same whatever the compression (checked here by their counts).
+    """
+    dst = work / f"{mode}_{comp.replace(':', '')}_{size}.mcap"
+    r = run_child(mode, src, dst, compression=comp)
+    base = row[mode]
+    key = f"{mode}_{comp}"
+    row[key] = {k: r[k] for k in ("wall_s", "mev_s", "cpu_s", "peak_rss_mb", "output_bytes")}
+    row[key]["same_counts"] = (r["events_out"] == base["events_out"]
+                               and r["removed"] == base["removed"])
+    size_ratio = r["output_bytes"] / base["output_bytes"]
+    row[key]["size_vs_zstd"] = size_ratio
+    print(f"    {mode:5s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  CPU {r['cpu_s']:6.1f} s  "
+          f"peak RSS {r['peak_rss_mb']:7.1f} MB  --compression {comp}: "
+          f"{r['output_bytes'] / 1e6:,.0f} MB ({size_ratio:.2f}x the zstd output)", flush=True)
+    dst.unlink(missing_ok=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", nargs="*", type=float, default=[1e7, 1e8])
@@ -520,11 +572,20 @@ def main() -> None:
                         help="also run the cleaning modes with the code of another checkout "
                              "(e.g. `git worktree add /tmp/base main`), side by side")
     parser.add_argument("--child", nargs=3, metavar=("MODE", "SRC", "DST"))
+    parser.add_argument("--compressions", nargs="*", default=["zstd:1", "lz4"],
+                        metavar="CODEC",
+                        help="also clean with the noise-filter chains into outputs of these "
+                             "compressions (`clean --compression`): rate and file size each")
+    parser.add_argument("--profile-events", type=float, default=2e7, metavar="N",
+                        help="time each stage of one ba clean of a recording of N events "
+                             "(0: skip)")
+    parser.add_argument("--compression", default="zstd", help=argparse.SUPPRESS)
     parser.add_argument("--default-allocator", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         mode, src, dst = args.child
-        print(json.dumps(child(mode, Path(src), Path(dst), not args.default_allocator)))
+        print(json.dumps(child(mode, Path(src), Path(dst), not args.default_allocator,
+                               args.compression)))
         return
 
     work = Path(tempfile.mkdtemp(prefix="evpr_clean_bench_", dir=args.workdir))
@@ -535,6 +596,8 @@ def main() -> None:
         "load_average_at_start": os.getloadavg()[0], "streaming": [],
     }
     try:
+        if args.profile_events:
+            results["stage_breakdown"] = profile(work, int(args.profile_events), args)
         for size in (int(s) for s in args.sizes):
             src = work / f"in_{size}.mcap"
             planted = write_planted(src, size, args)
@@ -547,7 +610,10 @@ def main() -> None:
                 row[mode] = {k: r[k] for k in ("wall_s", "mev_s", "cpu_s", "peak_rss_mb",
                                                "rss_at_start_mb")}
                 if mode in args.chains:
-                    row[mode].update(events_out=r["events_out"], removed=r["removed"])
+                    row[mode].update(events_out=r["events_out"], removed=r["removed"],
+                                     output_bytes=dst.stat().st_size)
+                    print(f"    {mode:5s} output {dst.stat().st_size / 1e6:,.0f} MB "
+                          "(--compression zstd, the default)", flush=True)
                 if mode == "clean":
                     row["clean"].update(events_out=r["events_out"], removed=r["removed"],
                                         report_s=r["report_s"],
@@ -573,6 +639,9 @@ def main() -> None:
                           f"CPU {cpu_b} s  peak RSS {b['peak_rss_mb']:7.1f} MB  (baseline: "
                           f"{args.baseline})", flush=True)
                     dst.unlink(missing_ok=True)
+            for comp in args.compressions:
+                for mode in args.chains:
+                    compressed(row, mode, comp, src, work, size, args)
             row["allocator_tuned"] = r["allocator_tuned"]
             if args.compare_allocator:
                 dst = work / f"clean_default_{size}.mcap"

@@ -18,6 +18,7 @@ changes.
 from __future__ import annotations
 
 import functools
+import os
 import threading
 import time
 from collections import defaultdict
@@ -108,8 +109,6 @@ def install() -> None:
     from evpr_dataset.recording import mcap_io, mcap_writer, merge, reader, writer
     from evpr_dataset.recording import messages as msgs
 
-    _kernels_loaded = _kernels  # imported here so that its import counts as start-up
-    del _kernels_loaded
     _phased(pipeline, "_scan_recording", "pass 1", "pass 2")
     mcap_io._DCTX = _Decompressor(mcap_io._DCTX)  # type: ignore[assignment]
     _wrap(mcap_io._DCTX, "decompress", "decompress (zstd)")
@@ -125,6 +124,9 @@ def install() -> None:
               phase="pass 1")
         _wrap(cls, "keep_mask_checked", f"{cls.__name__} kernel")
     _wrap(_kernels, "drop_rejected", "drop rejected (kernel)")
+    if hasattr(filters.BackgroundActivityFilter, "drop_checked"):  # a checkout before it
+        _wrap(filters.BackgroundActivityFilter, "drop_checked",
+              "BackgroundActivityFilter decide + drop")
     _wrap(merge.ChannelCopy, "write_events", "merge with other channels")
     _wrap(writer.RecordingWriter, "_append", "packetise (packet cuts)")
     _wrap(msgs, "libcaer_words", "encode words")
@@ -133,15 +135,15 @@ def install() -> None:
     _wrap(mcap_writer.McapFileWriter, "_write_chunk", "chunk index records")
     _wrap(mcap_writer, "_compress", "join + compress (zstd)")
     _wrap(mcap_writer._FileWriterThread, "_run", "write (I/O thread)")
-    # The writer module binds libcaer_words through ``msgs``; nothing else to rebind.
 
 
 def breakdown(events: int, cpu_s: float, wall_s: float) -> dict[str, Any]:
     """The stages' CPU seconds (and per 100 M events), with the process's totals."""
     with _lock:
-        rows = [{"phase": phase, "stage": stage, "cpu_s": s, "calls": _calls[(phase, stage)],
-                 "cpu_s_per_100m": s * 1e8 / events}
-                for (phase, stage), s in sorted(_cpu.items(), key=lambda kv: -kv[1])]
+        rows: list[dict[str, Any]] = [
+            {"phase": phase, "stage": stage, "cpu_s": s, "calls": _calls[(phase, stage)],
+             "cpu_s_per_100m": s * 1e8 / events}
+            for (phase, stage), s in sorted(_cpu.items(), key=lambda kv: -kv[1])]
     covered = sum(r["cpu_s"] for r in rows)
     return {
         "events": events, "cpu_s": cpu_s, "wall_s": wall_s,
@@ -168,5 +170,7 @@ def print_breakdown(b: dict[str, Any]) -> None:
     print(f"      {'not in a stage (glue, GC, imports)':<40} {b['not_in_a_stage_s']:7.2f} s  "
           f"{b['not_in_a_stage_s'] * per:6.2f} s/100M")
     print(f"      {'total CPU':<40} {b['cpu_s']:7.2f} s  {b['cpu_s_per_100m']:6.2f} s/100M;  "
-          f"wall {b['wall_s']:.2f} s, cores busy on average {b['cores_busy']:.2f} of 2",
-          flush=True)
+          f"wall {b['wall_s']:.2f} s, cores busy on average {b['cores_busy']:.2f} of "
+          f"{os.cpu_count()}", flush=True)
+    print("      (kernel rows under pass 1: loading them from numba's cache, once a run; "
+          "pass 1's wall time includes it where it outlasts the reading)", flush=True)

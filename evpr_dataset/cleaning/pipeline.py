@@ -571,6 +571,14 @@ def _join(thread: threading.Thread | None) -> None:
         thread.join()
 
 
+def _check_compression(compression: str) -> None:
+    """Refuse an unknown output compression before any work is done."""
+    try:
+        parse_compression(compression)
+    except ValueError as exc:
+        raise CleaningError(f"{exc} (--compression)") from None
+
+
 _RESERVED = (ch.RECORDING_METADATA, ch.ROSBAG2_METADATA, ch.SUMMARY_METADATA)
 
 
@@ -610,10 +618,7 @@ def clean_recording(
 
     """
     opts = options if options is not None else CleanOptions()
-    try:
-        parse_compression(compression)
-    except ValueError as exc:
-        raise CleaningError(f"{exc} (--compression)") from None
+    _check_compression(compression)
     check_number("batch_us", batch_us, unit="µs", minimum=1, strict=False, integer=True)
     src, dst = Path(source), Path(target)
     if dst.exists() and src.exists() and os.path.samefile(src, dst):

@@ -124,7 +124,7 @@ def parse_compression(compression: str) -> tuple[str, int | None]:
 
 
 def _zstd_compressor(level: int | None) -> zstandard.ZstdCompressor:
-    """This thread's compressor for ``level`` (None: the tuned default); made once each."""
+    """Return this thread's compressor for ``level`` (None: the tuned default)."""
     cache: dict[int | None, zstandard.ZstdCompressor] | None = getattr(_local, "cctx", None)
     if cache is None:
         cache = _local.cctx = {}

@@ -63,3 +63,51 @@ def test_importing_the_package_loads_no_compiler() -> None:
             "sys.exit('numba' in sys.modules)")
     subprocess.run([sys.executable, "-c", code], check=True,
                    cwd=Path(__file__).resolve().parents[2])
+
+
+def _ba_then_drop(events: EventArray, size: tuple[int, int], cuts: tuple[int, ...],
+                  fused: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                        np.ndarray]:
+    """Run the filter batch by batch: one fused pass, or the mask and then the drop."""
+    from evpr_dataset.cleaning import _kernels
+    from evpr_dataset.cleaning.filters import event_words
+
+    width, height = size
+    filt = BackgroundActivityFilter(size, 2000)
+    counts = np.full(2 * width * height, 1000, dtype=np.int64)
+    timeline = np.zeros(64, dtype=np.int64)
+    origin, bin_us = int(events["t"][0]), 1000
+    kept_t, kept_data = [], []
+    for part in np.split(events, list(cuts)):
+        t, data = event_words(part)
+        t_out, data_out = np.empty_like(t), np.empty_like(data)
+        if fused:
+            n = filt.drop_checked(t, data, counts, timeline, origin, bin_us, t_out, data_out)
+        else:
+            keep = filt.keep_mask_checked(t, data)
+            n = _kernels.drop_rejected(t, data, keep, counts, timeline, origin, bin_us,
+                                       width, width * height, t_out, data_out)
+        assert n is not None
+        kept_t.append(t_out[:n])
+        kept_data.append(data_out[:n])
+    return (np.concatenate(kept_t), np.concatenate(kept_data), counts, timeline,
+            filt.time_surface())
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fused_background_activity_drop_equals_mask_then_drop(seed: int) -> None:
+    """One pass that decides and drops: the same events, counts, timeline and state."""
+    size = (346, 260)
+    events = random_events(40_000, seed=seed, span_us=30_000, sensor_size=size)
+    cuts = (7_000, 7_001, 25_000)
+    fused = _ba_then_drop(events, size, cuts, fused=True)
+    apart = _ba_then_drop(events, size, cuts, fused=False)
+    for a, b in zip(fused, apart, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert 0 < fused[0].size < events.size and fused[3].sum() == events.size - fused[0].size
+
+
+def test_fused_drop_is_refused_by_the_numpy_engine() -> None:
+    filt = BackgroundActivityFilter((8, 8), 2000, engine="numpy")
+    t, data = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint32)
+    assert filt.drop_checked(t, data, t, t, 0, 1, t, data) is None

@@ -3,6 +3,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import mcap.reader
 import mcap.writer
 import numpy as np
 import pytest
@@ -401,3 +402,49 @@ def test_pass_two_checks_pixels_without_hot_pixels_too() -> None:
     words[100] = (np.uint32(SENSOR[0]) << 17) | (words[100] & np.uint32(0x1FFFF))  # x = width
     with pytest.raises(CleaningError, match="outside the 64x48"):
         cleaner.prepare(t, words)
+
+
+def test_background_activity_with_and_without_scoring_keeps_the_same_events() -> None:
+    """Unscored cleaning decides and drops in one pass; the scored path uses the mask."""
+    data = planted()
+    opts = CleanOptions(ba_duration_us=3000)
+    plain, plain_result = clean_events(data.events, SENSOR, opts)
+    scored, scored_result = clean_events(data.events, SENSOR, opts,
+                                         labels=np.zeros(data.events.size, dtype=np.uint8))
+    np.testing.assert_array_equal(plain, scored)
+    assert plain_result.removed == scored_result.removed
+    assert plain_result.removed["background_activity"] > 0
+    np.testing.assert_array_equal(plain_result.counts_after, scored_result.counts_after)
+    for stage, timeline in plain_result.timeline_removed.items():
+        np.testing.assert_array_equal(timeline, scored_result.timeline_removed[stage])
+
+
+@pytest.mark.parametrize("compression", ["zstd:1", "zstd:-3", "lz4", "none"])
+def test_output_compression_changes_the_file_not_the_events(tmp_path: Path,
+                                                             compression: str) -> None:
+    data = planted()
+    src = tmp_path / "in.mcap"
+    _write_recording(src, data.events, extras=False)
+    opts = CleanOptions(ba_duration_us=3000)
+    clean_recording(src, tmp_path / "zstd.mcap", opts)
+    result = clean_recording(src, tmp_path / "out.mcap", opts, compression=compression)
+    with RecordingReader(tmp_path / "zstd.mcap") as a, RecordingReader(tmp_path / "out.mcap") as b:
+        np.testing.assert_array_equal(a.read_events(), b.read_events())
+    codec = {"lz4": "lz4", "none": ""}.get(compression, "zstd")
+    with open(tmp_path / "out.mcap", "rb") as f:  # any MCAP reader reads it
+        chunks = list(mcap.reader.make_reader(f).iter_messages())
+    assert chunks and result.events_out > 0
+    with open(tmp_path / "out.mcap", "rb") as f:
+        summary = mcap.reader.make_reader(f).get_summary()
+    assert summary is not None
+    assert {c.compression for c in summary.chunk_indexes} == {codec}
+
+
+@pytest.mark.parametrize("compression", ["zstd:99", "zstd:x", "gzip", "lz4:1", ""])
+def test_unknown_output_compression_is_refused_before_any_work(tmp_path: Path,
+                                                               compression: str) -> None:
+    src = tmp_path / "in.mcap"
+    _write_recording(src, planted().events[:2000], extras=False)
+    with pytest.raises(CleaningError, match="zstd:LEVEL"):
+        clean_recording(src, tmp_path / "out.mcap", compression=compression)
+    assert not (tmp_path / "out.mcap").exists()

@@ -308,3 +308,18 @@ def test_an_unfinished_input_is_cleaned_with_a_warning(tmp_path: Path, data: Pla
     ]
     code, _out, err = _run("clean", src, tmp_path / "b.mcap")
     assert code == 0 and "warning" not in err
+
+
+def test_compression_option(tmp_path: Path, data: Planted) -> None:
+    src = _recording(tmp_path / "in.mcap", data.events)
+    code, _out, err = _run("clean", src, tmp_path / "a.mcap", "--ba-us", "3000")
+    assert code == 0, err
+    code, _out, err = _run("clean", src, tmp_path / "b.mcap", "--ba-us", "3000",
+                           "--compression", "lz4")
+    assert code == 0, err
+    with RecordingReader(tmp_path / "a.mcap") as a, RecordingReader(tmp_path / "b.mcap") as b:
+        np.testing.assert_array_equal(a.read_events(), b.read_events())
+    code, _out, err = _run("clean", src, tmp_path / "c.mcap", "--compression", "zstd:50")
+    line = _error_line(code, err)
+    assert "compression 'zstd:50' is unknown" in line and "--compression" in line
+    assert not (tmp_path / "c.mcap").exists()

@@ -398,3 +398,25 @@ def test_events_written_as_words_equal_events_written_as_arrays(tmp_path: Path) 
         EventError, match="outside the 10x10 sensor"
     ):
         rec.write_event_words(t, data)
+
+
+def test_zstd_levels_round_trip_and_unknown_names_are_refused(tmp_path: Path) -> None:
+    from evpr_dataset.recording.mcap_writer import parse_compression
+
+    assert parse_compression("zstd") == ("zstd", None)
+    assert parse_compression("zstd:1") == ("zstd", 1)
+    assert parse_compression("zstd:-7") == ("zstd", -7)
+    events = random_events(20_000, seed=3)
+    sizes = {}
+    for name in ("zstd", "zstd:1", "zstd:19"):
+        path = tmp_path / f"{name.replace(':', '_')}.mcap"
+        with RecordingWriter(path, compression=name) as rec:
+            rec.write_events(events)
+        with RecordingReader(path) as rec:
+            np.testing.assert_array_equal(rec.read_events(), events)
+        sizes[name] = path.stat().st_size
+    assert sizes["zstd:19"] < sizes["zstd:1"]
+    for bad in ("zstd:23", "zstd:", "zstd:one", "brotli"):
+        with pytest.raises(RecordingError, match="zstd:LEVEL"):
+            RecordingWriter(tmp_path / "bad.mcap", compression=bad)
+        assert not (tmp_path / "bad.mcap").exists()

@@ -272,6 +272,37 @@ def event_packet_head(
     )
 
 
+class EventPacketHeads:
+    """:func:`event_packet_head` for one sensor and frame id, from a layout made once.
+
+    A writer calls it for every packet (every millisecond of a recording); the frame id,
+    the sensor size and the paddings between them are the same each time, so one
+    precompiled ``struct`` packs the whole head in a single call.  The bytes are those
+    of :func:`event_packet_head` (the recording's time is its own stamp).
+    """
+
+    def __init__(self, sensor_size: tuple[int, int], frame_id: str) -> None:
+        fid = frame_id.encode("utf-8") + b"\x00"
+        pos = 12 + len(fid)
+        pad1 = _pad(pos, 4)
+        pos += pad1 + 8
+        pad2 = _pad(pos, 8)
+        pos += pad2 + 16 + 12 + 1
+        # CDR header, stamp, frame id, size, seq and time base, "libcaer", is_bigendian
+        # (false: a zero byte), padding, the words' length.
+        self._struct = struct.Struct(
+            f"<4siII{len(fid)}s{pad1}xII{pad2}xQQ{len(_LIBCAER_STR)}s{1 + _pad(pos, 4)}xI")
+        self._fixed = (len(fid), fid, int(sensor_size[1]), int(sensor_size[0]))
+
+    def __call__(self, n_bytes: int, first_t_us: int, seq: int) -> bytes:
+        """Return the head of a packet of ``n_bytes`` of words from ``first_t_us``."""
+        sec, rem_us = divmod(first_t_us, 1_000_000)
+        n_fid, fid, height, width = self._fixed
+        return self._struct.pack(b"\x00\x01\x00\x00", sec, rem_us * 1000, n_fid, fid, height,
+                                 width, seq, (first_t_us & ~TS_MASK) * 1000, _LIBCAER_STR,
+                                 n_bytes)
+
+
 def parse_event_packet(
     data: bytes | memoryview,
 ) -> tuple[int, int, int, int, str, bool, memoryview]:

@@ -136,6 +136,7 @@ class RecordingWriter:
         self.packet_us = int(packet_us)
         self.max_packet_events = int(max_packet_events)
         self.frame_id = frame_id
+        self._packet_heads = msgs.EventPacketHeads(self.sensor_size, frame_id)
         self._closed = False
         # Events of the last, still open packet cell: times and libcaer data words.
         self._pending: tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]] = _NO_EVENTS
@@ -360,17 +361,12 @@ class RecordingWriter:
         view = words.data
         bounds = np.concatenate(([0], cuts, [t.size])).tolist()
         cap = self.max_packet_events
+        heads = self._packet_heads
         for lo, hi in itertools.pairwise(bounds):
             for start in range(lo, hi, cap):
                 end = min(hi, start + cap)
                 t0 = int(t[start])
-                head = msgs.event_packet_head(
-                    (end - start) * 8,
-                    t0,
-                    seq=self._seq,
-                    sensor_size=self.sensor_size,
-                    frame_id=self.frame_id,
-                )
+                head = heads((end - start) * 8, t0, self._seq)
                 # The words go into the chunk as a view: ``words`` is this call's own array.
                 self._add("events", t0, (head, view[start * 8 : end * 8]), self._seq)
                 self._seq += 1

@@ -48,7 +48,12 @@ def _wrap(owner: Any, name: str, stage: str, *, absorb: bool = False,
     loads compiled code).  ``phase``: the stage counts under that phase, whatever the
     main thread's.
     """
-    original = getattr(owner, name)
+    setattr(owner, name, _timed(getattr(owner, name), stage, absorb=absorb, phase=phase))
+
+
+def _timed(original: Callable[..., Any], stage: str, *, absorb: bool = False,
+           phase: str | None = None) -> Callable[..., Any]:
+    """``original``, adding its thread's CPU time to ``stage`` (see :func:`_wrap`)."""
 
     @functools.wraps(original)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -73,7 +78,22 @@ def _wrap(owner: Any, name: str, stage: str, *, absorb: bool = False,
                 _cpu[key] += spent - inner
                 _calls[key] += 1
 
-    setattr(owner, name, wrapper)
+    return wrapper
+
+
+class _Threading:
+    """Stands in for ``chain``'s ``threading`` module: times the kernel-loading thread."""
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(threading, name)
+
+    @staticmethod
+    def Thread(*args: Any, target: Callable[..., Any] | None = None,  # noqa: N802
+               name: str | None = None, **kwargs: Any) -> threading.Thread:
+        if name == "evpr-kernels" and target is not None:
+            target = _timed(target, "numba load (during pass 1)", absorb=True,
+                            phase="pass 1")
+        return threading.Thread(*args, target=target, name=name, **kwargs)
 
 
 def _phased(owner: Any, name: str, phase: str, after: str) -> None:
@@ -105,7 +125,7 @@ class _Decompressor:
 
 def install() -> None:
     """Wrap the stages of a cleaning run (call once, before cleaning)."""
-    from evpr_dataset.cleaning import _kernels, filters, pipeline
+    from evpr_dataset.cleaning import _kernels, chain, filters, pipeline
     from evpr_dataset.recording import mcap_io, mcap_writer, merge, reader, writer
     from evpr_dataset.recording import messages as msgs
 
@@ -119,9 +139,8 @@ def install() -> None:
     _wrap(pipeline.Cleaner, "prepare", "hot pixels and bursts")
     _wrap(pipeline.Cleaner, "push_prepared", "cleaner bookkeeping")
     _wrap(pipeline.Cleaner, "_clean", "bin-by-bin path (burst chunks)")
+    chain.threading = _Threading()  # type: ignore[assignment]
     for cls in (filters.BackgroundActivityFilter, filters.RefractoryFilter):
-        _wrap(cls, "keep_mask_words", "numba load (during pass 1)", absorb=True,
-              phase="pass 1")
         _wrap(cls, "keep_mask_checked", f"{cls.__name__} kernel")
     _wrap(_kernels, "drop_rejected", "drop rejected (kernel)")
     if hasattr(filters.BackgroundActivityFilter, "drop_checked"):  # a checkout before it
@@ -172,5 +191,5 @@ def print_breakdown(b: dict[str, Any]) -> None:
     print(f"      {'total CPU':<40} {b['cpu_s']:7.2f} s  {b['cpu_s_per_100m']:6.2f} s/100M;  "
           f"wall {b['wall_s']:.2f} s, cores busy on average {b['cores_busy']:.2f} of "
           f"{os.cpu_count()}", flush=True)
-    print("      (kernel rows under pass 1: loading them from numba's cache, once a run; "
-          "pass 1's wall time includes it where it outlasts the reading)", flush=True)
+    print("      (numba load: importing numba and loading the kernels from its cache, once "
+          "a run, on a thread of its own during pass 1)", flush=True)

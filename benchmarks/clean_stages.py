@@ -31,6 +31,7 @@ _calls: dict[tuple[str, str], int] = defaultdict(int)
 _local = threading.local()
 _phase = ["start-up"]  # the pass the main thread is in; worker calls take it too
 _phase_wall: dict[str, float] = {}
+LOAD_STAGE = "numba load (during pass 1)"
 
 
 def _stack() -> list[float]:
@@ -91,7 +92,7 @@ class _Threading:
     def Thread(*args: Any, target: Callable[..., Any] | None = None,  # noqa: N802
                name: str | None = None, **kwargs: Any) -> threading.Thread:
         if name == "evpr-kernels" and target is not None:
-            target = _timed(target, "numba load (during pass 1)", absorb=True,
+            target = _timed(target, LOAD_STAGE, absorb=True,
                             phase="pass 1")
         return threading.Thread(*args, target=target, name=name, **kwargs)
 
@@ -184,8 +185,11 @@ def print_breakdown(b: dict[str, Any]) -> None:
         head = f"      {phase}" + (f" (wall {wall:.2f} s)" if wall is not None else "")
         print(head)
         for r in rows:
-            print(f"        {r['stage']:<38} {r['cpu_s']:7.2f} s  {r['cpu_s_per_100m']:6.2f} "
-                  f"s/100M  ({r['calls']:,} calls)")
+            # Loading numba is paid once a run, whatever its length: no rate per 100 M.
+            per_100m = ("  once a run" if r["stage"] == LOAD_STAGE
+                        else f"{r['cpu_s_per_100m']:6.2f} s/100M")
+            print(f"        {r['stage']:<38} {r['cpu_s']:7.2f} s  {per_100m}  "
+                  f"({r['calls']:,} calls)")
     print(f"      {'not in a stage (glue, GC, imports)':<40} {b['not_in_a_stage_s']:7.2f} s  "
           f"{b['not_in_a_stage_s'] * per:6.2f} s/100M")
     print(f"      {'total CPU':<40} {b['cpu_s']:7.2f} s  {b['cpu_s_per_100m']:6.2f} s/100M;  "

@@ -26,6 +26,13 @@ What it does:
 3. on one in-memory array: our hot-pixel and burst detection and noise filters next to
    tonic's ``DropPixel``/``RefractoryPeriod`` and dv-processing's ``EventMaskFilter`` /
    ``BackgroundActivityNoiseFilter``, with the agreement of their outputs;
+   ``--compressions`` cleans with each chain once more per output compression
+   (``clean --compression``; default ``zstd:1`` and ``lz4``), with the output's size, and
+   says for each whether the chain reached the 20 Mev/s aimed at;
+   ``--profile-events N`` first times each stage of one ``ba`` clean of an N-event
+   recording (``benchmarks/clean_stages.py``: read, decompress, decode, pass 1's counts,
+   hot pixels and bursts, the filter's kernel, packing, MCAP framing, compression,
+   writing; the CPU seconds of the threads that ran each, and the cores busy on average);
 4. the noise filters side by side on the same events (``--dv-events`` of them): our
    compiled kernel, our numpy reference (BA and refractory) and dv-processing's
    ``BackgroundActivityNoiseFilter`` / ``FastDecayNoiseFilter`` / ``KNoiseFilter``,
@@ -551,6 +558,20 @@ def compressed(row: dict[str, Any], mode: str, comp: str, src: Path, work: Path,
     dst.unlink(missing_ok=True)
 
 
+TARGET_MEV_S = 20.0
+"""The rate aimed at for cleaning with the background-activity filter, end to end."""
+
+
+def verdict(row: dict[str, Any], mode: str, compressions: list[str]) -> None:
+    """Print, per output compression, the rate and size and whether the target is met."""
+    runs = [("zstd", row[mode])] + [(c, row[f"{mode}_{c}"]) for c in compressions]
+    parts = [f"--compression {c}: {r['mev_s']:.1f} Mev/s, {r['output_bytes'] / 1e6:,.0f} MB "
+             f"({'met' if r['mev_s'] >= TARGET_MEV_S else 'not met'})" for c, r in runs]
+    row[f"{mode}_target_met"] = {c: r["mev_s"] >= TARGET_MEV_S for c, r in runs}
+    print(f"    {mode} against {TARGET_MEV_S:g} Mev/s on {row['events']:,} events at load "
+          f"{os.getloadavg()[0]:.1f}: " + "; ".join(parts), flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", nargs="*", type=float, default=[1e7, 1e8])
@@ -642,6 +663,8 @@ def main() -> None:
             for comp in args.compressions:
                 for mode in args.chains:
                     compressed(row, mode, comp, src, work, size, args)
+            for mode in args.chains:
+                verdict(row, mode, args.compressions)
             row["allocator_tuned"] = r["allocator_tuned"]
             if args.compare_allocator:
                 dst = work / f"clean_default_{size}.mcap"

@@ -89,12 +89,12 @@ class _Threading:
         return getattr(threading, name)
 
     @staticmethod
-    def Thread(*args: Any, target: Callable[..., Any] | None = None,  # noqa: N802
+    def Thread(*, target: Callable[..., Any] | None = None,  # noqa: N802
                name: str | None = None, **kwargs: Any) -> threading.Thread:
         if name == "evpr-kernels" and target is not None:
             target = _timed(target, LOAD_STAGE, absorb=True,
                             phase="pass 1")
-        return threading.Thread(*args, target=target, name=name, **kwargs)
+        return threading.Thread(target=target, name=name, **kwargs)
 
 
 def _phased(owner: Any, name: str, phase: str, after: str) -> None:
@@ -140,7 +140,7 @@ def install() -> None:
     _wrap(pipeline.Cleaner, "prepare", "hot pixels and bursts")
     _wrap(pipeline.Cleaner, "push_prepared", "cleaner bookkeeping")
     _wrap(pipeline.Cleaner, "_clean", "bin-by-bin path (burst chunks)")
-    chain.threading = _Threading()  # type: ignore[assignment]
+    setattr(chain, "threading", _Threading())  # noqa: B010 - chain's own name for it
     for cls in (filters.BackgroundActivityFilter, filters.RefractoryFilter):
         _wrap(cls, "keep_mask_checked", f"{cls.__name__} kernel")
     _wrap(_kernels, "drop_rejected", "drop rejected (kernel)")

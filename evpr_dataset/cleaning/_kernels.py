@@ -77,6 +77,42 @@ def background_activity(t: I64, data: U32, surface: I64, width: int, duration: i
 
 
 @_compiled
+def drop_hot(t: I64, data: U32, hot: BOOL, width: int, height: int, per_plane: bool,
+             t_out: I64, data_out: U32,
+             hot_t: I64) -> tuple[int, int, int, int]:  # pragma: no cover - compiled
+    """Copy the events off hot pixels to ``t_out``/``data_out``, the others' times to ``hot_t``.
+
+    ``hot`` is the flat hot-cell mask, ``(2, H, W)`` when ``per_plane`` else ``(H, W)``.
+    One pass instead of numpy's eight (the cell index in four, the lookup, its count,
+    two compressions).  Returns the events kept, the events on hot pixels, and the
+    largest x and y: a word outside the sensor is kept here, and the caller refuses it
+    by those.
+    """
+    plane = width * height
+    n = 0
+    n_hot = 0
+    x_max = 0
+    y_max = 0
+    for i in range(t.size):
+        w = data[i]
+        x = np.int64(w >> 17)
+        y = np.int64((w >> 2) & 0x7FFF)
+        x_max = max(x_max, x)
+        y_max = max(y_max, y)
+        cell = y * width + x
+        if per_plane:
+            cell += np.int64((w >> 1) & 1) * plane
+        if x < width and y < height and hot[cell]:
+            hot_t[n_hot] = t[i]
+            n_hot += 1
+        else:
+            t_out[n] = t[i]
+            data_out[n] = w
+            n += 1
+    return n, n_hot, x_max, y_max
+
+
+@_compiled
 def background_activity_drop(t: I64, data: U32, surface: I64, width: int, duration: int,
                              counts: I64, timeline: I64, origin: int, bin_us: int, plane: int,
                              t_out: I64, data_out: U32) -> int:  # pragma: no cover - compiled

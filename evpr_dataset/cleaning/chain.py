@@ -60,7 +60,9 @@ def warm_up(options: CleanOptions, sensor_size: SensorSize) -> threading.Thread 
             filt.keep_mask_words(t, data)
             if isinstance(filt, BackgroundActivityFilter):  # no events: the state stays
                 filt.drop_checked(t, data, t, t, 0, 1, t, data)
-        from evpr_dataset.cleaning._kernels import drop_rejected
+        from evpr_dataset.cleaning._kernels import drop_hot, drop_rejected
+
+        drop_hot(t, data, np.zeros(1, dtype=bool), 1, 1, False, t, data, t)
 
         counts = np.zeros(2, dtype=np.int64)
         drop_rejected(t, data, np.zeros(0, dtype=bool), counts, counts, 0, 1, 1, 1, t, data)

@@ -186,10 +186,11 @@ class PixelCounter:
 def check_words_inside(data: npt.NDArray[np.uint32], sensor_size: SensorSize) -> None:
     """Raise :class:`CleaningError` when a ``libcaer`` data word's pixel is off the sensor."""
     if data.size:
-        _check_pixels(*pixel_maxima(data), sensor_size)
+        check_pixels(*pixel_maxima(data), sensor_size)
 
 
-def _check_pixels(x_max: int, y_max: int, sensor_size: SensorSize) -> None:
+def check_pixels(x_max: int, y_max: int, sensor_size: SensorSize) -> None:
+    """Raise :class:`CleaningError` unless the largest x and y lie inside the sensor."""
     width, height = sensor_size
     if x_max >= width or y_max >= height:
         raise CleaningError(
@@ -212,7 +213,7 @@ def plane_index_of_words(
     index = cast("npt.NDArray[np.uint32]", data >> 2)  # uint32 (NEP 50); stubs say int
     index &= 0x7FFF
     if data.size:
-        _check_pixels(int(x.max()), int(index.max()), sensor_size)
+        check_pixels(int(x.max()), int(index.max()), sensor_size)
     index *= width
     index += x
     if polarity:

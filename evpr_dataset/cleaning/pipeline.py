@@ -51,6 +51,7 @@ from evpr_dataset.cleaning.filters import BackgroundActivityFilter
 from evpr_dataset.cleaning.hotpixels import (
     HotPixels,
     PixelCounter,
+    check_pixels,
     check_words_inside,
     detect_hot_pixels,
     plane_counts_of_words,
@@ -153,6 +154,8 @@ class PreparedChunk:
         hot: which events lie on hot pixels (with ``kept`` only; None when none do).
         timeline_in, timeline_out: ``(first point, counts)`` of the batch and of ``kept``
             on the timeline (with ``kept`` only; ``timeline_out`` only without filters).
+        hot_t: instead of ``hot``, the times of the events on hot pixels (from the
+            compiled pass, which makes no mask; None when none are).
 
     """
 
@@ -163,6 +166,7 @@ class PreparedChunk:
     hot: npt.NDArray[np.bool_] | None = None
     timeline_in: tuple[int, npt.NDArray[np.int64]] | None = None
     timeline_out: tuple[int, npt.NDArray[np.int64]] | None = None
+    hot_t: npt.NDArray[np.int64] | None = None
 
     @property
     def size(self) -> int:
@@ -214,6 +218,10 @@ class Cleaner:
                              scorer)
         self._drop_until = detection.first_event_us + int(self.options.drop_first_us)
         self._filtered = bool(self._filters)
+        # With noise filters the compiled kernels are loaded anyway, and pass 2's
+        # hot-pixel removal takes one of them; scoring needs the per-event mask instead.
+        self._compiled_hot = (self._filtered and scorer is None
+                              and self._hot_mask is not None)
 
     def push(self, events: EventArray) -> list[EventArray]:
         """Clean one batch (batches in time order); return the kept events, in pieces.
@@ -260,6 +268,8 @@ class Cleaner:
             bin_us, origin = self.options.burst_bin_us, det.first_event_us
             if self._bursts.stats.may_flag((first - origin) // bin_us, (last - origin) // bin_us):
                 return PreparedChunk(t, data)
+        if self._compiled_hot:
+            return self._prepare_compiled(t, data)
         hot = self._hot(data)
         if hot is None:  # the hot-pixel lookup checks pixels; without it, check here
             check_words_inside(data, self._size)
@@ -271,6 +281,24 @@ class Cleaner:
         return PreparedChunk(
             t, data, (kept_t, kept_data), n_hot, hot if n_hot else None,
             self._timeline_counts(t), None if self._filtered else self._timeline_counts(kept_t))
+
+    def _prepare_compiled(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> PreparedChunk:
+        """:meth:`prepare`'s hot-pixel removal in one compiled pass (the same events)."""
+        from evpr_dataset.cleaning._kernels import drop_hot
+
+        assert self._hot_mask is not None  # set with _compiled_hot
+        width, height = self._size
+        kept_t, kept_data = np.empty_like(t), np.empty_like(data)
+        hot_t = np.empty_like(t)
+        n, n_hot, x_max, y_max = drop_hot(t, np.ascontiguousarray(data), self._hot_mask,
+                                          width, height, self._hot_per_plane, kept_t,
+                                          kept_data, hot_t)
+        check_pixels(int(x_max), int(y_max), self._size)
+        return PreparedChunk(t, data, (kept_t[:n], kept_data[:n]), int(n_hot),
+                             timeline_in=self._timeline_counts(t),
+                             hot_t=hot_t[:n_hot] if n_hot else None)
 
     def push_prepared(self, chunk: PreparedChunk) -> list[Words]:
         """Clean a batch made ready by :meth:`prepare` (batches in time order)."""
@@ -289,6 +317,8 @@ class Cleaner:
         fate = self._log.fates(chunk.size)
         if chunk.hot is not None:
             self._log.removed("hot_pixels", chunk.t[chunk.hot], fate, chunk.hot)
+        elif chunk.hot_t is not None:  # prepared by the compiled pass: no scoring
+            self._log.removed("hot_pixels", chunk.hot_t)
         t, data = self._filter(*chunk.kept, fate)
         self._log.score(start, fate)
         if chunk.timeline_out is not None:

@@ -404,16 +404,20 @@ def test_pass_two_checks_pixels_without_hot_pixels_too() -> None:
         cleaner.prepare(t, words)
 
 
-def test_background_activity_with_and_without_scoring_keeps_the_same_events() -> None:
-    """Unscored cleaning decides and drops in one pass; the scored path uses the mask."""
+@pytest.mark.parametrize("per_polarity", [False, True])
+def test_background_activity_with_and_without_scoring_keeps_the_same_events(
+        per_polarity: bool) -> None:
+    """Unscored, hot pixels are dropped and the filter decides and drops in compiled
+    passes; the scored path uses masks.  Both remove the same events."""
     data = planted()
-    opts = CleanOptions(ba_duration_us=3000)
+    opts = CleanOptions(ba_duration_us=3000, hot_per_polarity=per_polarity)
     plain, plain_result = clean_events(data.events, SENSOR, opts)
     scored, scored_result = clean_events(data.events, SENSOR, opts,
                                          labels=np.zeros(data.events.size, dtype=np.uint8))
     np.testing.assert_array_equal(plain, scored)
     assert plain_result.removed == scored_result.removed
     assert plain_result.removed["background_activity"] > 0
+    assert plain_result.removed["hot_pixels"] > 0
     np.testing.assert_array_equal(plain_result.counts_after, scored_result.counts_after)
     for stage, timeline in plain_result.timeline_removed.items():
         np.testing.assert_array_equal(timeline, scored_result.timeline_removed[stage])
@@ -448,3 +452,16 @@ def test_unknown_output_compression_is_refused_before_any_work(tmp_path: Path,
     with pytest.raises(CleaningError, match="zstd:LEVEL"):
         clean_recording(src, tmp_path / "out.mcap", compression=compression)
     assert not (tmp_path / "out.mcap").exists()
+
+
+def test_compiled_hot_pixel_pass_refuses_words_outside_the_sensor() -> None:
+    data = planted()
+    opts = CleanOptions(ba_duration_us=3000)
+    det = scan([data.events], SENSOR, opts)
+    cleaner = Cleaner(det, opts)
+    assert cleaner._compiled_hot  # the compiled pass, not the mask
+    t = np.ascontiguousarray(data.events["t"][:10])
+    words = libcaer_data(data.events[:10]).copy()
+    words[3] = (np.uint32(SENSOR[0]) << 17) | (words[3] & np.uint32(0x1FFFF))
+    with pytest.raises(CleaningError, match="outside"):
+        cleaner.prepare(t, words)

@@ -79,7 +79,7 @@ def background_activity(t: I64, data: U32, surface: I64, width: int, duration: i
 @_compiled
 def drop_hot(t: I64, data: U32, hot: BOOL, width: int, height: int, per_plane: bool,
              t_out: I64, data_out: U32,
-             hot_t: I64) -> tuple[int, int, int, int]:  # pragma: no cover - compiled
+             hot_t: I64) -> tuple[int, int, np.int64, np.int64]:  # pragma: no cover - compiled
     """Copy the events off hot pixels to ``t_out``/``data_out``, the others' times to ``hot_t``.
 
     ``hot`` is the flat hot-cell mask, ``(2, H, W)`` when ``per_plane`` else ``(H, W)``.
@@ -91,14 +91,14 @@ def drop_hot(t: I64, data: U32, hot: BOOL, width: int, height: int, per_plane: b
     plane = width * height
     n = 0
     n_hot = 0
-    x_max = 0
-    y_max = 0
+    x_max = np.int64(0)
+    y_max = np.int64(0)
     for i in range(t.size):
         w = data[i]
         x = np.int64(w >> 17)
         y = np.int64((w >> 2) & 0x7FFF)
-        x_max = max(x_max, x)
-        y_max = max(y_max, y)
+        x_max = np.maximum(x_max, x)
+        y_max = np.maximum(y_max, y)
         cell = y * width + x
         if per_plane:
             cell += np.int64((w >> 1) & 1) * plane

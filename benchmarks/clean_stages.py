@@ -182,6 +182,8 @@ def print_breakdown(b: dict[str, Any]) -> None:
     for phase in ("start-up", "pass 1", "pass 2"):
         rows = [r for r in b["stages"] if r["phase"] == phase]
         wall = b["phase_wall_s"].get(phase)
+        if not rows and wall is None:
+            continue
         head = f"      {phase}" + (f" (wall {wall:.2f} s)" if wall is not None else "")
         print(head)
         for r in rows:

@@ -153,7 +153,7 @@ def install() -> None:
     _wrap(writer.RecordingWriter, "_emit", "packet heads")
     _wrap(mcap_writer.McapFileWriter, "add_message", "MCAP framing, reorder window")
     _wrap(mcap_writer.McapFileWriter, "_write_chunk", "chunk index records")
-    _wrap(mcap_writer, "_compress", "join + compress (zstd)")
+    _wrap(mcap_writer, "_compress", "join + compress (zstd)")  # its name for chunk_codec.compress
     _wrap(mcap_writer._FileWriterThread, "_run", "write (I/O thread)")
 
 

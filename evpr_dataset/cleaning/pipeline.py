@@ -26,7 +26,6 @@ import math
 import os
 import threading
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
@@ -61,7 +60,7 @@ from evpr_dataset.cleaning.hotpixels import (
 from evpr_dataset.cleaning.options import STAGES, CleanOptions
 from evpr_dataset.cleaning.result import CleanResult, Detection
 from evpr_dataset.cleaning.scoring import Scorer
-from evpr_dataset.cleaning.streaming import run_ahead
+from evpr_dataset.cleaning.streaming import PreparedChunk, run_ahead
 from evpr_dataset.events import (
     EventArray,
     SensorSize,
@@ -72,7 +71,7 @@ from evpr_dataset.labels import read_labels
 from evpr_dataset.progress import track
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
-from evpr_dataset.recording.mcap_writer import parse_compression
+from evpr_dataset.recording.chunk_codec import parse_compression
 from evpr_dataset.recording.merge import ChannelCopy
 from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 
@@ -139,39 +138,6 @@ def _detection(
                                 k=opts.hot_k, top_n=opts.hot_top_n)
     return Detection(size, n, first, last, counts, hot,
                      None if bursts is None else bursts.finish())
-
-
-@dataclass(frozen=True, eq=False)
-class PreparedChunk:
-    """A batch made ready for :meth:`Cleaner.push_prepared` by :meth:`Cleaner.prepare`.
-
-    Attributes:
-        t, data: the batch's times and data words.
-        kept: when no bin of the batch can be a burst and no first seconds are dropped,
-            the events left after hot-pixel removal (else None: the batch takes the
-            bin-by-bin path on the calling thread).
-        hot_removed: events on hot pixels (with ``kept`` only).
-        hot: which events lie on hot pixels (with ``kept`` only; None when none do).
-        timeline_in, timeline_out: ``(first point, counts)`` of the batch and of ``kept``
-            on the timeline (with ``kept`` only; ``timeline_out`` only without filters).
-        hot_t: instead of ``hot``, the times of the events on hot pixels (from the
-            compiled pass, which makes no mask; None when none are).
-
-    """
-
-    t: npt.NDArray[np.int64]
-    data: npt.NDArray[np.uint32]
-    kept: Words | None = None
-    hot_removed: int = 0
-    hot: npt.NDArray[np.bool_] | None = None
-    timeline_in: tuple[int, npt.NDArray[np.int64]] | None = None
-    timeline_out: tuple[int, npt.NDArray[np.int64]] | None = None
-    hot_t: npt.NDArray[np.int64] | None = None
-
-    @property
-    def size(self) -> int:
-        """Events in the batch."""
-        return int(self.t.size)
 
 
 class Cleaner:
@@ -290,8 +256,7 @@ class Cleaner:
 
         assert self._hot_mask is not None  # set with _compiled_hot
         width, height = self._size
-        kept_t, kept_data = np.empty_like(t), np.empty_like(data)
-        hot_t = np.empty_like(t)
+        kept_t, kept_data, hot_t = np.empty_like(t), np.empty_like(data), np.empty_like(t)
         n, n_hot, x_max, y_max = drop_hot(t, np.ascontiguousarray(data), self._hot_mask,
                                           width, height, self._hot_per_plane, kept_t,
                                           kept_data, hot_t)
@@ -641,10 +606,8 @@ def clean_recording(
         labels: the labels file of ``source`` (``REC.labels.npy``, see
             :mod:`evpr_dataset.labels`): score every stage against it
             (``result.scores``).
-        compression: the output's chunk compression, as :class:`RecordingWriter` takes
-            it: ``"zstd"`` (the default, the recorder's tuned setting), ``"zstd:LEVEL"``,
-            ``"lz4"`` or ``"none"``.  Faster ones clean faster and write larger files;
-            the events are the same (``benchmarks/clean.py`` measures both).
+        compression: the output's chunk compression as :class:`RecordingWriter` takes it
+            (``"zstd"``, ``"zstd:LEVEL"``, ``"lz4"``, ``"none"``); the events are the same.
 
     """
     opts = options if options is not None else CleanOptions()

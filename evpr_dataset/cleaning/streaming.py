@@ -6,7 +6,8 @@ its own, so what is left on the calling thread is cleaning the chunks in order (
 noise filters' kernels are sequential) and packing the kept events into messages.
 :func:`run_ahead` puts the first on a thread of its own, so the two overlap: the
 compiled kernels release the GIL, and on two cores the filter no longer waits for the
-writer nor the writer for the filter.
+writer nor the writer for the filter.  :class:`PreparedChunk` is what the reader's
+workers hand that thread: a chunk with its stateless part of cleaning done.
 """
 
 from __future__ import annotations
@@ -14,10 +15,49 @@ from __future__ import annotations
 import queue
 import threading
 from collections.abc import Callable, Generator, Iterable
+from dataclasses import dataclass
 from typing import TypeVar
+
+import numpy as np
+import numpy.typing as npt
+
+from evpr_dataset.cleaning.bursts import Words
 
 _T = TypeVar("_T")
 _R = TypeVar("_R")
+
+@dataclass(frozen=True, eq=False)
+class PreparedChunk:
+    """A batch made ready for :meth:`Cleaner.push_prepared` by :meth:`Cleaner.prepare`.
+
+    Attributes:
+        t, data: the batch's times and data words.
+        kept: when no bin of the batch can be a burst and no first seconds are dropped,
+            the events left after hot-pixel removal (else None: the batch takes the
+            bin-by-bin path on the calling thread).
+        hot_removed: events on hot pixels (with ``kept`` only).
+        hot: which events lie on hot pixels (with ``kept`` only; None when none do).
+        timeline_in, timeline_out: ``(first point, counts)`` of the batch and of ``kept``
+            on the timeline (with ``kept`` only; ``timeline_out`` only without filters).
+        hot_t: instead of ``hot``, the times of the events on hot pixels (from the
+            compiled pass, which makes no mask; None when none are).
+
+    """
+
+    t: npt.NDArray[np.int64]
+    data: npt.NDArray[np.uint32]
+    kept: Words | None = None
+    hot_removed: int = 0
+    hot: npt.NDArray[np.bool_] | None = None
+    timeline_in: tuple[int, npt.NDArray[np.int64]] | None = None
+    timeline_out: tuple[int, npt.NDArray[np.int64]] | None = None
+    hot_t: npt.NDArray[np.int64] | None = None
+
+    @property
+    def size(self) -> int:
+        """Events in the batch."""
+        return int(self.t.size)
+
 
 RUN_AHEAD = 2
 """Results :func:`run_ahead` holds at most (chunk-sized: memory stays bounded)."""

@@ -44,7 +44,8 @@ from evpr_dataset.events import (
 )
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording import messages as msgs
-from evpr_dataset.recording.mcap_writer import McapFileWriter, parse_compression
+from evpr_dataset.recording.chunk_codec import parse_compression
+from evpr_dataset.recording.mcap_writer import McapFileWriter
 from evpr_dataset.recording.metadata import encode_metadata
 from evpr_dataset.samples import (
     GPS_DTYPE,
@@ -91,7 +92,7 @@ class RecordingWriter:
             and the reorder window (the last 0.5 s of log time; :meth:`flush` writes both).
         compression: ``"zstd"`` (default: a tuned fast setting), ``"zstd:LEVEL"`` (one
             of zstd's levels, e.g. ``"zstd:1"``: faster, larger), ``"lz4"`` or ``"none"``
-            (see :func:`~evpr_dataset.recording.mcap_writer.parse_compression`).
+            (see :func:`~evpr_dataset.recording.chunk_codec.parse_compression`).
         frame_id: ``header.frame_id`` of every message.
         overwrite: replace an existing file instead of refusing.
         created_utc: the ``created_utc`` of the ``evpr.recording`` metadata record;

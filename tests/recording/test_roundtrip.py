@@ -401,7 +401,7 @@ def test_events_written_as_words_equal_events_written_as_arrays(tmp_path: Path) 
 
 
 def test_zstd_levels_round_trip_and_unknown_names_are_refused(tmp_path: Path) -> None:
-    from evpr_dataset.recording.mcap_writer import parse_compression
+    from evpr_dataset.recording.chunk_codec import parse_compression
 
     assert parse_compression("zstd") == ("zstd", None)
     assert parse_compression("zstd:1") == ("zstd", 1)

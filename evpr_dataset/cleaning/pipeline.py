@@ -26,7 +26,6 @@ import math
 import os
 import threading
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
@@ -47,9 +46,11 @@ from evpr_dataset.cleaning.bursts import (
     bin_counts,
 )
 from evpr_dataset.cleaning.chain import StageLog, noise_filters, warm_up
+from evpr_dataset.cleaning.filters import BackgroundActivityFilter
 from evpr_dataset.cleaning.hotpixels import (
     HotPixels,
     PixelCounter,
+    check_pixels,
     check_words_inside,
     detect_hot_pixels,
     plane_counts_of_words,
@@ -59,7 +60,7 @@ from evpr_dataset.cleaning.hotpixels import (
 from evpr_dataset.cleaning.options import STAGES, CleanOptions
 from evpr_dataset.cleaning.result import CleanResult, Detection
 from evpr_dataset.cleaning.scoring import Scorer
-from evpr_dataset.cleaning.streaming import run_ahead
+from evpr_dataset.cleaning.streaming import PreparedChunk, run_ahead
 from evpr_dataset.events import (
     EventArray,
     SensorSize,
@@ -70,6 +71,7 @@ from evpr_dataset.labels import read_labels
 from evpr_dataset.progress import track
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
+from evpr_dataset.recording.chunk_codec import parse_compression
 from evpr_dataset.recording.merge import ChannelCopy
 from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 
@@ -138,36 +140,6 @@ def _detection(
                      None if bursts is None else bursts.finish())
 
 
-@dataclass(frozen=True, eq=False)
-class PreparedChunk:
-    """A batch made ready for :meth:`Cleaner.push_prepared` by :meth:`Cleaner.prepare`.
-
-    Attributes:
-        t, data: the batch's times and data words.
-        kept: when no bin of the batch can be a burst and no first seconds are dropped,
-            the events left after hot-pixel removal (else None: the batch takes the
-            bin-by-bin path on the calling thread).
-        hot_removed: events on hot pixels (with ``kept`` only).
-        hot: which events lie on hot pixels (with ``kept`` only; None when none do).
-        timeline_in, timeline_out: ``(first point, counts)`` of the batch and of ``kept``
-            on the timeline (with ``kept`` only; ``timeline_out`` only without filters).
-
-    """
-
-    t: npt.NDArray[np.int64]
-    data: npt.NDArray[np.uint32]
-    kept: Words | None = None
-    hot_removed: int = 0
-    hot: npt.NDArray[np.bool_] | None = None
-    timeline_in: tuple[int, npt.NDArray[np.int64]] | None = None
-    timeline_out: tuple[int, npt.NDArray[np.int64]] | None = None
-
-    @property
-    def size(self) -> int:
-        """Events in the batch."""
-        return int(self.t.size)
-
-
 class Cleaner:
     """Pass 2: remove what pass 1 found, batch by batch, and account for it.
 
@@ -212,6 +184,10 @@ class Cleaner:
                              scorer)
         self._drop_until = detection.first_event_us + int(self.options.drop_first_us)
         self._filtered = bool(self._filters)
+        # With noise filters the compiled kernels are loaded anyway, and pass 2's
+        # hot-pixel removal takes one of them; scoring needs the per-event mask instead.
+        self._compiled_hot = (self._filtered and scorer is None
+                              and self._hot_mask is not None)
 
     def push(self, events: EventArray) -> list[EventArray]:
         """Clean one batch (batches in time order); return the kept events, in pieces.
@@ -258,6 +234,8 @@ class Cleaner:
             bin_us, origin = self.options.burst_bin_us, det.first_event_us
             if self._bursts.stats.may_flag((first - origin) // bin_us, (last - origin) // bin_us):
                 return PreparedChunk(t, data)
+        if self._compiled_hot:
+            return self._prepare_compiled(t, data)
         hot = self._hot(data)
         if hot is None:  # the hot-pixel lookup checks pixels; without it, check here
             check_words_inside(data, self._size)
@@ -269,6 +247,23 @@ class Cleaner:
         return PreparedChunk(
             t, data, (kept_t, kept_data), n_hot, hot if n_hot else None,
             self._timeline_counts(t), None if self._filtered else self._timeline_counts(kept_t))
+
+    def _prepare_compiled(
+        self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
+    ) -> PreparedChunk:
+        """:meth:`prepare`'s hot-pixel removal in one compiled pass (the same events)."""
+        from evpr_dataset.cleaning._kernels import drop_hot
+
+        assert self._hot_mask is not None  # set with _compiled_hot
+        width, height = self._size
+        kept_t, kept_data, hot_t = np.empty_like(t), np.empty_like(data), np.empty_like(t)
+        n, n_hot, x_max, y_max = drop_hot(t, np.ascontiguousarray(data), self._hot_mask,
+                                          width, height, self._hot_per_plane, kept_t,
+                                          kept_data, hot_t)
+        check_pixels(int(x_max), int(y_max), self._size)
+        return PreparedChunk(t, data, (kept_t[:n], kept_data[:n]), int(n_hot),
+                             timeline_in=self._timeline_counts(t),
+                             hot_t=hot_t[:n_hot] if n_hot else None)
 
     def push_prepared(self, chunk: PreparedChunk) -> list[Words]:
         """Clean a batch made ready by :meth:`prepare` (batches in time order)."""
@@ -287,6 +282,8 @@ class Cleaner:
         fate = self._log.fates(chunk.size)
         if chunk.hot is not None:
             self._log.removed("hot_pixels", chunk.t[chunk.hot], fate, chunk.hot)
+        elif chunk.hot_t is not None:  # prepared by the compiled pass: no scoring
+            self._log.removed("hot_pixels", chunk.hot_t)
         t, data = self._filter(*chunk.kept, fate)
         self._log.score(start, fate)
         if chunk.timeline_out is not None:
@@ -393,12 +390,19 @@ class Cleaner:
         for stage, filt in self._filters:
             if t.size == 0:
                 break
-            kept = filt.keep_mask_checked(t, data)
+            t, data = np.ascontiguousarray(t), np.ascontiguousarray(data)
             t_out = np.empty_like(t)
             data_out = np.empty_like(data)
-            n = drop_rejected(np.ascontiguousarray(t), np.ascontiguousarray(data), kept,
-                              self._after, self._log.timelines[stage], self._log.origin_us,
-                              self._log.bin_us, width, width * height, t_out, data_out)
+            timeline = self._log.timelines[stage]
+            origin, bin_us = self._log.origin_us, self._log.bin_us
+            # The background-activity filter decides and drops in one compiled pass.
+            n = (filt.drop_checked(t, data, self._after, timeline, origin, bin_us, t_out,
+                                   data_out)
+                 if isinstance(filt, BackgroundActivityFilter) else None)
+            if n is None:
+                kept = filt.keep_mask_checked(t, data)
+                n = drop_rejected(t, data, kept, self._after, timeline, origin, bin_us,
+                                  width, width * height, t_out, data_out)
             self.removed[stage] += int(t.size - n)
             t, data = t_out[:n], data_out[:n]
         return t, data
@@ -562,6 +566,14 @@ def _join(thread: threading.Thread | None) -> None:
         thread.join()
 
 
+def _check_compression(compression: str) -> None:
+    """Refuse an unknown output compression before any work is done."""
+    try:
+        parse_compression(compression)
+    except ValueError as exc:
+        raise CleaningError(f"{exc} (--compression)") from None
+
+
 _RESERVED = (ch.RECORDING_METADATA, ch.ROSBAG2_METADATA, ch.SUMMARY_METADATA)
 
 
@@ -569,7 +581,7 @@ def clean_recording(
     source: str | os.PathLike[str], target: str | os.PathLike[str],
     options: CleanOptions | None = None, *, report_dir: str | os.PathLike[str] | None = None,
     overwrite: bool = False, batch_us: int = DEFAULT_BATCH_US, progress: bool | None = None,
-    labels: str | os.PathLike[str] | None = None,
+    labels: str | os.PathLike[str] | None = None, compression: str = "zstd",
 ) -> CleanResult:
     """Clean a recording into a new one, in two streaming passes.
 
@@ -594,9 +606,12 @@ def clean_recording(
         labels: the labels file of ``source`` (``REC.labels.npy``, see
             :mod:`evpr_dataset.labels`): score every stage against it
             (``result.scores``).
+        compression: the output's chunk compression as :class:`RecordingWriter` takes it
+            (``"zstd"``, ``"zstd:LEVEL"``, ``"lz4"``, ``"none"``); the events are the same.
 
     """
     opts = options if options is not None else CleanOptions()
+    _check_compression(compression)
     check_number("batch_us", batch_us, unit="µs", minimum=1, strict=False, integer=True)
     src, dst = Path(source), Path(target)
     if dst.exists() and src.exists() and os.path.samefile(src, dst):
@@ -635,7 +650,8 @@ def clean_recording(
         meta = reader.metadata
         with staged_path(dst, error=CleaningError) as tmp:
             writer = RecordingWriter(tmp, sensor_size=size, packet_us=reader.packet_us or 1000,
-                                     overwrite=True, warm_messages=False)
+                                     overwrite=True, warm_messages=False,
+                                     compression=compression)
             with writer:
                 for name, record in meta.items():
                     if name not in _RESERVED:

@@ -38,14 +38,12 @@ import io
 import os
 import sys
 import threading
-import zlib
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import IO
 
 import numpy as np
-import zstandard
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -61,6 +59,8 @@ from mcap.records import (
 )
 
 from evpr_dataset.errors import RecordingError
+from evpr_dataset.recording.chunk_codec import compress as _compress
+from evpr_dataset.recording.chunk_codec import parse_compression
 from evpr_dataset.recording.mcap_records import (
     DATA_END_RECORD,
     MAGIC,
@@ -74,48 +74,7 @@ from evpr_dataset.recording.mcap_records import (
     record,
 )
 
-
-def _zstd_params() -> zstandard.ZstdCompressionParameters:
-    # Measured on libcaer payloads of synthetic street scenes (benchmarks/recording_io.py):
-    # smaller and faster than the default level 3; see the module docstring.
-    return zstandard.ZstdCompressionParameters(
-        write_checksum=True,
-        window_log=20,
-        hash_log=11,
-        chain_log=13,
-        search_log=1,
-        min_match=5,
-        target_length=0,
-        strategy=zstandard.STRATEGY_FAST,
-    )
-
-
-_local = threading.local()
 _NO_TIME = 1 << 64
-
-
-def _compress(parts: list[bytes | memoryview], compression: str) -> tuple[bytes, int]:
-    """Join and compress one chunk's records; returns ``(data, crc32 of the records or 0)``.
-
-    The records arrive as the list of buffers they were added as (message headers and
-    payload views), so the one copy that assembles the chunk happens here, on the worker.
-
-    zstd chunks carry zstd's own content checksum (XXH64, checked by every zstd decoder
-    and several times cheaper than CRC-32), so their MCAP CRC is left at 0, which the
-    format defines as "not computed". Other chunks get the CRC-32.
-    """
-    records = b"".join(parts)
-    if compression == "zstd":
-        cctx = getattr(_local, "cctx", None)
-        if cctx is None:
-            cctx = _local.cctx = zstandard.ZstdCompressor(compression_params=_zstd_params())
-        return cctx.compress(records), 0
-    crc = zlib.crc32(records)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.compress(records), crc
-    return records, crc
 
 
 @dataclass
@@ -276,7 +235,7 @@ class McapFileWriter:
         """Messages handed over after a newer one had already been put into a chunk."""
         self.max_lateness_ns = 0
         """The most a late message trailed the newest one already in a chunk (ns)."""
-        self._compression = compression
+        self._compression, self._level = parse_compression(compression)
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mcap-zstd",
                                         initializer=_lower_priority)
         self._max_pending = max_pending
@@ -397,7 +356,7 @@ class McapFileWriter:
         stats.message_count += chunk.count
         for ch_id, entries in chunk.index.items():
             stats.channel_message_counts[ch_id] += len(entries) // 2
-        future = self._pool.submit(_compress, chunk.parts, self._compression)
+        future = self._pool.submit(_compress, chunk.parts, self._compression, self._level)
         self._queue.append(
             _PendingChunk(future, chunk.size, chunk.start_ns, chunk.end_ns, chunk.index)
         )

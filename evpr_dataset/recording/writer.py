@@ -44,6 +44,7 @@ from evpr_dataset.events import (
 )
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording import messages as msgs
+from evpr_dataset.recording.chunk_codec import parse_compression
 from evpr_dataset.recording.mcap_writer import McapFileWriter
 from evpr_dataset.recording.metadata import encode_metadata
 from evpr_dataset.samples import (
@@ -58,8 +59,6 @@ from evpr_dataset.samples import (
 DEFAULT_PACKET_US = 1000
 DEFAULT_MAX_PACKET_EVENTS = 131_072  # 1 MiB of libcaer words, libcaer_driver's cap
 DEFAULT_CHUNK_BYTES = 1 << 20
-
-_COMPRESSION = ("zstd", "lz4", "none")
 
 
 _NO_EVENTS: tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]] = (
@@ -91,7 +90,9 @@ class RecordingWriter:
         max_packet_events: size cap of one packet.
         chunk_bytes: uncompressed MCAP chunk size; a crash loses at most the open chunk
             and the reorder window (the last 0.5 s of log time; :meth:`flush` writes both).
-        compression: ``"zstd"`` (default), ``"lz4"`` or ``"none"``.
+        compression: ``"zstd"`` (default: a tuned fast setting), ``"zstd:LEVEL"`` (one
+            of zstd's levels, e.g. ``"zstd:1"``: faster, larger), ``"lz4"`` or ``"none"``
+            (see :func:`~evpr_dataset.recording.chunk_codec.parse_compression`).
         frame_id: ``header.frame_id`` of every message.
         overwrite: replace an existing file instead of refusing.
         created_utc: the ``created_utc`` of the ``evpr.recording`` metadata record;
@@ -125,10 +126,10 @@ class RecordingWriter:
             )
         if packet_us <= 0 or max_packet_events <= 0:
             raise RecordingError("packet_us and max_packet_events must be positive")
-        if compression not in _COMPRESSION:
-            raise RecordingError(
-                f"compression {compression!r} is unknown; use one of {sorted(_COMPRESSION)}"
-            )
+        try:
+            parse_compression(compression)
+        except ValueError as exc:
+            raise RecordingError(str(exc)) from None
         if self.path.exists() and not overwrite:
             raise RecordingExistsError(self.path)
         created = _created(created_utc)  # before the file exists: it may raise
@@ -136,6 +137,7 @@ class RecordingWriter:
         self.packet_us = int(packet_us)
         self.max_packet_events = int(max_packet_events)
         self.frame_id = frame_id
+        self._packet_heads = msgs.EventPacketHeads(self.sensor_size, frame_id)
         self._closed = False
         # Events of the last, still open packet cell: times and libcaer data words.
         self._pending: tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32]] = _NO_EVENTS
@@ -360,17 +362,12 @@ class RecordingWriter:
         view = words.data
         bounds = np.concatenate(([0], cuts, [t.size])).tolist()
         cap = self.max_packet_events
+        heads = self._packet_heads
         for lo, hi in itertools.pairwise(bounds):
             for start in range(lo, hi, cap):
                 end = min(hi, start + cap)
                 t0 = int(t[start])
-                head = msgs.event_packet_head(
-                    (end - start) * 8,
-                    t0,
-                    seq=self._seq,
-                    sensor_size=self.sensor_size,
-                    frame_id=self.frame_id,
-                )
+                head = heads((end - start) * 8, t0, self._seq)
                 # The words go into the chunk as a view: ``words`` is this call's own array.
                 self._add("events", t0, (head, view[start * 8 : end * 8]), self._seq)
                 self._seq += 1

@@ -56,6 +56,7 @@ from evpr_dataset.runtime import tune_for_streaming
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks.* from a checkout
 from benchmarks.live_view_client import Client
+from benchmarks.read_stalls import StallTracer, format_report
 
 
 def _camera_process(proc: psutil.Process) -> psutil.Process | None:
@@ -97,6 +98,8 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
             child = _camera_process(proc)
             child0 = child.cpu_times() if child is not None else None
             cam.configure(DeviceConfig())
+            tracer = StallTracer()
+            tracer.wrap_device(cam)
             with (open_output(out, sensor_size=cam.info.sensor_size, overwrite=True,
                               split_bytes=split_bytes, split_us=split_us) as rec,
                   record_view(view, cam.info.sensor_size, out) as live,
@@ -106,12 +109,15 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
                 for name, thread in (("reader", cam._thread), ("decoder", cam._decode_thread)):
                     if thread is not None and thread.native_id is not None:
                         thread_ids[thread.native_id] = name
+                tracer.start_gc()
                 try:
-                    result = capture(cam, rec if gps is None else gps.sink(rec),
-                                     duration_s=duration, on_status=live.on_status,
-                                     observers=[*live.observers,
-                                                *(() if gps is None else (gps,))])
+                    observers = [*live.observers, *(() if gps is None else (gps,))]
+                    result = capture(cam, tracer.wrap_sink(rec if gps is None else gps.sink(rec)),
+                                     duration_s=duration,
+                                     on_status=tracer.wrap_status(live.on_status),
+                                     observers=[tracer.wrap_observer(o) for o in observers])
                 finally:
+                    tracer.stop_gc()
                     view_counts = client.stop() if client is not None else None
                 gps_info = {} if gps is None else {"gps": gps.metadata()}
             child1 = child.cpu_times() if child is not None else None
@@ -153,7 +159,7 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
         "file_mb": round(size / 1e6, 1), "parts": parts, "events_read_back": read_back,
         "garbled_words": result.decoder.garbled_words,
         "incomplete_frames": result.decoder.incomplete_frames,
-        "view_client": view_counts,
+        "view_client": view_counts, "read_stalls": tracer.report(),
         "load_average_1m_before": round(load_before, 2),
         "load_average_1m_after": round(os.getloadavg()[0], 2), **gps_info,
     }
@@ -201,6 +207,7 @@ def main() -> None:
               f"{f['wall_s']} s wall, per core {f['cpu_per_core_percent']} %; "
               f"{f['parts']} part(s), {f['events_read_back']:,} events read back"
               + (f"; view client {f['view_client']}" if args.view else ""), flush=True)
+        print(format_report(f["read_stalls"]), flush=True)
     print(json.dumps(figures))
 
 

@@ -9,7 +9,8 @@ MCAP chunks, a garbage collection, the status line, an observer) shows up here.
 :class:`StallTracer` wraps, from outside, what a ``record_mock`` run calls:
 
 * the transport's ``read_data`` (each read's call and return on ``perf_counter``),
-* the sink's ``write_*`` methods, the observers' ``on_batch``/``poll``, ``on_status``,
+* the sink's ``write_*`` methods, the observers' ``on_batch``/``poll``, ``on_status``
+  and a live view's ``snapshot`` (made on its server's threads),
 * the driver's decoding step (``Davis346._enqueue``),
 * every garbage collection (``gc.callbacks``),
 
@@ -100,8 +101,11 @@ class StallTracer:
                            "sink.", self.acts)
 
     def wrap_observer(self, observer: Any) -> Any:
-        """An observer with its calls timed."""
+        """An observer with its calls timed (a live view's snapshots too: its server's
+        threads make them)."""
         name = type(observer).__name__
+        if callable(getattr(observer, "snapshot", None)):
+            observer.snapshot = self.acts.timed(f"{name}.snapshot", observer.snapshot)
         return _TimedProxy(observer, ("on_batch", "poll", "finish"), f"{name}.", self.acts)
 
     def wrap_status(self, fn: Callable[..., Any] | None) -> Callable[..., Any] | None:

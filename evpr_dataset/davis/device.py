@@ -56,6 +56,7 @@ from evpr_dataset.davis.errors import (
     FirmwareVersionError,
     UnsupportedDeviceError,
 )
+from evpr_dataset.davis.streaming import StreamingSettings
 from evpr_dataset.davis.transport import UsbTransport
 from evpr_dataset.events import EventArray, empty_events, join_events
 from evpr_dataset.samples import Frame, empty_imu, empty_special
@@ -207,6 +208,7 @@ class Davis346:
         self._offset_first: list[tuple[int, int]] = []
         self._offset_last: deque[tuple[int, int]] = deque()
         self._resets: list[int] = []
+        self._settings = StreamingSettings()
         try:  # the camera is released whatever refuses it
             if transfer_bytes < 512 or transfer_bytes % 512:
                 raise DeviceConfigError(f"transfer_bytes = {transfer_bytes} must be a positive "
@@ -398,6 +400,8 @@ class Davis346:
         self._thread = threading.Thread(target=self._reader, name="davis346-reader", daemon=True)
         self._decode_thread = threading.Thread(target=self._decode_loop, name="davis346-decoder",
                                                daemon=True)
+        # The reader must get the interpreter back quickly (see davis.streaming).
+        self._settings.apply()
         self._decode_thread.start()
         self._thread.start()
         self._running = True
@@ -457,6 +461,7 @@ class Davis346:
             if thread is not None:
                 thread.join(timeout=5.0)
         self._thread = self._decode_thread = None
+        self._settings.restore()
 
     def read_statistics(self) -> dict[str, int]:
         """Read the FPGA's drop counters (MUX 81/82, 83/84) when the logic has them.

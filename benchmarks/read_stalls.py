@@ -14,14 +14,18 @@ MCAP chunks, a garbage collection, the status line, an observer) shows up here.
 * the driver's decoding step (``Davis346._enqueue``),
 * every garbage collection (``gc.callbacks``),
 
-and :meth:`StallTracer.report` lists the longest intervals between two read returns with
-the time each traced activity overlapped them (the likely cause), plus a histogram.
+plus a probe thread that sleeps 1 ms at a time and notes how late it wakes up: beyond
+the switch interval that is time another thread held the GIL in one C call (or the
+OS gave the CPU to someone else).  :meth:`StallTracer.report` lists the longest
+intervals between two read returns, and the probe's latest wake-ups, with the time each
+traced activity overlapped them (the likely cause), plus a histogram.
 The wrappers cost two clock reads per call; they change no data.
 """
 
 from __future__ import annotations
 
 import gc
+import threading
 import time
 from array import array
 from collections import defaultdict, deque
@@ -50,6 +54,19 @@ class _Activities:
         return wrapper
 
 
+def _overlaps(acts: list[tuple[float, float, str]], lo: float, hi: float,
+              top: int = 4) -> dict[str, float]:
+    """Milliseconds of each kind of activity within ``[lo, hi]`` (``acts`` sorted)."""
+    overlap: dict[str, float] = defaultdict(float)
+    for a0, a1, kind in acts:
+        if a0 >= hi:
+            break
+        if a1 > lo:
+            overlap[kind] += min(a1, hi) - max(a0, lo)
+    causes = sorted(overlap.items(), key=lambda kv: -kv[1])
+    return {k: round(v * 1e3, 1) for k, v in causes[:top] if v > 1e-4}
+
+
 class _TimedProxy:
     """An object whose named methods are timed (the rest passes through)."""
 
@@ -74,6 +91,30 @@ class StallTracer:
         self.acts = _Activities()
         self._gc_t0: dict[int, float] = {}
         self._gc_installed = False
+        self.late: list[tuple[float, float]] = []
+        self._probe_stop = threading.Event()
+        self._probe: threading.Thread | None = None
+
+    def start_probe(self, min_late_s: float = 0.002) -> None:
+        """Start the GIL probe thread (see the module docstring)."""
+        late, stop = self.late, self._probe_stop
+
+        def run() -> None:
+            while not stop.is_set():
+                t0 = _clock()
+                time.sleep(0.001)
+                dt = _clock() - t0 - 0.001
+                if dt > min_late_s:
+                    late.append((t0 + 0.001, dt))
+
+        self._probe = threading.Thread(target=run, name="gil-probe", daemon=True)
+        self._probe.start()
+
+    def stop_probe(self) -> None:
+        """Stop the probe thread."""
+        self._probe_stop.set()
+        if self._probe is not None:
+            self._probe.join()
 
     # -- wrapping ----------------------------------------------------------------------
 
@@ -161,18 +202,11 @@ class StallTracer:
         longest = []
         for dt, i in intervals[:top]:
             lo, hi = ret[i - 1], ret[i]
-            overlap: dict[str, float] = defaultdict(float)
-            for a0, a1, kind in acts:
-                if a0 >= hi:
-                    break
-                if a1 > lo:
-                    overlap[kind] += min(a1, hi) - max(a0, lo)
-            causes = sorted(overlap.items(), key=lambda kv: -kv[1])
             longest.append({
                 "at_s": round(lo - ret[0], 2), "interval_ms": round(dt * 1e3, 1),
                 "gap_ms": round((call[i] - lo) * 1e3, 1),
                 "read_ms": round((hi - call[i]) * 1e3, 1), "bytes": int(self.sizes[i]),
-                "overlapping_ms": {k: round(v * 1e3, 1) for k, v in causes[:4] if v > 1e-4},
+                "overlapping_ms": _overlaps(acts, lo, hi),
             })
         totals: dict[str, list[float]] = defaultdict(lambda: [0, 0.0, 0.0])
         for a0, a1, kind in acts:
@@ -181,8 +215,12 @@ class StallTracer:
                 t[0] += 1
                 t[1] += a1 - a0
                 t[2] = max(t[2], a1 - a0)
+        late = sorted((x for x in self.late if x[0] >= start), key=lambda x: -x[1])
+        probe = [{"at_s": round(t - ret[0], 2), "late_ms": round(dt * 1e3, 1),
+                  "overlapping_ms": _overlaps(acts, t, t + dt)} for t, dt in late[:top]]
         return {
             "reads": n, "intervals_counted": len(intervals), **hist,
+            "probe_late_over_2ms": len(late), "probe_longest": probe,
             "max_gap_ms": round(gaps[0] * 1e3, 1),
             "longest": longest,
             "activities": {k: {"n": int(v[0]), "total_s": round(v[1], 2),
@@ -203,6 +241,10 @@ def format_report(rep: dict[str, Any]) -> str:
         causes = ", ".join(f"{k} {v} ms" for k, v in s["overlapping_ms"].items()) or "none traced"
         lines.append(f"  at {s['at_s']} s: {s['interval_ms']} ms (gap {s['gap_ms']} + read "
                      f"{s['read_ms']} ms, {s['bytes']} B); overlapping: {causes}")
+    lines.append(f"  GIL probe (1 ms sleeps): {rep['probe_late_over_2ms']} woke over 2 ms late")
+    for s in rep["probe_longest"][:4]:
+        causes = ", ".join(f"{k} {v} ms" for k, v in s["overlapping_ms"].items()) or "none traced"
+        lines.append(f"    at {s['at_s']} s: {s['late_ms']} ms late; overlapping: {causes}")
     worst = ", ".join(f"{k} max {v['max_ms']} ms ({v['n']}x, {v['total_s']} s)"
                       for k, v in list(rep["activities"].items())[:8])
     lines.append(f"  traced work: {worst}")

@@ -110,6 +110,7 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
                     if thread is not None and thread.native_id is not None:
                         thread_ids[thread.native_id] = name
                 tracer.start_gc()
+                tracer.start_probe()
                 try:
                     observers = [*live.observers, *(() if gps is None else (gps,))]
                     result = capture(cam, tracer.wrap_sink(rec if gps is None else gps.sink(rec)),
@@ -118,6 +119,7 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
                                      observers=[tracer.wrap_observer(o) for o in observers])
                 finally:
                     tracer.stop_gc()
+                    tracer.stop_probe()
                     view_counts = client.stop() if client is not None else None
                 gps_info = {} if gps is None else {"gps": gps.metadata()}
             child1 = child.cpu_times() if child is not None else None

@@ -74,6 +74,11 @@ DECODE_PIECE_BYTES = 256 * 1024
 """The decoder's numpy passes run fastest on pieces that stay in the CPU cache."""
 DECODE_WAIT_S = 0.010
 """The decoder thread decodes what it has at least this often (seconds)."""
+DECODE_BATCH_BYTES = 4 * 1024 * 1024
+"""The most raw data one queued batch holds.  A decoder that fell behind catches up in
+batches this size, decoded piece by piece, so no single copy or merge (which hold the
+interpreter, and so keep the reader thread from submitting its next read) grows with
+how far behind it was."""
 
 
 def _host_clock_us() -> int:
@@ -599,11 +604,33 @@ class Davis346:
                 self._queue.cv.notify_all()
 
     def _enqueue(self, pending: list[tuple[float, int, bytes]], size: int) -> None:
+        """Decode ``pending`` transfers and queue them, in batches of DECODE_BATCH_BYTES."""
+        lo = 0
+        while lo < len(pending):
+            hi, batch_size = lo, 0
+            while hi < len(pending) and (hi == lo or batch_size + len(pending[hi][2])
+                                         <= DECODE_BATCH_BYTES):
+                batch_size += len(pending[hi][2])
+                hi += 1
+            self._enqueue_batch(pending[lo:hi], batch_size)
+            lo = hi
+
+    def _enqueue_batch(self, pending: list[tuple[float, int, bytes]], size: int) -> None:
         dec = self._decoder
         assert dec is not None
-        raw = b"".join(p[2] for p in pending) if len(pending) > 1 else pending[0][2]
-        parts = [dec.decode(raw[lo: lo + DECODE_PIECE_BYTES])
-                 for lo in range(0, len(raw), DECODE_PIECE_BYTES)]
+        # Transfers are joined into pieces of about DECODE_PIECE_BYTES, never all at once
+        # (the decoder's output does not depend on where the stream is cut).
+        parts: list[Decoded] = []
+        group: list[bytes] = []
+        group_size = 0
+        for _, _, data in pending:
+            group.append(data)
+            group_size += len(data)
+            if group_size >= DECODE_PIECE_BYTES:
+                parts.extend(self._decode_piece(group))
+                group, group_size = [], 0
+        if group:
+            parts.extend(self._decode_piece(group))
         item = _Item(pending[0][0], pending[-1][1], len(pending), size, _merge(parts),
                      dec.stats, not dec.waiting_for_reset)
         q = self._queue
@@ -621,6 +648,16 @@ class Davis346:
             q.depth += item.transfers
             q.max_depth = max(q.max_depth, q.depth)
             q.cv.notify_all()
+
+    def _decode_piece(self, group: list[bytes]) -> list[Decoded]:
+        """Decode consecutive transfers (one that is larger than a piece, piece by piece)."""
+        dec = self._decoder
+        assert dec is not None
+        raw = b"".join(group) if len(group) > 1 else group[0]
+        if len(raw) <= 2 * DECODE_PIECE_BYTES:
+            return [dec.decode(raw)]
+        return [dec.decode(raw[lo: lo + DECODE_PIECE_BYTES])
+                for lo in range(0, len(raw), DECODE_PIECE_BYTES)]
 
     # -- reading ---------------------------------------------------------------------------
 

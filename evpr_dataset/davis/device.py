@@ -447,6 +447,8 @@ class Davis346:
         only noted; stopping never raises for it.
         """
         if not self._running:
+            # A camera that went away stopped streaming by itself (read() raised).
+            self._settings.restore()
             return
         self._running = False
         if self._queue.error is None and not self.transport.closed:

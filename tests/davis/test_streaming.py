@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from evpr_dataset.davis import DeviceConfig
+from evpr_dataset.davis import DeviceConfig, DeviceDisconnectedError
 from evpr_dataset.davis import device as device_module
 from evpr_dataset.davis.decoder import Decoder
 from evpr_dataset.davis.device import _Queue
@@ -16,6 +16,7 @@ from evpr_dataset.davis.encoder import Encoder, FrameToEncode
 from evpr_dataset.davis.streaming import SWITCH_INTERVAL_S, streaming_cameras
 from evpr_dataset.davis.words import StreamLayout
 from evpr_dataset.events import EVENT_DTYPE, join_events
+from evpr_dataset.mock import Faults
 from tests.davis.mockutil import camera, device
 
 
@@ -102,3 +103,17 @@ def test_a_decoder_behind_catches_up_in_bounded_batches_with_the_same_output(
     assert len(frames) == len(whole.frames) == 1
     assert np.array_equal(frames[0].image, whole.frames[0].image)
     assert items[-1].decoded.end_time_us == whole.end_time_us
+
+
+def test_an_unplugged_camera_restores_them_when_stopped() -> None:
+    before = sys.getswitchinterval()
+    mc = camera(faults=Faults(disconnect_after_reads=5))
+    with device(mc) as cam:
+        cam.configure(DeviceConfig(aps=False, imu=False))
+        cam.start()
+        with pytest.raises(DeviceDisconnectedError):
+            while True:
+                cam.read(timeout_s=2.0)
+        assert not cam.running
+        cam.stop()
+        assert sys.getswitchinterval() == before and streaming_cameras() == 0

@@ -61,9 +61,9 @@ from evpr_dataset.cleaning.pipeline import (
     Cleaner,
     clean_events,
     clean_recording,
-    scan,
 )
 from evpr_dataset.cleaning.result import CleanResult, Detection
+from evpr_dataset.cleaning.statistics import scan
 
 __all__ = [
     "METADATA_NAME",

@@ -254,3 +254,26 @@ def drop_rejected(t: I64, data: U32, keep: BOOL, counts: I64, timeline: I64, ori
             timeline[(t[i] - origin) // bin_us] += 1
     return n
 
+
+
+@_compiled
+def count_cells(data: U32, counts: I64, width: int,
+                height: int) -> tuple[np.int64, np.int64]:  # pragma: no cover - compiled
+    """Add each event to its cell of ``counts`` (flat ``(2, H, W)``); return the largest x, y.
+
+    The counts of ``plane_counts_of_words`` in one pass, into an image the caller keeps
+    (no image allocated per chunk).  A word outside the sensor is not counted, and the
+    caller refuses it by the largest x and y.
+    """
+    plane = width * height
+    x_max = np.int64(0)
+    y_max = np.int64(0)
+    for i in range(data.size):
+        w = data[i]
+        x = np.int64(w >> 17)
+        y = np.int64((w >> 2) & 0x7FFF)
+        x_max = np.maximum(x_max, x)
+        y_max = np.maximum(y_max, y)
+        if x < width and y < height:
+            counts[np.int64((w >> 1) & 1) * plane + y * width + x] += 1
+    return x_max, y_max

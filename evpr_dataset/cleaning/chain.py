@@ -43,19 +43,27 @@ def noise_filters(options: CleanOptions, sensor_size: SensorSize
     return out
 
 
-def warm_up(options: CleanOptions, sensor_size: SensorSize) -> threading.Thread | None:
+def warm_up(options: CleanOptions, sensor_size: SensorSize, *,
+            count_cells: bool = False) -> threading.Thread | None:
     """Load the kernels the options need on a thread of its own; join it before using them.
 
     Importing numba and loading the compiled kernels from its cache (or compiling them
     the first time) takes a second or two; a recording's pass 1 does not need them, so
-    that time overlaps with it.  Returns None when no filter is asked for.
+    that time overlaps with it.  ``count_cells``: also the kernel that tallies the
+    input's counts when there is no pass 1.  Returns None when nothing is to be loaded.
     """
     filters = noise_filters(options, sensor_size)
-    if not filters:
+    if not filters and not count_cells:
         return None
 
     def run() -> None:
         t, data = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint32)
+        if count_cells:
+            from evpr_dataset.cleaning._kernels import count_cells as count
+
+            count(data, t, 1, 1)
+        if not filters:
+            return
         for _stage, filt in filters:
             filt.keep_mask_words(t, data)
             if isinstance(filt, BackgroundActivityFilter):  # no events: the state stays

@@ -1,4 +1,4 @@
-"""The cleaning pipeline: two streaming passes over a recording, or one call on an array.
+"""The cleaning pipeline: one or two streaming passes over a recording, or one call on an array.
 
 Pass 1 reads every event once and learns the two global statistics of DESIGN §6, each
 over the whole input and independently of the other: the per-pixel counts (hot pixels)
@@ -15,6 +15,12 @@ worker threads (:meth:`Cleaner.prepare`), and only the chunks next to a burst ar
 bin boundaries and cleaned bin by bin on the calling thread.  Both ways give the same
 events and the same account.
 
+Pass 1 is needed only to detect hot pixels and bursts
+(:func:`~evpr_dataset.cleaning.statistics.needs_pass_one`); without them a recording is
+cleaned in one pass, which tallies the input's per-pixel counts as it goes and takes the
+first and last event times from the recording's two ends, with the same output and
+account as two passes.
+
 Memory is bounded whatever the recording's length: per-pixel counts, a few batches, the
 block maxima (at most 1 MiB), a timeline of at most :data:`TIMELINE_POINTS` points and
 the lists of what was removed.
@@ -25,9 +31,7 @@ from __future__ import annotations
 import math
 import os
 import threading
-from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -39,27 +43,28 @@ from evpr_dataset.cleaning._common import (
     check_number,
     check_sensor_size,
 )
-from evpr_dataset.cleaning.bursts import (
-    BurstRemover,
-    BurstScanner,
-    Words,
-    bin_counts,
-)
+from evpr_dataset.cleaning.bursts import BurstRemover, Words, bin_counts
 from evpr_dataset.cleaning.chain import StageLog, noise_filters, warm_up
 from evpr_dataset.cleaning.filters import BackgroundActivityFilter
 from evpr_dataset.cleaning.hotpixels import (
     HotPixels,
-    PixelCounter,
     check_pixels,
     check_words_inside,
-    detect_hot_pixels,
-    plane_counts_of_words,
     plane_index_of_words,
     read_hot_pixels,
 )
 from evpr_dataset.cleaning.options import STAGES, CleanOptions
 from evpr_dataset.cleaning.result import CleanResult, Detection
 from evpr_dataset.cleaning.scoring import Scorer
+from evpr_dataset.cleaning.statistics import (
+    DEFAULT_BATCH_US,
+    CellTally,
+    extent_detection,
+    needs_pass_one,
+    progress_of,
+    scan,
+    scan_recording,
+)
 from evpr_dataset.cleaning.streaming import PreparedChunk, run_ahead
 from evpr_dataset.events import (
     EventArray,
@@ -68,7 +73,6 @@ from evpr_dataset.events import (
     validate_events,
 )
 from evpr_dataset.labels import read_labels
-from evpr_dataset.progress import track
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
 from evpr_dataset.recording.chunk_codec import parse_compression
@@ -78,67 +82,9 @@ from evpr_dataset.recording.messages import libcaer_data, libcaer_events
 METADATA_NAME = "evpr.cleaning"
 """Name of the metadata record a cleaned recording carries."""
 
-DEFAULT_BATCH_US = 100_000
 _SUBTRACT_BATCH = 1 << 20  # removed events gathered before their cells are counted
 TIMELINE_POINTS = 4000
 """Most points of the event-rate timeline kept for the report."""
-
-_T = TypeVar("_T")
-
-def scan(
-    batches: Iterable[EventArray], sensor_size: SensorSize, options: CleanOptions | None = None,
-    *, hot_pixels: HotPixels | None = None,
-) -> Detection:
-    """Pass 1: learn per-pixel counts, hot pixels and bin statistics from time-ordered batches.
-
-    ``hot_pixels`` (e.g. from :func:`read_hot_pixels`) replaces hot-pixel detection.
-    """
-    opts = options if options is not None else CleanOptions()
-    size = check_sensor_size(sensor_size)
-    counter = PixelCounter(size)
-    bursts = BurstScanner(size, opts.burst_rule) if opts.bursts else None
-    n = 0
-    first: int | None = None
-    last: int | None = None
-    for batch in batches:
-        if batch.size == 0:
-            continue
-        t_first = int(batch["t"][0])
-        if last is not None and t_first < last:
-            raise CleaningError(
-                f"events are out of time order: a batch starts at t={t_first} µs after "
-                f"t={last} µs; sort the events by t"
-            )
-        counter.add(batch)
-        if bursts is not None:
-            bursts.add(batch)
-        n += int(batch.size)
-        first = t_first if first is None else first
-        last = int(batch["t"][-1])
-    return _detection(size, opts, counter, bursts, n, first, last, hot_pixels)
-
-
-def _detection(
-    size: SensorSize, opts: CleanOptions, counter: PixelCounter, bursts: BurstScanner | None,
-    n: int, first: int | None, last: int | None, hot_pixels: HotPixels | None,
-) -> Detection:
-    """Finish pass 1: decide the hot pixels and the bin statistics."""
-    if first is None or last is None:
-        raise CleaningError(
-            "the input holds no events, so there is nothing to clean and no statistics to "
-            "learn; check that the right recording was given"
-        )
-    counts = counter.counts
-    if not opts.hot_pixels:
-        hot = HotPixels()
-    elif hot_pixels is not None:
-        hot = hot_pixels.with_counts(counts)
-    else:
-        hot = detect_hot_pixels(counts if opts.hot_per_polarity else counts.sum(axis=0),
-                                k=opts.hot_k, top_n=opts.hot_top_n)
-    return Detection(size, n, first, last, counts, hot,
-                     None if bursts is None else bursts.finish())
-
 
 class Cleaner:
     """Pass 2: remove what pass 1 found, batch by batch, and account for it.
@@ -149,11 +95,15 @@ class Cleaner:
     burst (pass 1's block maxima say so) is cleaned whole by :meth:`prepare`; the others
     are cut on bin boundaries, and the events of a bin that may continue in the next
     batch are held back until that batch or :meth:`finish` completes it.
+
+    With ``tally`` (cleaning without pass 1: ``detection.counts`` are zeros) :meth:`prepare`
+    counts each batch's events into it, and the account's input counts are its total.
     """
 
     def __init__(self, detection: Detection, options: CleanOptions | None = None, *,
-                 scorer: Scorer | None = None) -> None:
+                 scorer: Scorer | None = None, tally: CellTally | None = None) -> None:
         self.detection = detection
+        self._tally = tally
         self.options = options if options is not None else CleanOptions()
         size = detection.sensor_size
         self._size = size
@@ -221,6 +171,8 @@ class Cleaner:
         t = np.ascontiguousarray(t)
         if t.size == 0:
             return PreparedChunk(t, data)
+        if self._tally is not None:
+            self._tally.add(data)
         det = self.detection
         first, last = int(t[0]), int(t[-1])
         if first < det.first_event_us or last > det.last_event_us:
@@ -457,15 +409,21 @@ class Cleaner:
         det = self.detection
         width, height = det.sensor_size
         self._settle()
+        counts, hot = det.counts, det.hot_pixels
+        after = self._after.copy()
+        if self._tally is not None:  # _after holds minus what was removed
+            counts = self._tally.total()
+            after += counts.ravel()
+            hot = hot.with_counts(counts) if len(hot) else hot
         if self._hot_mask is not None:
-            self._after[self._hot_mask] = 0
+            after[self._hot_mask] = 0
         return CleanResult(
             options=self.options, sensor_size=det.sensor_size, events_in=self.events_in,
             events_out=self.events_out, removed=dict(self.removed),
             first_event_us=det.first_event_us, last_event_us=det.last_event_us,
-            hot_pixels=det.hot_pixels, burst_stats=det.burst_stats,
+            hot_pixels=hot, burst_stats=det.burst_stats,
             bursts=self._bursts.bursts if self._bursts is not None else (),
-            counts_before=det.counts, counts_after=self._after.reshape(2, height, width).copy(),
+            counts_before=counts, counts_after=after.reshape(2, height, width),
             timeline_bin_us=self.timeline_bin_us, timeline_in=self._tl_in.copy(),
             timeline_out=self._tl_out.copy(),
             timeline_removed={k: v.copy() for k, v in self._log.timelines.items()},
@@ -502,65 +460,6 @@ def clean_events(
     return out, cleaner.result()
 
 
-def _progress(
-    items: Iterable[_T], total: int, desc: str, enabled: bool | None,
-    size: Callable[[_T], int],
-) -> Iterator[_T]:
-    """Yield the items, counting their ``size`` (events) as progress."""
-    return track(items, desc, total=total, unit="ev", unit_scale=True, enabled=enabled,
-                 size=size)
-
-
-def _scan_recording(
-    reader: RecordingReader, opts: CleanOptions, hot_pixels: HotPixels | None,
-    total: int, progress: bool | None, batch_us: int = DEFAULT_BATCH_US,
-) -> Detection:
-    """Pass 1 over a recording.
-
-    Counting needs only each event's pixel, polarity and time, so the reader's worker
-    threads count the stored words chunk by chunk and no event array is built; the
-    active-pixel burst rule needs the events themselves and takes the general path.
-    """
-    size = reader.sensor_size
-    pass_1 = f"pass 1/2 over {reader.path.name} (statistics)"
-    if opts.bursts and opts.burst_rule.active_fraction is not None:
-        batches = reader.iter_events(batch_us=batch_us)
-        return scan(_progress(batches, total, pass_1, progress, len), size, opts,
-                    hot_pixels=hot_pixels)
-    counter = PixelCounter(size)
-    bin_us = opts.burst_bin_us
-    origin: int | None = None
-    if opts.bursts:
-        # Bins start at the first event; knowing it up front lets the workers count them.
-        firsts = reader.map_event_chunks(lambda t, _data: int(t[0]))
-        try:
-            origin = next(firsts, None)
-        finally:
-            firsts.close()  # stop reading ahead
-    bursts = (None if origin is None
-              else BurstScanner(size, opts.burst_rule, origin_us=origin))
-
-    def count(
-        t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
-    ) -> tuple[int, int, int, npt.NDArray[np.int64], tuple[int, npt.NDArray[np.int64]] | None]:
-        bins = None if origin is None else bin_counts(t, origin, bin_us)
-        return int(t[0]), int(t[-1]), int(t.size), plane_counts_of_words(data, size), bins
-
-    n = 0
-    first: int | None = None
-    last: int | None = None
-    chunks = reader.map_event_chunks(count)
-    for t_first, t_last, size_n, counts, bins in _progress(chunks, total, pass_1,
-                                                           progress, lambda c: c[2]):
-        counter.add_counts(counts)
-        if bursts is not None and bins is not None:
-            bursts.add_bin_counts(*bins)
-        n += size_n
-        first = t_first if first is None else first
-        last = t_last
-    return _detection(size, opts, counter, bursts, n, first, last, hot_pixels)
-
-
 def _join(thread: threading.Thread | None) -> None:
     if thread is not None:
         thread.join()
@@ -574,6 +473,31 @@ def _check_compression(compression: str) -> None:
         raise CleaningError(f"{exc} (--compression)") from None
 
 
+def _detect(reader: RecordingReader, opts: CleanOptions, total: int, progress: bool | None,
+            batch_us: int, *, one_pass: bool) -> Detection:
+    """Run pass 1 (or, with ``one_pass``, read the events' extent); check the first seconds.
+
+    Either way the check comes before anything is written.
+    """
+    size = reader.sensor_size
+    # The kernels load while pass 1 runs (or the recording's ends are read).
+    warming = warm_up(opts, size, count_cells=one_pass)
+    if one_pass:
+        det = extent_detection(reader, opts, _hot_from_file(opts, size), total)
+    else:
+        det = scan_recording(reader, opts, _hot_from_file(opts, size), total, progress,
+                             batch_us)
+    _join(warming)
+    span_us = det.last_event_us - det.first_event_us
+    if opts.drop_first_us > span_us:
+        raise CleaningError(
+            f"dropping the first {opts.drop_first_us / 1e6:g} s (--drop-first-s) would "
+            f"remove every event: those of {reader.path} span {span_us / 1e6:.6f} s; give a "
+            "shorter time (nothing was written)"
+        )
+    return det
+
+
 _RESERVED = (ch.RECORDING_METADATA, ch.ROSBAG2_METADATA, ch.SUMMARY_METADATA)
 
 
@@ -583,7 +507,7 @@ def clean_recording(
     overwrite: bool = False, batch_us: int = DEFAULT_BATCH_US, progress: bool | None = None,
     labels: str | os.PathLike[str] | None = None, compression: str = "zstd",
 ) -> CleanResult:
-    """Clean a recording into a new one, in two streaming passes.
+    """Clean a recording into a new one, in one or two streaming passes.
 
     Events are filtered as described in the module docstring; every other channel
     (frames, IMU samples, special events, stats, GNSS fixes, calibrations, vehicle
@@ -634,19 +558,11 @@ def clean_recording(
                 f"{src} holds no events; there is nothing to clean and no statistics to learn"
             )
         size = reader.sensor_size
-        warming = warm_up(opts, size)  # the filters' kernels load during pass 1
-        det = _scan_recording(reader, opts, _hot_from_file(opts, size), total, progress,
-                              batch_us)
-        _join(warming)
-        span_us = det.last_event_us - det.first_event_us
-        if opts.drop_first_us > span_us:
-            raise CleaningError(
-                f"dropping the first {opts.drop_first_us / 1e6:g} s (--drop-first-s) would "
-                f"remove every event: those of {src} span {span_us / 1e6:.6f} s; give a "
-                "shorter time (nothing was written)"
-            )
+        one_pass = not needs_pass_one(opts)
+        det = _detect(reader, opts, total, progress, batch_us, one_pass=one_pass)
         scorer = None if labels is None else Scorer(read_labels(labels, total))
-        cleaner = Cleaner(det, opts, scorer=scorer)
+        cleaner = Cleaner(det, opts, scorer=scorer,
+                          tally=CellTally(size) if one_pass else None)
         meta = reader.metadata
         with staged_path(dst, error=CleaningError) as tmp:
             writer = RecordingWriter(tmp, sensor_size=size, packet_us=reader.packet_us or 1000,
@@ -667,9 +583,10 @@ def clean_recording(
                 # (streaming.run_ahead), overlapping with this thread's writing.
                 copy = ChannelCopy(reader, writer)
                 chunks = reader.map_event_chunks(cleaner.prepare)
-                cleaned = run_ahead(_progress(chunks, total,
-                                              f"pass 2/2 over {src.name} (writing)",
-                                              progress, lambda c: c.size),
+                what = "one pass" if one_pass else "pass 2/2"
+                cleaned = run_ahead(progress_of(chunks, total,
+                                                f"{what} over {src.name} (writing)",
+                                                progress, lambda c: c.size),
                                     cleaner.push_prepared)
                 for pieces in cleaned:
                     for kept_t, kept_data in pieces:

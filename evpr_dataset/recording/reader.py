@@ -627,6 +627,30 @@ class RecordingReader:
             last_t = last
             yield result
 
+    def event_time_range(self) -> tuple[int, int] | None:
+        """Return the times of the first and the last event (µs); None when there are none.
+
+        Only the chunks at either end that hold events are decoded: the events are in
+        time order (every read checks it), so those two hold the first and the last.
+        """
+        plan = self._event_chunks(None, None)
+        if plan is None:
+            return None
+        ch_id, _start, _end, refs = plan
+
+        def ends(ref: ChunkRef) -> tuple[int, int] | None:
+            records = decompress_chunk(self._stream, ref, self._what, verify_crc=self.verify_crc)
+            t = self._chunk_columns(records, ch_id, None, None)[0]
+            return (int(t[0]), int(t[-1])) if t.size else None
+
+        first = next((e for e in map(ends, refs) if e is not None), None)
+        last = next((e for e in map(ends, reversed(refs)) if e is not None), None)
+        loose = self._loose_columns(None, None)
+        if loose is not None and loose[0].size:  # read after the chunks
+            first = first or (int(loose[0][0]), int(loose[0][-1]))
+            last = (int(loose[0][0]), int(loose[0][-1]))
+        return None if first is None or last is None else (first[0], last[1])
+
     def _chunk_columns(
         self, records: bytes, ch_id: int, start_ns: int | None, end_ns: int | None
     ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint32], int, int]:

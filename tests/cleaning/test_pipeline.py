@@ -17,7 +17,8 @@ from evpr_dataset.cleaning import (
     write_hot_pixels,
 )
 from evpr_dataset.cleaning.hotpixels import HotPixels
-from evpr_dataset.cleaning.pipeline import Cleaner, scan
+from evpr_dataset.cleaning.pipeline import Cleaner
+from evpr_dataset.cleaning.statistics import scan
 from evpr_dataset.events import EventArray
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.recording import channels as ch
@@ -317,7 +318,7 @@ def test_pass_one_over_stored_words_equals_the_scan_of_decoded_events(
     tmp_path: Path, per_polarity: bool
 ) -> None:
     # Small chunks: many chunk boundaries, most of them inside a burst-detection bin.
-    from evpr_dataset.cleaning.pipeline import _scan_recording
+    from evpr_dataset.cleaning.statistics import scan_recording as _scan_recording
 
     data = planted()
     path = tmp_path / "in.mcap"

@@ -19,8 +19,10 @@ What it does:
    (``evpr_dataset.runtime``: its environment defaults, glibc's allocator tuned);
    ``--compare-allocator`` also cleans with glibc's default allocator settings;
    ``--chains`` also cleans with noise filters (``ba``: the background-activity filter
-   after the default rules; ``all``: refractory, background activity, fast decay and
-   k-noise after them); ``--baseline CHECKOUT`` runs each cleaning mode a second time
+   after the default rules; ``ba_only``: the background-activity filter alone,
+   ``--no-hot-pixels --no-bursts --ba-us 2000``, which needs no pass 1 and so runs in one
+   pass; ``all``: refractory, background activity, fast decay and k-noise after the
+   default rules); ``--baseline CHECKOUT`` runs each cleaning mode a second time
    with that checkout's code, right after, on the same input (a change measured against
    the code before it on the same, possibly busy, machine);
 3. on one in-memory array: our hot-pixel and burst detection and noise filters next to
@@ -29,15 +31,19 @@ What it does:
    ``--compressions`` cleans with each chain once more per output compression
    (``clean --compression``; default ``zstd:1`` and ``lz4``), with the output's size, and
    says for each whether the chain reached the 20 Mev/s aimed at;
-   ``--profile-events N`` first times each stage of one ``ba`` clean of an N-event
-   recording (``benchmarks/clean_stages.py``: read, decompress, decode, pass 1's counts,
-   hot pixels and bursts, the filter's kernel, packing, MCAP framing, compression,
-   writing; the CPU seconds of the threads that ran each, and the cores busy on average);
+   ``--profile-events N`` first times each stage of one clean per ``--profile-chains``
+   (``ba`` and ``ba_only``) of an N-event recording (``benchmarks/clean_stages.py``: read,
+   decompress, decode, pass 1's counts or the one pass's tally, hot pixels and bursts,
+   the filter's kernel, packing, MCAP framing, compression, writing; the CPU seconds of
+   the threads that ran each, and the cores busy on average);
 4. the noise filters side by side on the same events (``--dv-events`` of them): our
    compiled kernel, our numpy reference (BA and refractory) and dv-processing's
    ``BackgroundActivityNoiseFilter`` / ``FastDecayNoiseFilter`` / ``KNoiseFilter``,
    Mev/s each and whether the kept events are identical.  The kernels are compiled (or
    loaded from numba's cache) once before timing; that first call is reported apart.
+
+Before the JSON, one line per size says plainly which rows (chain and output compression)
+reach the 20 Mev/s aimed at for the background-activity filter end to end.
 
 The last line printed is one JSON object with every figure.
 """
@@ -190,6 +196,9 @@ def write_planted(path: Path, n_total: int, args: argparse.Namespace) -> dict[st
 CHAINS = {
     "clean": CleanOptions(),
     "ba": CleanOptions(ba_duration_us=2000),
+    # The background-activity filter alone (`clean --no-hot-pixels --no-bursts --ba-us
+    # 2000`): no stage needs statistics over the whole recording, so it takes one pass.
+    "ba_only": CleanOptions(hot_pixels=False, bursts=False, ba_duration_us=2000),
     "all": CleanOptions(refractory_us=1000, ba_duration_us=2000, fast_decay_us=10_000,
                         knoise_us=1000),
 }
@@ -200,12 +209,12 @@ def child(mode: str, src: Path, dst: Path, tune: bool,
           compression: str = "zstd") -> dict[str, Any]:
     # As the `evpr-dataset` command does at start (see evpr_dataset.runtime).
     tuned = tune_for_streaming() if tune else False
-    profiled = mode == "profile"
-    if profiled:  # the ba run, with each stage's CPU time taken (benchmarks/clean_stages.py)
+    profiled = mode.startswith("profile")
+    if profiled:  # a chain's run, each stage's CPU time taken (benchmarks/clean_stages.py)
         from benchmarks import clean_stages
 
         clean_stages.install()
-        mode = "ba"
+        mode = mode.partition(":")[2] or "ba"
     rss_start = _rss_mb()
     cpu_start = _cpu_s()
     start = time.perf_counter()
@@ -229,7 +238,7 @@ def child(mode: str, src: Path, dst: Path, tune: bool,
         elapsed = time.perf_counter() - start
         cpu = _cpu_s() - cpu_start
         if profiled:
-            out["stages"] = clean_stages.breakdown(n, cpu, elapsed)
+            out["stages"] = {"mode": mode, **clean_stages.breakdown(n, cpu, elapsed)}
         peak = _peak_rss_mb()  # before the report, which loads matplotlib
         report_start = time.perf_counter()
         write_report(result, dst.parent / f"{dst.stem}_report")
@@ -518,22 +527,25 @@ def print_side_by_side(rows: list[dict[str, Any]]) -> None:
 
 
 def profile(work: Path, n: int, args: argparse.Namespace) -> dict[str, Any]:
-    """Time each stage of one ba clean of a planted recording of ``n`` events."""
+    """Time each stage of one clean per ``--profile-chains`` of a planted recording."""
     src = work / f"profile_{n}.mcap"
     write_planted(src, n, args)
     dst = work / "profile_out.mcap"
+    from benchmarks.clean_stages import print_breakdown
+
+    out: dict[str, Any] = {}
     try:
-        r = run_child("profile", src, dst)
+        for mode in args.profile_chains:
+            r = run_child(f"profile:{mode}", src, dst)
+            dst.unlink(missing_ok=True)
+            print_breakdown(r["stages"])
+            print(f"      (load average {os.getloadavg()[0]:.2f}: other work on the machine "
+                  "adds to every stage's CPU time and to the wall time)", flush=True)
+            out[mode] = r["stages"]
     finally:
         src.unlink(missing_ok=True)
         dst.unlink(missing_ok=True)
-    from benchmarks.clean_stages import print_breakdown
-
-    print_breakdown(r["stages"])
-    print(f"      (load average {os.getloadavg()[0]:.2f}: other work on the machine adds to "
-          "every stage's CPU time and to the wall time)", flush=True)
-    stages: dict[str, Any] = r["stages"]
-    return stages
+    return out
 
 
 def compressed(row: dict[str, Any], mode: str, comp: str, src: Path, work: Path, size: int,
@@ -552,7 +564,7 @@ def compressed(row: dict[str, Any], mode: str, comp: str, src: Path, work: Path,
                                and r["removed"] == base["removed"])
     size_ratio = r["output_bytes"] / base["output_bytes"]
     row[key]["size_vs_zstd"] = size_ratio
-    print(f"    {mode:5s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  CPU {r['cpu_s']:6.1f} s  "
+    print(f"    {mode:7s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  CPU {r['cpu_s']:6.1f} s  "
           f"peak RSS {r['peak_rss_mb']:7.1f} MB  --compression {comp}: "
           f"{r['output_bytes'] / 1e6:,.0f} MB ({size_ratio:.2f}x the zstd output)", flush=True)
     dst.unlink(missing_ok=True)
@@ -572,6 +584,24 @@ def verdict(row: dict[str, Any], mode: str, compressions: list[str]) -> None:
           f"{os.getloadavg()[0]:.1f}: " + "; ".join(parts), flush=True)
 
 
+def target_summary(rows: list[dict[str, Any]], chains: list[str]) -> list[str]:
+    """Say plainly, per size, which rows reach the 20 Mev/s aimed at and which do not.
+
+    The lines are printed and returned.
+    """
+    lines = []
+    for row in rows:
+        runs = [(mode, comp, ok) for mode in chains
+                for comp, ok in row.get(f"{mode}_target_met", {}).items()]
+        met = [f"{m} --compression {c}" for m, c, ok in runs if ok]
+        missed = [f"{m} --compression {c}" for m, c, ok in runs if not ok]
+        lines.append(f"{TARGET_MEV_S:g} Mev/s end to end on {row['events']:,} events: met by "
+                     f"{', '.join(met) or 'no row'}; not met by {', '.join(missed) or 'any row'}")
+    for line in lines:
+        print(line, flush=True)
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", nargs="*", type=float, default=[1e7, 1e8])
@@ -583,8 +613,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workdir", type=Path, default=None)
     parser.add_argument("--chains", nargs="*", choices=sorted(set(CHAINS) - {"clean"}),
-                        default=["ba"],
-                        help="also clean MCAP to MCAP with these noise-filter chains")
+                        default=["ba", "ba_only"],
+                        help="also clean MCAP to MCAP with these noise-filter chains "
+                             "(ba_only: the background-activity filter alone, one pass)")
     parser.add_argument("--skip-in-memory", action="store_true",
                         help="only the streaming runs and the filters side by side")
     parser.add_argument("--compare-allocator", action="store_true",
@@ -600,6 +631,9 @@ def main() -> None:
     parser.add_argument("--profile-events", type=float, default=2e7, metavar="N",
                         help="time each stage of one ba clean of a recording of N events "
                              "(0: skip)")
+    parser.add_argument("--profile-chains", nargs="*", choices=sorted(set(CHAINS) - {"clean"}),
+                        default=["ba", "ba_only"],
+                        help="the chains --profile-events times stage by stage")
     parser.add_argument("--compression", default="zstd", help=argparse.SUPPRESS)
     parser.add_argument("--default-allocator", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -633,7 +667,7 @@ def main() -> None:
                 if mode in args.chains:
                     row[mode].update(events_out=r["events_out"], removed=r["removed"],
                                      output_bytes=dst.stat().st_size)
-                    print(f"    {mode:5s} output {dst.stat().st_size / 1e6:,.0f} MB "
+                    print(f"    {mode:7s} output {dst.stat().st_size / 1e6:,.0f} MB "
                           "(--compression zstd, the default)", flush=True)
                 if mode == "clean":
                     row["clean"].update(events_out=r["events_out"], removed=r["removed"],
@@ -644,7 +678,7 @@ def main() -> None:
                     row["clean_minus_copy_peak_rss_mb"] = (r["peak_rss_mb"]
                                                            - row["copy"]["peak_rss_mb"])
                     row["planted"] = check_planted(r, planted, args.seed)
-                print(f"    {mode:5s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  "
+                print(f"    {mode:7s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  "
                       f"CPU {r['cpu_s']:6.1f} s  peak RSS {r['peak_rss_mb']:7.1f} MB", flush=True)
                 if dst.exists():
                     dst.unlink()
@@ -656,7 +690,7 @@ def main() -> None:
                     row[f"{mode}_baseline"]["same_counts"] = (
                         b["events_out"] == r["events_out"] and b["removed"] == r["removed"])
                     cpu_b = "     -" if b.get("cpu_s") is None else f"{b['cpu_s']:6.1f}"
-                    print(f"    {mode:5s} {b['wall_s']:7.1f} s  {b['mev_s']:6.2f} Mev/s  "
+                    print(f"    {mode:7s} {b['wall_s']:7.1f} s  {b['mev_s']:6.2f} Mev/s  "
                           f"CPU {cpu_b} s  peak RSS {b['peak_rss_mb']:7.1f} MB  (baseline: "
                           f"{args.baseline})", flush=True)
                     dst.unlink(missing_ok=True)
@@ -695,6 +729,7 @@ def main() -> None:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     results["load_average_at_end"] = os.getloadavg()[0]
+    results["target"] = target_summary(results["streaming"], args.chains)
     print(json.dumps(results))
 
 

@@ -18,6 +18,7 @@ changes.
 from __future__ import annotations
 
 import functools
+import glob
 import os
 import threading
 import time
@@ -32,6 +33,42 @@ _local = threading.local()
 _phase = ["start-up"]  # the pass the main thread is in; worker calls take it too
 _phase_wall: dict[str, float] = {}
 LOAD_STAGE = "numba load (during pass 1)"
+_threads: dict[int, tuple[str, float]] = {}  # native id: (thread's group, its CPU s)
+_sampling = threading.Event()
+_main_before = [0.0]  # the main thread's CPU time before the run (imports): not the run's
+
+
+def _thread_group(name: str) -> str:
+    """The role of a thread by its name: pool threads of one pool count together."""
+    for prefix, role in (("ThreadPoolExecutor", "reader workers (decompress, decode, "
+                                                "prepare)"),
+                         ("mcap-zstd", "writer pool (join + compress)"),
+                         ("mcap-io", "writer I/O thread"),
+                         ("evpr-clean", "run-ahead thread (clean in order)"),
+                         ("evpr-kernels", "numba load thread"),
+                         ("MainThread", "main thread (pack, frame, merge)")):
+        if name.startswith(prefix):
+            return role
+    return "other threads"
+
+
+def _sample_threads() -> None:
+    """Keep each thread's CPU time (from /proc) until the run ends: the busiest one bounds it."""
+    tick = os.sysconf("SC_CLK_TCK")
+    while not _sampling.wait(0.05):
+        names = {t.native_id: t.name for t in threading.enumerate()}
+        for task in glob.glob("/proc/self/task/*"):
+            tid = int(task.rsplit("/", 1)[1])
+            try:
+                with open(f"{task}/stat", encoding="ascii") as stat:
+                    fields = stat.read().rsplit(")", 1)[1].split()
+            except OSError:  # the thread ended
+                continue
+            name = names.get(tid)
+            if name == "stage-sampler":
+                continue
+            group = _thread_group(name) if name else _threads.get(tid, ("other threads",))[0]
+            _threads[tid] = (group, (int(fields[11]) + int(fields[12])) / tick)
 
 
 def _stack() -> list[float]:
@@ -126,16 +163,23 @@ class _Decompressor:
 
 def install() -> None:
     """Wrap the stages of a cleaning run (call once, before cleaning)."""
-    from evpr_dataset.cleaning import _kernels, chain, filters, pipeline
+    from evpr_dataset.cleaning import _kernels, chain, filters, pipeline, statistics
     from evpr_dataset.recording import mcap_io, mcap_writer, merge, reader, writer
     from evpr_dataset.recording import messages as msgs
 
-    _phased(pipeline, "_scan_recording", "pass 1", "pass 2")
+    if hasattr(pipeline, "scan_recording"):
+        _phased(pipeline, "scan_recording", "pass 1", "pass 2")
+        # Cleaning in one pass: the events' extent is read instead of pass 1.
+        _phased(pipeline, "extent_detection", "extent (no pass 1)", "one pass")
+        _wrap(statistics, "plane_counts_of_words", "pixel counts")
+        _wrap(statistics.CellTally, "add", "pixel counts (tally in the one pass)")
+    else:  # a checkout before the one pass
+        _phased(pipeline, "_scan_recording", "pass 1", "pass 2")
+        _wrap(pipeline, "plane_counts_of_words", "pixel counts")
     mcap_io._DCTX = _Decompressor(mcap_io._DCTX)  # type: ignore[assignment]
     _wrap(mcap_io._DCTX, "decompress", "decompress (zstd)")
     _wrap(reader, "decompress_chunk", "read chunk (pread, checks)")
     _wrap(reader.RecordingReader, "_chunk_columns", "decode packets")
-    _wrap(pipeline, "plane_counts_of_words", "pixel counts")
     _wrap(pipeline, "bin_counts", "bin counts (bursts, timeline)")
     _wrap(pipeline.Cleaner, "prepare", "hot pixels and bursts")
     _wrap(pipeline.Cleaner, "push_prepared", "cleaner bookkeeping")
@@ -155,6 +199,9 @@ def install() -> None:
     _wrap(mcap_writer.McapFileWriter, "_write_chunk", "chunk index records")
     _wrap(mcap_writer, "_compress", "join + compress (zstd)")  # its name for chunk_codec.compress
     _wrap(mcap_writer._FileWriterThread, "_run", "write (I/O thread)")
+    if os.path.isdir("/proc/self/task"):
+        _main_before[0] = time.thread_time()
+        threading.Thread(target=_sample_threads, name="stage-sampler", daemon=True).start()
 
 
 def breakdown(events: int, cpu_s: float, wall_s: float) -> dict[str, Any]:
@@ -165,7 +212,15 @@ def breakdown(events: int, cpu_s: float, wall_s: float) -> dict[str, Any]:
              "cpu_s_per_100m": s * 1e8 / events}
             for (phase, stage), s in sorted(_cpu.items(), key=lambda kv: -kv[1])]
     covered = sum(r["cpu_s"] for r in rows)
+    _sampling.set()
+    per_thread: dict[str, float] = defaultdict(float)
+    for group, cpu in list(_threads.values()):
+        per_thread[group] += cpu
+    main = "main thread (pack, frame, merge)"
+    if main in per_thread:
+        per_thread[main] = max(0.0, per_thread[main] - _main_before[0])
     return {
+        "threads_cpu_s": dict(sorted(per_thread.items(), key=lambda kv: -kv[1])),
         "events": events, "cpu_s": cpu_s, "wall_s": wall_s,
         "cpu_s_per_100m": cpu_s * 1e8 / events,
         "cores_busy": cpu_s / wall_s if wall_s else 0.0,
@@ -177,9 +232,9 @@ def breakdown(events: int, cpu_s: float, wall_s: float) -> dict[str, Any]:
 def print_breakdown(b: dict[str, Any]) -> None:
     """Print :func:`breakdown`'s table."""
     per = 1e8 / b["events"]
-    print(f"    stage breakdown of one clean (ba) run on {b['events']:,} events "
+    print(f"    stage breakdown of one clean ({b.get('mode', 'ba')}) run on {b['events']:,} events "
           f"(CPU s of the threads that ran each stage; per 100 M events):")
-    for phase in ("start-up", "pass 1", "pass 2"):
+    for phase in ("start-up", "pass 1", "pass 2", "extent (no pass 1)", "one pass"):
         rows = [r for r in b["stages"] if r["phase"] == phase]
         wall = b["phase_wall_s"].get(phase)
         if not rows and wall is None:
@@ -199,3 +254,9 @@ def print_breakdown(b: dict[str, Any]) -> None:
           f"{os.cpu_count()}", flush=True)
     print("      (numba load: importing numba and loading the kernels from its cache, once "
           "a run, on a thread of its own during pass 1)", flush=True)
+    threads = b.get("threads_cpu_s") or {}
+    if threads:
+        print("      CPU s per thread (from /proc; a pool's threads together; share of the "
+              "wall time each kept one core busy):")
+        for group, cpu in threads.items():
+            print(f"        {group:<46} {cpu:7.2f} s  {cpu / b['wall_s']:5.2f} of the wall")

@@ -189,7 +189,7 @@ class Cleaner:
         if self._compiled_hot:
             return self._prepare_compiled(t, data)
         hot = self._hot(data)
-        if hot is None:  # the hot-pixel lookup checks pixels; without it, check here
+        if hot is None and self._tally is None:  # the lookup and the tally check pixels
             check_words_inside(data, self._size)
         n_hot = 0 if hot is None else int(np.count_nonzero(hot))
         kept_t, kept_data = t, data

@@ -115,12 +115,15 @@ def drop_hot(t: I64, data: U32, hot: BOOL, width: int, height: int, per_plane: b
 @_compiled
 def background_activity_drop(t: I64, data: U32, surface: I64, width: int, duration: int,
                              counts: I64, timeline: I64, origin: int, bin_us: int, plane: int,
-                             t_out: I64, data_out: U32) -> int:  # pragma: no cover - compiled
+                             t_out: I64, data_out: U32, before: I64,
+                             tally: bool) -> int:  # pragma: no cover - compiled
     """:func:`background_activity` and :func:`drop_rejected` in one pass.
 
     The same decision per event and the same time surface afterwards; the kept events are
     copied out and the rejected ones accounted as :func:`drop_rejected` does, without the
-    keep mask between the two loops.  Returns how many events were kept.
+    keep mask between the two loops.  With ``tally`` every event is also added to its
+    cell of ``before`` (flat ``(2, H, W)``), what :func:`count_cells` would do in a pass
+    of its own.  Returns how many events were kept.
     """
     row = width + 2
     n = 0
@@ -128,6 +131,8 @@ def background_activity_drop(t: I64, data: U32, surface: I64, width: int, durati
         w = data[i]
         y = np.int64((w >> 2) & 0x7FFF)
         x = np.int64(w >> 17)
+        if tally:
+            before[np.int64((w >> 1) & 1) * plane + y * width + x] += 1
         c = (y + 1) * row + x + 1
         ti = t[i]
         since = ti - duration

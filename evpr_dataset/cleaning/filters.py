@@ -352,12 +352,14 @@ class BackgroundActivityFilter(_PixelTimerFilter):
         self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32],
         counts: npt.NDArray[np.int64], timeline: npt.NDArray[np.int64], origin_us: int,
         bin_us: int, t_out: npt.NDArray[np.int64], data_out: npt.NDArray[np.uint32],
+        before: npt.NDArray[np.int64] | None = None,
     ) -> int | None:
         """Filter checked events straight into ``t_out``/``data_out``; return how many.
 
         What :meth:`keep_mask_checked` followed by ``_kernels.drop_rejected`` does, in one
         compiled pass: each rejected event is taken off ``counts`` (flat ``(2, H, W)``)
-        and added to ``timeline`` (bins of ``bin_us`` from ``origin_us``).  Returns None
+        and added to ``timeline`` (bins of ``bin_us`` from ``origin_us``); with
+        ``before`` (flat ``(2, H, W)`` too) every event is added to it.  Returns None
         (and does nothing) with the numpy engine.
         """
         if self.engine != "compiled":
@@ -367,7 +369,8 @@ class BackgroundActivityFilter(_PixelTimerFilter):
         width, height = self.sensor_size
         return int(_kernels.background_activity_drop(
             t, data, self._padded, width, self.duration_us, counts, timeline, origin_us,
-            bin_us, width * height, t_out, data_out))
+            bin_us, width * height, t_out, data_out,
+            counts if before is None else before, before is not None))
 
     def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:
         n = events.size

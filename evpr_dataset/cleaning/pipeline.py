@@ -138,6 +138,13 @@ class Cleaner:
         # hot-pixel removal takes one of them; scoring needs the per-event mask instead.
         self._compiled_hot = (self._filtered and scorer is None
                               and self._hot_mask is not None)
+        # Tallying without pass 1, a chunk that reaches the background-activity filter
+        # whole (no hot pixels, no filter before it, not in the first seconds) is counted
+        # by the filter's kernel as it decides: one pass over the events fewer.
+        first_filter = self._filters[0][1] if self._filters else None
+        self._tally_in_ba = (tally is not None and scorer is None and self._hot_mask is None
+                             and isinstance(first_filter, BackgroundActivityFilter)
+                             and first_filter.engine == "compiled")
 
     def push(self, events: EventArray) -> list[EventArray]:
         """Clean one batch (batches in time order); return the kept events, in pieces.
@@ -171,8 +178,6 @@ class Cleaner:
         t = np.ascontiguousarray(t)
         if t.size == 0:
             return PreparedChunk(t, data)
-        if self._tally is not None:
-            self._tally.add(data)
         det = self.detection
         first, last = int(t[0]), int(t[-1])
         if first < det.first_event_us or last > det.last_event_us:
@@ -180,7 +185,12 @@ class Cleaner:
                 f"pass 2 met events outside [{det.first_event_us}, {det.last_event_us}] µs, "
                 "the extent pass 1 saw; the input changed between the passes"
             )
-        if self.options.drop_first_us and first < self._drop_until:
+        early = bool(self.options.drop_first_us) and first < self._drop_until
+        tallied = False
+        if self._tally is not None and (early or not self._tally_in_ba):
+            self._tally.add(data)  # (else the filter's kernel counts the chunk)
+            tallied = True
+        if early:
             return PreparedChunk(t, data)
         if self._bursts is not None:
             bin_us, origin = self.options.burst_bin_us, det.first_event_us
@@ -189,7 +199,7 @@ class Cleaner:
         if self._compiled_hot:
             return self._prepare_compiled(t, data)
         hot = self._hot(data)
-        if hot is None and self._tally is None:  # the lookup and the tally check pixels
+        if hot is None and not tallied:  # the lookup and the tally check pixels
             check_words_inside(data, self._size)
         n_hot = 0 if hot is None else int(np.count_nonzero(hot))
         kept_t, kept_data = t, data
@@ -236,7 +246,7 @@ class Cleaner:
             self._log.removed("hot_pixels", chunk.t[chunk.hot], fate, chunk.hot)
         elif chunk.hot_t is not None:  # prepared by the compiled pass: no scoring
             self._log.removed("hot_pixels", chunk.hot_t)
-        t, data = self._filter(*chunk.kept, fate)
+        t, data = self._filter(*chunk.kept, fate, tally=self._tally_in_ba)
         self._log.score(start, fate)
         if chunk.timeline_out is not None:
             self._add_timeline(self._tl_out, chunk.timeline_out)
@@ -303,15 +313,16 @@ class Cleaner:
 
     def _filter(
         self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32],
-        fate: npt.NDArray[np.uint8] | None = None,
+        fate: npt.NDArray[np.uint8] | None = None, *, tally: bool = False,
     ) -> Words:
         """Apply the optional noise filters (stateful: batches in time order).
 
         ``fate`` (when scoring): the piece's fates so far; the events given are those
         still marked kept, in order, and the filters' removals are marked in it.
+        ``tally``: the first filter (background activity) adds the events to the tally.
         """
         if fate is None:
-            return self._filter_unscored(t, data)
+            return self._filter_unscored(t, data, tally=tally)
         idx = None if not self._filters else np.flatnonzero(fate == 0)
         for stage, filt in self._filters:
             if t.size:
@@ -327,7 +338,8 @@ class Cleaner:
                         idx = idx[kept]
         return t, data
 
-    def _filter_unscored(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]) -> Words:
+    def _filter_unscored(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], *,
+                         tally: bool = False) -> Words:
         """:meth:`_filter` without scoring: each filter's rejects dropped and counted at once.
 
         The words were checked by :meth:`prepare` (or :meth:`_clean`), so the filters
@@ -348,8 +360,11 @@ class Cleaner:
             timeline = self._log.timelines[stage]
             origin, bin_us = self._log.origin_us, self._log.bin_us
             # The background-activity filter decides and drops in one compiled pass.
+            before = None
+            if tally and self._tally is not None:  # the first filter only
+                before, tally = self._tally.image(), False
             n = (filt.drop_checked(t, data, self._after, timeline, origin, bin_us, t_out,
-                                   data_out)
+                                   data_out, before)
                  if isinstance(filt, BackgroundActivityFilter) else None)
             if n is None:
                 kept = filt.keep_mask_checked(t, data)

@@ -80,10 +80,8 @@ class CellTally:
         self._images: list[npt.NDArray[np.int64]] = []
         self._lock = threading.Lock()
 
-    def add(self, data: npt.NDArray[np.uint32]) -> None:
-        """Count ``libcaer`` data words; raise :class:`CleaningError` for one off the sensor."""
-        from evpr_dataset.cleaning._kernels import count_cells
-
+    def image(self) -> npt.NDArray[np.int64]:
+        """Return the calling thread's flat ``(2, H, W)`` image, for a kernel to count into."""
         image: npt.NDArray[np.int64] | None = getattr(self._local, "image", None)
         if image is None:
             width, height = self._size
@@ -91,8 +89,14 @@ class CellTally:
             self._local.image = image
             with self._lock:
                 self._images.append(image)
+        return image
+
+    def add(self, data: npt.NDArray[np.uint32]) -> None:
+        """Count ``libcaer`` data words; raise :class:`CleaningError` for one off the sensor."""
+        from evpr_dataset.cleaning._kernels import count_cells
+
         width, height = self._size
-        x_max, y_max = count_cells(np.ascontiguousarray(data), image, width, height)
+        x_max, y_max = count_cells(np.ascontiguousarray(data), self.image(), width, height)
         check_pixels(int(x_max), int(y_max), self._size)
 
     def total(self) -> npt.NDArray[np.int64]:

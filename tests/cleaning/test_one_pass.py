@@ -79,7 +79,8 @@ def _force_two_passes(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def _summary(result: CleanResult) -> dict[str, Any]:
-    return json.loads(json.dumps(result.summary()))
+    summary: dict[str, Any] = json.loads(json.dumps(result.summary()))
+    return summary
 
 
 def _assert_same_account(one: CleanResult, two: CleanResult) -> None:
@@ -136,10 +137,14 @@ OPTIONS = [
     CleanOptions(hot_pixels=False, bursts=False, refractory_us=300, ba_duration_us=1500,
                  fast_decay_us=5000, knoise_us=2000, drop_first_us=150_000),
     CleanOptions(hot_pixels=False, bursts=False),
+    # Background activity first: its kernel tallies the chunks past the first seconds.
+    CleanOptions(hot_pixels=False, bursts=False, ba_duration_us=2000, knoise_us=1000,
+                 drop_first_us=150_000),
 ]
 
 
-@pytest.mark.parametrize("options", OPTIONS, ids=["ba", "all_filters_first_s", "none"])
+@pytest.mark.parametrize("options", OPTIONS,
+                         ids=["ba", "all_filters_first_s", "none", "ba_first_s"])
 def test_one_pass_equals_two_on_random_events(tmp_path: Path, options: CleanOptions,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
     src = write_input(tmp_path / "in.mcap", random_events(50_000, seed=3))
@@ -295,3 +300,22 @@ def test_extent_is_read_from_the_two_ends(tmp_path: Path) -> None:
         pass
     with RecordingReader(empty) as rec:
         assert rec.event_time_range() is None
+
+
+def test_the_tally_counts_as_pass_one_does_from_several_threads() -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from evpr_dataset.cleaning.hotpixels import plane_counts_of_words
+
+    events = random_events(30_000, seed=11)
+    data = libcaer_data(events)
+    tally = statistics.CellTally(SENSOR)
+    parts = np.array_split(data, 13)
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        list(pool.map(tally.add, parts))
+    expected = sum(plane_counts_of_words(p, SENSOR) for p in parts)
+    np.testing.assert_array_equal(tally.total().ravel(), expected)
+    bad = data[:10].copy()
+    bad[4] = (np.uint32(3) << 17) | (np.uint32(SENSOR[1]) << 2) | np.uint32(1)
+    with pytest.raises(CleaningError, match="lies outside the 64x48 sensor"):
+        tally.add(bad)

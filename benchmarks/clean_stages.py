@@ -7,7 +7,9 @@ compressing, the I/O thread) so that every call adds the CPU time of *its own th
 (``time.thread_time``) to its stage; the time of a wrapped call inside another is taken
 off the outer one, so the stages add up without counting anything twice.  Work no
 wrapper covers (the Python glue between the stages, the garbage collector, imports) is
-what the process's CPU time holds beyond their sum.  A wrapper costs about a
+what the process's CPU time holds beyond their sum.  A thread of its own also reads
+every thread's CPU time from ``/proc`` now and then: the busiest thread is the one a
+run's wall time cannot go below on any number of cores.  A wrapper costs about a
 microsecond per call and the wrapped functions run per chunk or per packet, so the
 run being measured is the ordinary one.
 

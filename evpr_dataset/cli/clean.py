@@ -164,7 +164,9 @@ def clean(source: Path, target: Path, hot_k: float, hot_top_n: int | None,
     special events, stats, GPS, calibration, vehicle signals) is copied; TARGET's metadata
     record `evpr.cleaning` says what was removed.  Optional noise filters (refractory,
     background activity, fast decay, k-noise) run after these, in that order; --score
-    compares what each stage removed with the labels of a simulated recording.
+    compares what each stage removed with the labels of a simulated recording.  Without
+    hot-pixel detection and bursts (--no-hot-pixels or --hot-pixels-file, and
+    --no-bursts) nothing needs the whole recording first, and one pass does it all.
     """
     options = _options(
         no_hot_pixels=no_hot_pixels, hot_k=hot_k, hot_top_n=hot_top_n,

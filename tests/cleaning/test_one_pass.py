@@ -319,3 +319,36 @@ def test_the_tally_counts_as_pass_one_does_from_several_threads() -> None:
     bad[4] = (np.uint32(3) << 17) | (np.uint32(SENSOR[1]) << 2) | np.uint32(1)
     with pytest.raises(CleaningError, match="lies outside the 64x48 sensor"):
         tally.add(bad)
+
+
+def test_one_pass_over_an_unchunked_file(tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """Another writer's file without chunks: the extent comes from its loose messages."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    events = random_events(20_000, seed=13)
+    chunked = write_input(tmp_path / "chunked.mcap", events)
+    src = tmp_path / "loose.mcap"
+    with open(chunked, "rb") as fh, open(src, "wb") as out_fh:
+        reader = make_reader(fh)
+        writer = Writer(out_fh, use_chunking=False)
+        writer.start(profile="ros2", library="test")
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        channels: dict[int, int] = {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.id not in channels:
+                assert schema is not None
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding,
+                    writer.register_schema(schema.name, schema.encoding, schema.data),
+                    channel.metadata)
+            writer.add_message(channels[channel.id], message.log_time, message.data,
+                               message.publish_time, message.sequence)
+        writer.finish()
+    with RecordingReader(src) as rec:
+        assert rec.event_time_range() == (int(events["t"][0]), int(events["t"][-1]))
+    one, two, a, b = _clean_both(src, tmp_path, OPTIONS[0], monkeypatch)
+    assert a.read_bytes() == b.read_bytes()
+    _assert_same_account(one, two)

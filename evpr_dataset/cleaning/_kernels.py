@@ -115,12 +115,15 @@ def drop_hot(t: I64, data: U32, hot: BOOL, width: int, height: int, per_plane: b
 @_compiled
 def background_activity_drop(t: I64, data: U32, surface: I64, width: int, duration: int,
                              counts: I64, timeline: I64, origin: int, bin_us: int, plane: int,
-                             t_out: I64, data_out: U32) -> int:  # pragma: no cover - compiled
+                             t_out: I64, data_out: U32, before: I64,
+                             tally: bool) -> int:  # pragma: no cover - compiled
     """:func:`background_activity` and :func:`drop_rejected` in one pass.
 
     The same decision per event and the same time surface afterwards; the kept events are
     copied out and the rejected ones accounted as :func:`drop_rejected` does, without the
-    keep mask between the two loops.  Returns how many events were kept.
+    keep mask between the two loops.  With ``tally`` every event is also added to its
+    cell of ``before`` (flat ``(2, H, W)``), what :func:`count_cells` would do in a pass
+    of its own.  Returns how many events were kept.
     """
     row = width + 2
     n = 0
@@ -128,6 +131,8 @@ def background_activity_drop(t: I64, data: U32, surface: I64, width: int, durati
         w = data[i]
         y = np.int64((w >> 2) & 0x7FFF)
         x = np.int64(w >> 17)
+        if tally:
+            before[np.int64((w >> 1) & 1) * plane + y * width + x] += 1
         c = (y + 1) * row + x + 1
         ti = t[i]
         since = ti - duration
@@ -254,3 +259,26 @@ def drop_rejected(t: I64, data: U32, keep: BOOL, counts: I64, timeline: I64, ori
             timeline[(t[i] - origin) // bin_us] += 1
     return n
 
+
+
+@_compiled
+def count_cells(data: U32, counts: I64, width: int,
+                height: int) -> tuple[np.int64, np.int64]:  # pragma: no cover - compiled
+    """Add each event to its cell of ``counts`` (flat ``(2, H, W)``); return the largest x, y.
+
+    The counts of ``plane_counts_of_words`` in one pass, into an image the caller keeps
+    (no image allocated per chunk).  A word outside the sensor is not counted, and the
+    caller refuses it by the largest x and y.
+    """
+    plane = width * height
+    x_max = np.int64(0)
+    y_max = np.int64(0)
+    for i in range(data.size):
+        w = data[i]
+        x = np.int64(w >> 17)
+        y = np.int64((w >> 2) & 0x7FFF)
+        x_max = np.maximum(x_max, x)
+        y_max = np.maximum(y_max, y)
+        if x < width and y < height:
+            counts[np.int64((w >> 1) & 1) * plane + y * width + x] += 1
+    return x_max, y_max

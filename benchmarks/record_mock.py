@@ -67,8 +67,12 @@ def _camera_process(proc: psutil.Process) -> psutil.Process | None:
 
 def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False,
              gps_hz: float = 0.0, split_bytes: int | None = None,
-             split_us: int | None = None) -> dict[str, Any]:
+             split_us: int | None = None, trace_stalls: bool = False) -> dict[str, Any]:
     """Record ``url`` for ``duration`` s of device time and return the figures.
+
+    ``trace_stalls``: also time every read, write and observer call and run a 1 ms probe
+    thread (the ``read_stalls`` figures).  Off by default: the tracing takes the
+    interpreter itself and so changes what it measures.
 
     ``split_bytes``/``split_us`` record a split set (a folder of parts) instead of one file.
     """
@@ -98,8 +102,9 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
             child = _camera_process(proc)
             child0 = child.cpu_times() if child is not None else None
             cam.configure(DeviceConfig())
-            tracer = StallTracer()
-            tracer.wrap_device(cam)
+            tracer = StallTracer() if trace_stalls else None
+            if tracer is not None:
+                tracer.wrap_device(cam)
             with (open_output(out, sensor_size=cam.info.sensor_size, overwrite=True,
                               split_bytes=split_bytes, split_us=split_us) as rec,
                   record_view(view, cam.info.sensor_size, out) as live,
@@ -109,17 +114,22 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
                 for name, thread in (("reader", cam._thread), ("decoder", cam._decode_thread)):
                     if thread is not None and thread.native_id is not None:
                         thread_ids[thread.native_id] = name
-                tracer.start_gc()
-                tracer.start_probe()
+                observers = [*live.observers, *(() if gps is None else (gps,))]
+                sink = rec if gps is None else gps.sink(rec)
+                on_status = live.on_status
+                if tracer is not None:
+                    tracer.start_gc()
+                    tracer.start_probe()
+                    sink = tracer.wrap_sink(sink)
+                    on_status = tracer.wrap_status(on_status)
+                    observers = [tracer.wrap_observer(o) for o in observers]
                 try:
-                    observers = [*live.observers, *(() if gps is None else (gps,))]
-                    result = capture(cam, tracer.wrap_sink(rec if gps is None else gps.sink(rec)),
-                                     duration_s=duration,
-                                     on_status=tracer.wrap_status(live.on_status),
-                                     observers=[tracer.wrap_observer(o) for o in observers])
+                    result = capture(cam, sink, duration_s=duration, on_status=on_status,
+                                     observers=observers)
                 finally:
-                    tracer.stop_gc()
-                    tracer.stop_probe()
+                    if tracer is not None:
+                        tracer.stop_gc()
+                        tracer.stop_probe()
                     view_counts = client.stop() if client is not None else None
                 gps_info = {} if gps is None else {"gps": gps.metadata()}
             child1 = child.cpu_times() if child is not None else None
@@ -161,7 +171,7 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
         "file_mb": round(size / 1e6, 1), "parts": parts, "events_read_back": read_back,
         "garbled_words": result.decoder.garbled_words,
         "incomplete_frames": result.decoder.incomplete_frames,
-        "view_client": view_counts, "read_stalls": tracer.report(),
+        "view_client": view_counts, "read_stalls": None if tracer is None else tracer.report(),
         "load_average_1m_before": round(load_before, 2),
         "load_average_1m_after": round(os.getloadavg()[0], 2), **gps_info,
     }
@@ -184,6 +194,9 @@ def main() -> None:
                     help="record a split set, a new part at this size (e.g. 100MB)")
     ap.add_argument("--split-duration", type=parse_duration_us, default=None,
                     help="record a split set, a new part after this long (e.g. 10s)")
+    ap.add_argument("--trace-stalls", action="store_true",
+                    help="time every read, write and observer call and probe the interpreter "
+                         "every 1 ms (read_stalls); the tracing itself costs events at 12 Mev/s")
     ap.add_argument("--default-allocator", action="store_true",
                     help="leave glibc's allocator settings as they are (the command tunes them)")
     args = ap.parse_args()
@@ -196,7 +209,8 @@ def main() -> None:
     for mode in args.modes:
         url = base if mode == "live" else f"{base}&loop_s={args.loop_s:g}"
         f = run_once(url, args.duration, args.keep, view=args.view, gps_hz=args.gps_hz,
-                     split_bytes=args.split_size, split_us=args.split_duration)
+                     split_bytes=args.split_size, split_us=args.split_duration,
+                     trace_stalls=args.trace_stalls)
         figures[mode] = f
         print(f"{mode}: {f['events']:,} events in {f['duration_s']:.1f} s "
               f"({f['event_rate_hz'] / 1e6:.2f} Mev/s; {f['event_rate_streaming_hz'] / 1e6:.2f} "
@@ -209,7 +223,8 @@ def main() -> None:
               f"{f['wall_s']} s wall, per core {f['cpu_per_core_percent']} %; "
               f"{f['parts']} part(s), {f['events_read_back']:,} events read back"
               + (f"; view client {f['view_client']}" if args.view else ""), flush=True)
-        print(format_report(f["read_stalls"]), flush=True)
+        if f["read_stalls"] is not None:
+            print(format_report(f["read_stalls"]), flush=True)
     print(json.dumps(figures))
 
 

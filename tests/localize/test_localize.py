@@ -283,7 +283,9 @@ def test_cli_replay_in_real_time_measures_latency(pair: TraversePairFiles, tmp_p
         assert set(a.stages) == {"wait_windows", "handover", "index", "reconstruct",
                                  "describe", "match"}
         assert all(v >= -1e-3 for v in a.stages.values())
-        assert sum(a.stages.values()) <= a.latency_ms + 1e-3
+        # The waits are read on the wall clock, the compute on perf_counter: allow for the
+        # two clocks' rates differing (a slewed wall clock), far below any double count.
+        assert sum(a.stages.values()) <= a.latency_ms + 1.0
         tally.add(a)
     stages = tally.summary(dropped=0)["stages_ms"]
     assert list(stages) == ["wait_windows", "handover", "index", "reconstruct", "describe",

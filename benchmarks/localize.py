@@ -28,11 +28,13 @@ of the high-pass filter; without the weights it says so and exits.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -72,8 +74,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     """Record the reference, then localise live beside a real-time recording."""
     load0 = os.getloadavg()[0]
     scene = f"mock://?scene=bars&rate={args.rate:.0f}&seed=1"
-    windows = tuple(args.windows.split(",")) if args.windows else \
-        tuple(s.name for s in PAPER_WINDOWS)
+    windows = _windows(args)
     with tempfile.TemporaryDirectory(prefix="evpr-localize-") as tmp:
         folder = Path(tmp)
         ref = folder / "reference.mcap"
@@ -111,6 +112,27 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _windows(args: argparse.Namespace) -> tuple[str, ...]:
+    """The window sets asked for (``--windows``), the paper's nine by default."""
+    return tuple(args.windows.split(",")) if args.windows else \
+        tuple(s.name for s in PAPER_WINDOWS)
+
+
+@contextlib.contextmanager
+def _recorded_pair(args: argparse.Namespace) -> Iterator[tuple[Path, Path, Path]]:
+    """A reference and a query recorded from the mock as fast as it goes, in a scratch folder.
+
+    Yields the folder, the reference and the query; the comparisons replay the query.
+    """
+    scene = f"mock://?scene=bars&rate={args.rate:.0f}&seed=1"
+    with tempfile.TemporaryDirectory(prefix="evpr-localize-") as tmp:
+        folder = Path(tmp)
+        ref, qry = folder / "reference.mcap", folder / "query.mcap"
+        _record(scene, ref, args.ref_s, realtime=False)
+        _record(scene.replace("seed=1", "seed=2"), qry, args.seconds, realtime=False)
+        yield folder, ref, qry
+
+
 def compare_modes(args: argparse.Namespace) -> dict[str, Any]:
     """Compute per place of the full and the approximate ensemble on one replayed stream.
 
@@ -119,15 +141,9 @@ def compare_modes(args: argparse.Namespace) -> dict[str, Any]:
     """
     from evpr_dataset.localize.live import replay
 
-    windows = tuple(args.windows.split(",")) if args.windows else \
-        tuple(s.name for s in PAPER_WINDOWS)
-    scene = f"mock://?scene=bars&rate={args.rate:.0f}&seed=1"
+    windows = _windows(args)
     out: dict[str, Any] = {"load_1min_before": round(os.getloadavg()[0], 2)}
-    with tempfile.TemporaryDirectory(prefix="evpr-localize-") as tmp:
-        folder = Path(tmp)
-        ref, qry = folder / "reference.mcap", folder / "query.mcap"
-        _record(scene, ref, args.ref_s, realtime=False)
-        _record(scene.replace("seed=1", "seed=2"), qry, args.seconds, realtime=False)
+    with _recorded_pair(args) as (folder, ref, qry):
         approx = args.approximate_window or windows[0]
         for mode in ("full", "approximate"):
             p = plan(ref, cache_dir=folder / "cache", mode=mode, approximate_window=approx,
@@ -150,15 +166,9 @@ def compare_pipeline(args: argparse.Namespace) -> dict[str, Any]:
     """
     from evpr_dataset.localize.live import replay
 
-    windows = tuple(args.windows.split(",")) if args.windows else \
-        tuple(s.name for s in PAPER_WINDOWS)
-    scene = f"mock://?scene=bars&rate={args.rate:.0f}&seed=1"
+    windows = _windows(args)
     out: dict[str, Any] = {"load_1min_before": round(os.getloadavg()[0], 2)}
-    with tempfile.TemporaryDirectory(prefix="evpr-localize-") as tmp:
-        folder = Path(tmp)
-        ref, qry = folder / "reference.mcap", folder / "query.mcap"
-        _record(scene, ref, args.ref_s, realtime=False)
-        _record(scene.replace("seed=1", "seed=2"), qry, args.seconds, realtime=False)
+    with _recorded_pair(args) as (folder, ref, qry):
         p = plan(ref, cache_dir=folder / "cache", mode=args.mode,
                  approximate_window=args.approximate_window or
                  (windows[0] if args.mode != "full" else None),

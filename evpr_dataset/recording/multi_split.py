@@ -123,8 +123,9 @@ class SplitMultiCameraWriter:
 
     @property
     def parts(self) -> list[Path]:
-        """The part files written so far, the open one last."""
-        return [*self._closed_parts, self._part.path]
+        """The part files written so far, the open one last (once closed, each part once)."""
+        return list(self._closed_parts) if self._closed else [*self._closed_parts,
+                                                               self._part.path]
 
     def camera(self, index: int) -> _SetCameraSink:
         """Return the sink camera ``index`` writes to (thread-safe)."""

@@ -41,7 +41,7 @@ def test_a_set_of_two_cameras_reads_a_camera_that_started_in_a_later_part(
             rec.camera(0).write_events(batch)
             mine = late[(late["t"] >= batch["t"][0]) & (late["t"] <= batch["t"][-1])]
             rec.camera(1).write_events(mine)  # the slave starts half-way
-    assert len(rec.parts) >= 4
+    assert len(rec.parts) >= 4 and len(set(rec.parts)) == len(rec.parts)  # each part once
     with RecordingReader(rec.parts[0]) as first_part:
         assert first_part.cameras == ["dvs0"]
     with RecordingReader(rec.parts[-1]) as last_part:  # every part carries every record

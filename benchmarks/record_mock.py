@@ -48,6 +48,7 @@ import psutil
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.cli.record_output import open_output, output_path
 from evpr_dataset.davis import DeviceConfig, capture, open_device
+from evpr_dataset.davis.device import DEFAULT_TRANSFERS
 from evpr_dataset.gps.fake import fake_receiver_logger
 from evpr_dataset.liveview import record_view
 from evpr_dataset.recording import RecordingReader
@@ -67,7 +68,8 @@ def _camera_process(proc: psutil.Process) -> psutil.Process | None:
 
 def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False,
              gps_hz: float = 0.0, split_bytes: int | None = None,
-             split_us: int | None = None, trace_stalls: bool = False) -> dict[str, Any]:
+             split_us: int | None = None, trace_stalls: bool = False,
+             transfers: int | None = None) -> dict[str, Any]:
     """Record ``url`` for ``duration`` s of device time and return the figures.
 
     ``trace_stalls``: also time every read, write and observer call and run a 1 ms probe
@@ -98,9 +100,11 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
         sampler.start()
         cpu0 = proc.cpu_times()
         wall0 = time.perf_counter()
-        with open_device(url) as cam:
+        with open_device(url, **({} if transfers is None else {"transfers": transfers})
+                         ) as cam:
             child = _camera_process(proc)
             child0 = child.cpu_times() if child is not None else None
+            in_flight = cam.transfers
             cam.configure(DeviceConfig())
             tracer = StallTracer() if trace_stalls else None
             if tracer is not None:
@@ -150,7 +154,8 @@ def run_once(url: str, duration: float, keep: Path | None, *, view: bool = False
     per_core = [round(sum(c) / len(c), 1) for c in zip(*samples, strict=True)] if samples else []
     lost = result.dropped_events + result.device_dropped_events
     return {
-        "url": url, "duration_s": result.duration_s, "wall_s": round(wall, 2),
+        "url": url, "transfers_in_flight": in_flight,
+        "duration_s": result.duration_s, "wall_s": round(wall, 2),
         "stop_reason": result.stop_reason, "events": result.events,
         "event_rate_hz": round(result.events / result.duration_s),
         "event_rate_streaming_hz": round(float(np.median(streaming))) if streaming else 0,
@@ -194,6 +199,9 @@ def main() -> None:
                     help="record a split set, a new part at this size (e.g. 100MB)")
     ap.add_argument("--split-duration", type=parse_duration_us, default=None,
                     help="record a split set, a new part after this long (e.g. 10s)")
+    ap.add_argument("--transfers", type=int, default=None,
+                    help="bulk transfers the driver keeps in flight (default: the driver's, "
+                         f"{DEFAULT_TRANSFERS}; 1: one synchronous read at a time)")
     ap.add_argument("--trace-stalls", action="store_true",
                     help="time every read, write and observer call and probe the interpreter "
                          "every 1 ms (read_stalls); the tracing itself costs events at 12 Mev/s")
@@ -210,9 +218,10 @@ def main() -> None:
         url = base if mode == "live" else f"{base}&loop_s={args.loop_s:g}"
         f = run_once(url, args.duration, args.keep, view=args.view, gps_hz=args.gps_hz,
                      split_bytes=args.split_size, split_us=args.split_duration,
-                     trace_stalls=args.trace_stalls)
+                     trace_stalls=args.trace_stalls, transfers=args.transfers)
         figures[mode] = f
-        print(f"{mode}: {f['events']:,} events in {f['duration_s']:.1f} s "
+        print(f"{mode} ({f['transfers_in_flight']} transfers in flight): "
+              f"{f['events']:,} events in {f['duration_s']:.1f} s "
               f"({f['event_rate_hz'] / 1e6:.2f} Mev/s; {f['event_rate_streaming_hz'] / 1e6:.2f} "
               f"Mev/s over the {f['seconds_streaming']} s that carried events), lost "
               f"{f['lost_events']:,} events ({f['lost_percent']} %: "

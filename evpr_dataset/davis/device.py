@@ -26,6 +26,7 @@ clock anchor and the loss counters.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections import deque
@@ -58,15 +59,21 @@ from evpr_dataset.davis.errors import (
 )
 from evpr_dataset.davis.streaming import StreamingSettings
 from evpr_dataset.davis.transport import UsbTransport
+from evpr_dataset.davis.usb_stream import BulkStream
 from evpr_dataset.events import EventArray, empty_events, join_events
 from evpr_dataset.samples import Frame, empty_imu, empty_special
 
 M = k.Module
 
 DEFAULT_TRANSFER_BYTES = 128 * 1024
-"""Bulk read size.  pyusb reads synchronously, so one large read (jAER's 128 KiB)
-replaces libcaer's eight queued 8 KiB transfers; the camera's early-packet timer still
-returns a short read within ~1 ms when traffic is light."""
+"""Bulk transfer size (jAER's for the DAVIS346).  Large transfers cost Python less per
+byte; the camera's early-packet timer still ends one within ~1 ms when traffic is light."""
+DEFAULT_TRANSFERS = 8
+"""Bulk transfers kept in flight (libcaer's number; :mod:`~evpr_dataset.davis.usb_stream`).
+With 128 KiB each, 1 MiB of host memory takes the stream while the reader thread is kept
+from running: about 20 ms of a saturated DAVIS346, on top of the camera's own FIFO."""
+MAX_TRANSFERS = 64
+"""The most transfers :class:`Davis346` keeps in flight."""
 DEFAULT_QUEUE_TRANSFERS = 256
 """Queue bound: 256 reads of up to 128 KiB, about 0.9 s of a saturated DAVIS346 (more
 when traffic is lighter, as reads then return sooner with less)."""
@@ -167,7 +174,8 @@ class Davis346:
         monotonic: seconds on a monotonic clock, for queue lags.
         sleep: the waits of the start sequence (a mock that runs faster than real time
             passes a no-op).
-        transfer_bytes: bulk read size.
+        transfer_bytes: bulk transfer size.
+        transfers: bulk transfers kept in flight (1: one synchronous read at a time).
         queue_transfers: queue bound, in transfers.
         block_when_full: make the reader wait instead of dropping (simulated cameras only).
         read_timeout_ms: how long one bulk read may wait before the reader checks for stop.
@@ -182,6 +190,7 @@ class Davis346:
                  monotonic: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep,
                  transfer_bytes: int = DEFAULT_TRANSFER_BYTES,
+                 transfers: int = DEFAULT_TRANSFERS,
                  queue_transfers: int = DEFAULT_QUEUE_TRANSFERS,
                  block_when_full: bool = False, read_timeout_ms: int = 100,
                  end_of_stream: Callable[[], bool] | None = None,
@@ -193,6 +202,7 @@ class Davis346:
         self._monotonic = monotonic
         self._sleep = sleep
         self.transfer_bytes = transfer_bytes
+        self.transfers = transfers
         self.block_when_full = block_when_full
         self.read_timeout_ms = read_timeout_ms
         self._end_of_stream = end_of_stream
@@ -218,6 +228,9 @@ class Davis346:
             if transfer_bytes < 512 or transfer_bytes % 512:
                 raise DeviceConfigError(f"transfer_bytes = {transfer_bytes} must be a positive "
                                         "multiple of 512 (the bulk packet size)")
+            if not 1 <= transfers <= MAX_TRANSFERS:
+                raise DeviceConfigError(f"transfers = {transfers} must be 1 to "
+                                        f"{MAX_TRANSFERS} (bulk transfers in flight)")
             if queue_transfers < 1:
                 raise DeviceConfigError(
                     f"queue_transfers = {queue_transfers} must be at least 1")
@@ -522,21 +535,23 @@ class Davis346:
     def _reader(self) -> None:
         """Read the USB stream and hand each transfer to the decoder thread.
 
-        Reading is all this thread does, so that a read is pending almost all the time:
-        a pending transfer is where the camera's buffer drains.  The raw hand-over is
+        Reading is all this thread does, with :attr:`transfers` transfers in flight, so
+        that while it hands one over the camera streams into the next (a pending transfer
+        is where the camera's buffer drains).  The raw hand-over is
         bounded; when the decoder falls that far behind, the reader waits, and the camera
         drops DVS events and counts them, as it does for a host that reads too late.
         """
-        t = self.transport
         raw = self._raw
+        stream: BulkStream | None = None
         try:
+            stream = self.transport.open_stream(self.transfer_bytes, self.transfers)
             while not self._stop.is_set():
                 try:
-                    data = t.read_data(self.transfer_bytes, self.read_timeout_ms)
+                    data = stream.read(self.read_timeout_ms)
                 except DeviceStallError:
                     # A stalled endpoint is recoverable: clear it and go on (counted).
                     self._stalls += 1
-                    t.clear_halt()
+                    stream.clear_halt()
                     continue
                 if data:
                     item = (self._monotonic(), self._host_clock_us(), data)
@@ -558,6 +573,9 @@ class Davis346:
                 f"the reader thread failed ({type(exc).__name__}: {exc}); the data "
                 "received before it is kept")
         finally:
+            if stream is not None:
+                with contextlib.suppress(CameraError):
+                    stream.close()
             with raw.cv:
                 raw.done = True
                 raw.cv.notify_all()
@@ -777,6 +795,7 @@ class Davis346:
         """Everything about the camera and its set-up, for a recording's metadata."""
         out: dict[str, Any] = {"url": self.url, "device": self.info.to_dict(),
                                "transfer_bytes": self.transfer_bytes,
+                               "transfers": self.transfers,
                                "queue_transfers": self._queue.capacity}
         if self.config is not None:
             out["config"] = self.config.to_dict()

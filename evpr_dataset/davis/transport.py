@@ -1,4 +1,4 @@
-"""USB transport to a DAVIS346: the only driver module that imports ``usb`` (pyusb).
+"""USB transport to a DAVIS346; it and ``usb_stream`` are the modules that import pyusb.
 
 It finds cameras (VID 0x152A, PID 0x841A FX3 / 0x841B FX2), opens one (configuration 1,
 interface 0), reads and writes FPGA registers with the vendor requests 0xBF and 0xC2,
@@ -38,6 +38,7 @@ from evpr_dataset.davis.errors import (
     DeviceTimeoutError,
     LibusbMissingError,
 )
+from evpr_dataset.davis.usb_stream import BulkStream, open_stream
 from evpr_dataset.davis.words import encode_registers
 
 CONTROL_TIMEOUT_MS = 1000
@@ -361,6 +362,14 @@ class UsbTransport:
                 return b""
             raise usb_error(exc, "reading event data") from exc
         return memoryview(self._buf)[:n].tobytes()
+
+    def open_stream(self, size: int, transfers: int) -> BulkStream:
+        """Keep ``transfers`` bulk reads of ``size`` bytes in flight on 0x82 (libcaer's way).
+
+        See :mod:`evpr_dataset.davis.usb_stream`; ``transfers=1`` reads one at a time.
+        """
+        self._check()
+        return open_stream(self._dev, self, size, transfers)
 
     def read_debug(self, timeout_ms: int = 100) -> DebugMessage | None:
         """One FX3 debug message from 0x81, or None when none came in time."""

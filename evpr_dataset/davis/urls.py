@@ -8,12 +8,13 @@ serial number (registered here); ``mock://?scene=...&seed=...`` opens a mocked c
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import unquote, urlsplit
 
-from evpr_dataset.davis.device import Davis346
+from evpr_dataset.davis.device import MAX_TRANSFERS, Davis346
 from evpr_dataset.davis.errors import DeviceUrlError
 from evpr_dataset.davis.transport import UsbTransport
 
@@ -86,10 +87,32 @@ def open_device(url: str = "usb://", **options: Any) -> Davis346:
     return opener(parsed, dict(options))
 
 
+def take_transfers(url: DeviceUrl, options: dict[str, Any]) -> DeviceUrl:
+    """Move a URL's ``transfers=N`` (bulk transfers in flight) into ``options``.
+
+    Returns the URL without it.  Every scheme takes it: ``usb://?transfers=1`` reads one
+    transfer at a time, as pyusb's synchronous reads do.
+    """
+    text = url.options.get("transfers")
+    if text is None:
+        return url
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= MAX_TRANSFERS:
+        raise DeviceUrlError(f"transfers={text!r} in {url.text!r} must be a whole number from "
+                             f"1 to {MAX_TRANSFERS} (bulk transfers kept in flight)")
+    options.setdefault("transfers", value)
+    rest = {key: v for key, v in url.options.items() if key != "transfers"}
+    return dataclasses.replace(url, options=rest)
+
+
 def _open_usb(url: DeviceUrl, options: dict[str, Any]) -> Davis346:
+    url = take_transfers(url, options)
     if url.options:
-        raise DeviceUrlError(f"usb:// URLs take no options, got {sorted(url.options)}; use "
-                             "usb:// or usb://SERIAL")
+        raise DeviceUrlError(f"usb:// URLs take only transfers=N, got {sorted(url.options)}; "
+                             "use usb://, usb://SERIAL or usb://SERIAL?transfers=N")
     backend = options.pop("backend", None)
     options.pop("realtime", None)
     transport = UsbTransport.open(url.target or None, backend=backend)
@@ -100,4 +123,4 @@ register_url_scheme("usb", _open_usb)
 
 
 __all__ = ["DeviceUrl", "Opener", "open_device", "parse_device_url", "register_url_scheme",
-           "url_schemes"]
+           "take_transfers", "url_schemes"]

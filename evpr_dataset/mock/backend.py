@@ -19,10 +19,14 @@ import usb.util
 
 from evpr_dataset.davis import constants as k
 from evpr_dataset.mock.camera import MockCamera
-from evpr_dataset.mock.process import ProcessCamera
+from evpr_dataset.mock.process import ProcessCamera, ProcessStream
+from evpr_dataset.mock.transfers import OnDemandStream, TransferQueue
 
 AnyCamera = MockCamera | ProcessCamera
 """A camera model the backend serves: in this process, or in a child process."""
+
+BulkStreamModel = TransferQueue | OnDemandStream | ProcessStream
+"""The queued bulk transfers of :meth:`MockUsbBackend.open_bulk_stream`."""
 
 
 @dataclass
@@ -193,6 +197,20 @@ class MockUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
             raise usb.core.USBError("Invalid parameter", -2, 22)
         with memoryview(buff) as view, view.cast("B") as raw:
             return dev_handle.camera.bulk_read_into(raw, timeout)
+
+    def open_bulk_stream(self, dev_handle: _Handle, ep: int, size: int,
+                         count: int) -> BulkStreamModel:
+        """Queue ``count`` bulk IN transfers of ``size`` bytes on 0x82 (libusb's async API).
+
+        pyusb has no such call; the driver asks a backend for it by name.
+
+        The result reads the completed transfers in order (``read(timeout_ms)``),
+        resumes after a stall (``resume()``) and cancels them (``close()``); failures are
+        ``usb.core.USBError`` with libusb's codes, as for every other call.
+        """
+        if ep != k.EP_DATA_IN:
+            raise usb.core.USBError("Invalid parameter", -2, 22)
+        return dev_handle.camera.open_stream(size, count)
 
     def intr_read(self, dev_handle: _Handle, ep: int, intf: int, buff: array.array[int],
                   timeout: int) -> int:

@@ -43,6 +43,7 @@ from evpr_dataset.mock.registry import MockError
 from evpr_dataset.mock.source import StreamSource
 from evpr_dataset.mock.stream_loop import LoopSource, StreamLoop
 from evpr_dataset.mock.sync import SyncCable
+from evpr_dataset.mock.transfers import OnDemandStream, TransferQueue
 from evpr_dataset.samples import Scene
 
 _IDLE_WAIT_S = 0.1
@@ -305,13 +306,36 @@ class MockCamera:
         so here so that a recording of it can finish by itself.
         """
         with self._lock:
-            return self.source.scene_done() and not len(self._fifo)
+            return (self.source.scene_done() and not len(self._fifo)
+                    and not self._fifo.undelivered)
 
     def bulk_read(self, size: int, timeout_ms: int) -> bytes:
         """One bulk IN transfer on 0x82: up to ``size`` bytes, fewer on a short packet."""
         buffer = bytearray(size)
         n = self.bulk_read_into(memoryview(buffer), timeout_ms)
         return bytes(buffer[:n])
+
+    def open_stream(self, size: int, count: int) -> TransferQueue | OnDemandStream:
+        """Queue ``count`` bulk transfers of ``size`` bytes on 0x82 (libusb's async reads).
+
+        A real-time camera fills them one after the other as data comes
+        (:class:`~evpr_dataset.mock.transfers.TransferQueue`); one on virtual time reads
+        when the host reaps, since it makes data only when asked.
+        """
+        with self._lock:
+            self._check()
+        if self.speed <= 0:
+            return OnDemandStream(self, size)
+        return TransferQueue(self, size, count)
+
+    def queue_state(self, room: int, undelivered: int) -> None:
+        """Say how much room the host's queued transfers have, and how many hold data.
+
+        ``undelivered``: transfers filled that the host has not taken yet (see :class:`Fifo`).
+        """
+        with self._fifo.cond:
+            self._fifo.queued = room
+            self._fifo.undelivered = undelivered
 
     def bulk_read_into(self, buffer: memoryview, timeout_ms: int) -> int:
         """:meth:`bulk_read` into ``buffer`` (bytes); returns how many were written."""
@@ -441,7 +465,7 @@ class MockCamera:
                 if scene_origin_us is not None:
                     self.device_clock.scene_origin_us = scene_origin_us
                 # A slave read too late drops DVS events as any camera does.
-                self.source.step(drop_dvs=drop_dvs or len(self._fifo) > FIFO_BYTES)
+                self.source.step(drop_dvs=drop_dvs or self._fifo.held() > FIFO_BYTES)
             self.device_clock.device_us = t1
             self._cond.notify_all()
             self._fifo.wake()

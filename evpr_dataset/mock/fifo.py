@@ -40,6 +40,10 @@ class Fifo:
         light: whether the producer thread's last step was light (:func:`is_light`).
         awaited: bytes a waiting bulk read has room for: a transfer the camera streams
             into as data comes, so that room is not the FIFO's to fill.
+        queued: bytes of room in every transfer the host has queued on the endpoint
+            (:class:`~evpr_dataset.mock.transfers.TransferQueue`): the camera streams
+            into them one after the other, so that room is not the FIFO's either.
+        undelivered: queued transfers that were filled and not yet taken by the host.
 
     """
 
@@ -48,6 +52,8 @@ class Fifo:
         self.cond = threading.Condition(threading.RLock())
         self.light = False
         self.awaited = 0
+        self.queued = 0
+        self.undelivered = 0
 
     def __len__(self) -> int:
         return len(self.data)
@@ -63,9 +69,9 @@ class Fifo:
             self.data.clear()
 
     def held(self) -> int:
-        """Bytes waiting beyond what a waiting read will take."""
+        """Bytes waiting beyond what the waiting or queued transfers will take."""
         with self.cond:
-            return len(self.data) - self.awaited
+            return len(self.data) - max(self.awaited, self.queued)
 
     def take_into(self, buffer: memoryview, n: int) -> None:
         """Move the oldest ``n`` bytes into ``buffer``."""

@@ -38,9 +38,11 @@ from evpr_dataset.mock.camera import MockCamera
 from evpr_dataset.mock.faults import usb_error
 from evpr_dataset.mock.registers import MockIdentity
 from evpr_dataset.mock.registry import MockError
+from evpr_dataset.mock.transfers import Completion, TransferQueue
 
-_CHANNELS = ("control", "bulk", "debug")
-"""One pipe each: control transfers and the rest, bulk reads, debug (interrupt) reads."""
+_CHANNELS = ("control", "bulk", "debug", "stream")
+"""One pipe each: control transfers and the rest, bulk reads, debug (interrupt) reads, and
+the queued bulk transfers of :meth:`ProcessCamera.open_stream`."""
 
 _SHUTDOWN_S = 2.0
 
@@ -53,6 +55,9 @@ _SWITCH_INTERVAL_S = 0.0005
 
 _SLOT_BYTES = 4 * 1024 * 1024
 """Shared memory for one bulk read; larger reads go through the pipe itself."""
+
+_STREAM_BYTES = 64 * 1024 * 1024
+"""Shared memory for the queued transfers (reserved, not touched until used)."""
 
 
 def process_mode_available() -> bool:
@@ -116,8 +121,62 @@ def _serve(camera: MockCamera, conn: Connection, slot: mmap.mmap) -> None:
             return
 
 
+def _serve_stream(camera: MockCamera, conn: Connection, memory: mmap.mmap) -> None:
+    """Keep the host's queued transfers filled; completions go back as they happen.
+
+    The parent sends ``open``, ``submit``, ``resume`` and ``close``; the child answers
+    ``opened`` (or ``error``), one ``done`` per completed transfer (its bytes are in the
+    shared memory) and ``closed``.
+    """
+    lock = threading.Lock()  # the filling thread and this one both send
+
+    def send(message: tuple[Any, ...]) -> None:
+        with lock, contextlib.suppress(EOFError, OSError):
+            conn.send(message)
+
+    def complete(done: Completion) -> None:
+        slot, n, error = done
+        send(("done", slot, n, None if error is None else _describe(error)))
+
+    queue: TransferQueue | None = None
+    try:
+        while True:
+            try:
+                message = conn.recv()
+            except (EOFError, OSError):
+                return
+            kind = message[0]
+            if kind == "submit" and queue is not None:
+                queue.submit(message[1])
+            elif kind == "resume" and queue is not None:
+                queue.resume()
+            elif kind == "open":
+                size, count = message[1], message[2]
+                if queue is not None:
+                    queue.close()
+                    queue = None
+                try:
+                    if size * count > len(memory):
+                        raise usb_error("io", f"{count} transfers of {size} bytes do not "
+                                        f"fit the mock's {len(memory)} bytes of buffers")
+                    queue = TransferQueue(camera, size, count, on_complete=complete,
+                                          slots=memoryview(memory)[: size * count])
+                except Exception as exc:
+                    send(("error", _describe(exc)))
+                else:
+                    send(("opened",))
+            elif kind == "close":
+                if queue is not None:
+                    queue.close()
+                    queue = None
+                send(("closed",))
+    finally:
+        if queue is not None:
+            queue.close()
+
+
 def _child_main(camera: MockCamera, conns: list[Connection],
-                parent_ends: list[Connection], slot: mmap.mmap) -> None:
+                parent_ends: list[Connection], slot: mmap.mmap, streams: mmap.mmap) -> None:
     # The fork copied the parent's ends of the pipes; closed here, so that the pipes reach
     # end-of-file when the parent closes its own or exits.
     for conn in parent_ends:
@@ -134,7 +193,9 @@ def _child_main(camera: MockCamera, conns: list[Connection],
     sys.setswitchinterval(_SWITCH_INTERVAL_S)
     camera.start_pump()
     threads = [threading.Thread(target=_serve, args=(camera, c, slot), daemon=True)
-               for c in conns]
+               for c in conns[:-1]]
+    threads.append(threading.Thread(target=_serve_stream, args=(camera, conns[-1], streams),
+                                    daemon=True))
     for t in threads:
         t.start()
     for t in threads:
@@ -180,9 +241,11 @@ class ProcessCamera:
         # An anonymous mapping is shared with the forked child (MAP_SHARED); only bulk
         # reads use it, one at a time under the bulk lock.
         self._slot = mmap.mmap(-1, _SLOT_BYTES)
+        self._streams = mmap.mmap(-1, _STREAM_BYTES)
         self._process = ctx.Process(target=_child_main, name="mock-davis346", daemon=True,
                                     args=(camera, [pair[1] for pair in pipes.values()],
-                                          list(self._conns.values()), self._slot))
+                                          list(self._conns.values()), self._slot,
+                                          self._streams))
         # Blocked across the fork, so that a Ctrl-C or SIGTERM cannot reach the child before
         # it has set itself to ignore them; the parent gets any that came meanwhile
         # afterwards.
@@ -307,6 +370,23 @@ class ProcessCamera:
                                  "ended)") from exc
         raise _rebuild(value)
 
+    def open_stream(self, size: int, count: int) -> ProcessStream:
+        """Queue ``count`` bulk transfers of ``size`` bytes (see :meth:`MockCamera.open_stream`).
+
+        The child fills them into shared memory; the stream's reads reap them in order.
+        """
+        with self._locks["stream"]:
+            conn = self._conns["stream"]
+            try:
+                conn.send(("open", size, count))
+                reply = conn.recv()
+            except (EOFError, OSError) as exc:
+                raise usb_error("nodev", "No such device (the mocked camera's process has "
+                                 "ended)") from exc
+        if reply[0] == "error":
+            raise _rebuild(reply[1])
+        return ProcessStream(conn, self._locks["stream"], self._streams, size)
+
     def debug_read(self, size: int, timeout_ms: int) -> bytes:
         """Interrupt IN on 0x81 (see :meth:`MockCamera.debug_read`)."""
         data: bytes = self._call("debug", "debug_read", size, timeout_ms)
@@ -315,3 +395,62 @@ class ProcessCamera:
     def __repr__(self) -> str:
         state = "running" if self._process.is_alive() else "ended"
         return f"ProcessCamera(serial={self.identity.serial!r}, pid={self.pid}, {state})"
+
+
+class ProcessStream:
+    """The host's end of transfers a child process fills (:meth:`ProcessCamera.open_stream`)."""
+
+    def __init__(self, conn: Connection, lock: threading.Lock, memory: mmap.mmap,
+                 size: int) -> None:
+        self._conn = conn
+        self._lock = lock
+        self._memory = memory
+        self._size = size
+        self._closed = False
+
+    def _gone(self, exc: BaseException) -> Exception:
+        return usb_error("nodev", f"No such device (the mocked camera's process has ended: "
+                         f"{exc})")
+
+    def read(self, timeout_ms: int) -> bytes:
+        """Reap the oldest transfer, take its bytes and submit it again (``b""``: none)."""
+        with self._lock:
+            conn = self._conn
+            try:
+                if not conn.poll(timeout_ms / 1000.0):
+                    return b""
+                message = conn.recv()
+                if message[0] != "done":
+                    raise usb_error("io", f"Input/output error (unexpected {message[0]!r})")
+                _, slot, n, error = message
+                start = slot * self._size
+                with memoryview(self._memory) as view:
+                    data = view[start: start + n].tobytes()
+                conn.send(("submit", slot))
+            except (EOFError, OSError) as exc:
+                if isinstance(exc, usb.core.USBError):
+                    raise
+                raise self._gone(exc) from exc
+        if error is not None:
+            raise _rebuild(error)
+        return data
+
+    def resume(self) -> None:
+        """Fill again after a failed transfer (the host cleared the halt)."""
+        with self._lock:
+            try:
+                self._conn.send(("resume",))
+            except (EOFError, OSError) as exc:
+                raise self._gone(exc) from exc
+
+    def close(self) -> None:
+        """Cancel the transfers; completions still on the way are discarded."""
+        if self._closed:
+            return
+        self._closed = True
+        with self._lock, contextlib.suppress(EOFError, OSError):
+            self._conn.send(("close",))
+            deadline = _SHUTDOWN_S
+            while self._conn.poll(deadline):
+                if self._conn.recv()[0] == "closed":
+                    return

@@ -22,6 +22,8 @@ Device options (everything else goes to the scene):
   ``timeout_every``, ``short_reads``, ``odd_reads``, ``garbage`` (random words per
   second), ``wrap_storm`` (extra wrap words per second), ``reset_storm`` (device-side
   timestamp resets per second);
+* ``transfers`` (1 to 64; default the driver's 8): bulk transfers the driver keeps in
+  flight, as for ``usb://?transfers=N``;
 * ``sync`` (a name): plug the camera into that sync cable; the first camera on it is the
   timestamp master, later ones its slaves (:mod:`evpr_dataset.mock.sync`).
 """
@@ -35,7 +37,7 @@ from typing import Any
 from evpr_dataset.davis import constants as k
 from evpr_dataset.davis.device import Davis346
 from evpr_dataset.davis.transport import UsbTransport
-from evpr_dataset.davis.urls import DeviceUrl, register_url_scheme
+from evpr_dataset.davis.urls import DeviceUrl, register_url_scheme, take_transfers
 from evpr_dataset.mock.backend import MockUsbBackend
 from evpr_dataset.mock.camera import MockCamera
 from evpr_dataset.mock.clock import MockClock
@@ -159,6 +161,7 @@ def open_mock(camera: MockCamera | ProcessCamera, *, url: str = "mock://",
 
 
 def _open(url: DeviceUrl, options: dict[str, Any]) -> Davis346:
+    url = take_transfers(url, options)
     realtime = options.pop("realtime", None)
     clock = options.pop("clock", None)
     options.pop("backend", None)

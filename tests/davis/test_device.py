@@ -320,7 +320,7 @@ def test_device_urls() -> None:
         open_device("camera")
     with pytest.raises(DeviceUrlError, match="unknown device URL scheme 'tcp'"):
         open_device("tcp://host")
-    with pytest.raises(DeviceUrlError, match="take no options"):
+    with pytest.raises(DeviceUrlError, match="take only transfers=N"):
         open_device("usb://?fast=1")
     with pytest.raises(DeviceUrlError, match="repeats option"):
         open_device("mock://?seed=1&seed=2")

@@ -32,6 +32,7 @@ from evpr_dataset.mock import (
     open_mock,
     process_mode_available,
 )
+from evpr_dataset.mock.process import ProcessStream
 from evpr_dataset.mock.stream_loop import LOOP_STEP_US, loop_length_us, render_loop
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from evpr_dataset.samples import Frame, RecordingStats
@@ -174,6 +175,21 @@ class _StallingCamera(ProcessCamera):
     def bulk_read_into(self, buffer: memoryview, timeout_ms: int) -> int:
         self.reads.wait()
         return super().bulk_read_into(buffer, timeout_ms)
+
+    def open_stream(self, size: int, count: int) -> ProcessStream:
+        # The driver's queued transfers: the host stops reaping them, so they fill and
+        # the chip's FIFO fills after them.
+        return _StallingStream(super().open_stream(size, count), self.reads)
+
+
+class _StallingStream(ProcessStream):
+    def __init__(self, stream: ProcessStream, reads: threading.Event) -> None:
+        self.__dict__.update(stream.__dict__)
+        self._reads = reads
+
+    def read(self, timeout_ms: int) -> bytes:
+        self._reads.wait()
+        return super().read(timeout_ms)
 
 
 @needs_fork

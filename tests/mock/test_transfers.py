@@ -1,0 +1,215 @@
+"""Queued bulk transfers: the mocked host controller and the driver reading through it."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import usb.core
+
+import evpr_dataset.mock  # noqa: F401 - registers mock://
+from evpr_dataset.davis import DeviceConfig, capture, open_device
+from evpr_dataset.davis.errors import DeviceConfigError, DeviceUrlError
+from evpr_dataset.davis.usb_stream import BackendStream, SyncStream
+from evpr_dataset.mock import MockCamera, SyntheticConfig, SyntheticScene, open_mock
+from evpr_dataset.mock.faults import usb_error
+from evpr_dataset.mock.fifo import Fifo
+from evpr_dataset.mock.process import ProcessStream
+from evpr_dataset.mock.transfers import OnDemandStream, TransferQueue
+from evpr_dataset.recording import RecordingReader, RecordingWriter
+
+WAIT_S = 30.0
+"""How long a test waits for something that must happen (only a hang takes this long)."""
+
+
+class _Counter:
+    """A camera whose bulk reads give consecutive bytes; faults on the reads named."""
+
+    def __init__(self, size: int, faults: dict[int, str] | None = None) -> None:
+        self.size = size
+        self.faults = faults or {}
+        self.reads = 0
+        self.next = 0
+        self.states: list[tuple[int, int]] = []
+        self.lock = threading.Lock()
+
+    def bulk_read_into(self, buffer: memoryview, timeout_ms: int) -> int:
+        with self.lock:
+            self.reads += 1
+            fault = self.faults.get(self.reads)
+            if fault is not None:
+                raise usb_error(fault)  # type: ignore[arg-type]
+            n = min(self.size, len(buffer))
+            buffer[:n] = bytes((self.next + i) % 256 for i in range(n))
+            self.next += n
+            return n
+
+    def queue_state(self, room: int, undelivered: int) -> None:
+        with self.lock:
+            self.states.append((room, undelivered))
+
+
+def _wait(what: str, cond: object) -> None:
+    deadline = time.monotonic() + WAIT_S
+    while not cond():  # type: ignore[operator]
+        if time.monotonic() > deadline:
+            pytest.fail(f"waited {WAIT_S:.0f} s for {what}")
+        time.sleep(0.002)
+
+
+def _expected(start: int, n: int) -> bytes:
+    return bytes((start + i) % 256 for i in range(n))
+
+
+def test_transfers_complete_in_submission_order_and_fill_only_while_queued() -> None:
+    cam = _Counter(100)
+    q = TransferQueue(cam, 100, 4)
+    try:
+        # All four fill while the host takes none; then the camera is asked for nothing.
+        _wait("four transfers to fill", lambda: cam.reads == 4)
+        time.sleep(0.05)
+        assert cam.reads == 4
+        assert cam.states[-1] == (0, 4)  # no room left, four transfers hold data
+        got = b"".join(q.read(1000) for _ in range(10))
+        assert got == _expected(0, 1000)  # the stream, in order, nothing twice
+    finally:
+        q.close()
+    assert cam.states[-1] == (0, 0)
+
+
+def test_a_failed_transfer_halts_the_queue_until_resumed() -> None:
+    cam = _Counter(10, faults={3: "pipe"})
+    q = TransferQueue(cam, 10, 4)
+    try:
+        assert q.read(1000) == _expected(0, 10)
+        assert q.read(1000) == _expected(10, 10)
+        with pytest.raises(usb.core.USBError) as err:
+            q.read(1000)
+        assert err.value.errno == 32  # EPIPE: the driver clears the halt
+        time.sleep(0.05)
+        assert cam.reads == 3  # a halted endpoint completes nothing
+        assert q.read(50) == b""  # and a read that finds nothing says so
+        q.resume()
+        assert q.read(1000) == _expected(20, 10)  # the stream goes on after the halt
+    finally:
+        q.close()
+
+
+def test_timeouts_leave_a_transfer_queued() -> None:
+    cam = _Counter(10, faults={1: "timeout", 2: "timeout"})
+    q = TransferQueue(cam, 10, 2)
+    try:
+        assert q.read(5000) == _expected(0, 10)
+        assert cam.reads >= 3
+    finally:
+        q.close()
+
+
+def test_queued_room_is_not_the_fifos_to_fill() -> None:
+    fifo = Fifo()
+    fifo.append(bytes(100))
+    assert fifo.held() == 100
+    fifo.queued = 60
+    assert fifo.held() == 40
+    fifo.awaited = 80  # a synchronous read waiting for 80 bytes
+    assert fifo.held() == 20
+
+
+def test_a_virtual_time_camera_reads_when_reaped() -> None:
+    cam = MockCamera(SyntheticScene(SyntheticConfig(edge_rate_hz=2e5), seed=3), speed=0.0)
+    with open_mock(cam) as dev:
+        stream = dev.transport.open_stream(8192, 8)
+        assert isinstance(stream, BackendStream)
+        assert isinstance(stream._model, OnDemandStream)
+        stream.close()
+        assert isinstance(dev.transport.open_stream(8192, 1), SyncStream)
+
+
+def _record(url: str, path: Path, **options: object) -> tuple[int, np.ndarray]:
+    with open_device(url, **options) as dev:
+        dev.configure(DeviceConfig())
+        with RecordingWriter(path, overwrite=True) as rec:
+            dev.start()
+            result = capture(dev, rec, duration_s=30.0)
+    assert result.stop_reason == "ended"  # the scene's end, not the time limit
+    with RecordingReader(path) as r:
+        return result.device_dropped_events, r.read_events()
+
+
+def test_a_real_time_recording_through_queued_transfers_is_the_scene(tmp_path: Path) -> None:
+    # One finite scene in real time, its camera in a process of its own, read one
+    # transfer at a time and through 8 queued transfers: the same events on the device's
+    # clock, the last transfer included (a scene is not over while a transfer holds its
+    # end).  Where a real-time stream begins depends on when the host's start sequence
+    # ran, so the two are compared from the later start on; event times are the host's
+    # clock, so as intervals.
+    url = "mock://?scene=bars&seed=2&rate=3e5&duration_s=0.5&speed=1"
+    dropped1, one = _record(url, tmp_path / "one.mcap", transfers=1)
+    dropped8, queued = _record(url, tmp_path / "queued.mcap")
+    assert dropped1 == dropped8 == 0
+    n = min(one.size, queued.size)
+    assert n > 100_000
+    one, queued = one[-n:], queued[-n:]
+    for name in ("x", "y", "p"):
+        assert np.array_equal(one[name], queued[name]), name
+    assert np.array_equal(np.diff(one["t"]), np.diff(queued["t"]))
+
+
+def test_queued_transfers_cross_the_process_boundary() -> None:
+    with open_device("mock://?scene=bars&rate=2e5&speed=1&process=1") as dev:
+        dev.configure(DeviceConfig())
+        stream = dev.transport.open_stream(16384, 4)
+        assert isinstance(stream, BackendStream)
+        assert isinstance(stream._model, ProcessStream)
+        stream.close()
+        stream.close()  # closing twice does nothing
+
+
+def test_transfers_option_is_checked(tmp_path: Path) -> None:
+    with pytest.raises(DeviceUrlError, match=r"transfers='0'.*1 to 64"):
+        open_device("mock://?scene=bars&speed=0&transfers=0")
+    with pytest.raises(DeviceUrlError, match="transfers='x'"):
+        open_device("usb://?transfers=x")
+    with pytest.raises(DeviceUrlError, match="take only transfers=N"):
+        open_device("usb://?rate=1")
+    with pytest.raises(DeviceConfigError, match="transfers = 65 must be 1 to 64"):
+        open_device("mock://?scene=bars&speed=0", transfers=65)
+    with open_device("mock://?scene=bars&speed=0&transfers=3") as dev:
+        assert dev.transfers == 3
+        assert dev.metadata()["transfers"] == 3
+
+
+def test_a_scene_is_not_over_while_a_transfer_holds_its_end() -> None:
+    with open_device("mock://?scene=bars&seed=2&rate=1e5&duration_s=0.05&speed=0") as dev:
+        cam = dev.transport._dev._ctx.backend.cameras[0]
+        dev.configure(DeviceConfig())
+        dev.start()
+        _wait("the scene's end", lambda: cam.scene_over)
+        dev.stop()
+        cam.queue_state(0, 1)  # a filled transfer the host has not taken
+        assert not cam.scene_over
+        cam.queue_state(0, 0)
+        assert cam.scene_over
+
+
+def test_stalls_of_queued_transfers_are_cleared_and_lose_nothing(tmp_path: Path) -> None:
+    # Every 6th transfer the camera's process fills stalls; the driver clears the halt and
+    # the queued transfers fill on, so the recording is the scene all the same.
+    url = "mock://?scene=bars&seed=2&rate=3e5&duration_s=0.5&speed=1"
+    _, clean = _record(url, tmp_path / "clean.mcap")
+    with open_device(url + "&stall_every=6") as dev:
+        dev.configure(DeviceConfig())
+        with RecordingWriter(tmp_path / "stalls.mcap") as rec:
+            dev.start()
+            result = capture(dev, rec, duration_s=30.0)
+    assert result.stop_reason == "ended" and result.stalls >= 2
+    assert result.device_dropped_events == 0
+    with RecordingReader(tmp_path / "stalls.mcap") as r:
+        stalled = r.read_events()
+    n = min(clean.size, stalled.size)
+    assert n > 100_000
+    for name in ("x", "y", "p"):
+        assert np.array_equal(clean[name][-n:], stalled[name][-n:]), name

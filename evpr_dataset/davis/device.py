@@ -72,6 +72,8 @@ DEFAULT_TRANSFERS = 8
 """Bulk transfers kept in flight (libcaer's number; :mod:`~evpr_dataset.davis.usb_stream`).
 With 128 KiB each, 1 MiB of host memory takes the stream while the reader thread is kept
 from running: about 20 ms of a saturated DAVIS346, on top of the camera's own FIFO."""
+STOP_DRAIN_MS = 20
+"""How long the stopped reader waits for each transfer still in flight."""
 MAX_TRANSFERS = 64
 """The most transfers :class:`Davis346` keeps in flight."""
 DEFAULT_QUEUE_TRANSFERS = 256
@@ -554,18 +556,21 @@ class Davis346:
                     stream.clear_halt()
                     continue
                 if data:
-                    item = (self._monotonic(), self._host_clock_us(), data)
-                    with raw.cv:
-                        while len(raw.items) >= raw.capacity and not self._stop.is_set():
-                            raw.cv.wait(0.1)
-                        raw.items.append(item)
-                        raw.cv.notify_all()
+                    self._hand_over(data)
                 elif self._end_of_stream is not None and self._end_of_stream():
                     break
                 else:
                     with raw.cv:  # a read that brought nothing: decode what waits now
                         raw.flush = True
                         raw.cv.notify_all()
+            else:
+                # Stopped: the transfers that completed before the camera stopped still
+                # hold its last data; take them rather than cancel them.
+                for _ in range(self.transfers if self.transfers > 1 else 0):
+                    data = stream.read(STOP_DRAIN_MS)
+                    if not data:
+                        break
+                    self._hand_over(data)
         except CameraError as exc:
             raw.error = exc
         except Exception as exc:  # a failure must not pass for the end of the stream
@@ -579,6 +584,16 @@ class Davis346:
             with raw.cv:
                 raw.done = True
                 raw.cv.notify_all()
+
+    def _hand_over(self, data: bytes) -> None:
+        """Queue one transfer for the decoder (waiting while the hand-over is full)."""
+        raw = self._raw
+        item = (self._monotonic(), self._host_clock_us(), data)
+        with raw.cv:
+            while len(raw.items) >= raw.capacity and not self._stop.is_set():
+                raw.cv.wait(0.1)
+            raw.items.append(item)
+            raw.cv.notify_all()
 
     def _decode_loop(self) -> None:
         """Decode what the reader received, in batches, into the bounded queue.

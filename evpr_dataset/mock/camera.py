@@ -328,6 +328,12 @@ class MockCamera:
             return OnDemandStream(self, size)
         return TransferQueue(self, size, count)
 
+    @property
+    def filled_transfers(self) -> int:
+        """Queued transfers filled that the host has not taken yet."""
+        with self._fifo.cond:
+            return self._fifo.undelivered
+
     def queue_state(self, room: int, undelivered: int) -> None:
         """Say how much room the host's queued transfers have, and how many hold data.
 

@@ -298,6 +298,11 @@ class ProcessCamera:
         return bool(self._call("control", "@get", "scene_over"))
 
     @property
+    def filled_transfers(self) -> int:
+        """See :attr:`MockCamera.filled_transfers`."""
+        return int(self._call("control", "@get", "filled_transfers"))
+
+    @property
     def dvs_dropped(self) -> int:
         """DVS events the camera dropped while the host read too late."""
         return int(self._call("control", "@get", "dvs_dropped"))

@@ -13,7 +13,7 @@ import usb.core
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.davis import DeviceConfig, capture, open_device
 from evpr_dataset.davis.errors import DeviceConfigError, DeviceUrlError
-from evpr_dataset.davis.usb_stream import BackendStream, SyncStream
+from evpr_dataset.davis.usb_stream import BackendStream, BulkStream, SyncStream
 from evpr_dataset.mock import MockCamera, SyntheticConfig, SyntheticScene, open_mock
 from evpr_dataset.mock.faults import usb_error
 from evpr_dataset.mock.fifo import Fifo
@@ -213,3 +213,32 @@ def test_stalls_of_queued_transfers_are_cleared_and_lose_nothing(tmp_path: Path)
     assert n > 100_000
     for name in ("x", "y", "p"):
         assert np.array_equal(clean[name][-n:], stalled[name][-n:]), name
+
+
+def test_stopping_takes_what_the_queued_transfers_hold() -> None:
+    # The host reaps nothing until it stops; the camera meanwhile fills every queued
+    # transfer.  What they hold was sent before the stop, and the recording gets it.
+    with open_device("mock://?scene=bars&rate=2e5&speed=1&process=1") as dev:
+        cam = dev.transport._dev._ctx.backend.cameras[0]
+        opened = dev.transport.open_stream
+
+        def held(size: int, count: int) -> BulkStream:
+            stream = opened(size, count)
+            read = stream.read
+
+            def read_after_stop(timeout_ms: int) -> bytes:
+                dev._stop.wait()
+                return read(timeout_ms)
+
+            stream.read = read_after_stop  # type: ignore[method-assign]
+            return stream
+
+        dev.transport.open_stream = held  # type: ignore[method-assign,assignment]
+        dev.configure(DeviceConfig())
+        dev.start()
+        _wait("the camera to fill every transfer", lambda: cam.filled_transfers == 8)
+        dev.stop()
+        events = 0
+        while (batch := dev.read(timeout_s=0)) is not None:
+            events += batch.events.size
+    assert events > 0

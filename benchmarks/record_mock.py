@@ -25,6 +25,9 @@ output size; the 1-minute load average before and after.  The last line is one J
 object with both modes.  ``--split-size``/``--split-duration`` record a split set, as
 ``record --split-size`` does (the figures add the parts and the events read back).
 
+``--transfers N`` sets how many bulk transfers the driver keeps in flight (the driver's
+default otherwise; 1 reads one transfer at a time, the synchronous way).
+
 ``--view`` serves the live view (``record --view``) during each run, with a headless
 client polling it from a process of its own (``live_view_client.py``), and adds what the
 client got: the view must cost no events.

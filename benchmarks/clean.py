@@ -602,11 +602,36 @@ def target_summary(rows: list[dict[str, Any]], chains: list[str]) -> list[str]:
     return lines
 
 
+def in_memory_parts(results: dict[str, Any], args: argparse.Namespace) -> None:
+    """The filters side by side and the in-memory comparison, into ``results``.
+
+    ``--dv-events 0`` skips the side-by-side table (a rate of no events is no rate).
+    """
+    n_mem = max(0 if args.skip_in_memory else int(args.in_memory), args.dv_events)
+    if n_mem <= 0:
+        return
+    events = join_events([b for b, _w in planted_blocks(
+        n_mem, seed=args.seed, hot_rate_hz=args.hot_rate_hz,
+        burst_events=args.burst_events)])
+    if args.dv_events > 0:
+        print("noise filters side by side (Mev/s; ours: events in, words: the stored "
+              "form pass 2 hands them over in):", flush=True)
+        side = filters_side_by_side(events[: args.dv_events])
+        print_side_by_side(side)
+        results["filters_side_by_side"] = side
+    if not args.skip_in_memory:
+        mem = in_memory(events[: int(args.in_memory)], args)
+        results["in_memory"] = mem
+        for key, value in mem.items():
+            print(f"    {key}: {value}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", nargs="*", type=float, default=[1e7, 1e8])
     parser.add_argument("--in-memory", type=float, default=3e6)
-    parser.add_argument("--dv-events", type=int, default=1_000_000)
+    parser.add_argument("--dv-events", type=int, default=1_000_000,
+                        help="events of the filters' side-by-side table (0: skip it)")
     parser.add_argument("--tonic-refractory-events", type=int, default=200_000)
     parser.add_argument("--hot-rate-hz", type=float, default=10_000.0)
     parser.add_argument("--burst-events", type=int, default=40_000)
@@ -712,20 +737,7 @@ def main() -> None:
             print(f"    planted: {row['planted']}", flush=True)
             results["streaming"].append(row)
             src.unlink()
-        n_mem = max(int(args.in_memory), args.dv_events)
-        events = join_events([b for b, _w in planted_blocks(
-            n_mem, seed=args.seed, hot_rate_hz=args.hot_rate_hz,
-            burst_events=args.burst_events)])
-        print("noise filters side by side (Mev/s; ours: events in, words: the stored "
-              "form pass 2 hands them over in):", flush=True)
-        side = filters_side_by_side(events[: args.dv_events])
-        print_side_by_side(side)
-        results["filters_side_by_side"] = side
-        if not args.skip_in_memory:
-            mem = in_memory(events[: int(args.in_memory)], args)
-            results["in_memory"] = mem
-            for key, value in mem.items():
-                print(f"    {key}: {value}")
+        in_memory_parts(results, args)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     results["load_average_at_end"] = os.getloadavg()[0]

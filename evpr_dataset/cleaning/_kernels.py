@@ -127,28 +127,39 @@ def background_activity_drop(t: I64, data: U32, surface: I64, width: int, durati
     """
     row = width + 2
     n = 0
+    # The timeline's bin of the event at hand, [edge - bin_us, edge): times grow, so
+    # it is recomputed (a division) only when an event leaves it.
+    b = np.int64(0)
+    edge = np.int64(origin)
     for i in range(t.size):
         w = data[i]
         y = np.int64((w >> 2) & 0x7FFF)
         x = np.int64(w >> 17)
+        cell = np.int64((w >> 1) & 1) * plane + y * width + x
         if tally:
-            before[np.int64((w >> 1) & 1) * plane + y * width + x] += 1
+            before[cell] += 1
         c = (y + 1) * row + x + 1
         ti = t[i]
-        since = ti - duration
         up = c - row
         down = c + row
-        if (surface[up - 1] > since or surface[up] > since or surface[up + 1] > since
-                or surface[c - 1] > since or surface[c + 1] > since
-                or surface[down - 1] > since or surface[down] > since
-                or surface[down + 1] > since):
-            t_out[n] = ti
-            data_out[n] = w
-            n += 1
-        else:
-            counts[np.int64((w >> 1) & 1) * plane + y * width + x] -= 1
-            timeline[(ti - origin) // bin_us] += 1
+        # Without branches: the newest of the 8 neighbours, the event written out
+        # whatever the decision (the next kept one overwrites a rejected one) and the
+        # rejects accounted by adding 0 or 1.  Keep or reject is data-dependent, about
+        # one event in four each way, so branches on it are mispredicted often.
+        newest = max(max(max(surface[up - 1], surface[up]), max(surface[up + 1], surface[c - 1])),
+                     max(max(surface[c + 1], surface[down - 1]),
+                         max(surface[down], surface[down + 1])))
         surface[c] = ti
+        t_out[n] = ti
+        data_out[n] = w
+        kept = newest > ti - duration
+        n += np.int64(kept)
+        rejected = np.int64(1) - np.int64(kept)
+        counts[cell] -= rejected
+        if ti >= edge or ti < edge - bin_us:
+            b = (ti - origin) // bin_us
+            edge = origin + (b + 1) * bin_us
+        timeline[b] += rejected
     return n
 
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import os
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -480,6 +481,22 @@ def _join(thread: threading.Thread | None) -> None:
         thread.join()
 
 
+def _after_join(thread: threading.Thread | None,
+                work: Callable[[PreparedChunk], list[Words]]
+                ) -> Callable[[PreparedChunk], list[Words]]:
+    """``work``, joining ``thread`` (the kernels' loading) before its first call."""
+    if thread is None:
+        return work
+    pending = [thread]
+
+    def joined(chunk: PreparedChunk) -> list[Words]:
+        if pending:
+            pending.pop().join()
+        return work(chunk)
+
+    return joined
+
+
 def _check_compression(compression: str) -> None:
     """Refuse an unknown output compression before any work is done."""
     try:
@@ -489,20 +506,26 @@ def _check_compression(compression: str) -> None:
 
 
 def _detect(reader: RecordingReader, opts: CleanOptions, total: int, progress: bool | None,
-            batch_us: int, *, one_pass: bool) -> Detection:
+            batch_us: int, *, one_pass: bool) -> tuple[Detection, threading.Thread | None]:
     """Run pass 1 (or, with ``one_pass``, read the events' extent); check the first seconds.
 
-    Either way the check comes before anything is written.
+    Either way the check comes before anything is written.  Returns the detection and,
+    with ``one_pass``, the thread still loading the kernels (else None): join it before
+    the first chunk is filtered.
     """
     size = reader.sensor_size
-    # The kernels load while pass 1 runs (or the recording's ends are read).
+    # The kernels load while pass 1 runs.  Without pass 1 (reading the recording's ends
+    # takes milliseconds) they load while the first chunks are read and prepared: a
+    # wait here would keep the second core idle for the whole load (about half a
+    # second, numba's import included).
     warming = warm_up(opts, size, count_cells=one_pass)
     if one_pass:
         det = extent_detection(reader, opts, _hot_from_file(opts, size), total)
     else:
         det = scan_recording(reader, opts, _hot_from_file(opts, size), total, progress,
                              batch_us)
-    _join(warming)
+        _join(warming)
+        warming = None
     span_us = det.last_event_us - det.first_event_us
     if opts.drop_first_us > span_us:
         raise CleaningError(
@@ -510,7 +533,7 @@ def _detect(reader: RecordingReader, opts: CleanOptions, total: int, progress: b
             f"remove every event: those of {reader.path} span {span_us / 1e6:.6f} s; give a "
             "shorter time (nothing was written)"
         )
-    return det
+    return det, warming
 
 
 _RESERVED = (ch.RECORDING_METADATA, ch.ROSBAG2_METADATA, ch.SUMMARY_METADATA)
@@ -574,7 +597,7 @@ def clean_recording(
             )
         size = reader.sensor_size
         one_pass = not needs_pass_one(opts)
-        det = _detect(reader, opts, total, progress, batch_us, one_pass=one_pass)
+        det, warming = _detect(reader, opts, total, progress, batch_us, one_pass=one_pass)
         scorer = None if labels is None else Scorer(read_labels(labels, total))
         cleaner = Cleaner(det, opts, scorer=scorer,
                           tally=CellTally(size) if one_pass else None)
@@ -602,7 +625,7 @@ def clean_recording(
                 cleaned = run_ahead(progress_of(chunks, total,
                                                 f"{what} over {src.name} (writing)",
                                                 progress, lambda c: c.size),
-                                    cleaner.push_prepared)
+                                    _after_join(warming, cleaner.push_prepared))
                 for pieces in cleaned:
                     for kept_t, kept_data in pieces:
                         copy.write_events(kept_t, kept_data, words_checked=True)

@@ -111,3 +111,75 @@ def test_fused_drop_is_refused_by_the_numpy_engine() -> None:
     filt = BackgroundActivityFilter((8, 8), 2000, engine="numpy")
     t, data = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint32)
     assert filt.drop_checked(t, data, t, t, 0, 1, t, data) is None
+
+
+def _ba_drop_reference(events: EventArray, size: tuple[int, int], cuts: tuple[int, ...],
+                       bin_us: int) -> tuple[np.ndarray, ...]:
+    """What the fused kernel must give, from the numpy engine's mask and numpy accounting."""
+    from evpr_dataset.cleaning.filters import event_words
+    from evpr_dataset.cleaning.hotpixels import plane_index_of_words
+
+    width, height = size
+    filt = BackgroundActivityFilter(size, 2000, engine="numpy")
+    keep = np.concatenate([filt.keep_mask(p) for p in np.split(events, list(cuts))])
+    t, data = event_words(events)
+    origin = int(t[0])
+    cells = 2 * width * height
+    counts = np.full(cells, 1000, dtype=np.int64)
+    counts -= np.bincount(plane_index_of_words(data[~keep], size), minlength=cells)
+    timeline = np.bincount((t[~keep] - origin) // bin_us,
+                           minlength=(int(t[-1]) - origin) // bin_us + 1)
+    before = np.bincount(plane_index_of_words(data, size), minlength=cells)
+    return t[keep], data[keep], counts, timeline, before, filt.time_surface()
+
+
+def _ba_drop_fused(events: EventArray, size: tuple[int, int], cuts: tuple[int, ...],
+                   bin_us: int) -> tuple[np.ndarray, ...]:
+    """The fused kernel, batch by batch, counting every event into ``before`` too."""
+    from evpr_dataset.cleaning.filters import event_words
+
+    width, height = size
+    filt = BackgroundActivityFilter(size, 2000)
+    counts = np.full(2 * width * height, 1000, dtype=np.int64)
+    before = np.zeros(2 * width * height, dtype=np.int64)
+    origin = int(events["t"][0])
+    timeline = np.zeros((int(events["t"][-1]) - origin) // bin_us + 1, dtype=np.int64)
+    kept_t, kept_data = [], []
+    for part in np.split(events, list(cuts)):
+        t, data = event_words(part)
+        t_out, data_out = np.empty_like(t), np.empty_like(data)
+        n = filt.drop_checked(t, data, counts, timeline, origin, bin_us, t_out, data_out,
+                              before)
+        assert n is not None
+        kept_t.append(t_out[:n])
+        kept_data.append(data_out[:n])
+    return (np.concatenate(kept_t), np.concatenate(kept_data), counts, timeline, before,
+            filt.time_surface())
+
+
+@pytest.mark.parametrize("bin_us", [1, 7, 1000, 10**9])
+def test_fused_drop_equals_the_numpy_reference_on_random_events(bin_us: int) -> None:
+    """The branch-free fused kernel: the same events, counts, timeline, tally and state.
+
+    Bins of 1 µs and 7 µs change with nearly every event (the kernel follows its bin
+    instead of dividing each time); one bin of 10^9 µs holds them all.
+    """
+    size = (346, 260)
+    events = random_events(40_000, seed=3, span_us=30_000, sensor_size=size)
+    cuts = (1, 7_000, 7_001, 25_000)
+    fused = _ba_drop_fused(events, size, cuts, bin_us)
+    ref = _ba_drop_reference(events, size, cuts, bin_us)
+    for a, b in zip(fused, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert 0 < fused[0].size < events.size
+
+
+def test_fused_drop_equals_the_numpy_reference_on_real_recordings(
+        real: tuple[EventArray, tuple[int, int]]) -> None:
+    events, size = real
+    cuts = (events.size // 3, 2 * events.size // 3)
+    for bin_us in (3, 500_000):
+        fused = _ba_drop_fused(events, size, cuts, bin_us)
+        ref = _ba_drop_reference(events, size, cuts, bin_us)
+        for a, b in zip(fused, ref, strict=True):
+            np.testing.assert_array_equal(a, b)

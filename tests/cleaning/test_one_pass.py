@@ -352,3 +352,37 @@ def test_one_pass_over_an_unchunked_file(tmp_path: Path,
     one, two, a, b = _clean_both(src, tmp_path, OPTIONS[0], monkeypatch)
     assert a.read_bytes() == b.read_bytes()
     _assert_same_account(one, two)
+
+
+def test_one_pass_ba_equals_the_numpy_reference(tmp_path: Path) -> None:
+    """The one pass with the compiled filter: the reference's events, counts and timeline.
+
+    Identity with numpy's engine run on all the events at once, so a faster kernel or a
+    different overlap of the threads cannot change what is kept or how it is accounted.
+    """
+    from evpr_dataset.cleaning import BackgroundActivityFilter
+    from evpr_dataset.cleaning.hotpixels import plane_index_of_words
+
+    events = random_events(60_000, seed=11)
+    src = write_input(tmp_path / "in.mcap", events)
+    opts = CleanOptions(hot_pixels=False, bursts=False, ba_duration_us=2000)
+    result = clean_recording(src, tmp_path / "out.mcap", opts)
+    keep = BackgroundActivityFilter(SENSOR, 2000, engine="numpy").keep_mask(events)
+    with RecordingReader(tmp_path / "out.mcap") as rec:
+        out = rec.read_events()
+    np.testing.assert_array_equal(out, events[keep])
+    width, height = SENSOR
+    cells = 2 * width * height
+    data = libcaer_data(events)
+    np.testing.assert_array_equal(
+        result.counts_after.ravel(),
+        np.bincount(plane_index_of_words(data[keep], SENSOR), minlength=cells))
+    np.testing.assert_array_equal(
+        result.counts_before.ravel(), np.bincount(plane_index_of_words(data, SENSOR),
+                                                  minlength=cells))
+    rejected = (events["t"][~keep] - result.first_event_us) // result.timeline_bin_us
+    timeline = result.timeline_removed["background_activity"]
+    np.testing.assert_array_equal(timeline, np.bincount(rejected, minlength=timeline.size))
+    np.testing.assert_array_equal(result.timeline_out,
+                                  result.timeline_in - timeline)
+    assert result.removed["background_activity"] == int((~keep).sum()) > 0

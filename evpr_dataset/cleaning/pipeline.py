@@ -128,8 +128,10 @@ class Cleaner:
         span_bins = (detection.last_event_us - detection.first_event_us) // bin_us + 1
         self.timeline_bin_us = bin_us * max(1, math.ceil(span_bins / TIMELINE_POINTS))
         n_points = (detection.last_event_us - detection.first_event_us) // self.timeline_bin_us
+        # The output's timeline is not counted: every removed event is on its stage's
+        # timeline (same bins), so it is the input's minus those (:meth:`result`), and
+        # the thread that filters in order makes no pass over the kept events for it.
         self._tl_in = np.zeros(n_points + 1, dtype=np.int64)
-        self._tl_out = np.zeros(n_points + 1, dtype=np.int64)
         # ``scorer``: labels of the input's events, to score each stage against.
         self._log = StageLog(detection.first_event_us, self.timeline_bin_us, n_points + 1,
                              scorer)
@@ -207,9 +209,8 @@ class Cleaner:
         if hot is not None and n_hot:
             keep = ~hot  # np.compress: boolean indexing's result, faster on these sizes
             kept_t, kept_data = np.compress(keep, t), np.compress(keep, data)
-        return PreparedChunk(
-            t, data, (kept_t, kept_data), n_hot, hot if n_hot else None,
-            self._timeline_counts(t), None if self._filtered else self._timeline_counts(kept_t))
+        return PreparedChunk(t, data, (kept_t, kept_data), n_hot, hot if n_hot else None,
+                             self._timeline_counts(t))
 
     def _prepare_compiled(
         self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
@@ -249,10 +250,6 @@ class Cleaner:
             self._log.removed("hot_pixels", chunk.hot_t)
         t, data = self._filter(*chunk.kept, fate, tally=self._tally_in_ba)
         self._log.score(start, fate)
-        if chunk.timeline_out is not None:
-            self._add_timeline(self._tl_out, chunk.timeline_out)
-        else:
-            self._add_timeline(self._tl_out, self._timeline_counts(t))
         self.events_out += int(t.size)
         out.append((t, data))
         return out
@@ -415,9 +412,15 @@ class Cleaner:
             t, data = t[keep], data[keep]
         t, data = self._filter(t, data, fate)
         self._log.score(start, fate)
-        self._add_timeline(self._tl_out, self._timeline_counts(t))
         self.events_out += int(t.size)
         return t, data
+
+    def _timeline_out(self) -> npt.NDArray[np.int64]:
+        """Return the output's timeline: the input's minus each stage's removals, by bin."""
+        out = self._tl_in.copy()
+        for removed in self._log.timelines.values():
+            out -= removed
+        return out
 
     def result(self, *, copied: dict[str, int] | None = None, source: str | None = None,
                target: str | None = None) -> CleanResult:
@@ -441,7 +444,7 @@ class Cleaner:
             bursts=self._bursts.bursts if self._bursts is not None else (),
             counts_before=counts, counts_after=after.reshape(2, height, width),
             timeline_bin_us=self.timeline_bin_us, timeline_in=self._tl_in.copy(),
-            timeline_out=self._tl_out.copy(),
+            timeline_out=self._timeline_out(),
             timeline_removed={k: v.copy() for k, v in self._log.timelines.items()},
             scores=None if self._log.scorer is None else self._log.scorer.table(),
             copied=dict(copied or {}), source=source, target=target,

@@ -37,8 +37,8 @@ class PreparedChunk:
             bin-by-bin path on the calling thread).
         hot_removed: events on hot pixels (with ``kept`` only).
         hot: which events lie on hot pixels (with ``kept`` only; None when none do).
-        timeline_in, timeline_out: ``(first point, counts)`` of the batch and of ``kept``
-            on the timeline (with ``kept`` only; ``timeline_out`` only without filters).
+        timeline_in: ``(first point, counts)`` of the batch on the timeline (with
+            ``kept`` only).
         hot_t: instead of ``hot``, the times of the events on hot pixels (from the
             compiled pass, which makes no mask; None when none are).
 
@@ -50,7 +50,6 @@ class PreparedChunk:
     hot_removed: int = 0
     hot: npt.NDArray[np.bool_] | None = None
     timeline_in: tuple[int, npt.NDArray[np.int64]] | None = None
-    timeline_out: tuple[int, npt.NDArray[np.int64]] | None = None
     hot_t: npt.NDArray[np.int64] | None = None
 
     @property

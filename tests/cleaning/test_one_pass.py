@@ -385,4 +385,8 @@ def test_one_pass_ba_equals_the_numpy_reference(tmp_path: Path) -> None:
     np.testing.assert_array_equal(timeline, np.bincount(rejected, minlength=timeline.size))
     np.testing.assert_array_equal(result.timeline_out,
                                   result.timeline_in - timeline)
+    # Counted from the output's events themselves, not from what was removed.
+    np.testing.assert_array_equal(result.timeline_out, np.bincount(
+        (out["t"] - result.first_event_us) // result.timeline_bin_us,
+        minlength=timeline.size))
     assert result.removed["background_activity"] == int((~keep).sum()) > 0

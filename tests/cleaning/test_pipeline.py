@@ -54,6 +54,32 @@ def test_planted_hot_pixels_and_bursts_are_removed_exactly() -> None:
     assert result.timeline_in.size <= 4001
 
 
+@pytest.mark.parametrize("labelled", [False, True])
+def test_the_output_timeline_counts_the_output_events(tmp_path: Path, labelled: bool) -> None:
+    """Every stage at once, cleaned from a recording: the output's timeline is its events'.
+
+    (The timeline is the input's minus what each stage removed; this counts the events
+    written instead.)  With labels the filters take the scored path.
+    """
+    data = planted(n_background=60_000)
+    src = tmp_path / "in.mcap"
+    with RecordingWriter(src, sensor_size=SENSOR, chunk_bytes=1 << 16) as rec:
+        rec.write_events(data.events)
+    labels = None
+    if labelled:
+        labels = tmp_path / "in.labels.npy"
+        np.save(labels, np.zeros(data.events.size, dtype=np.uint8))
+    opts = CleanOptions(refractory_us=300, ba_duration_us=20_000, fast_decay_us=100_000,
+                        knoise_us=50_000, drop_first_us=100_000)
+    result = clean_recording(src, tmp_path / "out.mcap", opts, labels=labels)
+    with RecordingReader(tmp_path / "out.mcap") as rec:
+        out = rec.read_events()
+    assert all(n > 0 for n in result.removed.values())
+    expected = np.bincount((out["t"] - result.first_event_us) // result.timeline_bin_us,
+                           minlength=result.timeline_in.size)
+    np.testing.assert_array_equal(result.timeline_out, expected)
+
+
 def test_clean_sensor_loses_nothing() -> None:
     events = background(300_000, seed=8, span_us=3_000_000)
     out, result = clean_events(events, SENSOR)

@@ -153,8 +153,8 @@ def background_activity_drop(t: I64, data: U32, surface: I64, width: int, durati
         t_out[n] = ti
         data_out[n] = w
         kept = newest > ti - duration
-        n += np.int64(kept)
-        rejected = np.int64(1) - np.int64(kept)
+        n += int(kept)
+        rejected = 1 - int(kept)
         counts[cell] -= rejected
         if ti >= edge or ti < edge - bin_us:
             b = (ti - origin) // bin_us

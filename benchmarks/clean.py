@@ -42,6 +42,10 @@ What it does:
    Mev/s each and whether the kept events are identical.  The kernels are compiled (or
    loaded from numba's cache) once before timing; that first call is reported apart.
 
+``--preloaded`` cleans with each chain and compression once more with numba and the kernels
+loaded before the timer starts: not an end-to-end figure (every run pays that start-up
+once, and the target counts it), but how much of a run's time the start-up is.
+
 Before the JSON, one line per size says plainly which rows (chain and output compression)
 reach the 20 Mev/s aimed at for the background-activity filter end to end.
 
@@ -215,11 +219,21 @@ def child(mode: str, src: Path, dst: Path, tune: bool,
 
         clean_stages.install()
         mode = mode.partition(":")[2] or "ba"
+    preloaded = mode.endswith("+preloaded")
+    if preloaded:  # numba and the kernels loaded before the timer starts
+        from evpr_dataset.cleaning.chain import warm_up
+
+        mode = mode.removesuffix("+preloaded")
+        with RecordingReader(src) as rec:
+            size = rec.sensor_size
+        loading = warm_up(CHAINS[mode], size, count_cells=True)
+        if loading is not None:
+            loading.join()
     rss_start = _rss_mb()
     cpu_start = _cpu_s()
     start = time.perf_counter()
     n = 0
-    out: dict[str, Any] = {"mode": mode, "allocator_tuned": tuned}
+    out: dict[str, Any] = {"mode": mode, "allocator_tuned": tuned, "preloaded": preloaded}
     if mode == "read":  # the floor of pass 1: every stored event read once
         with RecordingReader(src) as rec:
             for t, _data in rec.map_event_chunks(lambda t, data: (t, data)):
@@ -570,6 +584,37 @@ def compressed(row: dict[str, Any], mode: str, comp: str, src: Path, work: Path,
     dst.unlink(missing_ok=True)
 
 
+def compression_rows(row: dict[str, Any], src: Path, work: Path, size: int,
+                     args: argparse.Namespace) -> None:
+    """The chains into each ``--compressions`` output, ``--preloaded``, and the verdicts."""
+    for comp in args.compressions:
+        for mode in args.chains:
+            compressed(row, mode, comp, src, work, size, args)
+    if args.preloaded:
+        for comp in ["zstd", *args.compressions]:
+            for mode in args.chains:
+                preloaded_row(row, mode, comp, src, work, size)
+    for mode in args.chains:
+        verdict(row, mode, args.compressions)
+
+
+def preloaded_row(row: dict[str, Any], mode: str, comp: str, src: Path, work: Path,
+                  size: int) -> None:
+    """Clean with ``mode`` once more, numba and its kernels loaded before the timer starts.
+
+    Not an end-to-end figure (a run pays that start-up once, and the target counts it):
+    it says how much of a run's time the start-up is.
+    """
+    dst = work / f"{mode}_preloaded_{size}.mcap"
+    r = run_child(f"{mode}+preloaded", src, dst, compression=comp)
+    row[f"{mode}_{comp}_preloaded"] = {k: r[k] for k in ("wall_s", "mev_s", "cpu_s",
+                                                         "peak_rss_mb", "events_out")}
+    print(f"    {mode:7s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  CPU {r['cpu_s']:6.1f} s  "
+          f"--compression {comp}, numba and the kernels loaded before the timer (not end "
+          "to end: the start-up every run pays once is left out)", flush=True)
+    dst.unlink(missing_ok=True)
+
+
 TARGET_MEV_S = 20.0
 """The rate aimed at for cleaning with the background-activity filter, end to end."""
 
@@ -659,6 +704,10 @@ def main() -> None:
     parser.add_argument("--profile-chains", nargs="*", choices=sorted(set(CHAINS) - {"clean"}),
                         default=["ba", "ba_only"],
                         help="the chains --profile-events times stage by stage")
+    parser.add_argument("--preloaded", action="store_true",
+                        help="also clean with each chain and compression with numba and the "
+                             "kernels loaded before the timer (how much of a run the "
+                             "start-up is; not an end-to-end figure)")
     parser.add_argument("--compression", default="zstd", help=argparse.SUPPRESS)
     parser.add_argument("--default-allocator", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -719,11 +768,7 @@ def main() -> None:
                           f"CPU {cpu_b} s  peak RSS {b['peak_rss_mb']:7.1f} MB  (baseline: "
                           f"{args.baseline})", flush=True)
                     dst.unlink(missing_ok=True)
-            for comp in args.compressions:
-                for mode in args.chains:
-                    compressed(row, mode, comp, src, work, size, args)
-            for mode in args.chains:
-                verdict(row, mode, args.compressions)
+            compression_rows(row, src, work, size, args)
             row["allocator_tuned"] = r["allocator_tuned"]
             if args.compare_allocator:
                 dst = work / f"clean_default_{size}.mcap"

@@ -42,6 +42,10 @@ What it does:
    Mev/s each and whether the kept events are identical.  The kernels are compiled (or
    loaded from numba's cache) once before timing; that first call is reported apart.
 
+``--preloaded`` cleans with each chain and compression once more with numba and the kernels
+loaded before the timer starts: not an end-to-end figure (every run pays that start-up
+once, and the target counts it), but how much of a run's time the start-up is.
+
 Before the JSON, one line per size says plainly which rows (chain and output compression)
 reach the 20 Mev/s aimed at for the background-activity filter end to end.
 
@@ -215,11 +219,21 @@ def child(mode: str, src: Path, dst: Path, tune: bool,
 
         clean_stages.install()
         mode = mode.partition(":")[2] or "ba"
+    preloaded = mode.endswith("+preloaded")
+    if preloaded:  # numba and the kernels loaded before the timer starts
+        from evpr_dataset.cleaning.chain import warm_up
+
+        mode = mode.removesuffix("+preloaded")
+        with RecordingReader(src) as rec:
+            size = rec.sensor_size
+        loading = warm_up(CHAINS[mode], size, count_cells=True)
+        if loading is not None:
+            loading.join()
     rss_start = _rss_mb()
     cpu_start = _cpu_s()
     start = time.perf_counter()
     n = 0
-    out: dict[str, Any] = {"mode": mode, "allocator_tuned": tuned}
+    out: dict[str, Any] = {"mode": mode, "allocator_tuned": tuned, "preloaded": preloaded}
     if mode == "read":  # the floor of pass 1: every stored event read once
         with RecordingReader(src) as rec:
             for t, _data in rec.map_event_chunks(lambda t, data: (t, data)):
@@ -570,6 +584,37 @@ def compressed(row: dict[str, Any], mode: str, comp: str, src: Path, work: Path,
     dst.unlink(missing_ok=True)
 
 
+def compression_rows(row: dict[str, Any], src: Path, work: Path, size: int,
+                     args: argparse.Namespace) -> None:
+    """The chains into each ``--compressions`` output, ``--preloaded``, and the verdicts."""
+    for comp in args.compressions:
+        for mode in args.chains:
+            compressed(row, mode, comp, src, work, size, args)
+    if args.preloaded:
+        for comp in ["zstd", *args.compressions]:
+            for mode in args.chains:
+                preloaded_row(row, mode, comp, src, work, size)
+    for mode in args.chains:
+        verdict(row, mode, args.compressions)
+
+
+def preloaded_row(row: dict[str, Any], mode: str, comp: str, src: Path, work: Path,
+                  size: int) -> None:
+    """Clean with ``mode`` once more, numba and its kernels loaded before the timer starts.
+
+    Not an end-to-end figure (a run pays that start-up once, and the target counts it):
+    it says how much of a run's time the start-up is.
+    """
+    dst = work / f"{mode}_preloaded_{size}.mcap"
+    r = run_child(f"{mode}+preloaded", src, dst, compression=comp)
+    row[f"{mode}_{comp}_preloaded"] = {k: r[k] for k in ("wall_s", "mev_s", "cpu_s",
+                                                         "peak_rss_mb", "events_out")}
+    print(f"    {mode:7s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  CPU {r['cpu_s']:6.1f} s  "
+          f"--compression {comp}, numba and the kernels loaded before the timer (not end "
+          "to end: the start-up every run pays once is left out)", flush=True)
+    dst.unlink(missing_ok=True)
+
+
 TARGET_MEV_S = 20.0
 """The rate aimed at for cleaning with the background-activity filter, end to end."""
 
@@ -602,11 +647,36 @@ def target_summary(rows: list[dict[str, Any]], chains: list[str]) -> list[str]:
     return lines
 
 
+def in_memory_parts(results: dict[str, Any], args: argparse.Namespace) -> None:
+    """The filters side by side and the in-memory comparison, into ``results``.
+
+    ``--dv-events 0`` skips the side-by-side table (a rate of no events is no rate).
+    """
+    n_mem = max(0 if args.skip_in_memory else int(args.in_memory), args.dv_events)
+    if n_mem <= 0:
+        return
+    events = join_events([b for b, _w in planted_blocks(
+        n_mem, seed=args.seed, hot_rate_hz=args.hot_rate_hz,
+        burst_events=args.burst_events)])
+    if args.dv_events > 0:
+        print("noise filters side by side (Mev/s; ours: events in, words: the stored "
+              "form pass 2 hands them over in):", flush=True)
+        side = filters_side_by_side(events[: args.dv_events])
+        print_side_by_side(side)
+        results["filters_side_by_side"] = side
+    if not args.skip_in_memory:
+        mem = in_memory(events[: int(args.in_memory)], args)
+        results["in_memory"] = mem
+        for key, value in mem.items():
+            print(f"    {key}: {value}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", nargs="*", type=float, default=[1e7, 1e8])
     parser.add_argument("--in-memory", type=float, default=3e6)
-    parser.add_argument("--dv-events", type=int, default=1_000_000)
+    parser.add_argument("--dv-events", type=int, default=1_000_000,
+                        help="events of the filters' side-by-side table (0: skip it)")
     parser.add_argument("--tonic-refractory-events", type=int, default=200_000)
     parser.add_argument("--hot-rate-hz", type=float, default=10_000.0)
     parser.add_argument("--burst-events", type=int, default=40_000)
@@ -634,6 +704,10 @@ def main() -> None:
     parser.add_argument("--profile-chains", nargs="*", choices=sorted(set(CHAINS) - {"clean"}),
                         default=["ba", "ba_only"],
                         help="the chains --profile-events times stage by stage")
+    parser.add_argument("--preloaded", action="store_true",
+                        help="also clean with each chain and compression with numba and the "
+                             "kernels loaded before the timer (how much of a run the "
+                             "start-up is; not an end-to-end figure)")
     parser.add_argument("--compression", default="zstd", help=argparse.SUPPRESS)
     parser.add_argument("--default-allocator", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -694,11 +768,7 @@ def main() -> None:
                           f"CPU {cpu_b} s  peak RSS {b['peak_rss_mb']:7.1f} MB  (baseline: "
                           f"{args.baseline})", flush=True)
                     dst.unlink(missing_ok=True)
-            for comp in args.compressions:
-                for mode in args.chains:
-                    compressed(row, mode, comp, src, work, size, args)
-            for mode in args.chains:
-                verdict(row, mode, args.compressions)
+            compression_rows(row, src, work, size, args)
             row["allocator_tuned"] = r["allocator_tuned"]
             if args.compare_allocator:
                 dst = work / f"clean_default_{size}.mcap"
@@ -712,20 +782,7 @@ def main() -> None:
             print(f"    planted: {row['planted']}", flush=True)
             results["streaming"].append(row)
             src.unlink()
-        n_mem = max(int(args.in_memory), args.dv_events)
-        events = join_events([b for b, _w in planted_blocks(
-            n_mem, seed=args.seed, hot_rate_hz=args.hot_rate_hz,
-            burst_events=args.burst_events)])
-        print("noise filters side by side (Mev/s; ours: events in, words: the stored "
-              "form pass 2 hands them over in):", flush=True)
-        side = filters_side_by_side(events[: args.dv_events])
-        print_side_by_side(side)
-        results["filters_side_by_side"] = side
-        if not args.skip_in_memory:
-            mem = in_memory(events[: int(args.in_memory)], args)
-            results["in_memory"] = mem
-            for key, value in mem.items():
-                print(f"    {key}: {value}")
+        in_memory_parts(results, args)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     results["load_average_at_end"] = os.getloadavg()[0]

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import os
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -127,8 +128,10 @@ class Cleaner:
         span_bins = (detection.last_event_us - detection.first_event_us) // bin_us + 1
         self.timeline_bin_us = bin_us * max(1, math.ceil(span_bins / TIMELINE_POINTS))
         n_points = (detection.last_event_us - detection.first_event_us) // self.timeline_bin_us
+        # The output's timeline is not counted: every removed event is on its stage's
+        # timeline (same bins), so it is the input's minus those (:meth:`result`), and
+        # the thread that filters in order makes no pass over the kept events for it.
         self._tl_in = np.zeros(n_points + 1, dtype=np.int64)
-        self._tl_out = np.zeros(n_points + 1, dtype=np.int64)
         # ``scorer``: labels of the input's events, to score each stage against.
         self._log = StageLog(detection.first_event_us, self.timeline_bin_us, n_points + 1,
                              scorer)
@@ -206,9 +209,8 @@ class Cleaner:
         if hot is not None and n_hot:
             keep = ~hot  # np.compress: boolean indexing's result, faster on these sizes
             kept_t, kept_data = np.compress(keep, t), np.compress(keep, data)
-        return PreparedChunk(
-            t, data, (kept_t, kept_data), n_hot, hot if n_hot else None,
-            self._timeline_counts(t), None if self._filtered else self._timeline_counts(kept_t))
+        return PreparedChunk(t, data, (kept_t, kept_data), n_hot, hot if n_hot else None,
+                             self._timeline_counts(t))
 
     def _prepare_compiled(
         self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32]
@@ -248,10 +250,6 @@ class Cleaner:
             self._log.removed("hot_pixels", chunk.hot_t)
         t, data = self._filter(*chunk.kept, fate, tally=self._tally_in_ba)
         self._log.score(start, fate)
-        if chunk.timeline_out is not None:
-            self._add_timeline(self._tl_out, chunk.timeline_out)
-        else:
-            self._add_timeline(self._tl_out, self._timeline_counts(t))
         self.events_out += int(t.size)
         out.append((t, data))
         return out
@@ -414,9 +412,15 @@ class Cleaner:
             t, data = t[keep], data[keep]
         t, data = self._filter(t, data, fate)
         self._log.score(start, fate)
-        self._add_timeline(self._tl_out, self._timeline_counts(t))
         self.events_out += int(t.size)
         return t, data
+
+    def _timeline_out(self) -> npt.NDArray[np.int64]:
+        """Return the output's timeline: the input's minus each stage's removals, by bin."""
+        out = self._tl_in.copy()
+        for removed in self._log.timelines.values():
+            out -= removed
+        return out
 
     def result(self, *, copied: dict[str, int] | None = None, source: str | None = None,
                target: str | None = None) -> CleanResult:
@@ -440,7 +444,7 @@ class Cleaner:
             bursts=self._bursts.bursts if self._bursts is not None else (),
             counts_before=counts, counts_after=after.reshape(2, height, width),
             timeline_bin_us=self.timeline_bin_us, timeline_in=self._tl_in.copy(),
-            timeline_out=self._tl_out.copy(),
+            timeline_out=self._timeline_out(),
             timeline_removed={k: v.copy() for k, v in self._log.timelines.items()},
             scores=None if self._log.scorer is None else self._log.scorer.table(),
             copied=dict(copied or {}), source=source, target=target,
@@ -480,6 +484,22 @@ def _join(thread: threading.Thread | None) -> None:
         thread.join()
 
 
+def _after_join(thread: threading.Thread | None,
+                work: Callable[[PreparedChunk], list[Words]]
+                ) -> Callable[[PreparedChunk], list[Words]]:
+    """``work``, joining ``thread`` (the kernels' loading) before its first call."""
+    if thread is None:
+        return work
+    pending = [thread]
+
+    def joined(chunk: PreparedChunk) -> list[Words]:
+        if pending:
+            pending.pop().join()
+        return work(chunk)
+
+    return joined
+
+
 def _check_compression(compression: str) -> None:
     """Refuse an unknown output compression before any work is done."""
     try:
@@ -489,20 +509,26 @@ def _check_compression(compression: str) -> None:
 
 
 def _detect(reader: RecordingReader, opts: CleanOptions, total: int, progress: bool | None,
-            batch_us: int, *, one_pass: bool) -> Detection:
+            batch_us: int, *, one_pass: bool) -> tuple[Detection, threading.Thread | None]:
     """Run pass 1 (or, with ``one_pass``, read the events' extent); check the first seconds.
 
-    Either way the check comes before anything is written.
+    Either way the check comes before anything is written.  Returns the detection and,
+    with ``one_pass``, the thread still loading the kernels (else None): join it before
+    the first chunk is filtered.
     """
     size = reader.sensor_size
-    # The kernels load while pass 1 runs (or the recording's ends are read).
+    # The kernels load while pass 1 runs.  Without pass 1 (reading the recording's ends
+    # takes milliseconds) they load while the first chunks are read and prepared: a
+    # wait here would keep the second core idle for the whole load (about half a
+    # second, numba's import included).
     warming = warm_up(opts, size, count_cells=one_pass)
     if one_pass:
         det = extent_detection(reader, opts, _hot_from_file(opts, size), total)
     else:
         det = scan_recording(reader, opts, _hot_from_file(opts, size), total, progress,
                              batch_us)
-    _join(warming)
+        _join(warming)
+        warming = None
     span_us = det.last_event_us - det.first_event_us
     if opts.drop_first_us > span_us:
         raise CleaningError(
@@ -510,7 +536,7 @@ def _detect(reader: RecordingReader, opts: CleanOptions, total: int, progress: b
             f"remove every event: those of {reader.path} span {span_us / 1e6:.6f} s; give a "
             "shorter time (nothing was written)"
         )
-    return det
+    return det, warming
 
 
 _RESERVED = (ch.RECORDING_METADATA, ch.ROSBAG2_METADATA, ch.SUMMARY_METADATA)
@@ -574,7 +600,7 @@ def clean_recording(
             )
         size = reader.sensor_size
         one_pass = not needs_pass_one(opts)
-        det = _detect(reader, opts, total, progress, batch_us, one_pass=one_pass)
+        det, warming = _detect(reader, opts, total, progress, batch_us, one_pass=one_pass)
         scorer = None if labels is None else Scorer(read_labels(labels, total))
         cleaner = Cleaner(det, opts, scorer=scorer,
                           tally=CellTally(size) if one_pass else None)
@@ -602,7 +628,7 @@ def clean_recording(
                 cleaned = run_ahead(progress_of(chunks, total,
                                                 f"{what} over {src.name} (writing)",
                                                 progress, lambda c: c.size),
-                                    cleaner.push_prepared)
+                                    _after_join(warming, cleaner.push_prepared))
                 for pieces in cleaned:
                     for kept_t, kept_data in pieces:
                         copy.write_events(kept_t, kept_data, words_checked=True)

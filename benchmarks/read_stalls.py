@@ -8,7 +8,9 @@ MCAP chunks, a garbage collection, the status line, an observer) shows up here.
 
 :class:`StallTracer` wraps, from outside, what a ``record_mock`` run calls:
 
-* the transport's ``read_data`` (each read's call and return on ``perf_counter``),
+* the reads of the transport's bulk stream (each read's call and return on
+  ``perf_counter``; with several transfers in flight a read reaps one, and a gap costs
+  events only once every queued transfer and the camera's FIFO are full),
 * the sink's ``write_*`` methods, the observers' ``on_batch``/``poll``, ``on_status``
   and a live view's ``snapshot`` (made on its server's threads),
 * the driver's decoding step (``Davis346._enqueue``),
@@ -121,17 +123,24 @@ class StallTracer:
     def wrap_device(self, cam: Any) -> None:
         """Time the reader's bulk reads and the decoder's steps of an opened camera."""
         transport = cam.transport
-        read = transport.read_data
+        open_stream = transport.open_stream
         calls, returns, sizes = self.calls, self.returns, self.sizes
 
-        def read_data(size: int, timeout_ms: int) -> bytes:
-            calls.append(_clock())
-            data: bytes = read(size, timeout_ms)
-            returns.append(_clock())
-            sizes.append(len(data))
-            return data
+        def timed_stream(size: int, transfers: int) -> Any:
+            stream = open_stream(size, transfers)
+            read = stream.read
 
-        transport.read_data = read_data
+            def timed_read(timeout_ms: int) -> bytes:
+                calls.append(_clock())
+                data: bytes = read(timeout_ms)
+                returns.append(_clock())
+                sizes.append(len(data))
+                return data
+
+            stream.read = timed_read
+            return stream
+
+        transport.open_stream = timed_stream
         if hasattr(cam, "_enqueue"):
             cam._enqueue = self.acts.timed("decode", cam._enqueue)
 

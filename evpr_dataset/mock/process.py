@@ -385,6 +385,8 @@ class ProcessCamera:
             try:
                 conn.send(("open", size, count))
                 reply = conn.recv()
+                while reply[0] in ("done", "closed"):
+                    reply = conn.recv()  # left by a stream that was never closed
             except (EOFError, OSError) as exc:
                 raise usb_error("nodev", "No such device (the mocked camera's process has "
                                  "ended)") from exc

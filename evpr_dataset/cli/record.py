@@ -170,7 +170,9 @@ def _status_line(out: Path, extra: Callable[[], str] | None = None,
 @click.argument("out", type=click.Path(path_type=Path))
 @click.option("--device", "urls", default=("usb://",), show_default=True, multiple=True,
               help="usb://, usb://SERIAL or mock://?scene=...&seed=...&rate=...; repeat it "
-                   "for cameras on one sync cable (one recording, /dvs0/..., /dvs1/...).")
+                   "for cameras on one sync cable (one recording, /dvs0/..., /dvs1/...). "
+                   "?transfers=N sets the USB transfers kept in flight (default 8; 1 reads "
+                   "one at a time).")
 @click.option("--biases", default="libcaer", show_default=True,
               help="A preset (libcaer, rpg_dvs_ros, ddd17) or a YAML file.")
 @click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,

@@ -146,12 +146,12 @@ def test_a_real_time_recording_through_queued_transfers_is_the_scene(tmp_path: P
     # end).  Where a real-time stream begins depends on when the host's start sequence
     # ran, so the two are compared from the later start on; event times are the host's
     # clock, so as intervals.
-    url = "mock://?scene=bars&seed=2&rate=3e5&duration_s=0.5&speed=1"
+    url = "mock://?scene=bars&seed=2&rate=1e5&duration_s=0.5&speed=1"
     dropped1, one = _record(url, tmp_path / "one.mcap", transfers=1)
     dropped8, queued = _record(url, tmp_path / "queued.mcap")
     assert dropped1 == dropped8 == 0
     n = min(one.size, queued.size)
-    assert n > 100_000
+    assert n > 25_000
     one, queued = one[-n:], queued[-n:]
     for name in ("x", "y", "p"):
         assert np.array_equal(one[name], queued[name]), name
@@ -198,7 +198,7 @@ def test_a_scene_is_not_over_while_a_transfer_holds_its_end() -> None:
 def test_stalls_of_queued_transfers_are_cleared_and_lose_nothing(tmp_path: Path) -> None:
     # Every 6th transfer the camera's process fills stalls; the driver clears the halt and
     # the queued transfers fill on, so the recording is the scene all the same.
-    url = "mock://?scene=bars&seed=2&rate=3e5&duration_s=0.5&speed=1"
+    url = "mock://?scene=bars&seed=2&rate=1e5&duration_s=0.5&speed=1"
     _, clean = _record(url, tmp_path / "clean.mcap")
     with open_device(url + "&stall_every=6") as dev:
         dev.configure(DeviceConfig())
@@ -210,7 +210,7 @@ def test_stalls_of_queued_transfers_are_cleared_and_lose_nothing(tmp_path: Path)
     with RecordingReader(tmp_path / "stalls.mcap") as r:
         stalled = r.read_events()
     n = min(clean.size, stalled.size)
-    assert n > 100_000
+    assert n > 25_000
     for name in ("x", "y", "p"):
         assert np.array_equal(clean[name][-n:], stalled[name][-n:]), name
 

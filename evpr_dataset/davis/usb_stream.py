@@ -32,7 +32,7 @@ import usb.backend.libusb1 as libusb1
 import usb.core
 
 from evpr_dataset.davis import constants as k
-from evpr_dataset.davis.errors import DeviceIOError
+from evpr_dataset.davis.errors import CameraError, DeviceIOError
 
 _CLOSE_WAIT_S = 1.0
 """How long closing waits for cancelled transfers to come back."""
@@ -173,6 +173,7 @@ class LibusbStream:
         self._in_flight = [False] * count
         self._woken = ctypes.c_int(0)
         self._next = 0  # the oldest submitted transfer: completions come in this order
+        self._failed: CameraError | None = None  # a resubmission that failed
         self._closed = False
         for i, buffer in enumerate(self._buffers):
             ptr = self._lib.libusb_alloc_transfer(0)
@@ -232,6 +233,8 @@ class LibusbStream:
         """Return the oldest transfer's bytes once it completes (see :meth:`BulkStream.read`)."""
         from evpr_dataset.davis.transport import usb_error
 
+        if self._failed is not None:
+            raise self._failed
         i = self._next
         deadline = time.monotonic() + max(0, timeout_ms) / 1000.0
         while True:
@@ -247,7 +250,10 @@ class LibusbStream:
         self._next = (i + 1) % self.transfers
         if status == libusb1.LIBUSB_TRANSFER_COMPLETED:
             data = ctypes.string_at(self._buffers[i], n)
-            self._submit(i)
+            try:
+                self._submit(i)
+            except CameraError as exc:
+                self._failed = exc  # the next read says so; these bytes still count
             return data
         if status in (libusb1.LIBUSB_TRANSFER_TIMED_OUT, libusb1.LIBUSB_TRANSFER_CANCELLED):
             self._submit(i)

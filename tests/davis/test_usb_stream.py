@@ -149,3 +149,16 @@ def test_an_unplugged_camera_fails_the_read() -> None:
     with pytest.raises(DeviceDisconnectedError):
         stream.read(100)
     stream.close()
+
+
+def test_bytes_read_before_a_failed_resubmission_are_kept() -> None:
+    stream, lib, _ = _stream([(OK, b"last")])
+
+    def gone(ptr: Any) -> int:
+        return int(libusb1.LIBUSB_ERROR_NO_DEVICE)
+
+    lib.libusb_submit_transfer.fn = gone
+    assert stream.read(100) == b"last"  # the camera went away after sending these
+    with pytest.raises(DeviceDisconnectedError):
+        stream.read(100)
+    stream.close()

@@ -566,11 +566,7 @@ class Davis346:
             else:
                 # Stopped: the transfers that completed before the camera stopped still
                 # hold its last data; take them rather than cancel them.
-                for _ in range(self.transfers if self.transfers > 1 else 0):
-                    data = stream.read(STOP_DRAIN_MS)
-                    if not data:
-                        break
-                    self._hand_over(data)
+                self._drain_stopped(stream)
         except CameraError as exc:
             raw.error = exc
         except Exception as exc:  # a failure must not pass for the end of the stream
@@ -584,6 +580,21 @@ class Davis346:
             with raw.cv:
                 raw.done = True
                 raw.cv.notify_all()
+
+    def _drain_stopped(self, stream: BulkStream) -> None:
+        """Take the transfers that completed before the camera stopped (stop() asked).
+
+        A transfer that fails now (a stall, an unplugged cable) ends the draining
+        quietly: the recording was stopped on purpose, and what came before is kept.
+        """
+        for _ in range(self.transfers if self.transfers > 1 else 0):
+            try:
+                data = stream.read(STOP_DRAIN_MS)
+            except CameraError:
+                return
+            if not data:
+                return
+            self._hand_over(data)
 
     def _hand_over(self, data: bytes) -> None:
         """Queue one transfer for the decoder (waiting while the hand-over is full)."""

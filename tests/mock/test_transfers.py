@@ -12,7 +12,7 @@ import usb.core
 
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.davis import DeviceConfig, capture, open_device
-from evpr_dataset.davis.errors import DeviceConfigError, DeviceUrlError
+from evpr_dataset.davis.errors import DeviceConfigError, DeviceStallError, DeviceUrlError
 from evpr_dataset.davis.usb_stream import BackendStream, BulkStream, SyncStream
 from evpr_dataset.mock import MockCamera, SyntheticConfig, SyntheticScene, open_mock
 from evpr_dataset.mock.faults import usb_error
@@ -242,3 +242,30 @@ def test_stopping_takes_what_the_queued_transfers_hold() -> None:
         while (batch := dev.read(timeout_s=0)) is not None:
             events += batch.events.size
     assert events > 0
+
+
+def test_a_transfer_failing_after_the_stop_is_not_an_error() -> None:
+    # Draining after stop() meets a stall (or a pulled cable): the draining ends, and the
+    # stop stays a clean stop with what came before it.
+    with open_device("mock://?scene=bars&rate=2e5&speed=0") as dev:
+        opened = dev.transport.open_stream
+
+        def failing_after_stop(size: int, count: int) -> BulkStream:
+            stream = opened(size, count)
+            read = stream.read
+
+            def read_or_stall(timeout_ms: int) -> bytes:
+                if dev._stop.is_set():
+                    raise DeviceStallError("the camera refused a request (endpoint stall)")
+                return read(timeout_ms)
+
+            stream.read = read_or_stall  # type: ignore[method-assign]
+            return stream
+
+        dev.transport.open_stream = failing_after_stop  # type: ignore[method-assign,assignment]
+        dev.configure(DeviceConfig())
+        dev.start()
+        assert dev.read(timeout_s=5.0) is not None
+        dev.stop()
+        while dev.read(timeout_s=0) is not None:
+            pass  # no error is raised: the stop was asked for

@@ -19,7 +19,7 @@ import errno as _errno
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import usb.backend.libusb1
 import usb.core
@@ -38,8 +38,10 @@ from evpr_dataset.davis.errors import (
     DeviceTimeoutError,
     LibusbMissingError,
 )
-from evpr_dataset.davis.usb_stream import BulkStream, open_stream
 from evpr_dataset.davis.words import encode_registers
+
+if TYPE_CHECKING:
+    from evpr_dataset.davis.usb_stream import BulkStream
 
 CONTROL_TIMEOUT_MS = 1000
 """libcaer waits forever on control transfers; a pulled cable should not hang us."""
@@ -368,6 +370,9 @@ class UsbTransport:
 
         See :mod:`evpr_dataset.davis.usb_stream`; ``transfers=1`` reads one at a time.
         """
+        # Imported here: usb_stream builds on this module's error mapping.
+        from evpr_dataset.davis.usb_stream import open_stream
+
         self._check()
         return open_stream(self._dev, self, size, transfers)
 

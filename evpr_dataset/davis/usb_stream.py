@@ -33,6 +33,7 @@ import usb.core
 
 from evpr_dataset.davis import constants as k
 from evpr_dataset.davis.errors import CameraError, DeviceIOError
+from evpr_dataset.davis.transport import usb_error
 
 _CLOSE_WAIT_S = 1.0
 """How long closing waits for cancelled transfers to come back."""
@@ -67,8 +68,6 @@ class _Transport(Protocol):
 class SyncStream:
     """One synchronous bulk read at a time (no transfer is in flight between reads)."""
 
-    transfers = 1
-
     def __init__(self, transport: _Transport, size: int) -> None:
         self._transport = transport
         self._size = size
@@ -88,17 +87,13 @@ class SyncStream:
 class BackendStream:
     """Transfers a pyusb backend queues itself (its ``open_bulk_stream``)."""
 
-    def __init__(self, model: Any, transport: _Transport, count: int) -> None:
+    def __init__(self, model: Any, transport: _Transport) -> None:
         self._model = model
         self._transport = transport
-        self.transfers = count
         self._closed = False
 
     def read(self, timeout_ms: int) -> bytes:
         """Return the next completed transfer (see :meth:`BulkStream.read`)."""
-        # Imported here: the transport module imports this one.
-        from evpr_dataset.davis.transport import usb_error
-
         try:
             data: bytes = self._model.read(timeout_ms)
         except usb.core.USBError as exc:
@@ -107,8 +102,6 @@ class BackendStream:
 
     def clear_halt(self) -> None:
         """Clear the halt on the device, then let the queued transfers fill again."""
-        from evpr_dataset.davis.transport import usb_error
-
         self._transport.clear_halt()
         try:
             self._model.resume()
@@ -208,8 +201,6 @@ class LibusbStream:
         self._woken.value = 1
 
     def _submit(self, i: int) -> None:
-        from evpr_dataset.davis.transport import usb_error
-
         with self._lock:
             self._done[i] = False
             self._in_flight[i] = True
@@ -220,8 +211,6 @@ class LibusbStream:
             raise usb_error(_libusb_error(rc), "queueing a transfer")
 
     def _handle_events(self, seconds: float) -> None:
-        from evpr_dataset.davis.transport import usb_error
-
         tv = _Timeval(int(seconds), int((seconds % 1.0) * 1e6))
         self._woken.value = 0
         rc = self._lib.libusb_handle_events_timeout_completed(
@@ -231,8 +220,6 @@ class LibusbStream:
 
     def read(self, timeout_ms: int) -> bytes:
         """Return the oldest transfer's bytes once it completes (see :meth:`BulkStream.read`)."""
-        from evpr_dataset.davis.transport import usb_error
-
         if self._failed is not None:
             raise self._failed
         i = self._next
@@ -310,13 +297,11 @@ def open_stream(device: Any, transport: _Transport, size: int, count: int) -> Bu
     backend, handle = ctx.backend, ctx.managed_open()
     opener = getattr(backend, "open_bulk_stream", None)
     if opener is not None:
-        from evpr_dataset.davis.transport import usb_error
-
         try:
             model = opener(handle, k.EP_DATA_IN, size, count)
         except usb.core.USBError as exc:
             raise usb_error(exc, "queueing transfers") from exc
-        return BackendStream(model, transport, count)
+        return BackendStream(model, transport)
     if isinstance(backend, libusb1._LibUSB):
         return LibusbStream(backend, handle, transport, size, count)
     return SyncStream(transport, size)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +12,14 @@ import pytest
 import usb.core
 
 import evpr_dataset.mock  # noqa: F401 - registers mock://
-from evpr_dataset.davis import DeviceConfig, capture, open_device
-from evpr_dataset.davis.errors import DeviceConfigError, DeviceStallError, DeviceUrlError
+from evpr_dataset.davis import CaptureResult, Davis346, DeviceConfig, capture, open_device
+from evpr_dataset.davis import constants as k
+from evpr_dataset.davis.errors import (
+    DeviceConfigError,
+    DeviceIOError,
+    DeviceStallError,
+    DeviceUrlError,
+)
 from evpr_dataset.davis.usb_stream import BackendStream, BulkStream, SyncStream
 from evpr_dataset.mock import MockCamera, SyntheticConfig, SyntheticScene, open_mock
 from evpr_dataset.mock.faults import usb_error
@@ -128,34 +135,43 @@ def test_a_virtual_time_camera_reads_when_reaped() -> None:
         assert isinstance(dev.transport.open_stream(8192, 1), SyncStream)
 
 
-def _record(url: str, path: Path, **options: object) -> tuple[int, np.ndarray]:
+def _record(url: str, path: Path, **options: object) -> tuple[CaptureResult, np.ndarray]:
+    """Record a finite real-time scene to its end, the camera holding what the host is
+    late for (MUX DROP_DVS_ON_TRANSFER_STALL off), so that what is recorded does not
+    depend on how busy the machine is."""
     with open_device(url, **options) as dev:
         dev.configure(DeviceConfig())
+        dev.transport.write_register(k.Module.MUX, k.Mux.DROP_DVS_ON_TRANSFER_STALL, 0)
         with RecordingWriter(path, overwrite=True) as rec:
             dev.start()
             result = capture(dev, rec, duration_s=30.0)
     assert result.stop_reason == "ended"  # the scene's end, not the time limit
+    assert result.device_dropped_events == 0
     with RecordingReader(path) as r:
-        return result.device_dropped_events, r.read_events()
+        return result, r.read_events()
+
+
+def _same_tail(a: np.ndarray, b: np.ndarray) -> None:
+    """Check two recordings of one scene from the later start on (where a real-time
+    stream begins depends on when the host's start sequence ran; event times are the
+    host's clock, so they are compared as intervals)."""
+    n = min(a.size, b.size)
+    assert n > 25_000
+    a, b = a[-n:], b[-n:]
+    for name in ("x", "y", "p"):
+        assert np.array_equal(a[name], b[name]), name
+    assert np.array_equal(np.diff(a["t"]), np.diff(b["t"]))
 
 
 def test_a_real_time_recording_through_queued_transfers_is_the_scene(tmp_path: Path) -> None:
     # One finite scene in real time, its camera in a process of its own, read one
     # transfer at a time and through 8 queued transfers: the same events on the device's
     # clock, the last transfer included (a scene is not over while a transfer holds its
-    # end).  Where a real-time stream begins depends on when the host's start sequence
-    # ran, so the two are compared from the later start on; event times are the host's
-    # clock, so as intervals.
+    # end).
     url = "mock://?scene=bars&seed=2&rate=1e5&duration_s=0.5&speed=1"
-    dropped1, one = _record(url, tmp_path / "one.mcap", transfers=1)
-    dropped8, queued = _record(url, tmp_path / "queued.mcap")
-    assert dropped1 == dropped8 == 0
-    n = min(one.size, queued.size)
-    assert n > 25_000
-    one, queued = one[-n:], queued[-n:]
-    for name in ("x", "y", "p"):
-        assert np.array_equal(one[name], queued[name]), name
-    assert np.array_equal(np.diff(one["t"]), np.diff(queued["t"]))
+    _, one = _record(url, tmp_path / "one.mcap", transfers=1)
+    _, queued = _record(url, tmp_path / "queued.mcap")
+    _same_tail(one, queued)
 
 
 def test_queued_transfers_cross_the_process_boundary() -> None:
@@ -200,19 +216,22 @@ def test_stalls_of_queued_transfers_are_cleared_and_lose_nothing(tmp_path: Path)
     # the queued transfers fill on, so the recording is the scene all the same.
     url = "mock://?scene=bars&seed=2&rate=1e5&duration_s=0.5&speed=1"
     _, clean = _record(url, tmp_path / "clean.mcap")
-    with open_device(url + "&stall_every=6") as dev:
-        dev.configure(DeviceConfig())
-        with RecordingWriter(tmp_path / "stalls.mcap") as rec:
-            dev.start()
-            result = capture(dev, rec, duration_s=30.0)
-    assert result.stop_reason == "ended" and result.stalls >= 2
-    assert result.device_dropped_events == 0
-    with RecordingReader(tmp_path / "stalls.mcap") as r:
-        stalled = r.read_events()
-    n = min(clean.size, stalled.size)
-    assert n > 25_000
-    for name in ("x", "y", "p"):
-        assert np.array_equal(clean[name][-n:], stalled[name][-n:]), name
+    result, stalled = _record(url + "&stall_every=6", tmp_path / "stalls.mcap")
+    assert result.stalls >= 2
+    _same_tail(clean, stalled)
+
+
+def _wrap_reads(dev: Davis346, wrap: Callable[[Callable[[int], bytes]], Callable[[int], bytes]]
+                ) -> None:
+    """Make the driver's bulk stream read through ``wrap(read)`` (a host that misbehaves)."""
+    opened = dev.transport.open_stream
+
+    def wrapped(size: int, count: int) -> BulkStream:
+        stream = opened(size, count)
+        stream.read = wrap(stream.read)  # type: ignore[method-assign,assignment]
+        return stream
+
+    dev.transport.open_stream = wrapped  # type: ignore[method-assign,assignment]
 
 
 def test_stopping_takes_what_the_queued_transfers_hold() -> None:
@@ -220,20 +239,14 @@ def test_stopping_takes_what_the_queued_transfers_hold() -> None:
     # transfer.  What they hold was sent before the stop, and the recording gets it.
     with open_device("mock://?scene=bars&rate=2e5&speed=1&process=1") as dev:
         cam = dev.transport._dev._ctx.backend.cameras[0]
-        opened = dev.transport.open_stream
 
-        def held(size: int, count: int) -> BulkStream:
-            stream = opened(size, count)
-            read = stream.read
-
+        def after_stop(read: Callable[[int], bytes]) -> Callable[[int], bytes]:
             def read_after_stop(timeout_ms: int) -> bytes:
                 dev._stop.wait()
                 return read(timeout_ms)
+            return read_after_stop
 
-            stream.read = read_after_stop  # type: ignore[method-assign]
-            return stream
-
-        dev.transport.open_stream = held  # type: ignore[method-assign,assignment]
+        _wrap_reads(dev, after_stop)
         dev.configure(DeviceConfig())
         dev.start()
         _wait("the camera to fill every transfer", lambda: cam.filled_transfers == 8)
@@ -248,24 +261,24 @@ def test_a_transfer_failing_after_the_stop_is_not_an_error() -> None:
     # Draining after stop() meets a stall (or a pulled cable): the draining ends, and the
     # stop stays a clean stop with what came before it.
     with open_device("mock://?scene=bars&rate=2e5&speed=0") as dev:
-        opened = dev.transport.open_stream
 
-        def failing_after_stop(size: int, count: int) -> BulkStream:
-            stream = opened(size, count)
-            read = stream.read
-
+        def stall_after_stop(read: Callable[[int], bytes]) -> Callable[[int], bytes]:
             def read_or_stall(timeout_ms: int) -> bytes:
                 if dev._stop.is_set():
                     raise DeviceStallError("the camera refused a request (endpoint stall)")
                 return read(timeout_ms)
+            return read_or_stall
 
-            stream.read = read_or_stall  # type: ignore[method-assign]
-            return stream
-
-        dev.transport.open_stream = failing_after_stop  # type: ignore[method-assign,assignment]
+        _wrap_reads(dev, stall_after_stop)
         dev.configure(DeviceConfig())
         dev.start()
         assert dev.read(timeout_s=5.0) is not None
         dev.stop()
         while dev.read(timeout_s=0) is not None:
             pass  # no error is raised: the stop was asked for
+
+
+def test_transfers_that_do_not_fit_the_mocks_memory_are_refused() -> None:
+    with (open_device("mock://?scene=bars&rate=2e5&speed=1&process=1") as dev,
+          pytest.raises(DeviceIOError, match="do not fit the mock's")):
+        dev.transport.open_stream(2 * 1024 * 1024, 64)

@@ -3,10 +3,11 @@
 The set's layout is :mod:`evpr_dataset.recording.split`'s (``NAME/NAME_0.mcap``, …,
 ``metadata.yaml``), and each part is a recording of every camera, as
 :class:`~evpr_dataset.recording.multi.MultiCameraWriter` writes one (``/dvs0/...``,
-``/dvs1/...``, the rig's ``/gps/...``).  A new part starts at the first event batch, frame
-or IMU batch of any camera once the open part is full (by size on disk or by its span of
-time); the cameras write under one lock, so every write goes wholly into one part and each
-camera's messages stay in time order across the parts.  Every part carries every
+``/dvs1/...``, the rig's ``/gps/...``).  Where a part ends is
+:class:`~evpr_dataset.recording.split.PartSpan`'s rule, the single-camera set's: by time on
+a grid from the set's first message, cutting a batch of any camera that crosses it, or by
+size on disk before the next write.  The cameras write under one lock, so each camera's
+messages stay in time order across the parts.  Every part carries every
 metadata record set so far, the cameras' own included, so any part opens alone.
 """
 
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -27,7 +28,7 @@ from evpr_dataset.events import DAVIS346_SENSOR_SIZE, EventArray, SensorSize
 from evpr_dataset.recording.multi import MultiCameraWriter
 from evpr_dataset.recording.split import (
     SPLIT_METADATA,
-    part_is_full,
+    PartSpan,
     part_name,
     prepare_set_folder,
     write_set_metadata,
@@ -45,22 +46,20 @@ class _SetCameraSink:
     def write_events(self, events: EventArray) -> None:
         """Append events of this camera, in a new part if due."""
         with self._owner._lock:
-            if events.size:
-                self._owner._rotate_if_due(int(events["t"][0]))
-            self._owner._part.camera(self._index).write_events(events)
+            self._owner._write(events["t"], lambda lo, hi: self._owner._part.camera(
+                self._index).write_events(events[lo:hi]))
 
     def write_frame(self, image: Frame) -> None:
         """Append a frame of this camera, in a new part if due."""
         with self._owner._lock:
-            self._owner._rotate_if_due(image.t_us)
-            self._owner._part.camera(self._index).write_frame(image)
+            self._owner._write(np.array([image.t_us], np.int64), lambda lo, hi: self._owner._part
+                               .camera(self._index).write_frame(image))
 
     def write_imu(self, samples: npt.NDArray[np.void]) -> None:
         """Append IMU samples of this camera, in a new part if due."""
         with self._owner._lock:
-            if samples.size:
-                self._owner._rotate_if_due(int(samples["t"][0]))
-            self._owner._part.camera(self._index).write_imu(samples)
+            self._owner._write(samples["t"], lambda lo, hi: self._owner._part.camera(
+                self._index).write_imu(samples[lo:hi]))
 
     def write_special(self, specials: npt.NDArray[np.void]) -> None:
         """Append special events of this camera to the open part."""
@@ -109,7 +108,7 @@ class SplitMultiCameraWriter:
         self._metadata: dict[str, dict[str, Any]] = {}
         self._camera_metadata: list[dict[str, dict[str, Any]]] = [{} for _ in range(cameras)]
         self._closed_parts: list[Path] = []
-        self._part_start_us: int | None = None
+        self._span = PartSpan(split_us=split_us, split_bytes=split_bytes)
         self._closed = False
         self._sinks = [_SetCameraSink(self, i) for i in range(cameras)]
         self._part = self._open_part(None)
@@ -148,20 +147,17 @@ class SplitMultiCameraWriter:
         for i, records in enumerate(self._camera_metadata):
             for name, data in records.items():
                 part.camera(i).set_metadata(name, data)
-        self._part_start_us = None
         return part
 
-    def _rotate_if_due(self, t_us: int) -> None:
-        """Start a new part if the open one is full (the caller holds the lock)."""
-        if self._part_start_us is None:
-            self._part_start_us = t_us
-            return
-        if part_is_full(self._part.path, self._part_start_us, t_us, split_us=self.split_us,
-                        split_bytes=self.split_bytes):
-            previous = self._part
-            self._finish_part()
-            self._part = self._open_part(previous)
-            self._part_start_us = t_us
+    def _write(self, t: npt.NDArray[np.int64], write: Callable[[int, int], None]) -> None:
+        """Write a batch with times ``t`` across the parts it spans (the caller holds the lock)."""
+        self._span.write(t, lambda: self._part.path, write, self._rotate)
+
+    def _rotate(self, t_us: int) -> None:
+        previous = self._part
+        self._finish_part()
+        self._part = self._open_part(previous)
+        self._span.begin(t_us)
 
     def _finish_part(self) -> None:
         self._part.close()

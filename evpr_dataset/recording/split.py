@@ -8,17 +8,20 @@ carries every metadata record set so far, so any part opens alone, and a crash l
 most the end of the part being written.  :class:`~evpr_dataset.recording.RecordingReader`
 opens the folder as one recording (:mod:`evpr_dataset.recording.recording_set`).
 
-A new part starts at the first event batch, frame or IMU batch written once the open part
-has reached ``split_bytes`` on disk or spans ``split_us`` of event time.  Splits fall only
-between writes, and each write goes wholly into one part, so no message is lost or
-written twice and every channel's messages stay in time order across the parts.
+A part spans at most ``split_us`` of recording time: parts by time lie on a grid that starts
+at the set's first message, and an event or IMU batch that crosses a line of that grid is
+cut there, so where a part ends does not depend on how the camera's data was batched (a
+recorder behind its camera writes bigger batches).  A gap in the data skips the empty grid
+cells.  A part full by ``split_bytes`` on disk ends before the next write, and the grid
+starts again at that write.  No message is lost or written twice, and every channel's
+messages stay in time order across the parts.
 """
 
 from __future__ import annotations
 
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -101,7 +104,7 @@ class SplitRecordingWriter:
         self._closed_parts: list[str] = []
         self._part_infos: list[dict[str, Any]] = []
         self._topic_counts: dict[str, tuple[str, int]] = {}
-        self._part_start_us: int | None = None
+        self._span = PartSpan(split_us=split_us, split_bytes=split_bytes)
         self._closed = False
         self._writer = self._open_part()
 
@@ -138,22 +141,16 @@ class SplitRecordingWriter:
         # Every part carries the metadata set so far: each one opens alone.
         for name, data in self._metadata.items():
             writer.set_metadata(name, data)
-        self._part_start_us = None
         return writer
 
-    def _due(self, t_us: int) -> bool:
-        """Whether the open part is full (the first message only starts its span)."""
-        if self._part_start_us is None:
-            self._part_start_us = t_us
-            return False
-        return part_is_full(self._writer.path, self._part_start_us, t_us,
-                            split_us=self.split_us, split_bytes=self.split_bytes)
+    def _rotate(self, t_us: int) -> None:
+        """Close the open part and open the next, whose first message is at ``t_us``."""
+        self._finish_part()
+        self._writer = self._open_part()
+        self._span.begin(t_us)
 
-    def _rotate_if_due(self, t_us: int) -> None:
-        if self._due(t_us):
-            self._finish_part()
-            self._writer = self._open_part()
-            self._part_start_us = t_us
+    def _path(self) -> Path:
+        return self._writer.path
 
     def _finish_part(self) -> None:
         """Close the open part and list it in metadata.yaml (rosbag2 opens the set by it)."""
@@ -177,27 +174,24 @@ class SplitRecordingWriter:
 
     def write_events(self, events: EventArray) -> None:
         """Append events (as :meth:`RecordingWriter.write_events`), in a new part if due."""
-        if events.size:
-            self._rotate_if_due(int(events["t"][0]))
-        self._writer.write_events(events)
+        self._span.write(events["t"], self._path,
+                         lambda lo, hi: self._writer.write_events(events[lo:hi]), self._rotate)
 
     def write_event_words(self, t: npt.NDArray[np.int64], data: npt.NDArray[np.uint32], *,
                           words_checked: bool = False) -> None:
         """Append events as times and libcaer words (:meth:`RecordingWriter.write_event_words`)."""
-        if t.size:
-            self._rotate_if_due(int(t[0]))
-        self._writer.write_event_words(t, data, words_checked=words_checked)
+        self._span.write(t, self._path, lambda lo, hi: self._writer.write_event_words(
+            t[lo:hi], data[lo:hi], words_checked=words_checked), self._rotate)
 
     def write_frame(self, image: Frame) -> None:
         """Append one APS frame, in a new part if due."""
-        self._rotate_if_due(image.t_us)
-        self._writer.write_frame(image)
+        self._span.write(np.array([image.t_us], np.int64), self._path,
+                         lambda lo, hi: self._writer.write_frame(image), self._rotate)
 
     def write_imu(self, samples: npt.NDArray[np.void]) -> None:
         """Append IMU samples, in a new part if due."""
-        if samples.size:
-            self._rotate_if_due(int(samples["t"][0]))
-        self._writer.write_imu(samples)
+        self._span.write(samples["t"], self._path,
+                         lambda lo, hi: self._writer.write_imu(samples[lo:hi]), self._rotate)
 
     def write_special(self, specials: npt.NDArray[np.void]) -> None:
         """Append special events to the open part."""
@@ -270,17 +264,77 @@ def prepare_set_folder(folder: Path, *, overwrite: bool) -> None:
         raise RecordingError(f"cannot create {folder}: {exc.strerror}") from exc
 
 
-def part_is_full(part: Path, start_us: int, t_us: int, *, split_us: int | None,
-                 split_bytes: int | None) -> bool:
-    """Whether a part begun at ``start_us`` is full at ``t_us``: by its span, or its size."""
-    if split_us is not None and t_us - start_us >= split_us:
-        return True
-    if split_bytes is not None:
-        try:
-            return part.stat().st_size >= split_bytes
-        except OSError:
-            return False
-    return False
+class PartSpan:
+    """Where the open part of a set ends: the one rule both set writers follow.
+
+    Args:
+        split_us: a part spans at most this much time, µs (None: no limit).
+        split_bytes: a part ends once it holds this many bytes on disk (None: no limit).
+
+    """
+
+    def __init__(self, *, split_us: int | None, split_bytes: int | None) -> None:
+        self.split_us = split_us
+        self.split_bytes = split_bytes
+        self._start_us: int | None = None  # None: no message written yet
+        self._fresh = True  # the open part holds no message yet, so it cannot be full
+        self._by_size = False
+
+    def cut(self, part: Path, t: npt.NDArray[np.int64]) -> int | None:
+        """Where a batch of times ``t`` (non-decreasing) leaves the open part ``part``.
+
+        Returns None when the whole batch goes into the open part, else the index of the
+        first time that belongs to the next one (0: the whole batch does).
+        """
+        if not t.size:
+            return None
+        if self._start_us is None:
+            self._start_us = int(t[0])
+        if (not self._fresh and self.split_bytes is not None
+                and _size(part) >= self.split_bytes):
+            self._by_size = True
+            return 0
+        index = None
+        if self.split_us is not None and int(t[-1]) >= self._start_us + self.split_us:
+            index = int(np.argmax(t >= self._start_us + self.split_us))
+        if index == 0 and self._fresh:  # a part always takes its first message
+            index = None
+        if index != 0:
+            self._fresh = False
+        return index
+
+    def begin(self, t_us: int) -> None:
+        """Start the span of a new part whose first message is at ``t_us`` (:meth:`cut`'s index)."""
+        if self.split_us is None or self._start_us is None or self._by_size:
+            self._start_us = t_us
+        else:  # the grid cell holding t_us, so a gap in the data leaves no empty part
+            self._start_us += max(1, (t_us - self._start_us) // self.split_us) * self.split_us
+        self._fresh, self._by_size = True, False
+
+    def write(self, t: npt.NDArray[np.int64], part: Callable[[], Path],
+              write: Callable[[int, int], None], rotate: Callable[[int], None]) -> None:
+        """Write a batch with times ``t`` across as many parts as it spans.
+
+        ``part()`` is the open part's path, ``write(lo, hi)`` writes ``t[lo:hi]``'s messages
+        to it and ``rotate(t_us)`` closes it and opens the next (which calls :meth:`begin`).
+        """
+        lo = 0
+        while True:  # ends: a fresh part always takes at least one message
+            index = self.cut(part(), t[lo:])
+            if index is None:
+                write(lo, t.size)
+                return
+            if index:
+                write(lo, lo + index)
+            lo += index
+            rotate(int(t[lo]))
+
+
+def _size(part: Path) -> int:
+    try:
+        return part.stat().st_size
+    except OSError:
+        return 0
 
 
 def recording_bytes(out: Path) -> int:

@@ -94,9 +94,9 @@ def test_each_part_is_a_complete_recording_and_the_folder_a_rosbag2_bag(
     _whole, split = pair
     info = yaml.safe_load((split / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     names = info["relative_file_paths"]
-    # 0.6 s in parts of 200 ms, each starting at the first batch past its time
-    # (a fourth only when the final stats or frame fall just past 600 ms)
-    assert names == [f"drive_{i}.mcap" for i in range(len(names))] and 2 <= len(names) <= 4
+    # 0.6 s in parts of 200 ms (a fourth only when the last frame or IMU samples fall past
+    # 600 ms of the first message)
+    assert names == [f"drive_{i}.mcap" for i in range(len(names))] and 3 <= len(names) <= 4
     assert sorted(p.name for p in split.iterdir()) == sorted([*names, "metadata.yaml"])
     events = 0
     for name in names:
@@ -159,9 +159,8 @@ def _crash(split: Path, crashed: Path, tmp_path: Path, *,
     """Copy ``split`` as a writer killed in its last part with events leaves it.
 
     metadata.yaml lists the parts before it only, and that part has complete chunks but no
-    summary.  Which part holds the last event depends on how the camera's transfers were
-    batched (a part begins at the first batch past its time), so a last part holding only a
-    frame or the final stats is dropped from the copy as if the writer had died before it.
+    summary.  A last part holding no events (the last frame or IMU samples past 600 ms) is
+    dropped from the copy as if the writer had died before it.
     ``empty_tail``: killed as it opened one more part (a header, no complete chunk).
     Returns the cut part's name and the events the whole part had.
     """
@@ -173,7 +172,7 @@ def _crash(split: Path, crashed: Path, tmp_path: Path, *,
         with RecordingReader(split / name) as r:
             counts.append(r.count_events())
     cut = max(i for i, n in enumerate(counts) if n)
-    assert cut > 0, f"the set has events in its first part only: {counts}"
+    assert cut >= 2, f"0.6 s of events in parts of 200 ms, yet the counts are {counts}"
     for name in names[cut + 1:]:
         (crashed / name).unlink()
     meta["rosbag2_bagfile_information"]["relative_file_paths"] = names[:cut]
@@ -237,8 +236,9 @@ def test_split_by_size_keeps_frame_numbers_and_every_event(tmp_path: Path) -> No
 
 def test_an_existing_set_is_refused_or_replaced(tmp_path: Path) -> None:
     out = tmp_path / "set"
-    with SplitRecordingWriter(out, split_us=1000, warm_messages=False) as rec:
+    with SplitRecordingWriter(out, split_us=400_000, warm_messages=False) as rec:
         rec.write_events(random_events(1000, seed=1))
+    assert len(rec.parts) == 3
     with pytest.raises(RecordingError, match="already exists"):
         SplitRecordingWriter(out, split_us=1000)
     with SplitRecordingWriter(out, split_us=10**9, overwrite=True, warm_messages=False) as rec:
@@ -310,3 +310,49 @@ def test_export_takes_a_set_as_the_unsplit_file(pair: tuple[Path, Path], tmp_pat
         assert result.exit_code == 0, result.output
         texts.append((tmp_path / name).read_text())
     assert texts[0] == texts[1] and texts[0].count("\n") > 10_000
+
+
+def _split_set(out: Path, events: np.ndarray, batches: int, **limits: Any) -> list[np.ndarray]:
+    """Write ``events`` in ``batches`` writes with a frame after each; each part's events."""
+    image = np.zeros((260, 346), dtype=np.uint16)
+    with SplitRecordingWriter(out, warm_messages=False, **limits) as rec:
+        for batch in np.array_split(events, batches):
+            rec.write_events(batch)
+            t = int(batch["t"][-1])
+            rec.write_frame(Frame(t, image, t, t, "mono16", 0))
+    parts = []
+    for part in rec.parts:
+        with RecordingReader(part) as r:
+            parts.append(r.read_events())
+    return parts
+
+
+def test_parts_by_time_do_not_depend_on_how_the_data_was_batched(tmp_path: Path) -> None:
+    # A recorder behind its camera writes bigger batches: the parts come out the same.
+    events = random_events(30_000, span_us=1_000_000, seed=4)
+    one = _split_set(tmp_path / "one", events, 1, split_us=200_000)
+    many = _split_set(tmp_path / "many", events, 37, split_us=200_000)
+    assert len(one) == len(many) == 5
+    for a, b in zip(one, many, strict=True):
+        assert np.array_equal(a, b)
+    start = int(events["t"][0])
+    for k, part in enumerate(one):  # each part is one cell of the grid from the first event
+        assert part.size and start + k * 200_000 <= part["t"].min()
+        assert part["t"].max() < start + (k + 1) * 200_000
+    assert np.array_equal(np.concatenate(one), events)
+
+
+def test_a_gap_in_the_data_leaves_no_empty_part(tmp_path: Path) -> None:
+    early = random_events(1000, span_us=100_000, seed=5)
+    late = random_events(1000, span_us=100_000, seed=6, t0_us=T0_US + 10_000_000)
+    parts = _split_set(tmp_path / "gap", np.concatenate([early, late]), 2, split_us=1_000_000)
+    assert [p.size for p in parts] == [1000, 1000]
+
+
+def test_parts_by_size_end_even_below_one_message(tmp_path: Path) -> None:
+    # A part is over a 1-byte limit once anything of it is on disk, yet each part takes its
+    # first write: the writing goes on, part by part, and loses nothing.
+    events = random_events(30_000, span_us=6_000_000, seed=7)
+    parts = _split_set(tmp_path / "tiny", events, 6, split_bytes=1, chunk_bytes=4096)
+    assert len(parts) >= 6
+    assert np.array_equal(np.concatenate(parts), events)

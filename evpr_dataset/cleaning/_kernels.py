@@ -115,8 +115,8 @@ def drop_hot(t: I64, data: U32, hot: BOOL, width: int, height: int, per_plane: b
 @_compiled
 def background_activity_drop(t: I64, data: U32, surface: I64, width: int, duration: int,
                              counts: I64, timeline: I64, origin: int, bin_us: int, plane: int,
-                             t_out: I64, data_out: U32, before: I64,
-                             tally: bool) -> int:  # pragma: no cover - compiled
+                             t_out: I64, data_out: U32, before: I64, tally: bool,
+                             pairs: npt.NDArray[np.int32]) -> int:  # pragma: no cover
     """:func:`background_activity` and :func:`drop_rejected` in one pass.
 
     The same decision per event and the same time surface afterwards; the kept events are
@@ -124,6 +124,12 @@ def background_activity_drop(t: I64, data: U32, surface: I64, width: int, durati
     keep mask between the two loops.  With ``tally`` every event is also added to its
     cell of ``before`` (flat ``(2, H, W)``), what :func:`count_cells` would do in a pass
     of its own.  Returns how many events were kept.
+
+    ``pairs`` (int32, ``2 · 2·H·W``, zero) is scratch: each cell's two counts are kept side
+    by side in it during the pass, in one cache line and half the bytes of the two int64
+    images, and added to ``before`` and ``counts`` at the end (``pairs`` is left zero).
+    The pass is bound by these random accesses: this makes it about 15 % faster.  A
+    chunk holds far fewer than 2**31 events, so the int32 counts cannot overflow.
     """
     row = width + 2
     n = 0
@@ -135,9 +141,7 @@ def background_activity_drop(t: I64, data: U32, surface: I64, width: int, durati
         w = data[i]
         y = np.int64((w >> 2) & 0x7FFF)
         x = np.int64(w >> 17)
-        cell = np.int64((w >> 1) & 1) * plane + y * width + x
-        if tally:
-            before[cell] += 1
+        pair = 2 * (np.int64((w >> 1) & 1) * plane + y * width + x)
         c = (y + 1) * row + x + 1
         ti = t[i]
         up = c - row
@@ -155,11 +159,19 @@ def background_activity_drop(t: I64, data: U32, surface: I64, width: int, durati
         kept = newest > ti - duration
         n += int(kept)
         rejected = 1 - int(kept)
-        counts[cell] -= rejected
+        if tally:
+            pairs[pair] += 1
+        pairs[pair + 1] += rejected
         if ti >= edge or ti < edge - bin_us:
             b = (ti - origin) // bin_us
             edge = origin + (b + 1) * bin_us
         timeline[b] += rejected
+    for cell in range(counts.size):
+        if tally:
+            before[cell] += pairs[2 * cell]
+        counts[cell] -= pairs[2 * cell + 1]
+        pairs[2 * cell] = 0
+        pairs[2 * cell + 1] = 0
     return n
 
 

@@ -67,7 +67,8 @@ def warm_up(options: CleanOptions, sensor_size: SensorSize, *,
         for _stage, filt in filters:
             filt.keep_mask_words(t, data)
             if isinstance(filt, BackgroundActivityFilter):  # no events: the state stays
-                filt.drop_checked(t, data, t, t, 0, 1, t, data, t)
+                cells = np.zeros(2 * sensor_size[0] * sensor_size[1], dtype=np.int64)
+                filt.drop_checked(t, data, cells, t, 0, 1, t, data, cells)
         from evpr_dataset.cleaning._kernels import drop_hot, drop_rejected
 
         drop_hot(t, data, np.zeros(1, dtype=bool), 1, 1, False, t, data, t)

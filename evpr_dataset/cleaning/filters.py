@@ -325,6 +325,7 @@ class BackgroundActivityFilter(_PixelTimerFilter):
         # The compiled kernel's time surface has a border that never fires (no edge
         # tests); the numpy engine uses the plain one of the base class.
         self._padded = np.full((height + 2) * (width + 2), NEVER_US, dtype=np.int64)
+        self._pairs: npt.NDArray[np.int32] | None = None  # the fused kernel's scratch
 
     def reset(self) -> None:
         """Forget every pixel's timestamp."""
@@ -367,10 +368,16 @@ class BackgroundActivityFilter(_PixelTimerFilter):
         from evpr_dataset.cleaning import _kernels
 
         width, height = self.sensor_size
+        for image in (counts, before):  # the kernel does not check its indices
+            if image is not None and image.size != 2 * width * height:
+                raise ValueError(f"counts of {image.size} cells, not the sensor's "
+                                 f"2·{height}·{width}")
+        if self._pairs is None:
+            self._pairs = np.zeros(4 * width * height, dtype=np.int32)
         return int(_kernels.background_activity_drop(
             t, data, self._padded, width, self.duration_us, counts, timeline, origin_us,
             bin_us, width * height, t_out, data_out,
-            counts if before is None else before, before is not None))
+            counts if before is None else before, before is not None, self._pairs))
 
     def _keep_numpy(self, events: EventArray) -> npt.NDArray[np.bool_]:
         n = events.size

@@ -113,6 +113,17 @@ def test_fused_drop_is_refused_by_the_numpy_engine() -> None:
     assert filt.drop_checked(t, data, t, t, 0, 1, t, data) is None
 
 
+def test_fused_drop_refuses_counts_of_another_sensor() -> None:
+    # The kernel indexes the count images without checks: a wrong size is refused first.
+    filt = BackgroundActivityFilter((8, 8), 2000)
+    t, data = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint32)
+    small = np.zeros(2 * 8 * 7, dtype=np.int64)
+    with pytest.raises(ValueError, match="not the sensor's"):
+        filt.drop_checked(t, data, small, t, 0, 1, t, data)
+    with pytest.raises(ValueError, match="not the sensor's"):
+        filt.drop_checked(t, data, np.zeros(128, dtype=np.int64), t, 0, 1, t, data, small)
+
+
 def _ba_drop_reference(events: EventArray, size: tuple[int, int], cuts: tuple[int, ...],
                        bin_us: int) -> tuple[np.ndarray, ...]:
     """What the fused kernel must give, from the numpy engine's mask and numpy accounting."""

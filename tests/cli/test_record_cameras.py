@@ -23,11 +23,12 @@ def _url(serial: str, sync: str | None) -> str:
     return url + (f"&sync={sync}" if sync else "")
 
 
-def _record(out: Path, *, cable: bool, extra: tuple[str, ...] = ()) -> tuple[int, str, str]:
+def _record(out: Path, *, cable: bool, extra: tuple[str, ...] = (),
+            duration: str = "0.5") -> tuple[int, str, str]:
     name = f"rec{next(_CABLES)}" if cable else None
     result = CliRunner().invoke(cli, [
         "record", str(out), "--device", _url("A", name), "--device", _url("B", name),
-        "--duration", "0.5", "--no-realtime", "--min-free", "0", *extra])
+        "--duration", duration, "--no-realtime", "--min-free", "0", *extra])
     return result.exit_code, result.stdout, result.stderr
 
 
@@ -121,23 +122,39 @@ def test_each_camera_of_two_has_its_own_colour_filter(tmp_path: Path) -> None:
 
 def test_two_cameras_into_a_split_set_each_part_holding_both(tmp_path: Path) -> None:
     out = tmp_path / "pair.mcap"
-    code, stdout, stderr = _record(out, cable=True,
-                                   extra=("--split-duration", "150ms", "--json"))
+    # The cameras' data begins once the slave is locked, a share of the second that
+    # depends on how the machine schedules their start: 1 s in parts of 100 ms leaves
+    # several parts however late that is.
+    code, stdout, stderr = _record(out, cable=True, duration="1.0",
+                                   extra=("--split-duration", "100ms", "--json"))
     assert code == 0, stdout + stderr
     folder = tmp_path / "pair"  # a set's folder drops the .mcap suffix
     assert not out.exists() and (folder / "metadata.yaml").is_file()
     report = json.loads(stdout)
     assert report["path"] == str(folder)
-    parts = sorted(folder.glob("pair_*.mcap"))
+    parts = sorted(folder.glob("pair_*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
     assert len(parts) >= 3
+    times = []
+    for camera in ("dvs0", "dvs1"):
+        with RecordingReader(folder, camera=camera) as r:
+            times += [r.read_events()["t"], r.read_imu()["t"],
+                      np.array([f.t_us for f in r.iter_frames()], dtype=np.int64)]
+    first, last = (f(np.concatenate(times)) for f in (np.min, np.max))
+    # One part per 100 ms cell of the grid from the first message written to the last
+    # (the earliest time may come a batch after the first message, hence one more).
+    cells = (int(last) - int(first)) // 100_000 + 1
+    assert cells - 1 <= len(parts) <= cells + 1
     both = 0
-    for part in parts:  # each opens alone; the slave, started later, is in the later ones
+    for part in parts:  # each opens alone, with the rig's metadata
         with RecordingReader(part) as r:
-            assert "dvs0" in r.cameras and r.metadata["evpr.sync"]["master"] == "A"
-            if r.cameras == ["dvs0", "dvs1"]:
-                both += 1
+            assert r.cameras and set(r.cameras) <= {"dvs0", "dvs1"}
+            assert r.metadata["evpr.sync"]["master"] == "A"
+            if "dvs1" in r.cameras:
                 assert r.metadata["evpr.dvs1.device"]["device"]["serial"] == "B"
-    assert both >= 2 and r.cameras == ["dvs0", "dvs1"]  # the last part among them
+            both += r.cameras == ["dvs0", "dvs1"]
+    # A camera whose batches run behind the other's writes into the open part, so a part
+    # may hold one camera only; most hold both.
+    assert both >= 2
     for i, camera in enumerate(("dvs0", "dvs1")):
         with RecordingReader(folder, camera=camera) as r:
             assert r.complete and r.camera == camera and r.cameras == ["dvs0", "dvs1"]

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import os
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +66,7 @@ from evpr_dataset.cleaning.statistics import (
     scan,
     scan_recording,
 )
-from evpr_dataset.cleaning.streaming import PreparedChunk, read_while_loading, run_ahead
+from evpr_dataset.cleaning.streaming import PreparedChunk, run_ahead
 from evpr_dataset.events import (
     EventArray,
     SensorSize,
@@ -483,6 +484,22 @@ def _join(thread: threading.Thread | None) -> None:
         thread.join()
 
 
+def _after_join(thread: threading.Thread | None,
+                work: Callable[[PreparedChunk], list[Words]]
+                ) -> Callable[[PreparedChunk], list[Words]]:
+    """``work``, joining ``thread`` (the kernels' loading) before its first call."""
+    if thread is None:
+        return work
+    pending = [thread]
+
+    def joined(chunk: PreparedChunk) -> list[Words]:
+        if pending:
+            pending.pop().join()
+        return work(chunk)
+
+    return joined
+
+
 def _check_compression(compression: str) -> None:
     """Refuse an unknown output compression before any work is done."""
     try:
@@ -608,9 +625,10 @@ def clean_recording(
                 copy = ChannelCopy(reader, writer)
                 chunks = reader.map_event_chunks(cleaner.prepare)
                 what = "one pass" if one_pass else "pass 2/2"
-                cleaned = run_ahead(read_while_loading(warming, progress_of(
-                    chunks, total, f"{what} over {src.name} (writing)", progress,
-                    lambda c: c.size)), cleaner.push_prepared)
+                cleaned = run_ahead(progress_of(chunks, total,
+                                                f"{what} over {src.name} (writing)",
+                                                progress, lambda c: c.size),
+                                    _after_join(warming, cleaner.push_prepared))
                 for pieces in cleaned:
                     for kept_t, kept_data in pieces:
                         copy.write_events(kept_t, kept_data, words_checked=True)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import queue
 import threading
-from collections import deque
 from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass
 from typing import TypeVar
@@ -61,39 +60,6 @@ class PreparedChunk:
 
 RUN_AHEAD = 2
 """Results :func:`run_ahead` holds at most (chunk-sized: memory stays bounded)."""
-
-START_READ_AHEAD_EVENTS = 6_000_000
-"""Events :func:`read_while_loading` holds at most: about 72 MB of times and data words."""
-
-
-def read_while_loading(loading: threading.Thread | None, chunks: Iterable[PreparedChunk], *,
-                       max_events: int = START_READ_AHEAD_EVENTS
-                       ) -> Generator[PreparedChunk, None, None]:
-    """Yield ``chunks`` in order once ``loading`` (the kernels' loading) has ended.
-
-    While it runs, chunks are read and prepared ahead, up to ``max_events`` events, and
-    held: numba's start-up (half a second of CPU) holds one core, and without this the
-    reader's workers on the other would stop a few chunks ahead and wait for it.
-    """
-    it = iter(chunks)
-    try:
-        if loading is not None:
-            held: deque[PreparedChunk] = deque()
-            events = 0
-            while loading.is_alive() and events < max_events:
-                chunk = next(it, None)
-                if chunk is None:
-                    break
-                held.append(chunk)
-                events += chunk.size
-            loading.join()
-            while held:
-                yield held.popleft()  # popped: the memory goes as the chunks are cleaned
-        yield from it
-    finally:
-        close = getattr(it, "close", None)
-        if close is not None:
-            close()
 
 def run_ahead(items: Iterable[_T], work: Callable[[_T], _R], *,
               depth: int = RUN_AHEAD) -> Generator[_R, None, None]:

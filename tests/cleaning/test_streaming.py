@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from evpr_dataset.cleaning import (
 )
 from evpr_dataset.cleaning.bursts import bin_counts
 from evpr_dataset.cleaning.chain import NoiseFilter
-from evpr_dataset.cleaning.streaming import PreparedChunk, read_while_loading, run_ahead
+from evpr_dataset.cleaning.streaming import run_ahead
 from evpr_dataset.events import EventArray
 from evpr_dataset.recording import RecordingReader, RecordingWriter
 from tests.cleaning.planted import SENSOR, planted
@@ -103,43 +102,6 @@ def _counts(events: EventArray) -> np.ndarray:
     np.add.at(out, (events["p"].astype(np.int64), events["y"].astype(np.int64),
                     events["x"].astype(np.int64)), 1)
     return out
-
-
-def _chunks(sizes: list[int], pulled: list[tuple[int, bool]],
-            loaded: threading.Event) -> Iterator[PreparedChunk]:
-    for k, n in enumerate(sizes):
-        pulled.append((k, loaded.is_set()))
-        yield PreparedChunk(np.full(n, k, dtype=np.int64), np.zeros(n, dtype=np.uint32))
-
-
-def test_chunks_are_read_ahead_while_the_kernels_load_up_to_a_bound() -> None:
-    loaded = threading.Event()
-    loading = threading.Thread(target=loaded.wait, daemon=True)
-    loading.start()
-    pulled: list[tuple[int, bool]] = []
-    out = read_while_loading(loading, _chunks([4] * 10, pulled, loaded), max_events=12)
-    handed: list[tuple[int, bool]] = []
-    taker = threading.Thread(target=lambda: handed.append((int(next(out).t[0]),
-                                                           loaded.is_set())))
-    taker.start()
-    deadline = time.monotonic() + 60
-    while len(pulled) < 3 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    loaded.set()
-    taker.join()
-    rest = [int(c.t[0]) for c in out]
-    # Read ahead while loading up to the bound (3 chunks of 4 events), the rest after it;
-    # nothing handed on before the loading ended; every chunk once, in order.
-    assert pulled == [(0, False), (1, False), (2, False)] + [(k, True) for k in range(3, 10)]
-    assert handed == [(0, True)] and rest == list(range(1, 10))
-
-
-def test_without_a_loading_thread_chunks_pass_straight_through() -> None:
-    pulled: list[tuple[int, bool]] = []
-    out = read_while_loading(None, _chunks([1, 2, 3], pulled, threading.Event()))
-    assert int(next(out).t[0]) == 0 and pulled == [(0, False)]
-    out.close()  # stopping early closes the source
-    assert list(out) == [] and pulled == [(0, False)]
 
 
 def test_a_recording_cleaned_with_every_filter_equals_the_reference_chain(

@@ -288,6 +288,32 @@ def run_child(mode: str, src: Path, dst: Path, tune: bool = True,
     return result
 
 
+def run_repeated(mode: str, src: Path, dst: Path, n: int,
+                 compression: str = "zstd") -> dict[str, Any]:
+    """Run ``mode`` ``n`` times, each in a fresh process and into a fresh ``dst``.
+
+    Returns the run of median rate (the lower one of an even count) with ``rates``, every
+    run's rate in ascending order: on a machine shared with other work one run says
+    little, and the median is what the verdicts use.
+    """
+    runs = []
+    for _ in range(n):
+        dst.unlink(missing_ok=True)
+        runs.append(run_child(mode, src, dst, compression=compression))
+    runs.sort(key=lambda r: float(r["mev_s"]))
+    median = dict(runs[(n - 1) // 2])
+    median["rates"] = [float(r["mev_s"]) for r in runs]
+    return median
+
+
+def spread(r: dict[str, Any]) -> str:
+    """`` (median of N runs, A–B Mev/s)`` for a repeated run; empty for a single one."""
+    rates = r.get("rates", [])
+    if len(rates) < 2:
+        return ""
+    return f"  (median of {len(rates)} runs, {rates[0]:.1f}–{rates[-1]:.1f} Mev/s)"
+
+
 def check_planted(clean: dict[str, Any], planted: dict[str, Any], seed: int) -> dict[str, Any]:
     hot = {tuple(p) for p in clean["hot_pixels"]}
     truth = set(hot_pixel_set(seed))
@@ -570,17 +596,19 @@ def compressed(row: dict[str, Any], mode: str, comp: str, src: Path, work: Path,
     same whatever the compression (checked here by their counts).
     """
     dst = work / f"{mode}_{comp.replace(':', '')}_{size}.mcap"
-    r = run_child(mode, src, dst, compression=comp)
+    r = run_repeated(mode, src, dst, args.repeat, compression=comp)
     base = row[mode]
     key = f"{mode}_{comp}"
     row[key] = {k: r[k] for k in ("wall_s", "mev_s", "cpu_s", "peak_rss_mb", "output_bytes")}
+    row[key]["rates"] = r["rates"]
     row[key]["same_counts"] = (r["events_out"] == base["events_out"]
                                and r["removed"] == base["removed"])
     size_ratio = r["output_bytes"] / base["output_bytes"]
     row[key]["size_vs_zstd"] = size_ratio
     print(f"    {mode:7s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  CPU {r['cpu_s']:6.1f} s  "
           f"peak RSS {r['peak_rss_mb']:7.1f} MB  --compression {comp}: "
-          f"{r['output_bytes'] / 1e6:,.0f} MB ({size_ratio:.2f}x the zstd output)", flush=True)
+          f"{r['output_bytes'] / 1e6:,.0f} MB ({size_ratio:.2f}x the zstd output)" + spread(r),
+          flush=True)
     dst.unlink(missing_ok=True)
 
 
@@ -708,9 +736,14 @@ def main() -> None:
                         help="also clean with each chain and compression with numba and the "
                              "kernels loaded before the timer (how much of a run the "
                              "start-up is; not an end-to-end figure)")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="clean with each noise-filter chain and compression N times and "
+                             "report the median run (the machine's other work varies)")
     parser.add_argument("--compression", default="zstd", help=argparse.SUPPRESS)
     parser.add_argument("--default-allocator", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error(f"--repeat {args.repeat}: give 1 or more runs")
     if args.child:
         mode, src, dst = args.child
         print(json.dumps(child(mode, Path(src), Path(dst), not args.default_allocator,
@@ -735,13 +768,14 @@ def main() -> None:
             row: dict[str, Any] = {"events": size, "input_bytes": planted["bytes"]}
             for mode in ("read", "copy", "clean", *args.chains):
                 dst = work / f"{mode}_{size}.mcap"
-                r = run_child(mode, src, dst)
+                r = (run_repeated(mode, src, dst, args.repeat) if mode in args.chains
+                     else run_child(mode, src, dst))
                 row[mode] = {k: r[k] for k in ("wall_s", "mev_s", "cpu_s", "peak_rss_mb",
                                                "rss_at_start_mb")}
                 if mode in args.chains:
                     row[mode].update(events_out=r["events_out"], removed=r["removed"],
-                                     output_bytes=dst.stat().st_size)
-                    print(f"    {mode:7s} output {dst.stat().st_size / 1e6:,.0f} MB "
+                                     output_bytes=r["output_bytes"], rates=r["rates"])
+                    print(f"    {mode:7s} output {r['output_bytes'] / 1e6:,.0f} MB "
                           "(--compression zstd, the default)", flush=True)
                 if mode == "clean":
                     row["clean"].update(events_out=r["events_out"], removed=r["removed"],
@@ -753,7 +787,8 @@ def main() -> None:
                                                            - row["copy"]["peak_rss_mb"])
                     row["planted"] = check_planted(r, planted, args.seed)
                 print(f"    {mode:7s} {r['wall_s']:7.1f} s  {r['mev_s']:6.2f} Mev/s  "
-                      f"CPU {r['cpu_s']:6.1f} s  peak RSS {r['peak_rss_mb']:7.1f} MB", flush=True)
+                      f"CPU {r['cpu_s']:6.1f} s  peak RSS {r['peak_rss_mb']:7.1f} MB" + spread(r),
+                      flush=True)
                 if dst.exists():
                     dst.unlink()
                 if args.baseline is not None and mode not in ("read", "copy"):

@@ -8,8 +8,9 @@ The set's layout is :mod:`evpr_dataset.recording.split`'s (``NAME/NAME_0.mcap``,
 a grid from the set's first message, cutting a batch of any camera that crosses it, or by
 size on disk before the next write.  The cameras write under one lock, so each camera's
 messages stay in time order across the parts; the camera ahead moves the grid on, and one
-whose batches run behind writes them into the open part (so a part may hold one camera).  Every part carries every
-metadata record set so far, the cameras' own included, so any part opens alone.
+whose batches run behind writes them into the open part (so a part may hold one camera).
+Every part carries every metadata record set so far, the cameras' own included, so any
+part opens alone.
 """
 
 from __future__ import annotations

@@ -6,13 +6,15 @@ import datetime as dt
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 import evpr_dataset.mock  # noqa: F401 - registers mock://
 from evpr_dataset.davis import DeviceConfig, capture, open_device
-from evpr_dataset.gps import GPS_METADATA, GpsLogger, GpsState
+from evpr_dataset.events import EventArray
+from evpr_dataset.gps import GPS_METADATA, GpsLogger, GpsState, GpsStatsSink
 from evpr_dataset.gps.fake import PtyReceiver, log_lines, synthetic_epochs, with_checksum
 from evpr_dataset.groundtruth.nmea import read_nmea_text
 from evpr_dataset.recording import RecordingReader, RecordingWriter
@@ -31,14 +33,35 @@ def _until(cond: Callable[[], bool], timeout_s: float = 60.0) -> bool:
     return True
 
 
-def _record(out: Path, gps: GpsLogger, stop: Callable[[], bool]) -> dict[str, object]:
-    """Record the real-time mock with ``gps`` riding along until ``stop()`` (60 s at most)."""
+class _Counted:
+    """The sink capture writes to, counting the camera's events that pass through."""
+
+    def __init__(self, sink: GpsStatsSink) -> None:
+        self._sink = sink
+        self.events = 0
+
+    def write_events(self, events: EventArray) -> None:
+        self.events += int(events.size)
+        self._sink.write_events(events)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sink, name)
+
+
+def _record(out: Path, gps: GpsLogger, stop: Callable[[int], bool]) -> dict[str, object]:
+    """Record the real-time mock with ``gps`` riding along until ``stop(events so far)``.
+
+    60 s at most.  ``stop`` sees how many camera events were written, so a test can wait
+    for the camera's first events, which come later on a busy machine.
+    """
     deadline = time.monotonic() + 60.0
     with open_device(MOCK, realtime=True) as cam:
         cam.configure(DeviceConfig())
         with RecordingWriter(out) as rec:
-            result = capture(cam, gps.sink(rec), observers=[gps],
-                             stop_requested=lambda: stop() or time.monotonic() > deadline)
+            sink = _Counted(gps.sink(rec))
+            result = capture(cam, sink, observers=[gps],
+                             stop_requested=lambda: stop(sink.events)
+                             or time.monotonic() > deadline)
     return result.to_dict()
 
 
@@ -64,7 +87,7 @@ def test_the_shared_log_over_a_pty_goes_into_the_recording(
         assert _until(lambda: gps.state() is not GpsState.DISCONNECTED)
         rx.start()
         out = tmp_path / "drive.mcap"
-        result = _record(out, gps, lambda: gps.received == len(log_sentences))
+        result = _record(out, gps, lambda n: n > 0 and gps.received == len(log_sentences))
     finally:
         gps.close()
         rx.close()
@@ -102,8 +125,8 @@ def test_garbage_and_an_unplugged_receiver_leave_the_camera_recording(tmp_path: 
         assert _until(lambda: gps.received == 2 * 32)
         statuses: list[str] = []
 
-        def stop() -> bool:
-            if gps.received == 64 and not statuses:
+        def stop(events: int) -> bool:
+            if events and gps.received == 64 and not statuses:
                 rx.unplug()
                 statuses.append("unplugged")
             return gps.state() is GpsState.DISCONNECTED and bool(statuses)

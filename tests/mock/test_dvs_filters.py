@@ -123,7 +123,10 @@ def test_roi_and_pixel_mask_through_the_driver() -> None:
         sink = ListSink()
         capture(cam, sink, duration_s=0.5)
         ev = sink.all_events()
-        assert ev.size > 1000
+        # Background noise alone puts ~780 events in the ROI in 0.5 s (2e4 Hz over the
+        # sensor, 7.8 % of it); how many edge events join them depends on where the
+        # scene's bars are when the capture restarts.
+        assert ev.size > 500
         assert ev["x"].min() >= 40 and ev["x"].max() <= 139
         assert ev["y"].min() >= 30 and ev["y"].max() <= 99
 

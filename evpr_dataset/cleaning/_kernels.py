@@ -127,7 +127,8 @@ def background_activity_drop(t: I64, data: U32, surface: I64, width: int, durati
 
     ``pairs`` (int32, ``2 · 2·H·W``, zero) is scratch: each cell's two counts are kept side
     by side in it during the pass, in one cache line and half the bytes of the two int64
-    images, and added to ``before`` and ``counts`` at the end (``pairs`` is left zero).
+    images, and added to ``before`` and ``counts`` at the end (``pairs`` is left zero;
+    ``counts`` and ``before`` are flat ``(2, H, W)``, which the caller checks).
     The pass is bound by these random accesses: this makes it about 15 % faster.  A
     chunk holds far fewer than 2**31 events, so the int32 counts cannot overflow.
     """
@@ -166,12 +167,24 @@ def background_activity_drop(t: I64, data: U32, surface: I64, width: int, durati
             b = (ti - origin) // bin_us
             edge = origin + (b + 1) * bin_us
         timeline[b] += rejected
-    for cell in range(counts.size):
+    # Add the scratch to the images and zero it: cell by cell in order, or, for a batch of
+    # under an eighth as many events as cells (a 500 µs bin of the bin-by-bin path), by
+    # the batch's own events (a cell met twice adds 0 the second time), so that a small
+    # batch costs its size only.  Random accesses cost several sequential ones: hence
+    # the eighth.
+    dense = 8 * t.size >= counts.size
+    for k in range(counts.size if dense else t.size):
+        if dense:
+            pair = np.int64(2 * k)
+        else:
+            w = data[k]
+            pair = 2 * (np.int64((w >> 1) & 1) * plane + np.int64((w >> 2) & 0x7FFF) * width
+                        + np.int64(w >> 17))
         if tally:
-            before[cell] += pairs[2 * cell]
-        counts[cell] -= pairs[2 * cell + 1]
-        pairs[2 * cell] = 0
-        pairs[2 * cell + 1] = 0
+            before[pair // 2] += pairs[pair]
+        counts[pair // 2] -= pairs[pair + 1]
+        pairs[pair] = 0
+        pairs[pair + 1] = 0
     return n
 
 

@@ -185,6 +185,19 @@ def test_fused_drop_equals_the_numpy_reference_on_random_events(bin_us: int) -> 
     assert 0 < fused[0].size < events.size
 
 
+def test_fused_drop_equals_the_numpy_reference_with_batches_larger_than_the_sensor() -> None:
+    # Batches of at least an eighth as many events as count cells take the kernel's other
+    # way of adding its scratch to the counts (cell by cell rather than event by event).
+    size = (16, 12)
+    events = random_events(20_000, seed=8, span_us=200_000, sensor_size=size)
+    cuts = (20, 9_000, 9_300)  # 20 events: event by event; the others cell by cell
+    fused = _ba_drop_fused(events, size, cuts, 1000)
+    ref = _ba_drop_reference(events, size, cuts, 1000)
+    for a, b in zip(fused, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert 0 < fused[0].size < events.size
+
+
 def test_fused_drop_equals_the_numpy_reference_on_real_recordings(
         real: tuple[EventArray, tuple[int, int]]) -> None:
     events, size = real

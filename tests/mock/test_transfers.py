@@ -184,6 +184,31 @@ def test_queued_transfers_cross_the_process_boundary() -> None:
         stream.close()  # closing twice does nothing
 
 
+def test_a_stream_left_open_does_not_stop_the_next_from_opening() -> None:
+    # A host that drops a stream without closing it (a crashed reader) leaves completions
+    # of its transfers on the pipe to the camera's process; the next stream still opens
+    # and reads the camera's data.
+    with open_device("mock://?scene=bars&rate=2e5&speed=1&process=1") as dev:
+        camera = dev.transport._dev._ctx.backend.cameras[0]
+        dev.configure(DeviceConfig())
+        # The camera streams (libcaer's start order), with no reader of the driver's.
+        for module, param in ((k.Module.MUX, k.Mux.RUN_CHIP), (k.Module.USB, k.UsbParam.RUN),
+                              (k.Module.MUX, k.Mux.TIMESTAMP_RUN), (k.Module.MUX, k.Mux.RUN),
+                              (k.Module.DVS, k.Dvs.RUN)):
+            dev.transport.write_register(module, param, 1)
+        left = camera.open_stream(16384, 4)
+        _wait("a completed transfer on the pipe", lambda: left._conn.poll(0))
+        stream = camera.open_stream(16384, 4)
+        # More transfers than the dropped stream had: each is one of the new stream's.
+        deadline = time.monotonic() + WAIT_S
+        reads: list[bytes] = []
+        while len(reads) < 8 and time.monotonic() < deadline:
+            if data := stream.read(100):
+                reads.append(data)
+        stream.close()
+    assert len(reads) == 8
+
+
 def test_transfers_option_is_checked(tmp_path: Path) -> None:
     with pytest.raises(DeviceUrlError, match=r"transfers='0'.*1 to 64"):
         open_device("mock://?scene=bars&speed=0&transfers=0")
